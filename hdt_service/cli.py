@@ -1,0 +1,43 @@
+"""The ``hdt`` command.
+
+Each subsystem owns its commands in its own module (``<subsystem>/cli.py``);
+this file only mounts them. Heavy imports (torch, mujoco, zenoh) happen inside
+the commands, so ``hdt --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import typer
+
+from hdt_service.data.cli import app as data_app
+from hdt_service.eval.cli import app as eval_app
+
+app = typer.Typer(
+    name="hdt",
+    help="hdt: perception-first human digital twin for human-robot collaboration.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+app.add_typer(data_app, name="data", help="Generate and inspect Human3.6M-format data.")
+app.add_typer(eval_app, name="eval", help="Evaluate lifters and planners.")
+
+train_app = typer.Typer(help="Train models (lifters, policies).", no_args_is_help=True)
+app.add_typer(train_app, name="train")
+serve_app = typer.Typer(help="Run one service of the twin.", no_args_is_help=True)
+app.add_typer(serve_app, name="serve")
+
+# -- commands registered by subsystems (one line each) ----------------------
+# lifter:
+# twin bus:
+# sim:
+# demo:
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,85 @@
+"""One settings object for every service (pydantic-settings, env prefix ``HDT_``).
+
+Values come from, in order of precedence: keyword arguments, ``HDT_*``
+environment variables, an optional TOML file (``HDT_CONFIG=path.toml``), defaults.
+Lists (endpoints) are comma-separated in the environment:
+``HDT_ZENOH_CONNECT=tcp/127.0.0.1:7447,tcp/10.0.0.2:7447``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, PydanticBaseSettingsSource, SettingsConfigDict, TomlConfigSettingsSource
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class Settings(BaseSettings):
+    """Effective configuration of an hdt process.
+
+    Attributes:
+        cell: workstation name, the second element of every key (``hdt/<cell>/...``).
+        zenoh_mode: ``peer`` (default, embedded) or ``client`` (through a router).
+        zenoh_listen: endpoints this process listens on (the twin service / demo
+            listens on ``tcp/127.0.0.1:7447`` in the embedded default).
+        zenoh_connect: endpoints to connect to (every other service connects
+            to the twin's endpoint, or to ``tcp/zenoh:7447`` in compose).
+        zenoh_multicast_scouting: off by default, so tests and demos never
+            find strangers on the network.
+        skeleton_stale_s: a human skeleton older than this is "unknown and close".
+        stale_s: default staleness limit for other streams, seconds.
+        max_payload_bytes: larger payloads are dropped as oversize.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="HDT_", extra="ignore")
+
+    cell: str = "cell0"
+    zenoh_mode: Literal["peer", "client"] = "peer"
+    zenoh_listen: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    zenoh_connect: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    zenoh_multicast_scouting: bool = False
+    skeleton_stale_s: float = 0.5
+    stale_s: float = 2.0
+    max_payload_bytes: int = 1 << 20
+    data_dir: Path = Path("runs")
+
+    @field_validator("zenoh_listen", "zenoh_connect", mode="before")
+    @classmethod
+    def _split_endpoints(cls, v: Any) -> Any:
+        if isinstance(v, str):
+            v = v.strip()
+            if v.startswith("["):
+                return json.loads(v)
+            return [e.strip() for e in v.split(",") if e.strip()]
+        return v
+
+    @field_validator("cell")
+    @classmethod
+    def _cell_is_one_chunk(cls, v: str) -> str:
+        if not v or any(c in v for c in "/*$?#") or v.strip() != v:
+            raise ValueError(f"cell must be one non-empty key chunk without / * $ ? #, got {v!r}")
+        return v
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
+        toml = os.environ.get("HDT_CONFIG")
+        if toml:
+            sources.append(TomlConfigSettingsSource(settings_cls, toml_file=toml))
+        return tuple(sources)
+
+    def describe(self) -> str:
+        """One line per setting, for the start-up banner of every service."""
+        return "\n".join(f"  {k} = {v!r}" for k, v in self.model_dump().items())

@@ -1,0 +1,1 @@
+"""Human3.6M-format IO, keypoint readers, synthetic motion, windowing."""

@@ -1,0 +1,1 @@
+"""Pure metrics (pose errors; FLOP counting lives beside them)."""

@@ -1,0 +1,1 @@
+"""hdt_service.twin."""
