@@ -77,10 +77,12 @@ def _load_npz_key(path: Path, key: str) -> Any:
 
 def _as_nested(obj: Any, path: Path, key: str) -> dict[str, dict[str, Any]]:
     if not isinstance(obj, dict):
-        raise H36MFormatError(f"{path}: {key!r} must be a dict {{subject: {{action: array}}}}, got {type(obj).__name__}")
+        kind = type(obj).__name__
+        raise H36MFormatError(f"{path}: {key!r} must be a dict {{subject: {{action: array}}}}, got {kind}")
     for subject, actions in obj.items():
         if not isinstance(actions, dict):
-            raise H36MFormatError(f"{path}: subject {subject}: expected a dict of actions, got {type(actions).__name__}")
+            kind = type(actions).__name__
+            raise H36MFormatError(f"{path}: subject {subject}: expected a dict of actions, got {kind}")
     return obj
 
 
