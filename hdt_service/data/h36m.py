@@ -9,10 +9,14 @@
 
 Every validation error is a :class:`H36MFormatError` whose message names the
 file, the subject, the action (and camera) and what is wrong.
+
+The format stores pickled dicts, so loading runs ``np.load(allow_pickle=True)``:
+read only files you trust, as with VideoPose3D itself.
 """
 
 from __future__ import annotations
 
+import pickle
 import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -68,7 +72,7 @@ def _load_npz_key(path: Path, key: str) -> Any:
             value = z[key]
     except H36MFormatError:
         raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, pickle.UnpicklingError) as e:
         raise H36MFormatError(f"{path}: not a readable npz file ({e})") from None
     if value.dtype == object and value.shape == ():
         value = value.item()
