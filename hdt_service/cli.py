@@ -29,6 +29,9 @@ app.add_typer(serve_app, name="serve")
 
 # -- commands registered by subsystems (one line each) ----------------------
 # lifter:
+from hdt_service.perception.lifter.cli import train_lifter_command  # noqa: E402
+
+train_app.command("lifter")(train_lifter_command)
 # twin bus:
 # sim:
 # demo:

@@ -1,0 +1,113 @@
+"""Shipping trained lifters: weights + a model card generated from the config and measured metrics.
+
+Every number in a card is measured by :func:`ship_models` at the end of the
+training run that produced the weights (held-out accuracy, FLOPs, params).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from hdt_service.perception.lifter.config import TrainConfig
+from hdt_service.perception.lifter.data import Sequence
+from hdt_service.perception.lifter.evaluate import clip_flops, evaluate
+
+CMU_ACK = ("The data used in this project was obtained from mocap.cs.cmu.edu. "
+           "The database was created with funding from NSF EIA-0196217.")
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def ship_models(cfg: TrainConfig, net: torch.nn.Module, tests: dict[str, list[Sequence]],
+                state: dict[str, Any]) -> dict[str, Any]:
+    """Evaluate and write every ``cfg.ship`` entry to ``cfg.models_dir``; returns their metrics."""
+    from hdt_service.perception.lifter.train import as_lifter
+
+    out: dict[str, Any] = {}
+    if not cfg.ship:
+        return out
+    mdir = Path(cfg.models_dir)
+    mdir.mkdir(parents=True, exist_ok=True)
+    for entry in cfg.ship:
+        lifter = as_lifter(cfg, net, entry.prune, entry.name)
+        acc = {label: evaluate(lifter, seqs).as_dict() for label, seqs in tests.items()}
+        metrics = {"params": lifter.num_params(), "flops_per_clip": clip_flops(lifter),
+                   "clip_frames": lifter.clip_len, "model_cfg": lifter.model_cfg, "heldout": acc}
+        path = mdir / f"{entry.name}.pt"
+        lifter.save(path, extra={"name": entry.name, "train_config": cfg.model_dump(), "metrics": metrics,
+                                 "training": state, "description": entry.description})
+        metrics["sha256"] = sha256(path)
+        (mdir / f"{entry.name}.json").write_text(json.dumps(metrics, indent=1))
+        (mdir / f"{entry.name}.md").write_text(render_card(cfg, entry.name, entry.description, lifter.prune,
+                                                           metrics, state))
+        out[entry.name] = metrics
+    return out
+
+
+def _acc_table(heldout: dict[str, Any], cfg: TrainConfig) -> list[str]:
+    subj = {(s.label or Path(s.dir).name): s.test_subjects for s in cfg.data}
+    rows = ["| held-out set | subjects | frames | P1 MPJPE (mm) | P2 P-MPJPE (mm) | P1 / P2 without neck+head (mm) |",
+            "|---|---|---|---|---|---|"]
+    for label, a in heldout.items():
+        rows.append(f"| {label} | {', '.join(subj.get(label, []))} | {a['frames']} | {a['p1_mm']:.1f} | "
+                    f"{a['p2_mm']:.1f} | {a['p1_body_mm']:.1f} / {a['p2_body_mm']:.1f} |")
+    return rows
+
+
+def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metrics: dict[str, Any],
+                state: dict[str, Any]) -> str:
+    """Markdown model card."""
+    fl = metrics["flops_per_clip"]
+    src = "\n".join(f"- `{s.dir}`: train {', '.join(s.train_subjects) or '-'}; held out "
+                    f"{', '.join(s.test_subjects) or '-'}" for s in cfg.data)
+    per_action = []
+    for label, a in metrics["heldout"].items():
+        per_action.append(f"\n**{label}** per action (P1 / P2 mm): " + ", ".join(
+            f"{act} {v[0]:.1f} / {v[1]:.1f}" for act, v in a["per_action"].items()))
+    lines = [
+        f"# `{name}` lifter",
+        "",
+        description or f"A `{cfg.kind}` lifter.",
+        "",
+        "Input `(T, 17, 3)` normalised screen x, y + confidence (H36M-17 order); output `(T, 17, 3)` "
+        "root-relative camera-frame metres. Load with `hdt_service.perception.lifter.registry.load_lifter"
+        f"(\"{name}\")` or `hdt eval h36m --model {name}`.",
+        "",
+        "## Network",
+        f"- kind: `{cfg.kind}`; size: `{json.dumps(metrics.get('model_cfg', cfg.model))}`",
+        f"- pruning at inference: `{json.dumps(prune.__dict__) if prune else 'none'}`",
+        f"- parameters: {metrics['params']:,}",
+        f"- FLOPs per forward pass on one clip of {metrics['clip_frames']} frames (torch.utils.flop_counter, "
+        f"attention counted): {fl['total'] / 1e9:.3f} GFLOPs; linear layers only: {fl['linear'] / 1e9:.3f}; "
+        f"attention matmuls: {fl['attention'] / 1e9:.3f}",
+        f"- weights: `models/{name}.pt`, sha256 `{metrics['sha256']}`",
+        "",
+        "## Training",
+        f"- command: `{cfg.command or 'hdt train lifter --config <file>'}`",
+        f"- steps: {state['steps_done']} of {cfg.steps} (batch {cfg.batch_size}, window {state['window']} frames), "
+        f"{state['train_seconds'] / 60:.1f} min wall time on {cfg.threads} CPU thread(s)",
+        f"- training data: {state['train_frames']:,} frames x camera views, {state['train_windows']:,} windows "
+        f"(stride {cfg.stride}):",
+        src,
+        f"- 2D input: ground-truth projections with augmentation {cfg.augment.model_dump()}",
+        f"- loss: MPJPE + {cfg.loss.w_nmpjpe} N-MPJPE + {cfg.loss.w_velocity} velocity; AdamW lr {cfg.lr}, "
+        f"seed {cfg.seed}",
+    ]
+    if cfg.prune_training is not None:
+        lines.append(f"- pruning during training (one set of weights for pruned and unpruned inference): "
+                     f"`{cfg.prune_training.model_dump_json()}`")
+    lines += ["", "## Held-out accuracy (clean ground-truth 2D, mean over actions)", "",
+              *_acc_table(metrics["heldout"], cfg), *per_action, "",
+              "These numbers come from the training run above (small data, short CPU training). "
+              "They are not comparable to published Human3.6M results.", "",
+              "## Data acknowledgement", "", CMU_ACK, ""]
+    return "\n".join(lines)

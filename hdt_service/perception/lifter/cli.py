@@ -1,0 +1,45 @@
+"""``hdt train lifter --config FILE``."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+
+import typer
+
+
+def train_lifter_command(
+    config: Path = typer.Option(..., "--config", help="training config, TOML or JSON (see lifter/config.py)"),
+    out_dir: str = typer.Option(None, "--out-dir", help="override the config's out_dir"),
+    models_dir: str = typer.Option(None, "--models-dir", help="override where shipped models are written"),
+    steps: int = typer.Option(None, "--steps", help="override the number of steps"),
+    max_minutes: float = typer.Option(None, "--max-minutes", help="override the wall-time budget"),
+) -> None:
+    """Train a lifter (AC-HPE DSTformer, TCN or MLP) and ship the models the config names."""
+    from rich.console import Console
+
+    from hdt_service.logs import setup_logging
+    from hdt_service.perception.lifter.config import ConfigError, load_config
+    from hdt_service.perception.lifter.train import train
+
+    setup_logging("lifter.train")
+    console = Console()
+    try:
+        cfg = load_config(config)
+    except ConfigError as e:
+        console.print(f"[red]{e}[/red]")
+        raise typer.Exit(2) from None
+    changes = {k: v for k, v in {"out_dir": out_dir, "models_dir": models_dir, "steps": steps,
+                                 "max_minutes": max_minutes}.items() if v is not None}
+    cmd = "hdt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    cfg = cfg.model_copy(update={**changes, "command": cmd})
+    try:
+        state = train(cfg)
+    except (FileNotFoundError, ValueError) as e:
+        console.print(f"[red]{e}[/red]")
+        raise typer.Exit(1) from None
+    console.print(f"trained {state['steps_done']} steps in {state['train_seconds'] / 60:.1f} min -> {cfg.out_dir}")
+    for name, m in state["shipped"].items():
+        acc = ", ".join(f"{k}: P1 {v['p1_mm']:.1f} mm, P2 {v['p2_mm']:.1f} mm" for k, v in m["heldout"].items())
+        console.print(f"shipped {name}: {acc}")

@@ -1,0 +1,130 @@
+"""Training configuration of ``hdt train lifter --config FILE`` (TOML or JSON).
+
+Every field is documented here; the resolved config is saved next to the
+weights (``config.json``) and quoted in the model card.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+
+class DataSourceCfg(BaseModel):
+    """A Human3.6M-format folder and which of its subjects to train and evaluate on."""
+
+    model_config = ConfigDict(extra="forbid")
+    dir: str = Field(description="folder with data_3d_h36m.npz, data_2d_h36m_gt.npz, optional cameras.json")
+    train_subjects: list[str] = Field(default_factory=list, description="subjects to train on")
+    test_subjects: list[str] = Field(default_factory=list, description="held-out subjects evaluated at the end")
+    label: str = Field("", description="name of this source in reports (default: the folder name)")
+
+
+class PruneCfg(BaseModel):
+    """One pruning setting (see ``PruneSpec``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    pruner: Literal["dadc", "uniform", "motion", "attention", "kmeans"] = "dadc"
+    prune_after: int = Field(1, ge=1, description="block index n after which frames are pruned")
+    keep: int | None = Field(None, ge=1, description="frames kept (overrides keep_ratio)")
+    keep_ratio: float | None = Field(0.25, gt=0, le=1, description="fraction of F kept")
+    k: int = Field(5, ge=1, description="KNN neighbours of DADC's density")
+
+
+class PruneTrainingCfg(BaseModel):
+    """How a DSTformer is trained so one set of weights serves pruned and unpruned inference.
+
+    Each step draws: no pruning with ``p_unpruned``; else the ``main`` setting with
+    ``p_main`` (of the pruned steps); else a random pruner from ``others`` after a
+    random block from ``other_blocks``, at the main budget.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    p_unpruned: float = Field(0.3, ge=0, le=1)
+    p_main: float = Field(0.5, ge=0, le=1)
+    main: PruneCfg = Field(default_factory=PruneCfg)
+    others: list[str] = Field(default_factory=lambda: ["dadc", "uniform", "motion", "attention", "kmeans"])
+    other_blocks: list[int] = Field(default_factory=lambda: [1, 2, 3, 4])
+
+
+class ShipCfg(BaseModel):
+    """A model written to ``models/`` after training: the trained weights under ``name`` with ``prune``."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: str
+    prune: PruneCfg | None = None
+    description: str = ""
+
+
+class AugmentCfg(BaseModel):
+    """See :class:`hdt_service.perception.lifter.data.Augment`."""
+
+    model_config = ConfigDict(extra="forbid")
+    flip_prob: float = 0.5
+    noise_prob: float = 0.8
+    noise_std_max: float = 0.012
+    drop_prob: float = 0.03
+
+
+class LossCfg(BaseModel):
+    """MotionBERT's loss: MPJPE + ``w_nmpjpe`` N-MPJPE + ``w_velocity`` velocity error (metres)."""
+
+    model_config = ConfigDict(extra="forbid")
+    w_nmpjpe: float = 0.5
+    w_velocity: float = 20.0
+
+
+class TrainConfig(BaseModel):
+    """Everything ``hdt train lifter`` needs.
+
+    ``kind`` picks the network; ``model`` holds its size fields (DSTConfig,
+    TCNConfig or MLPConfig). Training stops at ``steps`` or after
+    ``max_minutes`` of wall time, whichever comes first; a rerun with the same
+    ``out_dir`` resumes from ``out_dir/checkpoint.pt``.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["dstformer", "tcn", "mlp"] = "dstformer"
+    model: dict[str, Any] = Field(default_factory=dict, description="network size fields")
+    data: list[DataSourceCfg]
+    out_dir: str = Field("runs/lifter", description="checkpoints, curves, metrics")
+    models_dir: str = Field("models", description="where shipped models and cards go")
+    ship: list[ShipCfg] = Field(default_factory=list)
+    prune_training: PruneTrainingCfg | None = None
+    augment: AugmentCfg = Field(default_factory=AugmentCfg)
+    loss: LossCfg = Field(default_factory=LossCfg)
+    out_frames: int = Field(27, ge=1, description="frames regressed per training window (tcn, mlp)")
+    stride: int = Field(9, ge=1, description="frames between training window starts")
+    batch_size: int = Field(16, ge=1)
+    steps: int = Field(2000, ge=1)
+    max_minutes: float = Field(60.0, gt=0)
+    lr: float = 1e-3
+    weight_decay: float = 0.01
+    seed: int = 0
+    threads: int = Field(1, ge=1, description="torch CPU threads")
+    eval_every: int = Field(100, ge=1, description="steps between validation points on the curve")
+    val_windows: int = Field(64, ge=1, description="held-out windows per validation point")
+    command: str = Field("", description="the command line, filled in by the CLI for the model card")
+
+
+class ConfigError(ValueError):
+    """The training config file is missing or invalid; the message names the file and the field."""
+
+
+def load_config(path: str | Path) -> TrainConfig:
+    """Read a TOML (``.toml``) or JSON config file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such config file")
+    try:
+        raw = tomllib.loads(path.read_text()) if path.suffix == ".toml" else json.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
+        raise ConfigError(f"{path}: cannot parse ({e})") from None
+    try:
+        return TrainConfig.model_validate(raw)
+    except ValidationError as e:
+        raise ConfigError(f"{path}: invalid training config:\n{e}") from None

@@ -1,0 +1,221 @@
+"""A ready-to-use lifter: a network, its pruning setting, and batch inference on any sequence length.
+
+``Lifter.predict_sequence(keypoints (T, 17, 3)) -> (T, 17, 3)``: normalised
+screen x, y + confidence in, root-relative camera-frame metres out.
+
+* DSTformer (F frames per clip): T < F is resampled to F frames the way
+  MotionBERT does (``floor(linspace(0, T, F))``, i.e. frames repeated), and the
+  outputs of repeated slots are averaged back; T > F runs windows of F with
+  stride ``stride`` (default F), the last window aligned to the end, overlaps
+  averaged.
+* TCN (receptive field R): edges padded by repeating the first/last frame
+  (VideoPose3D), one pass.
+* MLP: frame by frame.
+
+Missing joints (NaN) are fed as ``(0, 0)`` with confidence 0, as in training.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from hdt_service.perception.lifter.baselines import FrameMLP, MLPConfig, TCNConfig, TemporalConvNet
+from hdt_service.perception.lifter.model import DSTConfig, DSTformer
+from hdt_service.perception.lifter.pruners import FramePruner, make_pruner
+
+CHECKPOINT_FORMAT = "hdt-lifter/1"
+KINDS = ("dstformer", "tcn", "mlp")
+
+
+class LifterError(ValueError):
+    """Bad lifter input, checkpoint or name; the message says what and where."""
+
+
+@dataclass(frozen=True)
+class PruneSpec:
+    """Where and how a DSTformer prunes frames.
+
+    Attributes:
+        pruner: ``dadc``, ``uniform``, ``motion``, ``attention`` or ``kmeans``.
+        prune_after: block index n (1-based) after which frames are pruned.
+        keep: frames kept (overrides ``keep_ratio``); both None = adaptive (DADC only).
+        keep_ratio: fraction of F kept.
+        k: KNN neighbours (DADC).
+    """
+
+    pruner: str = "dadc"
+    prune_after: int = 1
+    keep: int | None = None
+    keep_ratio: float | None = 0.25
+    k: int = 5
+
+    def build(self) -> FramePruner:
+        kw = {"k": self.k} if self.pruner == "dadc" else {}
+        return make_pruner(self.pruner, keep=self.keep, keep_ratio=self.keep_ratio, **kw)
+
+
+def build_network(kind: str, model_cfg: dict[str, Any]) -> nn.Module:
+    """The network of ``kind`` from its config dict (as stored in checkpoints)."""
+    if kind == "dstformer":
+        return DSTformer(DSTConfig(**model_cfg))
+    if kind == "tcn":
+        cfg = dict(model_cfg)
+        cfg["filter_widths"] = tuple(cfg.get("filter_widths", (3, 3, 3, 3)))
+        return TemporalConvNet(TCNConfig(**cfg))
+    if kind == "mlp":
+        return FrameMLP(MLPConfig(**model_cfg))
+    raise LifterError(f"unknown lifter kind {kind!r}; known: {list(KINDS)}")
+
+
+def clean_keypoints(keypoints: np.ndarray) -> np.ndarray:
+    """Validate ``(T, 17, 2|3)`` and return float32 ``(T, 17, 3)``; NaN joints -> (0, 0, conf 0)."""
+    kp = np.asarray(keypoints, dtype=np.float32)
+    if kp.ndim != 3 or kp.shape[1] != 17 or kp.shape[2] not in (2, 3):
+        raise LifterError(f"keypoints must be (T, 17, 3) screen x, y, confidence; got shape {kp.shape}")
+    if kp.shape[0] == 0:
+        raise LifterError("keypoints hold no frames (T = 0)")
+    if kp.shape[2] == 2:
+        kp = np.concatenate([kp, np.ones_like(kp[..., :1])], axis=-1)
+    bad = ~np.isfinite(kp).all(axis=-1)
+    if bad.any():
+        kp = kp.copy()
+        kp[bad] = 0.0
+    return kp
+
+
+class Lifter:
+    """A trained lifting network with its inference settings.
+
+    Args:
+        kind: ``dstformer``, ``tcn`` or ``mlp``.
+        net: the network (put in eval mode here).
+        model_cfg: the network's config dict (saved with it).
+        prune: pruning for a DSTformer; None = unpruned.
+        name: display name (registry name or checkpoint path).
+        meta: anything stored with the checkpoint (training config, metrics).
+    """
+
+    def __init__(
+        self,
+        kind: str,
+        net: nn.Module,
+        model_cfg: dict[str, Any],
+        prune: PruneSpec | None = None,
+        name: str = "",
+        meta: dict[str, Any] | None = None,
+    ) -> None:
+        if kind not in KINDS:
+            raise LifterError(f"unknown lifter kind {kind!r}; known: {list(KINDS)}")
+        if prune is not None and kind != "dstformer":
+            raise LifterError(f"only a dstformer can prune frames, not a {kind}")
+        self.kind = kind
+        self.net = net.eval()
+        self.model_cfg = dict(model_cfg)
+        self.prune = prune
+        self.pruner = prune.build() if prune is not None else None
+        self.name = name
+        self.meta = dict(meta or {})
+
+    # -- properties ---------------------------------------------------
+    @property
+    def clip_len(self) -> int:
+        """Frames the network sees at once: F (dstformer), receptive field (tcn), 1 (mlp)."""
+        if self.kind == "dstformer":
+            return int(self.model_cfg.get("num_frames", 81))
+        if self.kind == "tcn":
+            return self.net.cfg.receptive_field  # type: ignore[union-attr]
+        return 1
+
+    def with_prune(self, prune: PruneSpec | None, name: str | None = None) -> Lifter:
+        """The same weights with another pruning setting."""
+        return Lifter(self.kind, self.net, self.model_cfg, prune, name or self.name, self.meta)
+
+    def num_params(self) -> int:
+        return sum(p.numel() for p in self.net.parameters())
+
+    # -- inference ----------------------------------------------------
+    def forward(self, x: torch.Tensor, out_frames: torch.Tensor | None = None) -> torch.Tensor:
+        """Network on a batch: dstformer/mlp ``(B, F, 17, 3)`` -> same shape; tcn ``(B, T+R-1)`` -> ``(B, T)``."""
+        if self.kind == "dstformer":
+            n = self.prune.prune_after if self.prune else 1
+            return self.net(x, pruner=self.pruner, prune_after=n, out_frames=out_frames)
+        y = self.net(x)
+        return y if out_frames is None else y[:, out_frames]
+
+    @torch.inference_mode()
+    def predict_sequence(self, keypoints: np.ndarray, stride: int | None = None, batch: int = 16) -> np.ndarray:
+        """Lift a whole sequence: ``(T, 17, 3)`` screen coords -> ``(T, 17, 3)`` root-relative metres."""
+        kp = torch.from_numpy(clean_keypoints(keypoints))
+        if self.kind == "mlp":
+            return self.net(kp[None]).squeeze(0).numpy()
+        if self.kind == "tcn":
+            R = self.clip_len
+            pad = (R - 1) // 2
+            x = torch.cat([kp[:1].expand(pad, -1, -1), kp, kp[-1:].expand(R - 1 - pad, -1, -1)])
+            return self.net(x[None]).squeeze(0).numpy()
+        return self._predict_windows(kp, stride or self.clip_len, batch)
+
+    def _predict_windows(self, kp: torch.Tensor, stride: int, batch: int) -> np.ndarray:
+        T, F = kp.shape[0], self.clip_len
+        if T < F:
+            idx = torch.floor(torch.linspace(0, T, F + 1)[:-1]).long().clamp_max(T - 1)
+            y = self.forward(kp[idx][None])[0]
+            out = torch.zeros(T, 17, 3).index_add_(0, idx, y)
+            cnt = torch.zeros(T).index_add_(0, idx, torch.ones(F))
+            return (out / cnt[:, None, None]).numpy()
+        starts = list(range(0, T - F + 1, stride))
+        if starts[-1] != T - F:
+            starts.append(T - F)
+        out = torch.zeros(T, 17, 3)
+        cnt = torch.zeros(T)
+        for i in range(0, len(starts), batch):
+            chunk = starts[i : i + batch]
+            y = self.forward(torch.stack([kp[s : s + F] for s in chunk]))
+            for s, ys in zip(chunk, y, strict=True):
+                out[s : s + F] += ys
+                cnt[s : s + F] += 1
+        return (out / cnt[:, None, None]).numpy()
+
+    # -- persistence --------------------------------------------------
+    def save(self, path: str | Path, extra: dict[str, Any] | None = None) -> None:
+        """Write a checkpoint (float32 weights, configs, ``meta`` + ``extra``)."""
+        obj = {
+            "format": CHECKPOINT_FORMAT,
+            "kind": self.kind,
+            "model_cfg": self.model_cfg,
+            "prune": asdict(self.prune) if self.prune else None,
+            "state_dict": {k: v.detach().float().cpu() for k, v in self.net.state_dict().items()},
+            "meta": {**self.meta, **(extra or {})},
+        }
+        torch.save(obj, Path(path))
+
+    @classmethod
+    def load(cls, path: str | Path, name: str | None = None) -> Lifter:
+        """Read a checkpoint written by :meth:`save`; errors name the file and the problem."""
+        path = Path(path)
+        if not path.is_file():
+            raise LifterError(f"{path}: no such lifter checkpoint")
+        try:
+            obj = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as e:  # torch raises many types for a corrupt file
+            raise LifterError(f"{path}: not a readable torch checkpoint ({e})") from None
+        if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
+            raise LifterError(f"{path}: not an hdt lifter checkpoint (expected format {CHECKPOINT_FORMAT!r})")
+        net = build_network(obj["kind"], obj["model_cfg"])
+        try:
+            net.load_state_dict(obj["state_dict"])
+        except RuntimeError as e:
+            raise LifterError(f"{path}: weights do not match the stored config ({e})") from None
+        prune = PruneSpec(**obj["prune"]) if obj.get("prune") else None
+        return cls(obj["kind"], net, obj["model_cfg"], prune, name or str(path), obj.get("meta", {}))
+
+
+def replace_prune(spec: PruneSpec, **changes: Any) -> PruneSpec:
+    """A copy of ``spec`` with fields changed."""
+    return replace(spec, **changes)

@@ -1,0 +1,229 @@
+"""Training loop of ``hdt train lifter``: seeded, resumable, with a learning curve.
+
+Writes to ``out_dir``: ``checkpoint.pt`` (weights, optimiser, step, curve,
+RNG states; resumed automatically), ``config.json``, ``curve.json``,
+``learning_curve.png`` and, at the end, ``metrics.json``. Then every
+``ship`` entry is written to ``models_dir`` as ``NAME.pt`` + ``NAME.md``
+(:mod:`.cards`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from hdt_service.metrics.pose import mpjpe_torch, mpjve_torch, n_mpjpe_torch
+from hdt_service.perception.lifter.config import PruneCfg, TrainConfig
+from hdt_service.perception.lifter.data import Augment, Sequence, Windows, augment, load_sequences
+from hdt_service.perception.lifter.lifter import Lifter, PruneSpec, build_network
+from hdt_service.perception.lifter.pruners import FramePruner, make_pruner
+
+log = logging.getLogger("hdt.lifter.train")
+
+
+@dataclass
+class Split:
+    """Training windows and the held-out sequences of each source (by label)."""
+
+    train: Windows
+    test: dict[str, list[Sequence]]
+
+
+def window_length(cfg: TrainConfig, net: torch.nn.Module) -> int:
+    """Input frames per training window."""
+    if cfg.kind == "dstformer":
+        return int(net.cfg.num_frames)  # type: ignore[union-attr]
+    if cfg.kind == "tcn":
+        return int(net.cfg.receptive_field) + cfg.out_frames - 1  # type: ignore[union-attr]
+    return cfg.out_frames
+
+
+def load_split(cfg: TrainConfig, length: int) -> Split:
+    train: list[Sequence] = []
+    test: dict[str, list[Sequence]] = {}
+    for src in cfg.data:
+        label = src.label or Path(src.dir).name
+        if src.train_subjects:
+            train += load_sequences(src.dir, src.train_subjects)
+        if src.test_subjects:
+            test[label] = load_sequences(src.dir, src.test_subjects)
+    if not train:
+        raise ValueError("the config's data sources name no train_subjects")
+    return Split(Windows.build(train, length, cfg.stride), test)
+
+
+def draw_pruner(cfg: TrainConfig, rng: np.random.Generator) -> tuple[FramePruner | None, int]:
+    """The pruning of one training step (see ``PruneTrainingCfg``)."""
+    pt = cfg.prune_training
+    if pt is None or rng.random() < pt.p_unpruned:
+        return None, 1
+    m = pt.main
+    if rng.random() < pt.p_main:
+        spec = m
+    else:
+        spec = PruneCfg(pruner=str(rng.choice(pt.others)), prune_after=int(rng.choice(pt.other_blocks)),
+                        keep=m.keep, keep_ratio=m.keep_ratio, k=m.k)
+    kw = {"k": spec.k} if spec.pruner == "dadc" else {}
+    return make_pruner(spec.pruner, keep=spec.keep, keep_ratio=spec.keep_ratio, **kw), spec.prune_after
+
+
+def forward_train(cfg: TrainConfig, net: torch.nn.Module, x: torch.Tensor, y: torch.Tensor,
+                  pruner: FramePruner | None, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Prediction and matching target for a batch."""
+    if cfg.kind == "dstformer":
+        return net(x, pruner=pruner, prune_after=n), y
+    if cfg.kind == "tcn":
+        pad = (net.cfg.receptive_field - 1) // 2  # type: ignore[union-attr]
+        return net(x), y[:, pad : pad + cfg.out_frames]
+    return net(x), y
+
+
+def loss_fn(cfg: TrainConfig, pred: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """MotionBERT: MPJPE + w_n N-MPJPE + w_v velocity error (metres)."""
+    loss = mpjpe_torch(pred, y).mean() + cfg.loss.w_nmpjpe * n_mpjpe_torch(pred, y).mean()
+    if pred.shape[1] > 1:
+        loss = loss + cfg.loss.w_velocity * mpjve_torch(pred, y).mean()
+    return loss
+
+
+def lr_at(cfg: TrainConfig, step: int) -> float:
+    """Linear warm-up over 5 % of the steps, then cosine decay to 5 % of ``lr``."""
+    warm = max(1, cfg.steps // 20)
+    if step < warm:
+        return cfg.lr * (step + 1) / warm
+    t = (step - warm) / max(1, cfg.steps - warm)
+    return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
+
+
+@torch.no_grad()
+def validate(cfg: TrainConfig, net: torch.nn.Module, windows: Windows | None) -> float | None:
+    """Mean MPJPE (mm) on fixed held-out windows, unpruned (or the main pruning)."""
+    if windows is None:
+        return None
+    net.eval()
+    rows = np.linspace(0, len(windows) - 1, min(cfg.val_windows, len(windows))).astype(np.int64)
+    pruner, n = None, 1
+    if cfg.prune_training is not None:
+        m = cfg.prune_training.main
+        pruner, n = PruneSpec(m.pruner, m.prune_after, m.keep, m.keep_ratio, m.k).build(), m.prune_after
+    errs = []
+    for i in range(0, len(rows), cfg.batch_size):
+        x, y = windows.batch(rows[i : i + cfg.batch_size])
+        pred, tgt = forward_train(cfg, net, x, y, pruner, n)
+        errs.append(mpjpe_torch(pred, tgt).mean().item())
+    net.train()
+    return float(np.mean(errs)) * 1e3
+
+
+def plot_curve(curve: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    steps = [c["step"] for c in curve]
+    ax.plot(steps, [c["train_mpjpe_mm"] for c in curve], label="train MPJPE (augmented 2D)")
+    val = [(c["step"], c["val_mpjpe_mm"]) for c in curve if c.get("val_mpjpe_mm") is not None]
+    if val:
+        ax.plot(*zip(*val, strict=True), label="held-out MPJPE (clean 2D)")
+    ax.set_xlabel("step")
+    ax.set_ylabel("MPJPE (mm)")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def train(cfg: TrainConfig) -> dict[str, Any]:
+    """Train (or resume) per ``cfg``; returns the final state summary. See the module docstring."""
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(cfg.model_dump_json(indent=1))
+    net = build_network(cfg.kind, cfg.model)
+    length = window_length(cfg, net)
+    split = load_split(cfg, length)
+    first_test = next(iter(split.test.values()), None)
+    val = Windows.build(first_test, length, length) if first_test else None
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    rng = np.random.default_rng(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    step, curve, elapsed = 0, [], 0.0
+    ck = out / "checkpoint.pt"
+    if ck.is_file():
+        st = torch.load(ck, map_location="cpu", weights_only=False)
+        net.load_state_dict(st["net"])
+        opt.load_state_dict(st["opt"])
+        step, curve, elapsed = st["step"], st["curve"], st["elapsed_s"]
+        rng.bit_generator.state = st["rng"]
+        gen.set_state(st["gen"])
+        log.info("resumed from %s at step %d", ck, step)
+    aug = Augment(**cfg.augment.model_dump())
+    log.info("%d training windows of %d frames; %d parameters", len(split.train), length,
+             sum(p.numel() for p in net.parameters()))
+    net.train()
+    t0 = time.monotonic() - elapsed
+    recent: list[float] = []
+    bar = tqdm(total=cfg.steps, initial=step, desc=f"train {cfg.kind}", unit="step")
+    while step < cfg.steps and (time.monotonic() - t0) < cfg.max_minutes * 60:
+        rows = rng.integers(0, len(split.train), cfg.batch_size)
+        x, y = augment(*split.train.batch(rows), aug, gen)
+        pruner, n = draw_pruner(cfg, rng)
+        for g in opt.param_groups:
+            g["lr"] = lr_at(cfg, step)
+        pred, tgt = forward_train(cfg, net, x, y, pruner, n)
+        loss = loss_fn(cfg, pred, tgt)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        recent.append(mpjpe_torch(pred.detach(), tgt).mean().item() * 1e3)
+        step += 1
+        bar.update(1)
+        if step % cfg.eval_every == 0 or step == cfg.steps:
+            curve.append({"step": step, "train_mpjpe_mm": float(np.mean(recent)),
+                          "val_mpjpe_mm": validate(cfg, net, val), "elapsed_s": time.monotonic() - t0})
+            recent = []
+            bar.set_postfix(train=f"{curve[-1]['train_mpjpe_mm']:.1f}", val=f"{curve[-1]['val_mpjpe_mm'] or 0:.1f}")
+            save_checkpoint(ck, net, opt, step, curve, time.monotonic() - t0, rng, gen)
+            plot_curve(curve, out / "learning_curve.png")
+    bar.close()
+    elapsed = time.monotonic() - t0
+    save_checkpoint(ck, net, opt, step, curve, elapsed, rng, gen)
+    (out / "curve.json").write_text(json.dumps(curve, indent=1))
+    if curve:
+        plot_curve(curve, out / "learning_curve.png")
+    state = {"steps_done": step, "train_seconds": elapsed, "train_windows": len(split.train),
+             "train_frames": int(sum(s.inputs.shape[0] for s in split.train.sequences)), "window": length}
+    from hdt_service.perception.lifter.cards import ship_models
+
+    state["shipped"] = ship_models(cfg, net, split.test, state)
+    (out / "metrics.json").write_text(json.dumps(state, indent=1))
+    return state
+
+
+def save_checkpoint(path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer, step: int,
+                    curve: list[dict[str, Any]], elapsed: float, rng: np.random.Generator,
+                    gen: torch.Generator) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "step": step, "curve": curve,
+                "elapsed_s": elapsed, "rng": rng.bit_generator.state, "gen": gen.get_state()}, tmp)
+    tmp.replace(path)
+
+
+def as_lifter(cfg: TrainConfig, net: torch.nn.Module, prune: PruneCfg | None, name: str) -> Lifter:
+    spec = PruneSpec(**prune.model_dump()) if prune is not None else None
+    return Lifter(cfg.kind, net, asdict(net.cfg), spec, name)  # type: ignore[call-overload]
