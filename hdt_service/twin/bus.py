@@ -1,0 +1,531 @@
+"""A thin typed layer on eclipse-zenoh 1.x: sessions from settings, publish/subscribe, queryable, liveliness.
+
+Usage::
+
+    from hdt_service.config import Settings
+    from hdt_service.twin import schema as s
+    from hdt_service.twin.bus import Bus
+
+    with Bus(Settings(), service="simtwin") as bus:        # peer, connects to tcp/127.0.0.1:7447
+        bus.declare_alive()                                 # token hdt/<cell>/alive/simtwin
+        pub = bus.publisher(bus.keys.robot_state)           # declared once, reused
+        pub.put(s.RobotState(...))
+        sub = bus.subscribe(bus.keys.skeletons, on_skeleton, expected=s.Skeleton)
+        #   on_skeleton(d: Delivery) runs on the subscription's worker thread:
+        #   d.key, d.message (a validated Skeleton), d.t_recv_ns
+        sub.stats()                                         # received, valid, per-reason drops
+        snap = bus.snapshot()                               # TwinSnapshot from `hdt serve twin`
+
+Sessions: ``hub=True`` (the twin service, ``hdt demo``) listens on
+``Settings.zenoh_listen`` or ``tcp/127.0.0.1:7447``; everyone else connects to
+``Settings.zenoh_connect`` or ``tcp/127.0.0.1:7447`` (a peer keeps retrying in
+the background if nothing listens yet; a client fails at once). Multicast
+scouting is off unless ``HDT_ZENOH_MULTICAST_SCOUTING=true``; a peer without an
+explicit listen endpoint listens on loopback only (``tcp/127.0.0.1:0``).
+
+Subscribers: the Zenoh callback only copies the payload into a bounded
+drop-oldest queue (never blocks Zenoh's threads); a worker thread decodes,
+validates (schema, finiteness, joint count, key consistency) and calls the
+handler. Every received sample is counted exactly once: ``received = valid +
+sum(drops)``; drops are logged once per ``log_interval_s`` with their reasons.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Generic, Literal, TypeVar
+
+import zenoh
+
+from hdt_service.config import DEFAULT_ENDPOINT, Settings
+from hdt_service.twin import schema as s
+from hdt_service.twin.keys import Keys, KeySpaceError, check_message_key, parse_key
+
+log = logging.getLogger("hdt.twin.bus")
+T = TypeVar("T")
+M = TypeVar("M", bound=s.Message)
+LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+
+
+# ---------------------------------------------------------------- sessions --
+def zenoh_config(settings: Settings, *, hub: bool = False) -> zenoh.Config:
+    """The Zenoh configuration of an hdt process (see the module docstring for the defaults)."""
+    listen = list(settings.zenoh_listen)
+    connect = list(settings.zenoh_connect)
+    if settings.zenoh_mode == "peer":
+        if not listen:
+            listen = [DEFAULT_ENDPOINT] if hub else [LOOPBACK_ANY_PORT]
+        if not connect and not hub:
+            connect = [DEFAULT_ENDPOINT]
+    elif not connect:
+        connect = [DEFAULT_ENDPOINT]
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(settings.zenoh_mode))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(settings.zenoh_multicast_scouting)))
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    return conf
+
+
+# ------------------------------------------------------------------ queues --
+class DropOldestQueue(Generic[T]):
+    """A bounded FIFO whose ``put`` never blocks: when full, the oldest item is dropped and counted.
+
+    Written here because :class:`queue.Queue` can only block or refuse the *newest*
+    item; for a live twin the newest sample is the one worth keeping.
+    """
+
+    def __init__(self, maxsize: int) -> None:
+        if maxsize < 1:
+            raise ValueError(f"maxsize must be >= 1, got {maxsize}")
+        self.maxsize = maxsize
+        self._items: deque[T] = deque()
+        self._cv = threading.Condition(threading.Lock())
+        self.dropped = 0
+
+    def put(self, item: T) -> bool:
+        """Append ``item``; return False if the oldest item had to be dropped to make room."""
+        with self._cv:
+            full = len(self._items) >= self.maxsize
+            if full:
+                self._items.popleft()
+                self.dropped += 1
+            self._items.append(item)
+            self._cv.notify()
+        return not full
+
+    def get_batch(self, timeout: float) -> list[T]:
+        """Everything queued (oldest first), waiting up to ``timeout`` seconds for at least one item."""
+        with self._cv:
+            if not self._items:
+                self._cv.wait(timeout)
+            items = list(self._items)
+            self._items.clear()
+            return items
+
+    def wake(self) -> None:
+        with self._cv:
+            self._cv.notify_all()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+# ---------------------------------------------------------------- counters --
+class DropCounters:
+    """Received / valid / dropped-per-reason counts of one subscription (thread-safe).
+
+    Drops are logged at most once per ``log_interval_s`` seconds, as the counts
+    since the last log line plus the latest reason's detail.
+    """
+
+    def __init__(self, name: str, log_interval_s: float = 5.0) -> None:
+        self.name = name
+        self.log_interval_s = log_interval_s
+        self._lock = threading.Lock()
+        self.received = 0
+        self.valid = 0
+        self.drops: dict[str, int] = dict.fromkeys(s.DROP_REASONS, 0)
+        self._pending: dict[str, int] = {}
+        self._last_detail = ""
+        self._last_log = 0.0
+
+    def count_received(self) -> None:
+        with self._lock:
+            self.received += 1
+
+    def count_valid(self) -> None:
+        with self._lock:
+            self.valid += 1
+
+    def count_drop(self, reason: str, detail: str = "") -> None:
+        with self._lock:
+            self.drops[reason] = self.drops.get(reason, 0) + 1
+            self._pending[reason] = self._pending.get(reason, 0) + 1
+            self._last_detail = f"{reason}: {detail}"[:300]
+        self.maybe_log()
+
+    def maybe_log(self, force: bool = False) -> None:
+        now = time.monotonic()
+        with self._lock:
+            if not self._pending or (not force and now - self._last_log < self.log_interval_s):
+                return
+            pending, detail = self._pending, self._last_detail
+            self._pending, self._last_log = {}, now
+        summary = ", ".join(f"{k}={v}" for k, v in sorted(pending.items()))
+        log.warning("%s: dropped %d messages (%s); last %s", self.name, sum(pending.values()), summary, detail)
+
+    def stats(self) -> dict[str, Any]:
+        """``{"received", "valid", "dropped", "drops": {reason: n}}`` (only reasons seen are listed)."""
+        with self._lock:
+            drops = {k: v for k, v in self.drops.items() if v}
+            return {"received": self.received, "valid": self.valid, "dropped": sum(drops.values()), "drops": drops}
+
+
+# ------------------------------------------------------------- subscribers --
+@dataclass(frozen=True)
+class Delivery(Generic[M]):
+    """One validated message: ``key`` it came on, ``t_recv_ns`` (epoch ns, when Zenoh handed it over), size."""
+
+    key: str
+    message: M
+    t_recv_ns: int
+    size: int
+
+
+Handler = Callable[[Delivery], None]
+
+
+class Subscription:
+    """A Zenoh subscriber whose samples are validated and handled on one worker thread.
+
+    Args:
+        session: an open Zenoh session.
+        key_expr: what to subscribe to (a key expression from :class:`~hdt_service.twin.keys.Keys`).
+        handler: called with each valid :class:`Delivery`, in arrival order, on the worker thread.
+        expected: if given, any other message type is dropped as ``wrong_schema``.
+        check_keys: require concrete keys of the hdt key space and messages that match them.
+        max_payload_bytes: larger payloads are dropped as ``oversize`` before being copied.
+        queue_size: bounded queue between Zenoh and the worker (drop-oldest, counted ``queue_full``).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        handler: Handler,
+        *,
+        expected: type[s.Message] | None = None,
+        check_keys: bool = True,
+        max_payload_bytes: int = 1 << 20,
+        queue_size: int = 4096,
+        log_interval_s: float = 5.0,
+        name: str | None = None,
+    ) -> None:
+        self.key_expr = key_expr
+        self.handler = handler
+        self.expected = expected
+        self.check_keys = check_keys
+        self.max_payload_bytes = max_payload_bytes
+        self.counters = DropCounters(name or f"subscriber {key_expr}", log_interval_s)
+        self._queue: DropOldestQueue[tuple[str, bytes, int]] = DropOldestQueue(queue_size)
+        self._stop = threading.Event()
+        self._busy = threading.Event()
+        self._worker = threading.Thread(target=self._run, name=f"hdt-sub {key_expr}", daemon=True)
+        self._worker.start()
+        self._sub = session.declare_subscriber(key_expr, self._on_sample)
+
+    # Runs on a Zenoh thread: count, copy, enqueue. Nothing here may block or raise.
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return  # deletes carry no message; the twin keeps the last value until it goes stale
+        self.counters.count_received()
+        payload = sample.payload
+        if len(payload) > self.max_payload_bytes:
+            self.counters.count_drop(
+                "oversize", f"{len(payload)} bytes > {self.max_payload_bytes} on {sample.key_expr}"
+            )
+            return
+        if not self._queue.put((str(sample.key_expr), payload.to_bytes(), time.time_ns())):
+            self.counters.count_drop("queue_full", f"queue of {self._queue.maxsize} full")
+
+    def _run(self) -> None:
+        while not self._stop.is_set() or len(self._queue):
+            batch = self._queue.get_batch(timeout=0.25)
+            if batch:
+                self._busy.set()
+                for key, payload, t_recv in batch:
+                    self._handle(key, payload, t_recv)
+                self._busy.clear()
+            self.counters.maybe_log()
+        self.counters.maybe_log(force=True)
+
+    def _handle(self, key: str, payload: bytes, t_recv_ns: int) -> None:
+        try:
+            stream = parse_key(key) if self.check_keys else None
+        except KeySpaceError as e:
+            self.counters.count_drop("unknown_key", str(e))
+            return
+        try:
+            msg = s.decode(payload, self.expected)
+            if stream is not None:
+                check_message_key(stream, msg)
+        except s.MessageError as e:
+            self.counters.count_drop(e.reason, f"{e.detail} on {key}")
+            return
+        try:
+            self.handler(Delivery(key, msg, t_recv_ns, len(payload)))
+        except Exception as e:  # a handler bug must not kill the subscription
+            self.counters.count_drop("handler_error", f"{type(e).__name__}: {e} on {key}")
+            log.debug("handler error on %s", key, exc_info=True)
+            return
+        self.counters.count_valid()
+
+    def stats(self) -> dict[str, Any]:
+        """Counters (see :meth:`DropCounters.stats`) plus ``queued``: samples not yet handled."""
+        return {**self.counters.stats(), "queued": len(self._queue)}
+
+    def wait_idle(self, timeout: float = 5.0) -> bool:
+        """Wait until the queue is empty and the worker idle (for tests and orderly shutdown)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if not len(self._queue) and not self._busy.is_set():
+                return True
+            time.sleep(0.005)
+        return False
+
+    def close(self) -> None:
+        """Undeclare the subscriber, handle what is queued, stop the worker."""
+        if self._stop.is_set():
+            return
+        with contextlib.suppress(zenoh.ZError):  # the session may already be closed
+            self._sub.undeclare()
+        self._stop.set()
+        self._queue.wake()
+        self._worker.join(timeout=5.0)
+
+    def __enter__(self) -> Subscription:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# -------------------------------------------------------------- publishers --
+Congestion = Literal["drop", "block"]
+_CONGESTION = {"drop": zenoh.CongestionControl.DROP, "block": zenoh.CongestionControl.BLOCK}
+
+
+class Publisher:
+    """A Zenoh publisher of one key; :meth:`put` validates the message and its key before sending.
+
+    ``congestion="drop"`` (Zenoh's default) drops samples when the link is
+    saturated, right for latest-value streams; ``"block"`` waits instead.
+    ``express=True`` sends at once without batching (lower latency, lower throughput).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        *,
+        validate: bool = True,
+        congestion: Congestion = "drop",
+        express: bool = False,
+    ) -> None:
+        self.key = key
+        self.stream = parse_key(key)
+        self.validate = validate
+        self.sent = 0
+        self._pub = session.declare_publisher(
+            key, encoding=zenoh.Encoding.APPLICATION_JSON, congestion_control=_CONGESTION[congestion], express=express
+        )
+
+    def put(self, msg: s.Message) -> bytes:
+        """Publish ``msg``; return the payload. Raises :class:`~hdt_service.twin.schema.MessageError` if invalid."""
+        if self.validate:
+            check_message_key(self.stream, msg)
+            payload = s.encode_checked(msg)
+        else:
+            payload = s.encode(msg)
+        self._pub.put(payload)
+        self.sent += 1
+        return payload
+
+    def wait_matched(self, timeout: float = 5.0) -> bool:
+        """Wait until at least one subscriber matches this key (True) or ``timeout`` seconds pass (False)."""
+        deadline = time.monotonic() + timeout
+        while not self._pub.matching_status.matching:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def close(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._pub.undeclare()
+
+
+# --------------------------------------------------------------- liveliness --
+class AliveWatcher:
+    """The set of services whose liveliness tokens ``hdt/<cell>/alive/<service>`` are up."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys) -> None:
+        self._lock = threading.Lock()
+        self._alive: set[str] = set()
+        prefix = keys.alive_all[:-1]
+
+        def on_change(sample: zenoh.Sample) -> None:  # Zenoh thread: a set update only
+            name = str(sample.key_expr)[len(prefix) :]
+            with self._lock:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self._alive.add(name)
+                else:
+                    self._alive.discard(name)
+
+        self._sub = session.liveliness().declare_subscriber(keys.alive_all, on_change, history=True)
+
+    def services(self) -> list[str]:
+        with self._lock:
+            return sorted(self._alive)
+
+    def close(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._sub.undeclare()
+
+
+# --------------------------------------------------------------------- bus --
+class Bus:
+    """One Zenoh session of an hdt process, with the cell's keys and every declared entity.
+
+    Args:
+        settings: effective settings (cell, Zenoh mode and endpoints, payload limit).
+        service: this process's name (its liveliness token and log name).
+        hub: listen on the default endpoint instead of connecting to it (the twin service).
+    """
+
+    def __init__(self, settings: Settings | None = None, *, service: str = "client", hub: bool = False) -> None:
+        self.settings = settings or Settings()
+        self.service = service
+        self.keys = Keys(self.settings.cell)
+        self.session = zenoh.open(zenoh_config(self.settings, hub=hub))
+        self._publishers: dict[str, Publisher] = {}
+        self._closables: list[Any] = []
+        self._lock = threading.Lock()
+        self._closed = False
+
+    # publish -------------------------------------------------------------
+    def publisher(self, key: str, **kwargs: Any) -> Publisher:
+        """The publisher of ``key``, declared on first use and reused (options apply on first use)."""
+        with self._lock:
+            pub = self._publishers.get(key)
+            if pub is None:
+                pub = self._publishers[key] = Publisher(self.session, key, **kwargs)
+            return pub
+
+    def publish(self, msg: s.Message) -> bytes:
+        """Publish ``msg`` on its own key (:meth:`Keys.for_message`); return the payload."""
+        return self.publisher(self.keys.for_message(msg)).put(msg)
+
+    # subscribe -----------------------------------------------------------
+    def subscribe(self, key_expr: str, handler: Handler, **kwargs: Any) -> Subscription:
+        """A :class:`Subscription` on ``key_expr`` (closed with the bus); kwargs as in :class:`Subscription`."""
+        kwargs.setdefault("max_payload_bytes", self.settings.max_payload_bytes)
+        sub = Subscription(self.session, key_expr, handler, **kwargs)
+        self._closables.append(sub)
+        return sub
+
+    # query ---------------------------------------------------------------
+    def serve_queryable(self, key: str, answer: Callable[[str], bytes], queue_size: int = 64) -> QueryServer:
+        """Answer queries on ``key`` with ``answer(parameters) -> payload`` (see :class:`QueryServer`)."""
+        server = QueryServer(self.session, key, answer, queue_size)
+        self._closables.append(server)
+        return server
+
+    def query(self, key: str, timeout: float = 2.0) -> list[bytes]:
+        """Payloads of every reply to a query on ``key`` (errors raise :class:`RuntimeError`)."""
+        out = []
+        for reply in self.session.get(key, timeout=timeout):
+            if reply.ok is None:
+                raise RuntimeError(f"query {key} failed: {reply.err.payload.to_string()}")
+            out.append(reply.ok.payload.to_bytes())
+        return out
+
+    def snapshot(self, timeout: float = 2.0) -> s.TwinSnapshot:
+        """The twin's snapshot (``hdt/<cell>/twin``); raises :class:`LookupError` if no twin answers."""
+        replies = self.query(self.keys.twin, timeout)
+        if not replies:
+            raise LookupError(f"no reply from {self.keys.twin} within {timeout} s (is `hdt serve twin` running?)")
+        return s.decode(replies[0], s.TwinSnapshot)
+
+    # liveliness ----------------------------------------------------------
+    def declare_alive(self, service: str | None = None) -> zenoh.LivelinessToken:
+        """Declare ``hdt/<cell>/alive/<service>`` for as long as this bus is open."""
+        token = self.session.liveliness().declare_token(self.keys.alive(service or self.service))
+        self._closables.append(_Closer(token.undeclare))
+        return token
+
+    def alive_services(self, timeout: float = 1.0) -> list[str]:
+        """Services whose liveliness tokens are up now (a liveliness query)."""
+        prefix = self.keys.alive_all[:-1]
+        names = {
+            str(r.ok.key_expr)[len(prefix) :]
+            for r in self.session.liveliness().get(self.keys.alive_all, timeout=timeout)
+            if r.ok
+        }
+        return sorted(names)
+
+    def watch_alive(self) -> AliveWatcher:
+        """An :class:`AliveWatcher` kept current by a liveliness subscriber."""
+        w = AliveWatcher(self.session, self.keys)
+        self._closables.append(w)
+        return w
+
+    # lifetime ------------------------------------------------------------
+    def close(self) -> None:
+        """Undeclare everything (subscriptions handle what they hold), then close the session."""
+        if self._closed:
+            return
+        self._closed = True
+        for c in reversed(self._closables):
+            try:
+                c.close()
+            except Exception:
+                log.debug("closing %r failed", c, exc_info=True)
+        for p in self._publishers.values():
+            p.close()
+        self.session.close()
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class QueryServer:
+    """A queryable whose Zenoh callback only enqueues; a worker thread answers and finalises each query.
+
+    ``answer(parameters) -> payload`` builds the reply; if it raises, the querier gets an error reply.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, answer: Callable[[str], bytes], queue_size: int = 64) -> None:
+        self.key = key
+        self.answer = answer
+        self.answered = 0
+        self._queue: DropOldestQueue[zenoh.Query] = DropOldestQueue(queue_size)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"hdt-queryable {key}", daemon=True)
+        self._thread.start()
+        self._qbl = session.declare_queryable(key, self._queue.put)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            for query in self._queue.get_batch(timeout=0.25):
+                try:
+                    query.reply(self.key, self.answer(str(query.parameters)), encoding=zenoh.Encoding.APPLICATION_JSON)
+                    self.answered += 1
+                except Exception as e:  # report to the querier, keep serving
+                    log.exception("query on %s failed", self.key)
+                    query.reply_err(f"{type(e).__name__}: {e}".encode())
+                finally:
+                    query.drop()
+
+    def close(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._qbl.undeclare()
+        self._stop.set()
+        self._queue.wake()
+        self._thread.join(timeout=2.0)
+
+
+class _Closer:
+    def __init__(self, fn: Callable[[], object]) -> None:
+        self.close = fn

@@ -1,0 +1,68 @@
+"""Helpers for tests and benchmarks that run real Zenoh sessions between processes on loopback.
+
+Each test picks its own free port and keeps multicast scouting off, so parallel
+tests (and other people's sessions on a shared machine) never meet.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from hdt_service.config import Settings
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def hub_settings(port: int, **kw: object) -> Settings:
+    """Settings of the process that listens (the twin service) on ``port``."""
+    return Settings(zenoh_listen=[endpoint(port)], zenoh_connect=[], zenoh_multicast_scouting=False, **kw)
+
+
+def node_settings(port: int, **kw: object) -> Settings:
+    """Settings of a process that connects to the hub on ``port``."""
+    return Settings(zenoh_listen=[], zenoh_connect=[endpoint(port)], zenoh_multicast_scouting=False, **kw)
+
+
+def child_env(port: int, *, listen: bool, extra: dict[str, str] | None = None) -> dict[str, str]:
+    """Environment of a child hdt process: ``HDT_ZENOH_*`` for ``port``, no multicast, repo on the path."""
+    env = dict(os.environ)
+    repo = str(Path(__file__).resolve().parents[2])
+    env["PYTHONPATH"] = repo + os.pathsep + env.get("PYTHONPATH", "")
+    env["HDT_ZENOH_MULTICAST_SCOUTING"] = "false"
+    env["HDT_ZENOH_MODE"] = "peer"
+    env["HDT_ZENOH_LISTEN" if listen else "HDT_ZENOH_CONNECT"] = endpoint(port)
+    env.pop("HDT_ZENOH_CONNECT" if listen else "HDT_ZENOH_LISTEN", None)
+    env.update(extra or {})
+    return env
+
+
+def spawn(args: Sequence[str], env: dict[str, str], **kw: object) -> subprocess.Popen:
+    """Start ``python <args>`` with this interpreter; stdout/stderr piped as text."""
+    return subprocess.Popen(
+        [sys.executable, *args], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw
+    )
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float = 10.0, interval: float = 0.02) -> bool:
+    """Poll ``predicate`` until it is true (True) or ``timeout`` seconds pass (False)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return bool(predicate())

@@ -1,0 +1,121 @@
+"""Typed publish/subscribe between two real processes over Zenoh on loopback."""
+
+from __future__ import annotations
+
+import textwrap
+import threading
+import time
+
+import pytest
+
+from hdt_service.twin import samples
+from hdt_service.twin import schema as s
+from hdt_service.twin.bus import Bus, Delivery, DropOldestQueue
+from hdt_service.twin.testing import child_env, free_tcp_port, hub_settings, node_settings, spawn, wait_for
+
+T0 = 1_700_000_000_000_000_000
+REPEATS = 3
+
+# The publishing process: every message type, REPEATS times, once a subscriber matches.
+PUBLISHER = textwrap.dedent(f"""
+    from hdt_service.config import Settings
+    from hdt_service.twin import samples
+    from hdt_service.twin.bus import Bus
+    with Bus(Settings(), service="pub") as bus:
+        for seq in range({REPEATS}):
+            for msg in samples.every_message({T0} + seq, seq=seq):
+                pub = bus.publisher(bus.keys.for_message(msg), congestion="block")
+                assert pub.wait_matched(10.0), "no subscriber"
+                pub.put(msg)
+        bus.session.put(bus.keys.skeleton("0"), b"{{not json")
+        import time; time.sleep(0.5)
+""")
+
+
+@pytest.fixture
+def port() -> int:
+    return free_tcp_port()
+
+
+def test_every_message_type_round_trips_between_processes(port: int) -> None:
+    got: list[Delivery] = []
+    lock = threading.Lock()
+
+    def on_message(d: Delivery) -> None:
+        with lock:
+            got.append(d)
+
+    expected = [m for seq in range(REPEATS) for m in samples.every_message(T0 + seq, seq=seq)]
+    with Bus(hub_settings(port), service="sub", hub=True) as bus:
+        sub = bus.subscribe(bus.keys.everything, on_message)
+        child = spawn(["-c", PUBLISHER], child_env(port, listen=False))
+        _out, err = child.communicate(timeout=60)
+        assert child.returncode == 0, err
+        assert wait_for(lambda: sub.stats()["received"] >= len(expected) + 1, 10)
+        sub.wait_idle()
+        stats = sub.stats()
+    by_type = {}
+    for d in got:
+        by_type.setdefault(type(d.message), []).append(d.message)
+    for cls in s.STREAM_MESSAGES:
+        want = [m for m in expected if type(m) is cls]
+        assert by_type[cls] == want, cls.__name__
+    assert all(d.key == bus.keys.for_message(d.message) for d in got)
+    assert stats["valid"] == len(expected)
+    assert stats["drops"] == {"bad_json": 1}
+
+
+def test_a_typed_subscription_drops_other_message_types_as_wrong_schema(port: int) -> None:
+    got: list[Delivery] = []
+    with Bus(hub_settings(port), service="sub", hub=True) as bus:
+        sub = bus.subscribe(bus.keys.everything, got.append, expected=s.Skeleton, check_keys=False)
+        with Bus(node_settings(port)) as b2:
+            pub = b2.publisher(b2.keys.object_pose("cup-1"), congestion="block")
+            assert pub.wait_matched(10.0)
+            pub.put(samples.every_message(T0)[2])
+            b2.publish(samples.skeleton(T0))
+            assert wait_for(lambda: sub.stats()["received"] == 2)
+        sub.wait_idle()
+        assert sub.stats()["drops"] == {"wrong_schema": 1}
+        assert [type(d.message) for d in got] == [s.Skeleton]
+
+
+def test_a_handler_that_raises_is_counted_and_the_subscription_keeps_running(port: int) -> None:
+    seen: list[int] = []
+
+    def flaky(d: Delivery) -> None:
+        if d.message.seq == 1:
+            raise RuntimeError("boom")
+        seen.append(d.message.seq)
+
+    with Bus(hub_settings(port), hub=True) as bus:
+        sub = bus.subscribe(bus.keys.skeletons, flaky)
+        with Bus(node_settings(port)) as b2:
+            pub = b2.publisher(b2.keys.skeleton("0"), congestion="block")
+            assert pub.wait_matched(10.0)
+            for seq in range(3):
+                pub.put(samples.skeleton(T0 + seq, seq=seq))
+            assert wait_for(lambda: sub.stats()["received"] == 3)
+        sub.wait_idle()
+        assert seen == [0, 2]
+        assert sub.stats()["drops"] == {"handler_error": 1}
+
+
+def test_publishing_an_invalid_message_raises_and_sends_nothing(port: int) -> None:
+    with Bus(hub_settings(port), hub=True) as bus:
+        pub = bus.publisher(bus.keys.skeleton("1"))
+        with pytest.raises(s.MessageError) as e:
+            pub.put(samples.skeleton(T0, track="0"))
+        assert e.value.reason == "key_mismatch"
+        assert pub.sent == 0
+
+
+def test_drop_oldest_queue_keeps_the_newest_items_and_counts_the_rest() -> None:
+    q: DropOldestQueue[int] = DropOldestQueue(3)
+    for i in range(5):
+        q.put(i)
+    assert q.get_batch(timeout=0) == [2, 3, 4]
+    assert q.dropped == 2
+    t = time.monotonic()
+    assert q.get_batch(timeout=0.05) == []
+    assert time.monotonic() - t >= 0.04
