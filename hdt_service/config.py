@@ -40,6 +40,10 @@ class Settings(BaseSettings):
         skeleton_stale_s: a human skeleton older than this is "unknown and close".
         stale_s: default staleness limit for other streams, seconds.
         max_payload_bytes: larger payloads are dropped as oversize.
+        stale_limits: per-stream staleness limits in seconds overriding the two above,
+            by stream name (``skeleton``, ``object_pose``, ``robot_state``, ``safety``...),
+            e.g. ``HDT_STALE_LIMITS='{"robot_state": 0.2}'``.
+        twin_history: messages kept per key in the twin's history ring buffers.
     """
 
     model_config = SettingsConfigDict(env_prefix="HDT_", extra="ignore")
@@ -52,6 +56,8 @@ class Settings(BaseSettings):
     skeleton_stale_s: float = 0.5
     stale_s: float = 2.0
     max_payload_bytes: int = 1 << 20
+    stale_limits: dict[str, float] = Field(default_factory=dict)
+    twin_history: int = 256
     data_dir: Path = Path("runs")
 
     @field_validator("zenoh_listen", "zenoh_connect", mode="before")
