@@ -1,0 +1,313 @@
+"""Gymnasium environment of the HRC tasks (co-evolution paper, eqs 14-20).
+
+* **State** (eq 14), 16 floats: ``P_g`` (TCP), ``P_t`` (current target), ``P_o``
+  (closest hazard point: on the human or an obstacle, whichever is nearer to the
+  robot), ``P_p`` (placing / goal point), world metres; then the measured
+  ``d_ro``, ``d_rh`` (metres, with the optional Gaussian noise, capped at
+  ``obs_distance_cap_m``), ``d_gt`` = |P_g - P_t| and ``d_gp`` = |P_g - P_p|.
+* **Action** (eq 15), 7 floats in [-1, 1]: (dx, dy, dz, dRx, dRy, dRz, gripper);
+  the TCP command moves by ``beta_pos_m`` x (dx, dy, dz) metres and rotates by
+  ``beta_rot_rad`` x (dRx, dRy, dRz) (world axes) per control step; gripper > 0
+  closes. Joint angles follow by damped-least-squares IK on the TCP Jacobian,
+  within the joint speed limits.
+* **Reward** (eqs 16-20): ``r = R_a + R_o + R_p + R(s)`` with constants in
+  :class:`RewardConfig`.
+* **Episode end**: success or collision terminate; the step limit truncates
+  (``overtime``).
+
+The step is kinematic (Pinocchio + capsule distances, no physics), which is what
+makes ~5,000 steps/s per core possible; MuJoCo is used for ``render()``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from functools import cache
+from pathlib import Path
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+
+from hdt_service.sim.distance import capsule_plane_gap, min_separation
+from hdt_service.sim.human import (
+    HUMAN_RADII,
+    ClipHuman,
+    HMMHuman,
+    HMMHumanConfig,
+    HumanModel,
+    StaticHuman,
+    WorkerHMM,
+    default_reach_clips,
+    place_clip,
+    skeleton_capsules,
+)
+from hdt_service.sim.robot import load_ur3
+from hdt_service.sim.tasks import PILLAR, STAGES, TASKS, Board, EpisodeMetrics, TaskStatus
+
+DEFAULT_MAX_STEPS = {"button_press": 400, "drawer_open": 500, "pick_place": 800}
+"""Step limits per task at 10 Hz (the paper's mean episode lengths are 321 / 412 / 704 steps)."""
+
+
+@dataclass
+class RewardConfig:
+    """Constants of the staged reward ``r = R_a + R_o + R_p + R(s)`` (eqs 16-20).
+
+    Attributes:
+        lambda_approach: R_a = lambda_approach * (d_gt[t-1] - d_gt[t]) in stages approach/manipulate,
+            per metre of progress towards P_t. Progress (potential-based shaping) rather than
+            -d_gt, so that ending an episode early by a collision never pays.
+        lambda_place: R_p = lambda_place * (d_gp[t-1] - d_gp[t]) in stage execute, per metre towards P_p.
+        lambda_obstacle: R_o = -lambda_obstacle * max(0, 1 - d_ro / d_safety_m) (the paper's lambda_2).
+        lambda_human: the same penalty on d_rh (the human is the obstacle that moves).
+        d_safety_m: distance below which the proximity penalties start, metres.
+        collide: R(s) on a collision (paper: -1).
+        approach, manipulate, execute: R(s) when each stage completes (paper: +1, +5, +10).
+    """
+
+    lambda_approach: float = 10.0
+    lambda_place: float = 10.0
+    lambda_obstacle: float = 0.1
+    lambda_human: float = 0.2
+    d_safety_m: float = 0.15
+    collide: float = -1.0
+    approach: float = 1.0
+    manipulate: float = 5.0
+    execute: float = 10.0
+
+
+@dataclass
+class EnvConfig:
+    """Everything that shapes an episode besides the task and the worker.
+
+    Attributes:
+        control_hz: control rate (paper: 10 Hz).
+        beta_pos_m, beta_rot_rad: the step factor beta of eq 15 for translation / rotation.
+        max_steps: step limit (``None``: :data:`DEFAULT_MAX_STEPS` of the task).
+        approach_tol_m: "reached" radius around targets. The paper uses 3 mm; with the board moving
+            5-10 mm per control step a memoryless policy cannot hold 3 mm, so the default is 2 cm.
+        noise_sigma_m: std of the Gaussian measurement noise on d_rh and d_ro (paper option), metres.
+        obs_distance_cap_m: measured distances above this are reported as this (no human: the cap).
+        workspace_lo, workspace_hi: box the TCP command is clipped to, world metres.
+        max_tilt_rad: the TCP's z axis stays within this angle of straight down.
+        board_speed: range of the board speed, m/s (paper: 5-10 cm/s).
+        reward: :class:`RewardConfig`.
+    """
+
+    control_hz: float = 10.0
+    beta_pos_m: float = 0.02
+    beta_rot_rad: float = 0.1
+    max_steps: int | None = None
+    approach_tol_m: float = 0.02
+    noise_sigma_m: float = 0.0
+    obs_distance_cap_m: float = 2.0
+    workspace_lo: tuple[float, float, float] = (-0.10, -0.45, -0.02)
+    workspace_hi: tuple[float, float, float] = (0.50, 0.45, 0.45)
+    max_tilt_rad: float = 0.8
+    board_speed: tuple[float, float] = (0.05, 0.10)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+
+@cache
+def default_worker_hmm() -> WorkerHMM:
+    """The worker HMM used when none is given: fitted once per process on procedural reach clips."""
+    return WorkerHMM.fit(default_reach_clips(), n_states=6, n_iter=20)
+
+
+def make_human(kind: str, predictability: float = 0.7, stop_and_go: bool = False,
+               hmm_path: str | Path | None = None, clip_path: str | Path | None = None) -> HumanModel | None:
+    """Build a worker model: ``hmm`` (default), ``clip`` (a Human3.6M-format 3D file), ``static`` or ``none``."""
+    if kind == "none":
+        return None
+    if kind == "static":
+        return StaticHuman()
+    if kind == "hmm":
+        hmm = WorkerHMM.load(hmm_path) if hmm_path else default_worker_hmm()
+        return HMMHuman(hmm, HMMHumanConfig(predictability=predictability, stop_and_go=stop_and_go))
+    if kind == "clip":
+        if clip_path is None:
+            return ClipHuman(default_reach_clips())
+        from hdt_service.data.h36m import iter_clips, load_3d
+
+        clips = [place_clip(c) for _, _, c in iter_clips(load_3d(clip_path))]
+        return ClipHuman(clips)
+    raise ValueError(f"human must be one of hmm, clip, static, none; got {kind!r}")
+
+
+class HRCEnv(gym.Env):
+    """Button press, drawer open or pick-and-place with a UR3 next to a worker.
+
+    Args:
+        task: ``pick_place``, ``button_press`` or ``drawer_open``.
+        human: worker model kind (see :func:`make_human`) or a ready :class:`HumanModel`.
+        predictability: HMM worker knob, 1 habitual ... 0 erratic.
+        stop_and_go: HMM worker pauses at random (the paper's stop-and-go worker).
+        hmm_path: a worker HMM file (``hdt train worker-hmm``); default: fitted on procedural clips.
+        clip_path: a Human3.6M-format 3D npz for ``human="clip"``.
+        config: :class:`EnvConfig`; ``noise_sigma_m`` and ``max_steps`` override its fields.
+        render_mode: ``rgb_array`` renders the MuJoCo twin from the overview camera.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, task: str = "pick_place", human: str | HumanModel = "hmm", predictability: float = 0.7,
+                 stop_and_go: bool = False, hmm_path: str | None = None, clip_path: str | None = None,
+                 config: EnvConfig | None = None, noise_sigma_m: float | None = None, max_steps: int | None = None,
+                 render_mode: str | None = None) -> None:
+        if task not in TASKS:
+            raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
+        self.cfg = config or EnvConfig()
+        if noise_sigma_m is not None:
+            self.cfg.noise_sigma_m = noise_sigma_m
+        self.task_name = task
+        self.max_steps = max_steps or self.cfg.max_steps or DEFAULT_MAX_STEPS[task]
+        self.dt = 1.0 / self.cfg.control_hz
+        self.robot = load_ur3()
+        self.human = make_human(human, predictability, stop_and_go, hmm_path, clip_path) \
+            if isinstance(human, str) else human
+        self.task = TASKS[task](approach_tol_m=self.cfg.approach_tol_m)
+        self.board = Board(self.cfg.board_speed)
+        self.render_mode = render_mode
+        self._scene = None
+        self.observation_space = gym.spaces.Box(-10.0, 10.0, shape=(16,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(7,), dtype=np.float32)
+        self._lo, self._hi = np.array(self.cfg.workspace_lo), np.array(self.cfg.workspace_hi)
+        self._obstacle_seg = np.array([[PILLAR[0], PILLAR[1]]])
+        self._obstacle_rad = np.array([PILLAR[2]])
+        # base and shoulder are bolted to the bench: they are not checked against its plane
+        self._plane_caps = np.array([i for i, c in enumerate(self.robot.capsules)
+                                     if c.link not in ("base_link", "shoulder_link")])
+        self._hazard_pad = None
+        self.q = self.robot.home_q.copy()
+
+    # -- gymnasium API ---------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        self.q = self.robot.home_q.copy()
+        self.p_cmd, self.R_cmd = self.robot.tcp(self.q)
+        self.closed = False
+        self.board.reset(rng)
+        self.skeleton = self.human.reset(rng) if self.human is not None else None
+        self.status = self.task.reset(rng, self.board)
+        self.metrics = EpisodeMetrics()
+        self._measure()
+        self._prev = self._progress_distances()
+        return self._obs(), self._info(0.0)
+
+    def step(self, action):
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        self._command(a)
+        self.board_dy = self.board.step(self.dt)
+        if self.human is not None:
+            self.skeleton = self.human.step(self.dt)
+        self.status = self.task.update(self.tcp, self.closed, self.board_dy)
+        self._measure()
+        self.metrics.update(self.tcp, self.status, self.d_rh, self.d_ro, self.dt)
+        reward = self._reward()
+        terminated = self.status.success or self.metrics.collision
+        truncated = not terminated and self.metrics.steps >= self.max_steps
+        self.metrics.overtime = bool(truncated)
+        return self._obs(), reward, bool(terminated), bool(truncated), self._info(reward)
+
+    # -- internals --------------------------------------------------------
+    def _command(self, a: np.ndarray) -> None:
+        import pinocchio as pin
+
+        cfg = self.cfg
+        self.p_cmd = np.clip(self.p_cmd + cfg.beta_pos_m * a[:3], self._lo, self._hi)
+        R_new = pin.exp3(cfg.beta_rot_rad * a[3:6]) @ self.R_cmd
+        if -R_new[2, 2] >= np.cos(cfg.max_tilt_rad):  # tool z stays near straight down
+            self.R_cmd = R_new
+        self.closed = bool(a[6] > 0.0)
+        self.q = self.robot.ik_step(self.q, self.p_cmd, self.R_cmd, dt=self.dt)
+
+    def _measure(self) -> None:
+        """Forward kinematics at ``self.q`` and the true and measured d_rh, d_ro."""
+        robot = self.robot
+        robot.forward(self.q)
+        self.tcp = robot.data.oMf[robot.tcp_frame].translation.copy()
+        seg, rad = robot.capsule_segments(), robot.capsule_radii
+        obst = min_separation(seg, rad, self._obstacle_seg, self._obstacle_rad)
+        plane, k = capsule_plane_gap(seg[self._plane_caps], rad[self._plane_caps], 0.0)
+        if plane < obst.distance:
+            low = seg[self._plane_caps[k]]
+            p = low[int(np.argmin(low[:, 2]))]
+            self.d_ro, self.p_obstacle = plane, np.array([p[0], p[1], 0.0])
+        else:
+            self.d_ro, self.p_obstacle = obst.distance, obst.point_b
+        if self.skeleton is not None:
+            hum = min_separation(seg, rad, skeleton_capsules(self.skeleton), HUMAN_RADII)
+            self.d_rh, self.p_human = hum.distance, hum.point_b
+        else:
+            self.d_rh, self.p_human = float("inf"), None
+        rng, sigma = self.np_random, self.cfg.noise_sigma_m
+        noise = rng.normal(0.0, sigma, 2) if sigma > 0 else (0.0, 0.0)
+        cap = self.cfg.obs_distance_cap_m
+        self.d_ro_meas = min(self.d_ro + noise[0], cap)
+        self.d_rh_meas = min(self.d_rh + noise[1], cap)
+
+    def _hazard_point(self) -> np.ndarray:
+        if self.p_human is not None and self.d_rh <= self.d_ro:
+            return self.p_human
+        return self.p_obstacle
+
+    def _progress_distances(self) -> tuple[float, float]:
+        st: TaskStatus = self.status
+        return float(np.linalg.norm(self.tcp - st.target)), float(np.linalg.norm(self.tcp - st.place))
+
+    def _reward(self) -> float:
+        rc, st = self.cfg.reward, self.status
+        d_gt, d_gp = self._progress_distances()
+        prev_t, prev_p = self._prev
+        self._prev = (d_gt, d_gp)
+        if st.events or st.stage == 3:  # the target jumped with the stage: no progress term this step
+            r_a = r_p = 0.0
+        elif st.stage <= 1:
+            r_a, r_p = rc.lambda_approach * (prev_t - d_gt), 0.0
+        else:
+            r_a, r_p = 0.0, rc.lambda_place * (prev_p - d_gp)
+        r_o = -rc.lambda_obstacle * max(0.0, 1.0 - self.d_ro_meas / rc.d_safety_m) \
+            - rc.lambda_human * max(0.0, 1.0 - self.d_rh_meas / rc.d_safety_m)
+        r_s = sum(getattr(rc, e) for e in st.events) + (rc.collide if self.metrics.collision else 0.0)
+        self._terms = (r_a, r_o, r_p, r_s)
+        return float(r_a + r_o + r_p + r_s)
+
+    def _obs(self) -> np.ndarray:
+        st = self.status
+        d_gt, d_gp = self._progress_distances()
+        obs = np.concatenate([self.tcp, st.target, self._hazard_point(), st.place,
+                              [self.d_ro_meas, self.d_rh_meas, d_gt, d_gp]])
+        return np.clip(obs, -10.0, 10.0).astype(np.float32)
+
+    def _info(self, reward: float) -> dict[str, Any]:
+        info = self.metrics.as_info()
+        d_gt, d_gp = self._progress_distances()
+        info.update(stage=int(self.status.stage), stage_name=STAGES[self.status.stage], d_rh=float(self.d_rh),
+                    d_ro=float(self.d_ro), d_rh_measured=float(self.d_rh_meas), d_ro_measured=float(self.d_ro_meas),
+                    d_gt=d_gt, d_gp=d_gp, task=self.task_name)
+        if hasattr(self, "_terms"):
+            info.update(zip(("r_approach", "r_obstacle", "r_place", "r_stage"), self._terms, strict=True))
+        return info
+
+    # -- rendering ----------------------------------------------------------
+    def render(self):
+        """An RGB frame ``(H, W, 3)`` uint8 of the MuJoCo twin (needs an OpenGL backend)."""
+        if self.render_mode != "rgb_array":
+            return None
+        from hdt_service.sim.scene import Scene
+
+        if self._scene is None:
+            self._scene = Scene()
+        self._scene.sync(q=self.q, closed=self.closed, board_y=self.board.y, skeleton=self.skeleton,
+                         task=self.task)
+        return self._scene.render_rgb("overview")
+
+    def close(self) -> None:
+        if self._scene is not None:
+            self._scene.close()
+            self._scene = None
+
+    def config_dict(self) -> dict[str, Any]:
+        """The effective configuration (for saving next to trained policies)."""
+        return {"task": self.task_name, "max_steps": self.max_steps, **asdict(self.cfg)}

@@ -1,0 +1,336 @@
+"""The UR3 cobot: one description loaded into Pinocchio (kinematics, Jacobians,
+collision meshes) and into MuJoCo (built from the same Pinocchio model with MjSpec).
+
+Frames: the robot base is the world origin (DESIGN.md), z up, the arm faces +x.
+``tool0`` is the UR flange; the tool centre point ``tcp`` sits ``TCP_OFFSET_M``
+along tool0's z axis, between the fingertips of the parallel gripper.
+
+Why MuJoCo is built from the Pinocchio model rather than imported from the URDF:
+MuJoCo's URDF importer fuses fixed links, drops ``package://`` mesh paths and
+renames frames; walking Pinocchio's joint placements, axes and inertias gives
+one source of truth, so both engines agree on link poses to machine precision
+(checked in ``tests/test_sim_robot.py``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+from importlib.metadata import distribution
+from pathlib import Path
+
+import numpy as np
+
+TCP_OFFSET_M = 0.10
+"""Distance from the flange (tool0) to the tool centre point along tool0 z, metres."""
+GRIPPER_STROKE_M = 0.04
+"""Opening of each finger from closed to fully open, metres."""
+ARM_LINKS = ("shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link")
+"""Links moved by the six arm joints, in chain order."""
+CAPSULES_PER_LINK = {"upper_arm_link": 3, "forearm_link": 3}
+"""Bounding capsules fitted per link mesh (equal slabs along its principal axis); links not named get one."""
+HOME_Q = np.array([0.0, -1.9, 1.9, -1.57, -1.57, 0.0])
+"""Start configuration (radians): gripper above the bench, pointing down (refined by IK in :func:`load_ur3`)."""
+HOME_TCP_M = np.array([0.22, 0.0, 0.25])
+"""Tool centre point of the home pose, world metres."""
+ROBOT_CONTYPE, ROBOT_CONAFFINITY = 1, 2
+"""MuJoCo collision bits: robot geoms touch the scene (bit 2 set there) but never each other."""
+
+
+class RobotDescriptionError(RuntimeError):
+    """The UR3 URDF or its meshes are missing from example-robot-data."""
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """A capsule fixed to a robot link: segment ``a``-``b`` in the link frame (metres) and a radius."""
+
+    link: str
+    a: np.ndarray
+    b: np.ndarray
+    radius: float
+
+
+def ur3_paths() -> tuple[Path, Path]:
+    """``(urdf, package_dir)`` of example-robot-data's UR3 (``package://`` resolves under package_dir)."""
+    share = Path(str(distribution("example-robot-data").locate_file("cmeel.prefix/share")))
+    urdf = share / "example-robot-data/robots/ur_description/urdf/ur3_robot.urdf"
+    if not urdf.exists():
+        raise RobotDescriptionError(f"UR3 URDF not found at {urdf}; is example-robot-data installed?")
+    return urdf, share
+
+
+def fit_capsule(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Smallest-volume bounding capsule among the three principal axes of ``points`` (N, 3).
+
+    Returns ``(a, b, radius)``: every point lies within ``radius`` of segment a-b,
+    so capsule distances never over-estimate clearance. (No library fits bounding
+    capsules; this is the classic principal-axis construction.)
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    c0 = pts.mean(axis=0)
+    _, _, axes = np.linalg.svd(pts - c0, full_matrices=False)
+    best = None
+    for axis in axes:
+        # centre the axis on the bounding box of the points projected on the orthogonal plane
+        u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(axis, u)
+        pu, pv = (pts - c0) @ u, (pts - c0) @ v
+        centre = c0 + u * (pu.max() + pu.min()) / 2 + v * (pv.max() + pv.min()) / 2
+        rel = pts - centre
+        s = rel @ axis
+        rho = np.linalg.norm(rel - np.outer(s, axis), axis=1)
+        r = float(rho.max())
+        slack = np.sqrt(np.maximum(r * r - rho * rho, 0.0))
+        lo, hi = float(np.min(s + slack)), float(np.max(s - slack))
+        if lo > hi:
+            lo = hi = (lo + hi) / 2
+        volume = np.pi * r * r * (hi - lo) + 4 / 3 * np.pi * r**3
+        if best is None or volume < best[0]:
+            best = (volume, centre + lo * axis, centre + hi * axis, r)
+    assert best is not None
+    return best[1], best[2], best[3]
+
+
+class UR3:
+    """Pinocchio model of the UR3 with its tool centre point and link capsules.
+
+    Attributes:
+        model, data: Pinocchio model (nq = nv = 6, radians) and its data.
+        collision_model: Pinocchio/coal collision geometry (the STL meshes).
+        meshes: link name -> (vertices (N, 3) link frame metres, faces (M, 3)).
+        capsules: one bounding :class:`Capsule` per link plus the gripper.
+        q_lower, q_upper, v_max: joint limits (rad) and speed limits (rad/s).
+        home_q: start configuration, radians.
+    """
+
+    def __init__(self) -> None:
+        import pinocchio as pin
+        import trimesh
+
+        urdf, share = ur3_paths()
+        self.model, self.collision_model, _ = pin.buildModelsFromUrdf(
+            str(urdf), package_dirs=[str(share)], geometry_types=[pin.GeometryType.COLLISION, pin.GeometryType.VISUAL]
+        )
+        tool0 = self.model.getFrameId("tool0")
+        f = self.model.frames[tool0]
+        placement = f.placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, TCP_OFFSET_M]))
+        self.tcp_frame = self.model.addFrame(pin.Frame("tcp", f.parentJoint, tool0, placement, pin.FrameType.OP_FRAME))
+        self.tool0_frame = tool0
+        self.meshes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for g in self.collision_model.geometryObjects:
+            if not g.meshPath.endswith(".stl"):
+                continue
+            mesh = trimesh.load(g.meshPath, force="mesh")
+            R, t = g.placement.rotation, g.placement.translation
+            link = self.model.frames[g.parentFrame].name
+            self.meshes[link] = (np.asarray(mesh.vertices) @ (R * g.meshScale).T + t, np.asarray(mesh.faces))
+        self.capsules = self._fit_capsules()
+        # capsule end points become Pinocchio frames, so one framesForwardKinematics gives them all
+        self._cap_frames: list[tuple[int, int]] = []
+        for k, cap in enumerate(self.capsules):
+            fid = self.model.getFrameId(cap.link)
+            parent = self.model.frames[fid]
+            ids = []
+            for end, p in (("a", cap.a), ("b", cap.b)):
+                local = parent.placement * pin.SE3(np.eye(3), p)
+                ids.append(self.model.addFrame(pin.Frame(f"cap{k}_{end}", parent.parentJoint, fid, local,
+                                                         pin.FrameType.OP_FRAME)))
+            self._cap_frames.append((ids[0], ids[1]))
+        self.capsule_radii = np.array([c.radius for c in self.capsules])
+        self.data = self.model.createData()
+        self.q_lower = np.maximum(self.model.lowerPositionLimit, -2 * np.pi)
+        self.q_upper = np.minimum(self.model.upperPositionLimit, 2 * np.pi)
+        self.v_max = np.asarray(self.model.velocityLimit, dtype=np.float64).copy()
+        self._pin = pin
+        self.home_q = HOME_Q.copy()
+        down = np.diag([1.0, -1.0, -1.0])  # tool z pointing down (world -z), tool x along world +x
+        for _ in range(200):
+            self.home_q = self.ik_step(self.home_q, HOME_TCP_M, down, damping=1e-3)
+
+    def _fit_capsules(self) -> list[Capsule]:
+        import trimesh
+
+        caps = []
+        for link, (verts, faces) in self.meshes.items():
+            # bound the surface, not only the vertices: a tube's vertices sit at its two end rings
+            mesh = trimesh.Trimesh(verts, faces, process=False)
+            pts = np.vstack([verts, trimesh.sample.sample_surface(mesh, 4000, seed=0)[0]])
+            # long links with joint housings are covered far tighter by a few capsules than by one:
+            # cut the link into equal slabs along its principal axis and bound each slab
+            n = CAPSULES_PER_LINK.get(link, 1)
+            axis = np.linalg.svd(pts - pts.mean(0), full_matrices=False)[2][0]
+            s_ = pts @ axis
+            edges = np.linspace(s_.min(), s_.max() + 1e-9, n + 1)
+            slab = np.clip(np.searchsorted(edges, s_, side="right") - 1, 0, n - 1)
+            caps += [Capsule(link, *fit_capsule(pts[slab == k])) for k in range(n) if (slab == k).sum() >= 4]
+        # the parallel gripper: palm and fingers, from the flange to 1 cm past the TCP (fingertips)
+        tool0 = self.model.frames[self.tool0_frame].placement
+        a = tool0.act(np.array([0.0, 0.0, 0.0]))
+        b = tool0.act(np.array([0.0, 0.0, TCP_OFFSET_M - 0.03]))
+        caps.append(Capsule("wrist_3_link", a, b, 0.04))
+        return caps
+
+    # -- kinematics --------------------------------------------------------
+    def forward(self, q: np.ndarray) -> None:
+        """Update joint and frame placements for configuration ``q`` (6,) radians."""
+        self._pin.framesForwardKinematics(self.model, self.data, q)
+
+    def tcp(self, q: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """TCP ``(position (3,) world metres, rotation (3, 3) tool->world)``; ``q=None`` reuses :meth:`forward`."""
+        if q is not None:
+            self.forward(q)
+        M = self.data.oMf[self.tcp_frame]
+        return M.translation.copy(), M.rotation.copy()
+
+    def capsule_segments(self, q: np.ndarray | None = None) -> np.ndarray:
+        """Capsule end points ``(K, 2, 3)`` world metres (radii in :attr:`capsule_radii`)."""
+        if q is not None:
+            self.forward(q)
+        oMf = self.data.oMf
+        return np.array([(oMf[a].translation, oMf[b].translation) for a, b in self._cap_frames])
+
+    def link_poses(self, q: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """World pose ``(position, rotation)`` of every arm link, tool0 and tcp at ``q``."""
+        self.forward(q)
+        out = {}
+        for name in (*ARM_LINKS, "tool0", "tcp"):
+            M = self.data.oMf[self.model.getFrameId(name)]
+            out[name] = (M.translation.copy(), M.rotation.copy())
+        return out
+
+    def ik_step(self, q: np.ndarray, p_target: np.ndarray, R_target: np.ndarray | None,
+                damping: float = 1e-2, dt: float | None = None) -> np.ndarray:
+        """One damped-least-squares step towards the TCP target; returns the new ``q`` (6,) radians.
+
+        ``p_target`` world metres, ``R_target`` tool->world rotation (``None``: position only).
+        With ``dt`` the step is limited by the joint speed limits over ``dt`` seconds.
+        Joint limits are enforced by clipping.
+        """
+        pin = self._pin
+        pin.framesForwardKinematics(self.model, self.data, q)
+        M = self.data.oMf[self.tcp_frame]
+        J = pin.computeFrameJacobian(self.model, self.data, q, self.tcp_frame, pin.LOCAL_WORLD_ALIGNED)
+        e_p = p_target - M.translation
+        if R_target is None:
+            J, err = J[:3], e_p
+        else:
+            err = np.concatenate([e_p, pin.log3(R_target @ M.rotation.T)])
+        dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(J.shape[0]), err)
+        if dt is not None:
+            scale = np.max(np.abs(dq) / (self.v_max * dt))
+            if scale > 1.0:
+                dq = dq / scale
+        return np.clip(q + dq, self.q_lower, self.q_upper)
+
+
+@cache
+def load_ur3() -> UR3:
+    """The process-wide UR3 (loading meshes and fitting capsules takes ~0.3 s)."""
+    return UR3()
+
+
+# ----------------------------------------------------------------- MuJoCo --
+
+def _quat_wxyz(R: np.ndarray) -> np.ndarray:
+    import mujoco
+
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=np.float64).ravel())
+    return q
+
+
+def add_ur3_to_spec(spec, parent, robot: UR3 | None = None, prefix: str = "") -> dict[str, list[str]]:
+    """Add the UR3 with its parallel gripper under MjSpec body ``parent``.
+
+    Bodies are named after the Pinocchio links; arm joints after Pinocchio's joints.
+    Position actuators (with joint damping and armature, which MuJoCo needs to stay
+    stable) drive the six arm joints and the two fingers. Returns the names of the
+    arm joints, finger joints, actuators and the ``tcp`` site.
+    """
+    import mujoco
+    import pinocchio as pin
+
+    robot = robot or load_ur3()
+    spec.compiler.degree = False  # joint ranges below are radians
+    m = robot.model
+    zero = m.createData()
+    pin.forwardKinematics(m, zero, np.zeros(m.nq))
+    for link, (verts, faces) in robot.meshes.items():
+        spec.add_mesh(name=f"{prefix}{link}_mesh", uservert=verts.astype(np.float32).ravel().tolist(),
+                      userface=faces.astype(np.int32).ravel().tolist())
+    base = parent.add_body(name=f"{prefix}base_link")
+    base.add_geom(contype=ROBOT_CONTYPE, conaffinity=ROBOT_CONAFFINITY, type=mujoco.mjtGeom.mjGEOM_MESH,
+                  meshname=f"{prefix}base_link_mesh", rgba=[0.3, 0.3, 0.35, 1])
+    bodies = {0: base}
+    joint_names, actuators = [], []
+    for j in range(1, m.njoints):
+        link = m.frames[next(i for i, f in enumerate(m.frames)
+                             if f.parentJoint == j and f.type.name == "BODY")].name
+        place = m.jointPlacements[j]
+        body = bodies[m.parents[j]].add_body(name=f"{prefix}{link}", pos=place.translation,
+                                             quat=_quat_wxyz(place.rotation))
+        inert = m.inertias[j]
+        body.mass = float(inert.mass)
+        body.ipos = inert.lever
+        body.fullinertia = np.array(inert.inertia)[[0, 1, 2, 0, 0, 1], [0, 1, 2, 1, 2, 2]]
+        body.explicitinertial = True
+        body.gravcomp = 1.0  # as a real arm controller does; leaves the position servos without droop
+        axis = np.asarray(zero.joints[j].S).reshape(6, -1)[3:, 0]
+        jname = f"{prefix}{m.names[j]}"
+        body.add_joint(name=jname, type=mujoco.mjtJoint.mjJNT_HINGE, axis=axis,
+                       range=[robot.q_lower[j - 1], robot.q_upper[j - 1]], damping=5.0, armature=0.1)
+        joint_names.append(jname)
+        if link in robot.meshes:
+            body.add_geom(contype=ROBOT_CONTYPE, conaffinity=ROBOT_CONAFFINITY, type=mujoco.mjtGeom.mjGEOM_MESH,
+                          meshname=f"{prefix}{link}_mesh",
+                          rgba=[0.55, 0.6, 0.65, 1])
+        bodies[j] = body
+        act = spec.add_actuator(name=f"{prefix}act_{m.names[j]}", target=jname,
+                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_position(kp=300.0, kv=20.0)
+        actuators.append(act.name)
+    tool0 = m.frames[robot.tool0_frame]
+    flange = bodies[tool0.parentJoint].add_body(name=f"{prefix}tool0", pos=tool0.placement.translation,
+                                                quat=_quat_wxyz(tool0.placement.rotation))
+    fingers = _add_gripper(spec, flange, prefix)
+    actuators += [f"{prefix}act_finger_l", f"{prefix}act_finger_r"]
+    return {"arm_joints": joint_names, "finger_joints": fingers, "actuators": actuators, "tcp_site": [f"{prefix}tcp"]}
+
+
+def _add_gripper(spec, flange, prefix: str) -> list[str]:
+    """Parallel gripper on the flange: palm box and two fingers on slide joints along tool0 y."""
+    import mujoco
+
+    flange.add_geom(contype=ROBOT_CONTYPE, conaffinity=ROBOT_CONAFFINITY, type=mujoco.mjtGeom.mjGEOM_BOX,
+                    size=[0.02, 0.045, 0.02], pos=[0, 0, 0.02],
+                    rgba=[0.15, 0.15, 0.15, 1], mass=0.2)
+    flange.gravcomp = 1.0
+    flange.add_site(name=f"{prefix}tcp", pos=[0, 0, TCP_OFFSET_M], size=[0.005, 0, 0])
+    names = []
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        finger = flange.add_body(name=f"{prefix}finger_{side}", pos=[0, sign * 0.008, 0.04])
+        finger.gravcomp = 1.0
+        jname = f"{prefix}finger_{side}_joint"
+        finger.add_joint(name=jname, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, sign, 0],
+                         range=[0, GRIPPER_STROKE_M], damping=2.0, armature=0.01)
+        finger.add_geom(contype=ROBOT_CONTYPE, conaffinity=ROBOT_CONAFFINITY, type=mujoco.mjtGeom.mjGEOM_BOX,
+                        size=[0.01, 0.004, 0.035], pos=[0, 0, 0.035],
+                        rgba=[0.2, 0.2, 0.2, 1], mass=0.05, friction=[1.5, 0.01, 0.001])
+        act = spec.add_actuator(name=f"{prefix}act_finger_{side}", target=jname, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_position(kp=200.0, kv=5.0)
+        act.ctrlrange = [0, GRIPPER_STROKE_M]
+        act.ctrllimited = True
+        names.append(jname)
+    return names
+
+
+def robot_spec(robot: UR3 | None = None):
+    """An MjSpec holding only the UR3 and gripper on the world origin (for checks and tools)."""
+    import mujoco
+
+    spec = mujoco.MjSpec()
+    spec.modelname = "ur3"
+    add_ur3_to_spec(spec, spec.worldbody, robot)
+    return spec

@@ -1,0 +1,318 @@
+"""The three HRC tasks of the co-evolution paper and the episode metrics.
+
+Tasks are kinematic state machines over the gripper's tool centre point (TCP,
+world metres) and its open/closed command; they own the task objects (button,
+drawer handle, pick object, placing area), all mounted on the moving board
+(:class:`Board`) except the placing area. Stages (the paper's staged reward):
+
+* 0 ``approach``: bring the TCP within ``approach_tol_m`` of the target;
+* 1 ``manipulate``: press the button past contact / grasp the handle / grasp the object;
+* 2 ``execute``: press fully / pull the drawer open / carry the object to the placing area;
+* 3 ``done``: success.
+
+Cell layout (metres, robot base at the origin, bench top z = 0): the board runs
+along y at x = ``BOARD_X``; the placing area and a static pillar (obstacle)
+are on the robot's right; the worker stands across the bench at x = 0.85.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+BOARD_X = 0.33
+"""Track line of the moving board, world x metres."""
+BOARD_HALF_TRACK_M = 0.12
+"""The board's centre moves within y in [-BOARD_HALF_TRACK_M, +BOARD_HALF_TRACK_M]."""
+BOARD_TOP_Z = 0.02
+"""Top surface of the board, metres above the bench."""
+PLACE_XY = np.array([0.16, -0.30])
+"""Centre of the placing area on the bench, world metres."""
+PILLAR = (np.array([0.24, -0.17, 0.0]), np.array([0.24, -0.17, 0.22]), 0.03)
+"""Static obstacle: a vertical capsule (bottom, top, radius), world metres."""
+STAGES = ("approach", "manipulate", "execute", "done")
+
+
+@dataclass
+class Board:
+    """The paper's moving target board: a linear track along y, random start, 5-10 cm/s, bouncing at the ends.
+
+    Attributes:
+        y: board centre on the track, metres; ``velocity`` m/s (signed).
+    """
+
+    speed_range: tuple[float, float] = (0.05, 0.10)
+    y: float = 0.0
+    velocity: float = 0.0
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self.y = float(rng.uniform(-BOARD_HALF_TRACK_M, BOARD_HALF_TRACK_M))
+        self.velocity = float(rng.uniform(*self.speed_range)) * (1.0 if rng.random() < 0.5 else -1.0)
+
+    def step(self, dt: float) -> float:
+        """Advance ``dt`` seconds; returns the y displacement (metres)."""
+        y0 = self.y
+        y = y0 + self.velocity * dt
+        if abs(y) > BOARD_HALF_TRACK_M:
+            y = np.sign(y) * 2 * BOARD_HALF_TRACK_M - y
+            self.velocity = -self.velocity
+        self.y = float(y)
+        return self.y - y0
+
+    @property
+    def centre(self) -> np.ndarray:
+        return np.array([BOARD_X, self.y, BOARD_TOP_Z])
+
+
+@dataclass
+class TaskStatus:
+    """What a task reports after an update.
+
+    Attributes:
+        stage: index into :data:`STAGES`.
+        target: P_t, the point the TCP must reach now, world metres.
+        place: P_p, where the manipulated thing must end up, world metres.
+        events: stages completed this step, first time in the episode (for the sparse bonuses):
+            ``approach`` (entered stage 1), ``manipulate`` (entered 2), ``execute`` (success).
+    """
+
+    stage: int
+    target: np.ndarray
+    place: np.ndarray
+    events: list[str] = field(default_factory=list)
+
+    @property
+    def success(self) -> bool:
+        return self.stage == 3
+
+
+class Task:
+    """Common interface: ``reset(rng, board)`` then ``update(tcp, closed, board_dy)`` per control step."""
+
+    name = "task"
+    approach_tol_m = 0.02
+
+    def __init__(self, approach_tol_m: float = 0.02) -> None:
+        self.approach_tol_m = approach_tol_m
+        self.stage = 0
+        self.reached: set[str] = set()
+
+    def reset(self, rng: np.random.Generator, board: Board) -> TaskStatus:
+        self.stage, self.reached = 0, set()
+        return self._status([])
+
+    def _advance(self, stage: int, events: list[str]) -> None:
+        """Enter ``stage``; the stage before it is complete (event named after the completed stage)."""
+        self.stage = stage
+        name = STAGES[stage - 1]
+        if name not in self.reached:  # bonuses are paid once per episode
+            self.reached.add(name)
+            events.append(name)
+
+    def update(self, tcp: np.ndarray, closed: bool, board_dy: float) -> TaskStatus:
+        raise NotImplementedError
+
+    def _status(self, events: list[str]) -> TaskStatus:
+        raise NotImplementedError
+
+
+class ButtonPress(Task):
+    """Press the sprung button on the board: approach its cap, push it down ``travel_m``.
+
+    The cap depresses by how far the TCP is below the cap's rest height while the
+    TCP is over the cap (within ``cap_radius_m``); it springs back otherwise.
+    """
+
+    name = "button_press"
+    travel_m = 0.012
+    cap_radius_m = 0.02
+    cap_height_m = 0.03  # rest height of the cap top above the board
+
+    def reset(self, rng: np.random.Generator, board: Board) -> TaskStatus:
+        self.cap = board.centre + [0.0, 0.0, self.cap_height_m]
+        self.depression = 0.0
+        return super().reset(rng, board)
+
+    def update(self, tcp: np.ndarray, closed: bool, board_dy: float) -> TaskStatus:
+        events: list[str] = []
+        self.cap[1] += board_dy
+        lateral = float(np.hypot(tcp[0] - self.cap[0], tcp[1] - self.cap[1]))
+        over = lateral < self.cap_radius_m
+        self.depression = float(np.clip(self.cap[2] - tcp[2], 0.0, self.travel_m)) if over else 0.0
+        if self.stage == 0 and np.linalg.norm(tcp - self.cap) < self.approach_tol_m:
+            self._advance(1, events)
+        if self.stage == 1 and self.depression > 0.3 * self.travel_m:
+            self._advance(2, events)
+        if self.stage == 2 and self.depression >= 0.9 * self.travel_m:
+            self._advance(3, events)
+        return self._status(events)
+
+    def _status(self, events: list[str]) -> TaskStatus:
+        return TaskStatus(self.stage, self.cap.copy(), self.cap - [0.0, 0.0, self.travel_m], events)
+
+
+class DrawerOpen(Task):
+    """Grasp the drawer handle (close the gripper at it) and pull it ``open_m`` towards the robot (-x).
+
+    The drawer's cabinet rides on the board. A grasp slips if the TCP drifts more
+    than ``slip_m`` from the handle (the board keeps moving); then the worker must
+    approach again. The drawer keeps whatever opening it had.
+    """
+
+    name = "drawer_open"
+    open_m = 0.10
+    slip_m = 0.03
+    handle_offset = np.array([-0.09, 0.0, 0.06])  # from the board centre: front face, 6 cm up
+
+    def reset(self, rng: np.random.Generator, board: Board) -> TaskStatus:
+        self.closed_handle = board.centre + self.handle_offset
+        self.opening = 0.0
+        self.grasped = False
+        return super().reset(rng, board)
+
+    @property
+    def handle(self) -> np.ndarray:
+        return self.closed_handle + [-self.opening, 0.0, 0.0]
+
+    def update(self, tcp: np.ndarray, closed: bool, board_dy: float) -> TaskStatus:
+        events: list[str] = []
+        self.closed_handle[1] += board_dy
+        if self.grasped:
+            # the drawer slides along -x only: follow the TCP's x, clamp to the travel
+            self.opening = float(np.clip(self.closed_handle[0] - tcp[0], 0.0, self.open_m))
+            if not closed or np.linalg.norm(tcp - self.handle) > self.slip_m:
+                self.grasped = False
+                self.stage = 0
+        near = np.linalg.norm(tcp - self.handle) < self.approach_tol_m
+        if self.stage == 0 and near:
+            self._advance(1, events)
+        if self.stage == 1 and near and closed:
+            self.grasped = True
+            self._advance(2, events)
+        if self.stage == 1 and not near:
+            self.stage = 0
+        if self.grasped and self.opening >= self.open_m - 1e-6:
+            self._advance(3, events)
+        return self._status(events)
+
+    def _status(self, events: list[str]) -> TaskStatus:
+        return TaskStatus(self.stage, self.handle, self.closed_handle + [-self.open_m, 0.0, 0.0], events)
+
+
+class PickPlace(Task):
+    """Grasp the cube on the board and release it over the placing area.
+
+    Grasp: close the gripper within ``approach_tol_m`` of the cube's centre; the
+    cube then follows the TCP. Releasing within ``place_tol_m`` of the placing
+    point succeeds; elsewhere the cube drops onto the surface below (board or bench).
+    """
+
+    name = "pick_place"
+    cube_half_m = 0.02
+    place_tol_m = 0.03
+
+    def reset(self, rng: np.random.Generator, board: Board) -> TaskStatus:
+        self.obj = board.centre + [0.0, 0.0, self.cube_half_m]
+        self.on_board = True
+        self.held = False
+        self.place = np.array([PLACE_XY[0], PLACE_XY[1], self.cube_half_m])
+        self._board = board
+        return super().reset(rng, board)
+
+    def update(self, tcp: np.ndarray, closed: bool, board_dy: float) -> TaskStatus:
+        events: list[str] = []
+        if self.on_board and not self.held:
+            self.obj[1] += board_dy
+        if self.held:
+            self.obj = tcp.copy()
+            if not closed:
+                self.held = False
+                if np.linalg.norm(self.obj - self.place) < self.place_tol_m:
+                    self.obj = self.place.copy()
+                    self._advance(3, events)
+                    return self._status(events)
+                self._drop()
+                self.stage = 0
+        near = np.linalg.norm(tcp - self.obj) < self.approach_tol_m
+        if self.stage == 0 and near:
+            self._advance(1, events)
+        if self.stage == 1 and near and closed:
+            self.held = True
+            self._advance(2, events)
+        if self.stage == 1 and not near:
+            self.stage = 0
+        return self._status(events)
+
+    def _drop(self) -> None:
+        b = self._board.centre
+        on_board = abs(self.obj[0] - b[0]) < 0.08 and abs(self.obj[1] - b[1]) < 0.08
+        self.on_board = bool(on_board)
+        self.obj[2] = (BOARD_TOP_Z if on_board else 0.0) + self.cube_half_m
+
+    def _status(self, events: list[str]) -> TaskStatus:
+        return TaskStatus(self.stage, self.obj.copy(), self.place.copy(), events)
+
+
+TASKS: dict[str, type[Task]] = {t.name: t for t in (ButtonPress, DrawerOpen, PickPlace)}
+
+
+# --------------------------------------------------------------- metrics --
+
+def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Distance from point ``p`` to segment a-b (metres)."""
+    ab = b - a
+    t = float(np.clip(np.dot(p - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + t * ab)))
+
+
+@dataclass
+class EpisodeMetrics:
+    """Per-episode metrics (what ``info`` carries and evaluation aggregates).
+
+    Attributes:
+        success: the task reached ``done``.
+        collision: any robot-human or robot-obstacle contact (true, noise-free gap <= 0).
+        collision_human, collision_obstacle: which kind of contact.
+        overtime: the episode hit the step limit without success or collision.
+        steps: episode length in control steps.
+        completion_time_s: steps x control period, seconds (time to success; NaN if none).
+        trajectory_deviation_m: mean distance of the TCP from the reference path
+            (per stage, the straight line from the TCP where the stage began to the stage's target).
+        min_separation_m: smallest true gap to the human or any obstacle, metres.
+        min_d_rh, min_d_ro: smallest true robot-human / robot-obstacle gaps, metres.
+    """
+
+    success: bool = False
+    collision: bool = False
+    collision_human: bool = False
+    collision_obstacle: bool = False
+    overtime: bool = False
+    steps: int = 0
+    completion_time_s: float = float("nan")
+    trajectory_deviation_m: float = 0.0
+    min_separation_m: float = float("inf")
+    min_d_rh: float = float("inf")
+    min_d_ro: float = float("inf")
+    _dev_sum: float = 0.0
+    _stage: int = -1
+    _stage_start: np.ndarray | None = None
+
+    def update(self, tcp: np.ndarray, status: TaskStatus, d_rh: float, d_ro: float, dt: float) -> None:
+        """Account for one control step (true distances in metres)."""
+        self.steps += 1
+        if status.stage != self._stage or self._stage_start is None:
+            self._stage, self._stage_start = status.stage, tcp.copy()
+        self._dev_sum += point_segment_distance(tcp, self._stage_start, status.target)
+        self.trajectory_deviation_m = self._dev_sum / self.steps
+        self.min_d_rh, self.min_d_ro = min(self.min_d_rh, d_rh), min(self.min_d_ro, d_ro)
+        self.min_separation_m = min(self.min_d_rh, self.min_d_ro)
+        self.collision_human = self.collision_human or d_rh <= 0.0
+        self.collision_obstacle = self.collision_obstacle or d_ro <= 0.0
+        self.collision = self.collision_human or self.collision_obstacle
+        if status.success and not self.success:
+            self.success, self.completion_time_s = True, self.steps * dt
+
+    def as_info(self) -> dict[str, float | bool | int]:
+        """The public fields, for ``info``."""
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
