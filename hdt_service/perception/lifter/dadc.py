@@ -13,10 +13,19 @@ The symbols follow DESIGN.md (AC-HPE paper):
 7. ``gamma_i = rho_i * delta_i`` (the paper writes it as ``rho_i <- rho_i delta_i``).
 8. Critical point ``C_p = (gamma_max / 2, delta_max / 4)``.
 9. Centres: ``gamma_i > C_p.x`` and ``delta_i > C_p.y``.
-10. Outliers: ``gamma_i < C_p.x`` and ``delta_i > C_p.y * gamma_i / C_p.x``.
+10. Outliers: below the critical density and above the line from the origin
+    through the critical point, ``rho_i < R_x`` and ``delta_i > C_p.y * rho_i / R_x``
+    with ``R_x = rho_max / 2`` (see the note below), and not a centre.
 11. Every other frame joins the nearest centre.
 
-Two choices the equations leave open, made here and documented:
+Three choices the equations leave open, made here and documented:
+
+* Eq 10 is evaluated on the density rho of eq 4, not on the product gamma of
+  eq 7. Read with gamma it flags every non-centre: the densest frame has both
+  the largest rho and (by eq 6) the largest delta, so ``gamma_max = rho_max *
+  delta_max`` and ``delta_i > C_p.y * gamma_i / C_p.x`` reduces to
+  ``rho_i < 2 rho_max``, true for every frame. On rho it is the usual
+  decision-graph rule: sparse frames far from anything denser are outliers.
 
 * A clip with no frame passing eq 9 (a constant sequence has ``delta = 0``
   everywhere) gets one centre: its densest frame. Every cluster needs a centre.
@@ -99,8 +108,8 @@ def dadc(features: torch.Tensor, k: int = 5) -> DADCResult:
     centres = (gamma > cx) & (delta > cy)  # eq 9
     densest = torch.nn.functional.one_hot(rho.argmax(dim=1), F).bool()
     centres = torch.where(centres.any(dim=1, keepdim=True), centres, densest)
-    safe_cx = torch.where(cx > 0, cx, torch.ones_like(cx))
-    outliers = (gamma < cx) & (delta > cy * gamma / safe_cx) & ~centres  # eq 10
+    rx = rho.max(dim=1, keepdim=True).values / 2
+    outliers = (rho < rx) & (delta > cy * rho / rx) & ~centres  # eq 10, on rho (module docstring)
 
     # eq 11: nearest centre; centres map to themselves, outliers to -1.
     nearest = d.masked_fill(~centres[:, None, :], float("inf")).argmin(dim=2)

@@ -1,0 +1,115 @@
+"""Streaming inference: one 3D pose out per 2D frame in, from a ring buffer.
+
+``StreamingLifter.push(keypoints (17, 3))`` returns the root-relative pose
+``(17, 3)`` metres of frame ``t - lookahead`` (``t`` = the frame just pushed),
+or None while the first ``lookahead`` frames arrive; :meth:`flush` returns the
+poses still owed at the end of a stream.
+
+What is computed per frame (honestly):
+
+* DSTformer: the network sees the last F frames (the oldest frame repeated
+  until F have arrived, a causal version of MotionBERT's padding). Its
+  temporal attention mixes every frame and the temporal position embedding
+  shifts with the window, so nothing inside the window can be reused when it
+  slides: each recompute is a full forward pass. What the design saves:
+  the token-recovery attention and the regression head run only for the
+  output frames needed (``out_frames``), and with ``hop = s > 1`` one forward
+  pass serves ``s`` consecutive output frames (this needs ``lookahead >= s - 1``,
+  because the last frame served must already be in the window). The cost per
+  frame is then one forward pass / s; the latency of frame e is between
+  ``lookahead - s + 1`` and ``lookahead`` frames of look-ahead.
+* TCN: the receptive field centred on the output frame; frames beyond the
+  newest one are the newest repeated (``lookahead`` < R/2 makes it causal-ish).
+* MLP: the output frame alone.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import torch
+
+from hdt_service.perception.lifter.lifter import Lifter, LifterError, clean_keypoints
+
+
+class StreamingLifter:
+    """Ring-buffer streaming around a :class:`Lifter`.
+
+    Args:
+        lifter: the lifter (any kind).
+        lookahead: frames of delay; 0 = causal (pose of the newest frame).
+        hop: output frames per forward pass (DSTformer only); ``1 <= hop <= lookahead + 1``.
+    """
+
+    def __init__(self, lifter: Lifter, lookahead: int = 0, hop: int = 1) -> None:
+        if lookahead < 0:
+            raise LifterError(f"lookahead must be >= 0 frames, got {lookahead}")
+        if not 1 <= hop <= lookahead + 1:
+            raise LifterError(f"hop must be in 1..lookahead+1 = 1..{lookahead + 1}, got {hop}")
+        if hop > 1 and lifter.kind != "dstformer":
+            raise LifterError(f"hop > 1 only helps a dstformer, not a {lifter.kind}")
+        self.lifter = lifter
+        self.lookahead = lookahead
+        self.hop = hop
+        F = lifter.clip_len
+        self.history = F if lifter.kind == "dstformer" else (F - 1) // 2 + lookahead + 1
+        self.buffer: deque[np.ndarray] = deque(maxlen=self.history)
+        self.t = -1  # index of the newest frame
+        self._cache: dict[int, np.ndarray] = {}
+
+    def reset(self) -> None:
+        """Forget the stream (a new person / a new camera)."""
+        self.buffer.clear()
+        self.t = -1
+        self._cache.clear()
+
+    def push(self, keypoints: np.ndarray) -> np.ndarray | None:
+        """Add one frame ``(17, 3)`` (screen x, y, confidence); pose of frame ``t - lookahead`` or None."""
+        kp = clean_keypoints(np.asarray(keypoints)[None])[0]
+        self.buffer.append(kp)
+        self.t += 1
+        e = self.t - self.lookahead
+        if e < 0:
+            return None
+        return self._pose(e, newest=self.t)
+
+    def flush(self) -> list[np.ndarray]:
+        """Poses of the last ``lookahead`` frames (their future never came: the newest frame is repeated)."""
+        out = []
+        for e in range(max(0, self.t - self.lookahead + 1), self.t + 1):
+            self._cache.clear()
+            out.append(self._pose(e, newest=self.t))
+        return out
+
+    # -- internals ----------------------------------------------------
+    def _window(self, length: int) -> np.ndarray:
+        """The last ``length`` frames, the oldest repeated on the left until there are enough."""
+        frames = list(self.buffer)[-length:]
+        if len(frames) < length:
+            frames = [frames[0]] * (length - len(frames)) + frames
+        return np.stack(frames)
+
+    @torch.inference_mode()
+    def _pose(self, e: int, newest: int) -> np.ndarray:
+        if e in self._cache:
+            return self._cache.pop(e)
+        lf = self.lifter
+        if lf.kind == "mlp":
+            x = self._window(self.t - e + 1)[:1]
+            return lf.forward(torch.from_numpy(x)[None])[0, 0].numpy()
+        if lf.kind == "tcn":
+            half = (lf.clip_len - 1) // 2
+            win = self._window(half + 1 + (newest - e))[: half * 2 + 1]
+            future = half * 2 + 1 - win.shape[0]
+            if future > 0:
+                win = np.concatenate([win, np.repeat(win[-1:], future, axis=0)])
+            return lf.forward(torch.from_numpy(win)[None])[0, 0].numpy()
+        F = lf.clip_len
+        slot0 = F - 1 - (newest - e)
+        served = torch.arange(slot0, min(F, slot0 + self.hop))
+        y = lf.forward(torch.from_numpy(self._window(F))[None], out_frames=served)[0].numpy()
+        # Frames e+1 .. are emitted on the next pushes from this same window.
+        for i in range(1, len(served)):
+            self._cache[e + i] = y[i]
+        return y[0]
