@@ -2,6 +2,114 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 app = typer.Typer(no_args_is_help=True)
+
+
+def _fail(message: str) -> typer.Exit:
+    """Print one line to stderr; the caller raises the returned exit (code 2)."""
+    typer.echo(f"error: {' '.join(str(message).split())}", err=True)
+    return typer.Exit(2)
+
+
+def _ints(value: str, option: str) -> list[int]:
+    try:
+        out = [int(v) for v in value.split(",") if v.strip()]
+    except ValueError:
+        raise _fail(f"{option} must be comma-separated integers, got {value!r}") from None
+    if not out:
+        raise _fail(f"{option} is empty")
+    return out
+
+
+@app.command("h36m")
+def h36m(
+    data_3d: Path = typer.Option(..., "--data-3d", help="Ground truth: data_3d_h36m.npz (world metres)."),
+    data_2d: Path | None = typer.Option(None, "--data-2d", help="2D keypoints (needed with --model)."),
+    subjects: str = typer.Option("S9,S11", "--subjects", help="Comma-separated evaluation subjects."),
+    cameras: str = typer.Option("0,1,2,3", "--cameras", help="Camera indices to evaluate (with --model)."),
+    cameras_file: Path | None = typer.Option(None, "--cameras-file", help="Cameras JSON (default: built-in)."),
+    model: str | None = typer.Option(None, "--model", help="Lifter name or checkpoint path."),
+    predictions: Path | None = typer.Option(None, "--predictions", help="npz with positions_3d, world frame."),
+    out: Path = typer.Option(..., "--out", help="Output folder for results.json/.csv and per_action.png."),
+) -> None:
+    """Score 3D poses on a Human3.6M-format set: P1 (MPJPE), P2 (P-MPJPE), N-MPJPE, MPJVE per action.
+
+    Either --predictions (world frame of --data-3d) or --model (a lifter run on each selected
+    camera's 2D, scored in that camera's frame). All errors are root-relative (pelvis).
+    """
+    from rich.console import Console
+
+    from hdt_service.data.h36m import H36MFormatError, load_2d, load_3d
+    from hdt_service.eval import h36m as ev
+    from hdt_service.eval.inputs import describe_inputs, load_predictions
+    from hdt_service.eval.report import table, write_report
+    from hdt_service.skeleton.camera import CameraFileError, load_cameras
+
+    if (model is None) == (predictions is None):
+        raise _fail("give exactly one of --model or --predictions")
+    subj = [s.strip() for s in subjects.split(",") if s.strip()]
+    if not subj:
+        raise _fail("--subjects is empty")
+    cams = _ints(cameras, "--cameras")
+    try:
+        gt = load_3d(data_3d)
+        ev.check_subjects(gt, subj, str(data_3d))
+        rig = load_cameras(cameras_file) if cameras_file is not None else None
+        d2 = load_2d(data_2d) if data_2d is not None else None
+        if d2 is not None:
+            for s in subj:
+                if d2.positions.get(s):
+                    views = len(next(iter(d2.positions[s].values())))
+                    ev.check_camera_indices(cams, views, f"{data_2d} (subject {s})")
+        if rig is not None:
+            for s in subj:
+                if s in rig:
+                    ev.check_camera_indices(cams, len(rig[s]), f"{cameras_file} (subject {s})")
+        if predictions is not None:
+            pred = load_predictions(predictions, subj)
+            clips = ev.score_predictions(gt, pred, subj, str(data_3d), str(predictions), progress=True)
+            frame = "world frame of --data-3d (root-relative)"
+        else:
+            if d2 is None:
+                raise _fail("--model needs --data-2d (the 2D keypoints the lifter lifts)")
+            lifter = _load_lifter(model)
+            clips = ev.score_lifter(gt, d2, rig, subj, cams, lifter, str(data_3d), str(data_2d), progress=True)
+            frame = "each camera's frame (root-relative)"
+    except (H36MFormatError, CameraFileError, ev.EvalError) as e:
+        raise _fail(str(e)) from None
+    except ValueError as e:  # e.g. the lifter refusing its input (LifterError)
+        raise _fail(f"{type(e).__name__}: {e}") from None
+    per_action, mean = ev.aggregate(clips)
+    model_path = Path(model) if model is not None and Path(model).is_file() else None
+    inputs = describe_inputs(
+        {"data_3d": data_3d, "data_2d": data_2d, "cameras_file": cameras_file, "predictions": predictions,
+         "model_file": model_path},
+        model=model, subjects=subj, cameras=cams if model is not None else None,
+        scored_in=frame, root_joint="pelvis (H36M-17 joint 0)",
+        mpjve_units="mm per frame at the 3D file's frame rate (50 Hz for Human3.6M)",
+        aggregation="per action group (name before the first space): mean over all frames of its clips; "
+                    "mean: unweighted mean over action groups",
+        clips=len(clips), frames=sum(c.frames for c in clips),
+    )
+    result = ev.EvalResult(per_action=per_action, mean=mean, inputs=inputs)
+    title = f"hdt eval h36m: {model or predictions.name} on {', '.join(subj)}"  # type: ignore[union-attr]
+    paths = write_report(result, out, title)
+    console = Console()
+    console.print(table(result, title))
+    for p in paths:
+        console.print(f"  wrote {p}")
+
+
+def _load_lifter(model: str):  # -> Lifter (imported lazily: torch)
+    try:
+        from hdt_service.perception.lifter.registry import load_lifter
+    except ImportError as e:
+        raise _fail(f"--model {model}: no lifter available in this installation ({e})") from None
+    try:
+        return load_lifter(model)
+    except (ValueError, KeyError, OSError, RuntimeError) as e:
+        raise _fail(f"--model {model}: {e}") from None
