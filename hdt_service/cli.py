@@ -33,6 +33,11 @@ from hdt_service.perception.lifter.cli import train_lifter_command  # noqa: E402
 
 train_app.command("lifter")(train_lifter_command)
 # twin bus:
+from hdt_service.services.twin_cli import replay as replay_command  # noqa: E402
+from hdt_service.services.twin_cli import serve_twin as serve_twin_command  # noqa: E402
+
+serve_app.command("twin")(serve_twin_command)
+app.command("replay")(replay_command)
 # sim:
 # demo:
 

@@ -121,6 +121,8 @@ def test_a_missing_or_unknown_schema_is_unknown_schema() -> None:
     assert _reason(b'{"t_ns": 1}') == "unknown_schema"
     assert _reason(b'{"schema": "hdt.nothing/1", "t_ns": 1}') == "unknown_schema"
     assert _reason(b"[1, 2, 3]") == "unknown_schema"
+    assert _reason(b'{"schema": ["hdt.skeleton/1"], "t_ns": 1}') == "unknown_schema"  # unhashable tag
+    assert _reason(b'{"schema": {"a": 1}}') == "unknown_schema"
 
 
 def test_a_skeleton_without_17_joints_is_joint_count() -> None:

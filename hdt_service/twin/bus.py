@@ -242,7 +242,11 @@ class Subscription:
             if batch:
                 self._busy.set()
                 for key, payload, t_recv in batch:
-                    self._handle(key, payload, t_recv)
+                    try:
+                        self._handle(key, payload, t_recv)
+                    except Exception as e:  # a bug in validation must not kill the worker
+                        self.counters.count_drop("internal_error", f"{type(e).__name__}: {e} on {key}")
+                        log.exception("internal error handling a sample on %s", key)
                 self._busy.clear()
             self.counters.maybe_log()
         self.counters.maybe_log(force=True)
@@ -467,6 +471,16 @@ class Bus:
         w = AliveWatcher(self.session, self.keys)
         self._closables.append(w)
         return w
+
+    def wait_connected(self, timeout: float = 5.0) -> bool:
+        """Wait until this session has a peer or router (True), or ``timeout`` seconds pass (False)."""
+        deadline = time.monotonic() + timeout
+        info = self.session.info
+        while not (info.peers_zid() or info.routers_zid()):
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
 
     # lifetime ------------------------------------------------------------
     def close(self) -> None:

@@ -373,6 +373,7 @@ DROP_REASONS: tuple[str, ...] = (
     "unknown_key",  # a key outside the key space
     "queue_full",  # the subscriber's queue overflowed; the oldest sample was dropped
     "handler_error",  # the subscriber's handler raised
+    "internal_error",  # validation itself failed (a bug in hdt: logged with its traceback)
 )
 
 # ------------------------------------------------------------------ codecs --
@@ -462,9 +463,10 @@ def classify(payload: Any, error: Exception) -> str:
         return "non_finite"
     except msgspec.DecodeError:
         return "non_finite" if _is_json_with_non_finite(payload) else "bad_json"
-    if not isinstance(obj, dict) or obj.get("schema") not in BY_SCHEMA:
+    tag = obj.get("schema") if isinstance(obj, dict) else None
+    if not isinstance(tag, str) or tag not in BY_SCHEMA:
         return "unknown_schema"
-    field = {"hdt.skeleton/1": "joints", "hdt.keypoints2d/1": "keypoints"}.get(obj["schema"])
+    field = {"hdt.skeleton/1": "joints", "hdt.keypoints2d/1": "keypoints"}.get(tag)
     if field is not None:
         for f in (field, "confidence"):
             v = obj.get(f)

@@ -1,0 +1,85 @@
+"""Commands of the live twin: ``hdt serve twin`` and ``hdt replay`` (mounted by ``hdt_service/cli.py``)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+
+def serve_twin(
+    status_interval: Annotated[float, typer.Option(help="seconds between status log lines")] = 10.0,
+) -> None:
+    """Run the live twin: subscribe to hdt/<cell>/**, answer hdt/<cell>/twin snapshots, declare liveliness.
+
+    Configured by HDT_CELL, HDT_ZENOH_MODE, HDT_ZENOH_LISTEN (default tcp/127.0.0.1:7447),
+    HDT_ZENOH_CONNECT, HDT_SKELETON_STALE_S, HDT_STALE_S, HDT_STALE_LIMITS, HDT_TWIN_HISTORY.
+    """
+    from hdt_service.config import Settings
+    from hdt_service.services import twin
+
+    try:
+        settings = Settings()
+        twin.run(settings, status_interval_s=status_interval)
+    except (ValueError, OSError) as e:
+        raise typer.BadParameter(str(e)) from None
+    except Exception as e:  # zenoh.ZError: e.g. the listen port is taken
+        typer.echo(f"hdt serve twin: {type(e).__name__}: {e}", err=True)
+        raise typer.Exit(1) from None
+
+
+def replay(
+    source: Annotated[str, typer.Argument(help="h36m:FILE (a Human3.6M-format 3D npz) or rec:FILE (a recording)")],
+    subject: Annotated[str | None, typer.Option(help="h36m: subject, e.g. S9")] = None,
+    action: Annotated[str | None, typer.Option(help="h36m: action, e.g. 'Walking 1'")] = None,
+    camera: Annotated[
+        int | None, typer.Option(help="h36m: index of the source camera; also publishes its 2D keypoints")
+    ] = None,
+    rate: Annotated[float, typer.Option(help="h36m: frame rate of the clip, Hz")] = 50.0,
+    loop: Annotated[bool, typer.Option("--loop", help="start again at the end, until Ctrl-C")] = False,
+    track: Annotated[str, typer.Option(help="h36m: track id of the published skeleton")] = "0",
+    offset: Annotated[str, typer.Option(help="h36m: x,y,z metres added to every joint (place the clip)")] = "0,0,0",
+    raw: Annotated[bool, typer.Option("--raw", help="rec: publish payloads as recorded, without re-stamping")] = False,
+    speed: Annotated[float, typer.Option(help="rec: playback speed factor")] = 1.0,
+    wait: Annotated[float, typer.Option(help="seconds to wait for a subscriber before starting")] = 5.0,
+) -> None:
+    """Publish a Human3.6M-format clip (skeleton messages, world frame) or a bus recording, paced by its timestamps."""
+    import threading
+
+    from hdt_service.config import Settings
+    from hdt_service.logs import setup_logging
+    from hdt_service.services import replay as rp
+    from hdt_service.services.twin import install_stop_signals
+    from hdt_service.twin.bus import Bus
+    from hdt_service.twin.recording import RecordingError
+
+    log = setup_logging("replay")
+    try:
+        src = rp.parse_source(source)
+        xyz = tuple(float(v) for v in offset.split(","))
+        if len(xyz) != 3:
+            raise rp.ReplayError(f"--offset must be x,y,z metres, got {offset!r}")
+        if src.kind == "h36m" and (subject is None or action is None):
+            raise rp.ReplayError("h36m sources need --subject and --action")
+        settings = Settings()
+    except (ValueError, rp.ReplayError) as e:
+        raise typer.BadParameter(str(e)) from None
+    log.info("effective config:\n%s", settings.describe())
+    stop = threading.Event()
+    install_stop_signals(stop)
+    try:
+        with Bus(settings, service="replay") as bus:
+            bus.declare_alive("replay")
+            if src.kind == "h36m":
+                if wait > 0 and not bus.publisher(bus.keys.skeleton(track)).wait_matched(wait):
+                    log.warning("no subscriber on %s after %.1f s; publishing anyway", bus.keys.skeleton(track), wait)
+                n = rp.replay_h36m(bus, src.path, subject, action, camera=camera, rate=rate, loop=loop, track=track,
+                                   offset=xyz, stop=stop)  # fmt: skip
+            else:
+                if wait > 0 and not bus.wait_connected(wait):
+                    log.warning("no Zenoh peer or router after %.1f s; publishing anyway", wait)
+                n = rp.replay_recording(bus, src.path, loop=loop, raw=raw, speed=speed, stop=stop)
+    except (rp.ReplayError, RecordingError, ValueError) as e:
+        raise typer.BadParameter(str(e)) from None
+    log.info("replay done: %d messages", n)
+    typer.echo(f"published {n} messages")
