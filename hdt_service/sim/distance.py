@@ -3,9 +3,9 @@
 d_rh (robot-human) and d_ro (robot-obstacle) of the co-evolution paper are the
 smallest signed gaps between the robot's link capsules and the human's limb
 capsules / the obstacles, metres (negative = penetration), with the closest
-points on both sides. Everything here is batched numpy so one env step costs
-one call. Why not coal: its per-pair Python call (~2 us each, ~100 pairs) is
-slower than one vectorised pass over all pairs.
+points on both sides. All pairs of two capsule sets come from one compiled
+call, so one env step costs one call. Why not coal: its per-pair Python call
+(~2 us each, ~100 pairs per step) costs more than the whole step budget.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 _EPS = 1e-12
 
@@ -57,29 +58,97 @@ def segment_closest_points(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: n
     return np.linalg.norm(c1 - c2, axis=-1), c1, c2
 
 
+@njit(cache=True, fastmath=False)
+def _capsule_gaps(seg_a, rad_a, seg_b, rad_b, gaps, s_out, t_out):  # pragma: no cover - compiled
+    K, M = seg_a.shape[0], seg_b.shape[0]
+    for i in range(K):
+        px, py, pz = seg_a[i, 0, 0], seg_a[i, 0, 1], seg_a[i, 0, 2]
+        ux, uy, uz = seg_a[i, 1, 0] - px, seg_a[i, 1, 1] - py, seg_a[i, 1, 2] - pz
+        a = max(ux * ux + uy * uy + uz * uz, 1e-12)
+        for j in range(M):
+            qx, qy, qz = seg_b[j, 0, 0], seg_b[j, 0, 1], seg_b[j, 0, 2]
+            vx, vy, vz = seg_b[j, 1, 0] - qx, seg_b[j, 1, 1] - qy, seg_b[j, 1, 2] - qz
+            rx, ry, rz = px - qx, py - qy, pz - qz
+            e = max(vx * vx + vy * vy + vz * vz, 1e-12)
+            b = ux * vx + uy * vy + uz * vz
+            c = ux * rx + uy * ry + uz * rz
+            f = vx * rx + vy * ry + vz * rz
+            denom = a * e - b * b
+            # Ericson 5.1.9 as alternating clamped minimisation: any s works for parallel segments
+            sv = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > 1e-12 * a * e else 0.0
+            tv = min(max((b * sv + f) / e, 0.0), 1.0)
+            sv = min(max((b * tv - c) / a, 0.0), 1.0)
+            dx = rx + sv * ux - tv * vx
+            dy = ry + sv * uy - tv * vy
+            dz = rz + sv * uz - tv * vz
+            gaps[i, j] = np.sqrt(dx * dx + dy * dy + dz * dz) - rad_a[i] - rad_b[j]
+            s_out[i, j] = sv
+            t_out[i, j] = tv
+
+
 def capsule_distance_matrix(seg_a: np.ndarray, rad_a: np.ndarray, seg_b: np.ndarray, rad_b: np.ndarray
                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Signed gaps between every capsule of a ``(K, 2, 3)`` and of b ``(M, 2, 3)`` (metres).
 
-    Returns ``(gaps (K, M), axis points on a (K, M, 3), axis points on b (K, M, 3))``.
+    Returns ``(gaps (K, M), s (K, M), t (K, M))`` where ``s``/``t`` locate the closest
+    axis points as fractions along each segment. A compiled loop (numba): this runs
+    once per env step, and ~40 tiny numpy calls would cost ten times as much.
     """
-    pa, qa = seg_a[:, None, 0], seg_a[:, None, 1]
-    pb, qb = seg_b[None, :, 0], seg_b[None, :, 1]
-    dist, c1, c2 = segment_closest_points(*np.broadcast_arrays(pa, qa, pb, qb))
-    return dist - rad_a[:, None] - rad_b[None, :], c1, c2
+    K, M = len(seg_a), len(seg_b)
+    gaps, s, t = np.empty((K, M)), np.empty((K, M)), np.empty((K, M))
+    _capsule_gaps(np.ascontiguousarray(seg_a, dtype=np.float64), np.ascontiguousarray(rad_a, dtype=np.float64),
+                  np.ascontiguousarray(seg_b, dtype=np.float64), np.ascontiguousarray(rad_b, dtype=np.float64),
+                  gaps, s, t)
+    return gaps, s, t
+
+
+@njit(cache=True)
+def _group_minima(seg_a, rad_a, seg_b, rad_b, group, gap, pa, pb, ia, ib):  # pragma: no cover - compiled
+    """Per group g of b's capsules: the smallest gap to a and the surface points realising it."""
+    K, M = seg_a.shape[0], seg_b.shape[0]
+    gaps, s, t = np.empty((K, M)), np.empty((K, M)), np.empty((K, M))
+    _capsule_gaps(seg_a, rad_a, seg_b, rad_b, gaps, s, t)
+    gap[:] = np.inf
+    for i in range(K):
+        for j in range(M):
+            g = group[j]
+            if gaps[i, j] < gap[g]:
+                gap[g], ia[g], ib[g] = gaps[i, j], i, j
+    for g in range(gap.shape[0]):
+        if ia[g] < 0:
+            continue
+        i, j = ia[g], ib[g]
+        ca = seg_a[i, 0] + s[i, j] * (seg_a[i, 1] - seg_a[i, 0])
+        cb = seg_b[j, 0] + t[i, j] * (seg_b[j, 1] - seg_b[j, 0])
+        u = cb - ca
+        n = np.sqrt(np.sum(u * u))
+        u = u / n if n > 1e-9 else np.array([0.0, 0.0, 1.0])
+        pa[g] = ca + u * rad_a[i]
+        pb[g] = cb - u * rad_b[j]
+
+
+def min_separations(seg_a: np.ndarray, rad_a: np.ndarray, seg_b: np.ndarray, rad_b: np.ndarray,
+                    groups: np.ndarray, n_groups: int) -> list[Separation]:
+    """The closest pair between capsule set a ``(K, 2, 3)`` and each group of set b ``(M, 2, 3)``.
+
+    ``groups (M,)`` int gives each of b's capsules its group (e.g. 0 = obstacles, 1 = human);
+    an empty group gives an infinite gap. ``index_b`` is the row in ``seg_b``.
+    """
+    gap = np.empty(n_groups)
+    pa, pb = np.full((n_groups, 3), np.nan), np.full((n_groups, 3), np.nan)
+    ia, ib = np.full(n_groups, -1, dtype=np.int64), np.full(n_groups, -1, dtype=np.int64)
+    if len(seg_a) and len(seg_b):
+        _group_minima(np.ascontiguousarray(seg_a, dtype=np.float64), np.ascontiguousarray(rad_a, dtype=np.float64),
+                      np.ascontiguousarray(seg_b, dtype=np.float64), np.ascontiguousarray(rad_b, dtype=np.float64),
+                      np.ascontiguousarray(groups, dtype=np.int64), gap, pa, pb, ia, ib)
+    else:
+        gap[:] = np.inf
+    return [Separation(float(gap[g]), pa[g], pb[g], int(ia[g]), int(ib[g])) for g in range(n_groups)]
 
 
 def min_separation(seg_a: np.ndarray, rad_a: np.ndarray, seg_b: np.ndarray, rad_b: np.ndarray) -> Separation:
     """The closest pair of capsules between sets a ``(K, 2, 3)`` and b ``(M, 2, 3)``, with surface points."""
-    if len(seg_b) == 0 or len(seg_a) == 0:
-        return Separation(float("inf"), np.full(3, np.nan), np.full(3, np.nan), -1, -1)
-    gaps, c1, c2 = capsule_distance_matrix(seg_a, rad_a, seg_b, rad_b)
-    i, j = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
-    axis_a, axis_b = c1[i, j], c2[i, j]
-    u = axis_b - axis_a
-    n = np.linalg.norm(u)
-    u = u / n if n > _EPS else np.array([0.0, 0.0, 1.0])
-    return Separation(float(gaps[i, j]), axis_a + u * rad_a[i], axis_b - u * rad_b[j], int(i), int(j))
+    return min_separations(seg_a, rad_a, seg_b, rad_b, np.zeros(len(seg_b), dtype=np.int64), 1)[0]
 
 
 def capsule_plane_gap(seg: np.ndarray, rad: np.ndarray, height: float) -> tuple[float, int]:

@@ -21,6 +21,7 @@ makes ~5,000 steps/s per core possible; MuJoCo is used for ``render()``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from functools import cache
 from pathlib import Path
@@ -29,7 +30,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from hdt_service.sim.distance import capsule_plane_gap, min_separation
+from hdt_service.sim.distance import min_separations
 from hdt_service.sim.human import (
     HUMAN_RADII,
     ClipHuman,
@@ -170,10 +171,13 @@ class HRCEnv(gym.Env):
         self.render_mode = render_mode
         self._scene = None
         self.observation_space = gym.spaces.Box(-10.0, 10.0, shape=(16,), dtype=np.float32)
+        self._obs_lo, self._obs_hi = self.observation_space.low, self.observation_space.high
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(7,), dtype=np.float32)
         self._lo, self._hi = np.array(self.cfg.workspace_lo), np.array(self.cfg.workspace_hi)
         self._obstacle_seg = np.array([[PILLAR[0], PILLAR[1]]])
         self._obstacle_rad = np.array([PILLAR[2]])
+        self._other_rad = np.concatenate([self._obstacle_rad, HUMAN_RADII])
+        self._groups = np.array([0] * len(self._obstacle_rad) + [1] * len(HUMAN_RADII), dtype=np.int64)
         # base and shoulder are bolted to the bench: they are not checked against its plane
         self._plane_caps = np.array([i for i, c in enumerate(self.robot.capsules)
                                      if c.link not in ("base_link", "shoulder_link")])
@@ -226,26 +230,29 @@ class HRCEnv(gym.Env):
         """Forward kinematics at ``self.q`` and the true and measured d_rh, d_ro."""
         robot = self.robot
         robot.forward(self.q)
-        self.tcp = robot.data.oMf[robot.tcp_frame].translation.copy()
-        seg, rad = robot.capsule_segments(), robot.capsule_radii
-        obst = min_separation(seg, rad, self._obstacle_seg, self._obstacle_rad)
-        plane, k = capsule_plane_gap(seg[self._plane_caps], rad[self._plane_caps], 0.0)
-        if plane < obst.distance:
-            low = seg[self._plane_caps[k]]
-            p = low[int(np.argmin(low[:, 2]))]
-            self.d_ro, self.p_obstacle = plane, np.array([p[0], p[1], 0.0])
-        else:
-            self.d_ro, self.p_obstacle = obst.distance, obst.point_b
+        self.tcp = robot.tcp_pos
+        seg, rad = robot.segments, robot.capsule_radii
         if self.skeleton is not None:
-            hum = min_separation(seg, rad, skeleton_capsules(self.skeleton), HUMAN_RADII)
+            others = np.concatenate([self._obstacle_seg, skeleton_capsules(self.skeleton)])
+            obst, hum = min_separations(seg, rad, others, self._other_rad, self._groups, 2)
             self.d_rh, self.p_human = hum.distance, hum.point_b
         else:
+            (obst,) = min_separations(seg, rad, self._obstacle_seg, self._obstacle_rad, self._groups[:1], 1)
             self.d_rh, self.p_human = float("inf"), None
-        rng, sigma = self.np_random, self.cfg.noise_sigma_m
-        noise = rng.normal(0.0, sigma, 2) if sigma > 0 else (0.0, 0.0)
-        cap = self.cfg.obs_distance_cap_m
-        self.d_ro_meas = min(self.d_ro + noise[0], cap)
-        self.d_rh_meas = min(self.d_rh + noise[1], cap)
+        zlow = seg[self._plane_caps, :, 2].min(axis=1) - rad[self._plane_caps]
+        k = int(np.argmin(zlow))
+        if zlow[k] < obst.distance:  # the bench top (z = 0) is the nearest obstacle
+            low = seg[self._plane_caps[k]]
+            p = low[0] if low[0, 2] <= low[1, 2] else low[1]
+            self.d_ro, self.p_obstacle = float(zlow[k]), np.array([p[0], p[1], 0.0])
+        else:
+            self.d_ro, self.p_obstacle = obst.distance, obst.point_b
+        sigma, cap = self.cfg.noise_sigma_m, self.cfg.obs_distance_cap_m
+        if sigma > 0:
+            n0, n1 = self.np_random.normal(0.0, sigma, 2)
+            self.d_ro_meas, self.d_rh_meas = min(self.d_ro + n0, cap), min(self.d_rh + n1, cap)
+        else:
+            self.d_ro_meas, self.d_rh_meas = min(self.d_ro, cap), min(self.d_rh, cap)
 
     def _hazard_point(self) -> np.ndarray:
         if self.p_human is not None and self.d_rh <= self.d_ro:
@@ -254,7 +261,8 @@ class HRCEnv(gym.Env):
 
     def _progress_distances(self) -> tuple[float, float]:
         st: TaskStatus = self.status
-        return float(np.linalg.norm(self.tcp - st.target)), float(np.linalg.norm(self.tcp - st.place))
+        dt, dp = self.tcp - st.target, self.tcp - st.place
+        return math.sqrt(dt @ dt), math.sqrt(dp @ dp)
 
     def _reward(self) -> float:
         rc, st = self.cfg.reward, self.status
@@ -276,9 +284,10 @@ class HRCEnv(gym.Env):
     def _obs(self) -> np.ndarray:
         st = self.status
         d_gt, d_gp = self._progress_distances()
-        obs = np.concatenate([self.tcp, st.target, self._hazard_point(), st.place,
-                              [self.d_ro_meas, self.d_rh_meas, d_gt, d_gp]])
-        return np.clip(obs, -10.0, 10.0).astype(np.float32)
+        obs = np.empty(16, dtype=np.float32)
+        obs[0:3], obs[3:6], obs[6:9], obs[9:12] = self.tcp, st.target, self._hazard_point(), st.place
+        obs[12:16] = self.d_ro_meas, self.d_rh_meas, d_gt, d_gp
+        return np.minimum(np.maximum(obs, self._obs_lo), self._obs_hi)
 
     def _info(self, reward: float) -> dict[str, Any]:
         info = self.metrics.as_info()

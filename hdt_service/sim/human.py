@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
 from hdt_service.skeleton.layouts import H36M17
 
@@ -71,13 +72,28 @@ def check_skeleton(joints: np.ndarray, where: str = "skeleton") -> np.ndarray:
     return a
 
 
-def skeleton_capsules(joints: np.ndarray) -> np.ndarray:
-    """Capsule segments ``(8, 2, 3)`` world metres for an H36M-17 skeleton ``(17, 3)``."""
-    seg = np.stack([joints[_A], joints[_B]], axis=1)
-    fore = joints[[J["l_wrist"], J["r_wrist"]]] - joints[_ELBOW_OF_HAND]
-    n = np.linalg.norm(fore, axis=1, keepdims=True)
-    seg[_HANDS, 1] += fore / np.maximum(n, 1e-9) * HAND_LENGTH_M
+@njit(cache=True)
+def _skeleton_capsules(joints, idx_a, idx_b, hands, elbows, hand_length):  # pragma: no cover - compiled
+    n = idx_a.shape[0]
+    seg = np.empty((n, 2, 3))
+    for k in range(n):
+        seg[k, 0] = joints[idx_a[k]]
+        seg[k, 1] = joints[idx_b[k]]
+    for h in range(hands.shape[0]):
+        k = hands[h]
+        fore = joints[idx_a[k]] - joints[elbows[h]]
+        nrm = max(np.sqrt(np.sum(fore * fore)), 1e-9)
+        seg[k, 1] = seg[k, 1] + fore / nrm * hand_length
     return seg
+
+
+def skeleton_capsules(joints: np.ndarray) -> np.ndarray:
+    """Capsule segments ``(8, 2, 3)`` world metres for an H36M-17 skeleton ``(17, 3)`` (radii: HUMAN_RADII).
+
+    Hand capsules extend the forearm direction by ``HAND_LENGTH_M`` past the wrist.
+    """
+    return _skeleton_capsules(np.ascontiguousarray(joints, dtype=np.float64), _A, _B, _HANDS, _ELBOW_OF_HAND,
+                              HAND_LENGTH_M)
 
 
 def heading(joints: np.ndarray) -> np.ndarray:
@@ -138,25 +154,34 @@ def body_to_world(body: np.ndarray, stand_xy: np.ndarray, facing: np.ndarray, fl
     return body @ R.T + [stand_xy[0], stand_xy[1], floor_z]
 
 
+@njit(cache=True)
+def _two_link(shoulder, wrist, upper, fore, pole):  # pragma: no cover - compiled
+    d = wrist - shoulder
+    n = np.sqrt(np.sum(d * d))
+    reach = upper + fore - 1e-6
+    if n > reach:
+        d = d * (reach / n)
+        n = reach
+        wrist = shoulder + d
+    n = max(n, 1e-9)
+    u = d / n
+    a = (upper * upper - fore * fore + n * n) / (2.0 * n)
+    h = np.sqrt(max(upper * upper - a * a, 0.0))
+    perp = pole - np.sum(pole * u) * u
+    pn = np.sqrt(np.sum(perp * perp))
+    perp = perp / pn if pn > 1e-9 else np.array([0.0, 0.0, -1.0])
+    return shoulder + a * u + h * perp, wrist
+
+
 def two_link_elbow(shoulder: np.ndarray, wrist: np.ndarray, upper: float, fore: float,
                    pole: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Elbow for a shoulder-wrist pair with bone lengths (metres); the elbow bends towards ``pole``.
 
     Returns ``(elbow (3,), wrist (3,))``; a wrist out of reach is pulled in to full extension.
+    Compiled (numba): the HMM worker calls it twice per env step.
     """
-    d = wrist - shoulder
-    n = float(np.linalg.norm(d))
-    reach = upper + fore - 1e-6
-    if n > reach:
-        d, n = d * (reach / n), reach
-        wrist = shoulder + d
-    u = d / max(n, 1e-9)
-    a = (upper**2 - fore**2 + n**2) / (2 * max(n, 1e-9))
-    h = np.sqrt(max(upper**2 - a**2, 0.0))
-    perp = pole - np.dot(pole, u) * u
-    pn = np.linalg.norm(perp)
-    perp = perp / pn if pn > 1e-9 else np.array([0.0, 0.0, -1.0])
-    return shoulder + a * u + h * perp, wrist
+    return _two_link(np.asarray(shoulder, dtype=np.float64), np.asarray(wrist, dtype=np.float64), float(upper),
+                     float(fore), np.asarray(pole, dtype=np.float64))
 
 
 class HumanModel(Protocol):
@@ -376,8 +401,13 @@ class HMMHuman:
         sh, el, wr = (J["l_shoulder"], J["r_shoulder"]), (J["l_elbow"], J["r_elbow"]), (J["l_wrist"], J["r_wrist"])
         self._arm = [(sh[i], el[i], wr[i], float(np.linalg.norm(self.base[el[i]] - self.base[sh[i]])),
                       float(np.linalg.norm(self.base[wr[i]] - self.base[el[i]]))) for i in range(2)]
+        front = np.array([self.facing[0], self.facing[1], 0.0])
+        # elbows bend outwards, down and a little back, as people reaching over a bench do
+        self._poles = [-front * 0.2 + (self.base[s] - self.base[J["thorax"]]) * 2.0 + np.array([0.0, 0.0, -1.0])
+                       for s, *_ in self._arm]
         self._rng = np.random.default_rng(0)
         self.skeleton = self.base.copy()
+        self._posed: np.ndarray | None = None
 
     # body frame -> world for wrist targets
     def _to_world(self, feat6: np.ndarray) -> np.ndarray:
@@ -387,6 +417,7 @@ class HMMHuman:
 
     def reset(self, rng: np.random.Generator) -> np.ndarray:
         self._rng = rng
+        self._posed = None
         self._state = int(rng.choice(self.hmm.n_states, p=self.hmm.startprob / self.hmm.startprob.sum()))
         self._wrists = self._target_for(self._state)
         self._new_segment()
@@ -433,13 +464,12 @@ class HMMHuman:
         self._new_segment()
 
     def _pose(self) -> np.ndarray:
+        if self._posed is not None and np.array_equal(self._posed, self._wrists):
+            return self.skeleton  # standing still: same pose as last step
         sk = self.base.copy()
-        front = np.array([self.facing[0], self.facing[1], 0.0])
         for i, (s, e, w, upper, fore) in enumerate(self._arm):
-            side = self.base[s] - self.base[J["thorax"]]
-            pole = -front * 0.2 + side * 2.0 + np.array([0.0, 0.0, -1.0])
-            sk[e], sk[w] = two_link_elbow(self.base[s], self._wrists[i], upper, fore, pole)
-        self.skeleton = sk
+            sk[e], sk[w] = _two_link(self.base[s], self._wrists[i], upper, fore, self._poles[i])
+        self.skeleton, self._posed = sk, self._wrists.copy()
         return sk
 
 

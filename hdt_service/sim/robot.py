@@ -20,6 +20,7 @@ from importlib.metadata import distribution
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 TCP_OFFSET_M = 0.10
 """Distance from the flange (tool0) to the tool centre point along tool0 z, metres."""
@@ -127,17 +128,15 @@ class UR3:
             link = self.model.frames[g.parentFrame].name
             self.meshes[link] = (np.asarray(mesh.vertices) @ (R * g.meshScale).T + t, np.asarray(mesh.faces))
         self.capsules = self._fit_capsules()
-        # capsule end points become Pinocchio frames, so one framesForwardKinematics gives them all
-        self._cap_frames: list[tuple[int, int]] = []
-        for k, cap in enumerate(self.capsules):
-            fid = self.model.getFrameId(cap.link)
-            parent = self.model.frames[fid]
-            ids = []
-            for end, p in (("a", cap.a), ("b", cap.b)):
-                local = parent.placement * pin.SE3(np.eye(3), p)
-                ids.append(self.model.addFrame(pin.Frame(f"cap{k}_{end}", parent.parentJoint, fid, local,
-                                                         pin.FrameType.OP_FRAME)))
-            self._cap_frames.append((ids[0], ids[1]))
+        # capsule end points in their joint's frame, so one batched transform places them all
+        frames = [self.model.frames[self.model.getFrameId(c.link)] for c in self.capsules]
+        self._cap_joint = np.array([f.parentJoint for f in frames]) - 1
+        self._cap_local = np.array([[f.placement.act(c.a), f.placement.act(c.b)] for f, c in zip(frames, self.capsules,
+                                                                                               strict=True)])
+        tcp = self.model.frames[self.tcp_frame]
+        self._tcp_joint = tcp.parentJoint - 1
+        self._tcp_R, self._tcp_p = tcp.placement.rotation.copy(), tcp.placement.translation.copy()
+        self._q_last: np.ndarray | None = None
         self.capsule_radii = np.array([c.radius for c in self.capsules])
         self.data = self.model.createData()
         self.q_lower = np.maximum(self.model.lowerPositionLimit, -2 * np.pi)
@@ -174,26 +173,38 @@ class UR3:
 
     # -- kinematics --------------------------------------------------------
     def forward(self, q: np.ndarray) -> None:
-        """Update joint and frame placements for configuration ``q`` (6,) radians."""
-        self._pin.framesForwardKinematics(self.model, self.data, q)
+        """Kinematics at ``q`` (6,) radians: joint placements, joint Jacobians, TCP, capsules.
+
+        Afterwards :attr:`tcp_pos` (3,), :attr:`tcp_rot` (3, 3) tool->world and
+        :attr:`segments` (K, 2, 3) world metres hold the results; Pinocchio's
+        ``data.oMf`` is *not* updated (call :meth:`link_poses` for frames).
+        """
+        q = np.asarray(q, dtype=np.float64)
+        self._pin.computeJointJacobians(self.model, self.data, q)
+        oMi = self.data.oMi
+        H = np.array([oMi[j].homogeneous for j in range(1, self.model.njoints)])
+        self.segments = _place_points(H, self._cap_joint, self._cap_local)
+        Ht = H[self._tcp_joint]
+        self.tcp_pos = Ht[:3, :3] @ self._tcp_p + Ht[:3, 3]
+        self.tcp_rot = Ht[:3, :3] @ self._tcp_R
+        self._q_last = q.copy()
 
     def tcp(self, q: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """TCP ``(position (3,) world metres, rotation (3, 3) tool->world)``; ``q=None`` reuses :meth:`forward`."""
         if q is not None:
             self.forward(q)
-        M = self.data.oMf[self.tcp_frame]
-        return M.translation.copy(), M.rotation.copy()
+        return self.tcp_pos.copy(), self.tcp_rot.copy()
 
     def capsule_segments(self, q: np.ndarray | None = None) -> np.ndarray:
         """Capsule end points ``(K, 2, 3)`` world metres (radii in :attr:`capsule_radii`)."""
         if q is not None:
             self.forward(q)
-        oMf = self.data.oMf
-        return np.array([(oMf[a].translation, oMf[b].translation) for a, b in self._cap_frames])
+        return self.segments
 
     def link_poses(self, q: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """World pose ``(position, rotation)`` of every arm link, tool0 and tcp at ``q``."""
-        self.forward(q)
+        """World pose ``(position, rotation)`` of every arm link, tool0 and tcp at ``q`` (Pinocchio frames)."""
+        self._pin.framesForwardKinematics(self.model, self.data, q)
+        self._q_last = None  # framesForwardKinematics does not refresh the Jacobians
         out = {}
         for name in (*ARM_LINKS, "tool0", "tcp"):
             M = self.data.oMf[self.model.getFrameId(name)]
@@ -206,23 +217,43 @@ class UR3:
 
         ``p_target`` world metres, ``R_target`` tool->world rotation (``None``: position only).
         With ``dt`` the step is limited by the joint speed limits over ``dt`` seconds.
-        Joint limits are enforced by clipping.
+        Joint limits are enforced by clipping. Reuses :meth:`forward` when it was last called at ``q``.
         """
         pin = self._pin
-        pin.framesForwardKinematics(self.model, self.data, q)
-        M = self.data.oMf[self.tcp_frame]
-        J = pin.computeFrameJacobian(self.model, self.data, q, self.tcp_frame, pin.LOCAL_WORLD_ALIGNED)
-        e_p = p_target - M.translation
+        if self._q_last is None or not np.array_equal(self._q_last, q):
+            self.forward(q)
+        J = pin.getFrameJacobian(self.model, self.data, self.tcp_frame, pin.LOCAL_WORLD_ALIGNED)
+        e_p = p_target - self.tcp_pos
         if R_target is None:
             J, err = J[:3], e_p
         else:
-            err = np.concatenate([e_p, pin.log3(R_target @ M.rotation.T)])
-        dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(J.shape[0]), err)
-        if dt is not None:
-            scale = np.max(np.abs(dq) / (self.v_max * dt))
-            if scale > 1.0:
-                dq = dq / scale
-        return np.clip(q + dq, self.q_lower, self.q_upper)
+            err = np.concatenate([e_p, pin.log3(R_target @ self.tcp_rot.T)])
+        return _dls_step(q, J, err, damping, self.v_max * (dt if dt is not None else np.inf), self.q_lower,
+                         self.q_upper)
+
+
+@njit(cache=True)
+def _dls_step(q, J, err, damping, dq_max, lo, hi):  # pragma: no cover - compiled
+    """q + J^T (J J^T + damping I)^-1 err, scaled into |dq| <= dq_max, clipped to [lo, hi]."""
+    n = J.shape[0]
+    dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(n), err)
+    scale = np.max(np.abs(dq) / dq_max)
+    if scale > 1.0:
+        dq = dq / scale
+    return np.minimum(np.maximum(q + dq, lo), hi)
+
+
+@njit(cache=True)
+def _place_points(H, joint, local):  # pragma: no cover - compiled
+    """World points (K, 2, 3) of link-local points ``local`` (K, 2, 3) on joints ``joint`` (K,) with poses H."""
+    out = np.empty_like(local)
+    for k in range(local.shape[0]):
+        j = joint[k]
+        for e in range(2):
+            for r in range(3):
+                out[k, e, r] = (H[j, r, 0] * local[k, e, 0] + H[j, r, 1] * local[k, e, 1]
+                                + H[j, r, 2] * local[k, e, 2] + H[j, r, 3])
+    return out
 
 
 @cache

@@ -17,6 +17,7 @@ are on the robot's right; the worker stands across the bench at x = 0.85.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -137,10 +138,10 @@ class ButtonPress(Task):
     def update(self, tcp: np.ndarray, closed: bool, board_dy: float) -> TaskStatus:
         events: list[str] = []
         self.cap[1] += board_dy
-        lateral = float(np.hypot(tcp[0] - self.cap[0], tcp[1] - self.cap[1]))
+        lateral = math.hypot(tcp[0] - self.cap[0], tcp[1] - self.cap[1])
         over = lateral < self.cap_radius_m
-        self.depression = float(np.clip(self.cap[2] - tcp[2], 0.0, self.travel_m)) if over else 0.0
-        if self.stage == 0 and np.linalg.norm(tcp - self.cap) < self.approach_tol_m:
+        self.depression = min(max(float(self.cap[2] - tcp[2]), 0.0), self.travel_m) if over else 0.0
+        if self.stage == 0 and dist(tcp, self.cap) < self.approach_tol_m:
             self._advance(1, events)
         if self.stage == 1 and self.depression > 0.3 * self.travel_m:
             self._advance(2, events)
@@ -180,11 +181,11 @@ class DrawerOpen(Task):
         self.closed_handle[1] += board_dy
         if self.grasped:
             # the drawer slides along -x only: follow the TCP's x, clamp to the travel
-            self.opening = float(np.clip(self.closed_handle[0] - tcp[0], 0.0, self.open_m))
-            if not closed or np.linalg.norm(tcp - self.handle) > self.slip_m:
+            self.opening = min(max(float(self.closed_handle[0] - tcp[0]), 0.0), self.open_m)
+            if not closed or dist(tcp, self.handle) > self.slip_m:
                 self.grasped = False
                 self.stage = 0
-        near = np.linalg.norm(tcp - self.handle) < self.approach_tol_m
+        near = dist(tcp, self.handle) < self.approach_tol_m
         if self.stage == 0 and near:
             self._advance(1, events)
         if self.stage == 1 and near and closed:
@@ -228,13 +229,13 @@ class PickPlace(Task):
             self.obj = tcp.copy()
             if not closed:
                 self.held = False
-                if np.linalg.norm(self.obj - self.place) < self.place_tol_m:
+                if dist(self.obj, self.place) < self.place_tol_m:
                     self.obj = self.place.copy()
                     self._advance(3, events)
                     return self._status(events)
                 self._drop()
                 self.stage = 0
-        near = np.linalg.norm(tcp - self.obj) < self.approach_tol_m
+        near = dist(tcp, self.obj) < self.approach_tol_m
         if self.stage == 0 and near:
             self._advance(1, events)
         if self.stage == 1 and near and closed:
@@ -259,11 +260,17 @@ TASKS: dict[str, type[Task]] = {t.name: t for t in (ButtonPress, DrawerOpen, Pic
 
 # --------------------------------------------------------------- metrics --
 
+def dist(u: np.ndarray, v: np.ndarray) -> float:
+    """Euclidean distance between two (3,) points, metres (math.sqrt: numpy's norm costs 5x on 3-vectors)."""
+    d = u - v
+    return math.sqrt(d @ d)
+
+
 def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     """Distance from point ``p`` to segment a-b (metres)."""
     ab = b - a
-    t = float(np.clip(np.dot(p - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
-    return float(np.linalg.norm(p - (a + t * ab)))
+    t = min(max(float((p - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0), 1.0)
+    return dist(p, a + t * ab)
 
 
 @dataclass
