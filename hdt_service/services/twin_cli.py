@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from typing import Annotated
 
 import typer
@@ -76,8 +77,10 @@ def replay(
                 n = rp.replay_h36m(bus, src.path, subject, action, camera=camera, rate=rate, loop=loop, track=track,
                                    offset=xyz, stop=stop)  # fmt: skip
             else:
-                if wait > 0 and not bus.wait_connected(wait):
-                    log.warning("no Zenoh peer or router after %.1f s; publishing anyway", wait)
+                if wait > 0:
+                    if not bus.wait_connected(wait):
+                        log.warning("no Zenoh peer or router after %.1f s; publishing anyway", wait)
+                    time.sleep(0.5)  # connected: give the subscribers' declarations a moment to arrive
                 n = rp.replay_recording(bus, src.path, loop=loop, raw=raw, speed=speed, stop=stop)
     except (rp.ReplayError, RecordingError, ValueError) as e:
         raise typer.BadParameter(str(e)) from None
