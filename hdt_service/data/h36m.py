@@ -98,7 +98,8 @@ def _check_3d(arr: Any, where: str, allow_nan: bool = False) -> np.ndarray:
         raise H36MFormatError(f"{where}: expected shape (T, 17 or 32, 3), got {a.shape}")
     if a.shape[0] == 0:
         raise H36MFormatError(f"{where}: no frames")
-    a = h36m32_to_17(a.astype(np.float32))
+    # float64 input stays float64 (a predictions file at full precision); the rest becomes float32.
+    a = h36m32_to_17(a if a.dtype == np.float64 else a.astype(np.float32))
     if not allow_nan and not np.isfinite(a).all():
         bad = np.argwhere(~np.isfinite(a))[0]
         raise H36MFormatError(f"{where}: NaN or infinity at frame {bad[0]}, joint {H36M17.joints[bad[1]]}")
@@ -106,7 +107,7 @@ def _check_3d(arr: Any, where: str, allow_nan: bool = False) -> np.ndarray:
 
 
 def load_3d(path: str | Path, key: str = "positions_3d") -> Positions3D:
-    """Read a 3D file (or a predictions file) as 17-joint float32 arrays in metres."""
+    """Read a 3D file (or a predictions file) as 17-joint arrays in metres (float32, or float64 if stored so)."""
     path = Path(path)
     obj = _as_nested(_load_npz_key(path, key), path, key)
     out: Positions3D = {}
