@@ -95,12 +95,16 @@ def loss_fn(cfg: TrainConfig, pred: torch.Tensor, y: torch.Tensor) -> torch.Tens
     return loss
 
 
-def lr_at(cfg: TrainConfig, step: int) -> float:
-    """Linear warm-up over 5 % of the steps, then cosine decay to 5 % of ``lr``."""
-    warm = max(1, cfg.steps // 20)
-    if step < warm:
-        return cfg.lr * (step + 1) / warm
-    t = (step - warm) / max(1, cfg.steps - warm)
+def lr_at(cfg: TrainConfig, step: int, elapsed_s: float) -> float:
+    """Linear warm-up over 5 % of the run, then cosine decay to 5 % of ``lr``.
+
+    Progress is the larger of ``step / steps`` and ``elapsed / max_minutes``, so a
+    run cut short by its time budget (a busy shared CPU) still ends decayed.
+    """
+    p = max(step / cfg.steps, elapsed_s / (cfg.max_minutes * 60))
+    if p < 0.05:
+        return cfg.lr * max(p, 1 / cfg.steps) / 0.05
+    t = (p - 0.05) / 0.95
     return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
 
 
@@ -183,7 +187,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         x, y = augment(*split.train.batch(rows), aug, gen)
         pruner, n = draw_pruner(cfg, rng)
         for g in opt.param_groups:
-            g["lr"] = lr_at(cfg, step)
+            g["lr"] = lr_at(cfg, step, time.monotonic() - t0)
         pred, tgt = forward_train(cfg, net, x, y, pruner, n)
         loss = loss_fn(cfg, pred, tgt)
         opt.zero_grad(set_to_none=True)
