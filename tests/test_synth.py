@@ -226,3 +226,17 @@ def test_cli_unknown_action_exits_2(tmp_path) -> None:
     res = CliRunner().invoke(app, ["data", "synth", "--out", str(tmp_path), "--actions", "Fly"])
     assert res.exit_code == 2
     assert "Fly" in res.output
+
+
+def test_bundled_sample_is_what_its_documented_command_generates() -> None:
+    from pathlib import Path
+
+    sample = Path(__file__).resolve().parents[1] / "pose_data" / "sample"
+    data = sy.synthesize(subjects=("S1", "S9"), seed=0, seconds_per_action=3.0, actions=("Reach", "Walk", "Sit"),
+                         takes=1)
+    bundled = load_3d(sample / sy.FILE_3D)
+    assert sorted(bundled) == ["S1", "S9"]
+    for s, acts in data.positions_3d.items():
+        assert sorted(bundled[s]) == sorted(acts)
+        for act, clip in acts.items():
+            np.testing.assert_allclose(bundled[s][act], clip, atol=1e-5)
