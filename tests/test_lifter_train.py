@@ -1,0 +1,64 @@
+"""``hdt train lifter``: a few steps on tiny data, resume, shipped weights + card (not a real training run)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from lifter_tinydata import write_tiny_set
+from typer.testing import CliRunner
+
+from hdt_service.cli import app
+from hdt_service.perception.lifter.registry import load_lifter
+
+MODELS = {
+    "dstformer": {"num_frames": 9, "dim": 16, "depth": 2, "heads": 2, "dim_rep": 16},
+    "tcn": {"filter_widths": [3, 3], "channels": 16},
+    "mlp": {"hidden": 16},
+}
+
+
+def write_config(tmp: Path, kind: str, steps: int) -> Path:
+    data = write_tiny_set(tmp / "data")
+    cfg = {
+        "kind": kind, "model": MODELS[kind], "out_dir": str(tmp / "run"), "models_dir": str(tmp / "models"),
+        "steps": steps, "eval_every": 2, "batch_size": 4, "out_frames": 3, "stride": 4, "val_windows": 4,
+        "data": [{"dir": str(data), "train_subjects": ["S1"], "test_subjects": ["S9"], "label": "tiny"}],
+        "ship": [{"name": f"tiny-{kind}", "prune": {"pruner": "dadc", "keep": 3} if kind == "dstformer" else None}],
+    }
+    if kind == "dstformer":
+        cfg["prune_training"] = {"other_blocks": [1, 2]}
+    path = tmp / "cfg.json"
+    path.write_text(json.dumps(cfg))
+    return path
+
+
+@pytest.mark.parametrize("kind", sorted(MODELS))
+def test_training_ships_a_loadable_model_with_a_card(tmp_path: Path, kind: str) -> None:
+    res = CliRunner().invoke(app, ["train", "lifter", "--config", str(write_config(tmp_path, kind, 2))])
+    assert res.exit_code == 0, res.output
+    lf = load_lifter(str(tmp_path / "models" / f"tiny-{kind}.pt"))
+    assert lf.kind == kind
+    metrics = json.loads((tmp_path / "models" / f"tiny-{kind}.json").read_text())
+    card = (tmp_path / "models" / f"tiny-{kind}.md").read_text()
+    assert f"{metrics['heldout']['tiny']['p1_mm']:.1f}" in card
+    assert (tmp_path / "run" / "learning_curve.png").is_file()
+
+
+def test_rerun_resumes_from_the_checkpoint(tmp_path: Path) -> None:
+    cfg = write_config(tmp_path, "mlp", 2)
+    runner = CliRunner()
+    assert runner.invoke(app, ["train", "lifter", "--config", str(cfg)]).exit_code == 0
+    res = runner.invoke(app, ["train", "lifter", "--config", str(cfg), "--steps", "4"])
+    assert res.exit_code == 0, res.output
+    curve = json.loads((tmp_path / "run" / "curve.json").read_text())
+    assert [c["step"] for c in curve] == [2, 4]
+
+
+def test_invalid_config_names_the_bad_field(tmp_path: Path) -> None:
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps({"kind": "dstformer", "data": [], "stepz": 3}))
+    res = CliRunner().invoke(app, ["train", "lifter", "--config", str(path)])
+    assert res.exit_code == 2
+    assert "stepz" in res.output
