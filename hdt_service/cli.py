@@ -38,6 +38,9 @@ from hdt_service.services.twin_cli import serve_twin as serve_twin_command  # no
 
 serve_app.command("twin")(serve_twin_command)
 app.command("replay")(replay_command)
+from hdt_service.viz.cli import viz as viz_command  # noqa: E402
+
+app.command("viz")(viz_command)
 # sim:
 # demo:
 
