@@ -23,6 +23,7 @@ def synth(
     actions: str | None = typer.Option(None, "--actions", help="Comma-separated action groups (default: all)."),
     takes: int = typer.Option(2, "--takes", help="Takes per action ('Walk', 'Walk 1', ...)."),
     preview: bool = typer.Option(True, "--preview/--no-preview", help="Write preview.png."),
+    cameras_file: Path | None = typer.Option(None, "--cameras-file", help="Cameras JSON (default: built-in H36M)."),
 ) -> None:
     """Generate a synthetic Human3.6M-format set (50 Hz, 4 Human3.6M cameras) into OUT.
 
@@ -33,17 +34,19 @@ def synth(
     from rich.console import Console
     from rich.table import Table
 
+    from hdt_service.data import synth as sy
     from hdt_service.data.actions import ACTIONS
     from hdt_service.data.synth import describe, synthesize
-    from hdt_service.skeleton.camera import CameraFileError
+    from hdt_service.skeleton.camera import CameraFileError, load_cameras
 
     console = Console()
     try:
+        rig = load_cameras(cameras_file) if cameras_file is not None else None
         result = synthesize(
             subjects=_split(subjects) or [], seed=seed, seconds_per_action=seconds_per_action,
-            actions=_split(actions), takes=takes, detections=detections, progress=True,
+            actions=_split(actions), takes=takes, detections=detections, rig=rig, progress=True,
         )
-    except (ValueError, CameraFileError) as e:
+    except (ValueError, CameraFileError, sy.PlacementError) as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2) from None
     paths = result.write(out, preview=preview)

@@ -111,14 +111,27 @@ def inside_images(joints: np.ndarray, cameras: Sequence[Camera], margin: float =
     return True
 
 
-def _place(joints: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Random heading and offset (uniform on a disc) for a clip: ``(R (3, 3), t (3,))``."""
+def capture_centre(cameras: Sequence[Camera]) -> np.ndarray:
+    """Floor point ``(2,)`` under the least-squares intersection of the cameras' optical axes (world metres)."""
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for cam in cameras:
+        d = cam.R_world_to_cam[2]  # the camera's z axis (viewing direction) in world coordinates
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ cam.translation
+    return np.linalg.lstsq(A, b, rcond=None)[0][:2]
+
+
+def _place(joints: np.ndarray, rng: np.random.Generator, centre: np.ndarray, radius: float
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Random heading and offset (uniform on a disc around ``centre``) for a clip: ``(R (3, 3), t (3,))``."""
     a = rng.uniform(0, 2 * np.pi)
     R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
-    r = PLACEMENT_RADIUS_M * np.sqrt(rng.random())
+    r = radius * np.sqrt(rng.random())
     phi = rng.uniform(0, 2 * np.pi)
-    centre = joints[:, 0, :2].mean(axis=0) @ R[:2, :2].T
-    t = np.array([r * np.cos(phi) - centre[0], r * np.sin(phi) - centre[1], 0.0])
+    mean_pelvis = joints[:, 0, :2].mean(axis=0) @ R[:2, :2].T
+    t = np.array([*(centre + r * np.array([np.cos(phi), np.sin(phi)]) - mean_pelvis), 0.0])
     return R, t
 
 
@@ -130,14 +143,14 @@ def generate_clip(body: Body, generator: Generator, cameras: Sequence[Camera], s
     how far the subject travels; raises :class:`PlacementError` if nothing fits.
     """
     motion_seq, place_seq = seq.spawn(2)
+    centre = capture_centre(cameras)
     extent = 1.0
     for _ in range(4):
         local = pose(body, generator(body, np.random.default_rng(motion_seq), duration_s, extent))
         rng = np.random.default_rng(place_seq)
         for attempt in range(6):
-            R, t = _place(local, rng)
-            if attempt == 5:  # last try: centre the clip's mean pelvis on the origin
-                t[:2] = -(local[:, 0, :2].mean(axis=0) @ R[:2, :2].T)
+            # Later attempts stay closer to the centre; the last one puts the mean pelvis on it.
+            R, t = _place(local, rng, centre, PLACEMENT_RADIUS_M * (1 - attempt / 5))
             joints = local @ R.T + t
             if inside_images(joints, cameras):
                 return joints
