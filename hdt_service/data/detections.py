@@ -12,7 +12,8 @@ Per camera view ``(T, 17, 2)`` pixels -> ``(T, 17, 3)`` pixels + confidence:
 * confidence: high when the error is small, falling with the error.
 
 The parameters are chosen to resemble a CPN/HRNet detector on Human3.6M
-(median error a few pixels on a 1000-pixel image, more on fast limbs).
+(on a 1000-pixel image: median error about 4.5 px, mean about 5 px, more on fast limbs;
+measured on `hdt data synth --detections` output).
 """
 
 from __future__ import annotations
@@ -47,8 +48,8 @@ class DetectorNoise:
         swap_rate_hz: left/right swap episodes per second; ``swap_frames`` mean episode length.
     """
 
-    jitter: float = 0.004
-    bias: float = 0.006
+    jitter: float = 0.005
+    bias: float = 0.008
     bias_rho: float = 0.95
     blur: float = 0.08
     drop_rate_hz: float = 0.03
