@@ -345,3 +345,15 @@ def test_unreadable_predictions_file_exits_2(small_h36m, tmp_path) -> None:
     bad.write_bytes(b"not a zip")
     res, _ = _eval_pred(small_h36m, tmp_path, bad)
     _expect_error(res, "bad.npz")
+
+
+def test_cameras_file_without_the_subject_exits_2(small_h36m, tmp_path, monkeypatch) -> None:
+    import hdt_service.perception.lifter.registry as registry
+    from hdt_service.skeleton.camera import save_cameras
+
+    only_s1 = tmp_path / "cams.json"
+    save_cameras(only_s1, {"S1": small_h36m.rig["S1"]})
+    monkeypatch.setattr(registry, "load_lifter", lambda name: _oracle(small_h36m, [0]))
+    res = _run("--data-3d", str(small_h36m.data_3d), "--data-2d", str(small_h36m.data_2d), "--cameras", "0",
+               "--cameras-file", str(only_s1), "--model", "oracle", "--out", str(tmp_path / "o"))
+    _expect_error(res, "S9", "cameras file")

@@ -194,7 +194,9 @@ def _task_screw(body: Body, rng: np.random.Generator, bench: Bench, plans: dict[
     for _ in range(int(rng.integers(1, 3))):
         screw = bench.fixture + [rng.uniform(-0.04, 0.06), s * rng.uniform(0.02, 0.08), 0.07]
         _reach(p, screw, rng, 0.005, swivel=0.2)
-        p.wiggle(rng.uniform(1.5, 3.5), np.array([0.008, 0.008, 0.003]), rng.uniform(1.5, 2.5) * body.speed, 0.3)
+        # Turning a screwdriver is forearm roll: with joint centres only, the wrist makes millimetre
+        # circles and the elbow swivels a little.
+        p.wiggle(rng.uniform(1.5, 3.5), np.array([0.006, 0.006, 0.003]), rng.uniform(1.5, 2.5) * body.speed, 0.12)
         p.hold(rng.uniform(0.1, 0.3))
     _sync(plans)
     for h in plans.values():
@@ -268,7 +270,7 @@ def _walk(body: Body, rng: np.random.Generator, duration_s: float, extent: float
     """Continuous walking around a loop with a gait cycle: planted feet, swing, pelvis vault, arm swing."""
     pad = 3.0  # simulate before and after the clip so feet are mid-gait at its edges
     n_all, t_all = _frames(duration_s + 2 * pad)
-    v = np.sqrt(body.speed) * rng.uniform(1.0, 1.35) * (1.0 + smooth_noise(rng, n_all, 0.06, 1.5)[:, 0])
+    v = np.sqrt(body.speed) * rng.uniform(0.95, 1.25) * (1.0 + smooth_noise(rng, n_all, 0.06, 1.5)[:, 0])
     pts, arc = _ellipse_path(rng, extent)
     s = (np.cumsum(v) / FPS + rng.uniform(0, arc[-1])) % arc[-1]
     root = np.column_stack([np.interp(s, arc, pts[:, 0]), np.interp(s, arc, pts[:, 1])])
