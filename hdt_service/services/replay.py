@@ -1,7 +1,8 @@
 """``hdt replay``: publish a Human3.6M-format clip or a bus recording, paced by its original timestamps.
 
-* ``h36m:FILE``: frames of ``positions_3d[subject][action]`` (world metres,
-  z up) become ``hdt.skeleton/1`` messages on ``hdt/<cell>/human/<track>/skeleton``
+* ``h36m:FILE``: frames of ``positions_3d[subject][action]`` (metres, in
+  Human3.6M's world frame: z up, origin at the capture volume's centre; move it
+  into the cell with ``--offset x,y,z``) become ``hdt.skeleton/1`` messages on ``hdt/<cell>/human/<track>/skeleton``
   (track ``0`` by default), one every ``1 / rate`` seconds (Human3.6M is 50 Hz),
   stamped with the wall clock at publication. The skeleton stays in the world
   frame. With ``--camera N`` (index into the subject's Human3.6M cameras) the

@@ -162,6 +162,11 @@ class DropCounters:
         summary = ", ".join(f"{k}={v}" for k, v in sorted(pending.items()))
         log.warning("%s: dropped %d messages (%s); last %s", self.name, sum(pending.values()), summary, detail)
 
+    def all_accounted_for(self) -> bool:
+        """True when every received sample has been counted as valid or dropped."""
+        with self._lock:
+            return self.received == self.valid + sum(self.drops.values())
+
     def stats(self) -> dict[str, Any]:
         """``{"received", "valid", "dropped", "drops": {reason: n}}`` (only reasons seen are listed)."""
         with self._lock:
@@ -217,10 +222,10 @@ class Subscription:
         self.counters = DropCounters(name or f"subscriber {key_expr}", log_interval_s)
         self._queue: DropOldestQueue[tuple[str, bytes, int]] = DropOldestQueue(queue_size)
         self._stop = threading.Event()
-        self._busy = threading.Event()
         self._worker = threading.Thread(target=self._run, name=f"hdt-sub {key_expr}", daemon=True)
-        self._worker.start()
+        # Declared before the worker starts (samples wait in the queue), so a failed declaration leaks no thread.
         self._sub = session.declare_subscriber(key_expr, self._on_sample)
+        self._worker.start()
 
     # Runs on a Zenoh thread: count, copy, enqueue. Nothing here may block or raise.
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -240,14 +245,12 @@ class Subscription:
         while not self._stop.is_set() or len(self._queue):
             batch = self._queue.get_batch(timeout=0.25)
             if batch:
-                self._busy.set()
                 for key, payload, t_recv in batch:
                     try:
                         self._handle(key, payload, t_recv)
                     except Exception as e:  # a bug in validation must not kill the worker
                         self.counters.count_drop("internal_error", f"{type(e).__name__}: {e} on {key}")
                         log.exception("internal error handling a sample on %s", key)
-                self._busy.clear()
             self.counters.maybe_log()
         self.counters.maybe_log(force=True)
 
@@ -277,13 +280,13 @@ class Subscription:
         return {**self.counters.stats(), "queued": len(self._queue)}
 
     def wait_idle(self, timeout: float = 5.0) -> bool:
-        """Wait until the queue is empty and the worker idle (for tests and orderly shutdown)."""
+        """Wait until every sample received so far is handled or dropped (for tests and orderly shutdown)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if not len(self._queue) and not self._busy.is_set():
+            if self.counters.all_accounted_for():
                 return True
             time.sleep(0.005)
-        return False
+        return self.counters.all_accounted_for()
 
     def close(self) -> None:
         """Undeclare the subscriber, handle what is queued, stop the worker."""
@@ -517,8 +520,8 @@ class QueryServer:
         self._queue: DropOldestQueue[zenoh.Query] = DropOldestQueue(queue_size)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"hdt-queryable {key}", daemon=True)
-        self._thread.start()
         self._qbl = session.declare_queryable(key, self._queue.put)
+        self._thread.start()
 
     def _run(self) -> None:
         while not self._stop.is_set():
