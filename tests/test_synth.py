@@ -91,8 +91,9 @@ def test_feet_stay_on_or_above_the_floor(small_h36m) -> None:
             assert clip[..., 2].min() > 0.03
 
 
-def test_bench_work_is_no_faster_than_a_human() -> None:
-    data = sy.synthesize(subjects=("S1", "S8"), seed=11, seconds_per_action=6.0, actions=BENCH_ACTIONS, takes=1)
+def test_bench_work_and_other_non_walking_actions_are_no_faster_than_a_human() -> None:
+    actions = (*BENCH_ACTIONS, "Turn", "Sit", "Bend", "Idle")
+    data = sy.synthesize(subjects=("S1", "S8"), seed=11, seconds_per_action=8.0, actions=actions, takes=1)
     for s, acts in data.positions_3d.items():
         for act, clip in acts.items():
             v, a = _speeds(clip)

@@ -486,11 +486,18 @@ def _idle(body: Body, rng: np.random.Generator, duration_s: float, extent: float
             for h in plans:
                 s = 1.0 if h == LEFT else -1.0
                 plans[h].move(np.array([0.0, s * (body.hip_half + 0.1), body.stand_pelvis_z + 0.05]), move)
-        elif g == "face":
-            h = _dominant(body)
-            plans[h].move(np.array([0.17, 0.0, 0.86 * body.height]), move)
-        elif g == "watch":
-            plans[LEFT].move(np.array([0.28, 0.02, 0.68 * body.height]), move)
+        elif g in ("face", "watch"):
+            # The hand comes up in front of the body first, then to the chin or the eyes' line:
+            # a straight line from the hip would sweep the folding elbow round at high speed.
+            h = _dominant(body) if g == "face" else LEFT
+            s = 1.0 if h == LEFT else -1.0
+            via = np.array([0.25, s * 0.1, 0.62 * body.height])
+            goal = np.array([0.17, 0.0, 0.86 * body.height]) if g == "face" else \
+                np.array([0.28, 0.02, 0.68 * body.height])
+            plans[h].move(via, 0.6 * move)
+            plans[h].move(goal, 0.7 * move)
+            plans[h].hold(hold)
+            plans[h].move(via, 0.7 * move)  # and back down the same way
         _sync(plans)
         for p in plans.values():
             p.hold(hold)
