@@ -1,8 +1,9 @@
 """Gymnasium environment of the HRC tasks (co-evolution paper, eqs 14-20).
 
 * **State** (eq 14), 16 floats: ``P_g`` (TCP), ``P_t`` (current target), ``P_o``
-  (closest hazard point: on the human or an obstacle, whichever is nearer to the
-  robot), ``P_p`` (placing / goal point), world metres; then the measured
+  (closest hazard point to the robot: on the worker or on the pillar, whichever
+  is nearer; the bench top is left out, it lies under everything), ``P_p``
+  (placing / goal point), world metres; then the measured
   ``d_ro``, ``d_rh`` (metres, with the optional Gaussian noise, capped at
   ``obs_distance_cap_m``), ``d_gt`` = |P_g - P_t| and ``d_gp`` = |P_g - P_p|.
 * **Action** (eq 15), 7 floats in [-1, 1]: (dx, dy, dz, dRx, dRy, dRz, gripper);
@@ -103,7 +104,7 @@ class EnvConfig:
     noise_sigma_m: float = 0.0
     obs_distance_cap_m: float = 2.0
     workspace_lo: tuple[float, float, float] = (-0.10, -0.45, -0.02)
-    workspace_hi: tuple[float, float, float] = (0.50, 0.45, 0.45)
+    workspace_hi: tuple[float, float, float] = (0.55, 0.45, 0.45)
     max_tilt_rad: float = 0.8
     board_speed: tuple[float, float] = (0.05, 0.10)
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -219,7 +220,8 @@ class HRCEnv(gym.Env):
         import pinocchio as pin
 
         cfg = self.cfg
-        self.p_cmd = np.clip(self.p_cmd + cfg.beta_pos_m * a[:3], self._lo, self._hi)
+        # relative to the pose reached, not to the last command: no wind-up at the edge of reach
+        self.p_cmd = np.minimum(np.maximum(self.tcp + cfg.beta_pos_m * a[:3], self._lo), self._hi)
         R_new = pin.exp3(cfg.beta_rot_rad * a[3:6]) @ self.R_cmd
         if -R_new[2, 2] >= np.cos(cfg.max_tilt_rad):  # tool z stays near straight down
             self.R_cmd = R_new
@@ -241,12 +243,8 @@ class HRCEnv(gym.Env):
             self.d_rh, self.p_human = float("inf"), None
         zlow = seg[self._plane_caps, :, 2].min(axis=1) - rad[self._plane_caps]
         k = int(np.argmin(zlow))
-        if zlow[k] < obst.distance:  # the bench top (z = 0) is the nearest obstacle
-            low = seg[self._plane_caps[k]]
-            p = low[0] if low[0, 2] <= low[1, 2] else low[1]
-            self.d_ro, self.p_obstacle = float(zlow[k]), np.array([p[0], p[1], 0.0])
-        else:
-            self.d_ro, self.p_obstacle = obst.distance, obst.point_b
+        # the bench top (z = 0) counts for d_ro; P_o is on the pillar or the worker (the bench is everywhere below)
+        self.d_ro, self.p_obstacle, self._d_pillar = min(float(zlow[k]), obst.distance), obst.point_b, obst.distance
         sigma, cap = self.cfg.noise_sigma_m, self.cfg.obs_distance_cap_m
         if sigma > 0:
             n0, n1 = self.np_random.normal(0.0, sigma, 2)
@@ -255,7 +253,7 @@ class HRCEnv(gym.Env):
             self.d_ro_meas, self.d_rh_meas = min(self.d_ro, cap), min(self.d_rh, cap)
 
     def _hazard_point(self) -> np.ndarray:
-        if self.p_human is not None and self.d_rh <= self.d_ro:
+        if self.p_human is not None and self.d_rh <= self._d_pillar:
             return self.p_human
         return self.p_obstacle
 

@@ -28,7 +28,7 @@ from hdt_service.skeleton.layouts import H36M17
 
 FLOOR_Z = -0.80
 """Floor height in the cell (bench top at z = 0), metres."""
-HUMAN_STAND_XY = np.array([0.85, 0.0])
+HUMAN_STAND_XY = np.array([0.55, 0.0])
 """Where the worker's pelvis stands, world metres."""
 HUMAN_FACING = np.array([-1.0, 0.0])
 """Unit horizontal direction the worker faces (towards the robot)."""
@@ -317,11 +317,20 @@ class WorkerHMM:
         # Dirichlet priors > 1 keep every transition row and the start distribution non-degenerate
         hmm = GaussianHMM(n_components=n_states, covariance_type="diag", n_iter=n_iter, random_state=seed,
                           min_covar=1e-4, transmat_prior=2.0, startprob_prior=2.0)
-        hmm.fit(X, lengths=[len(f) for f in feats])
+        lengths = [len(f) for f in feats]
+        hmm.fit(X, lengths=lengths)
+        # states EM left (nearly) empty keep their initial, meaningless parameters: drop them
+        occupancy = hmm.predict_proba(X, lengths=lengths).sum(axis=0)
+        keep = occupancy > max(0.01 * len(X), 2.0)
+        if keep.sum() < 2:
+            raise HumanModelError(f"HMM fit left {int(keep.sum())} populated state(s); give more varied clips")
         cov = np.asarray(hmm.covars_)  # hmmlearn expands "diag" to full (K, 6, 6) matrices
         cov = np.array([np.diag(c) for c in cov]) if cov.ndim == 3 else cov
-        return cls(np.asarray(hmm.means_), cov, np.asarray(hmm.transmat_), np.asarray(hmm.startprob_), fps,
-                   {"frames": len(X), "clips": len(clips), "log_likelihood": float(hmm.score(X))})
+        A = np.asarray(hmm.transmat_)[np.ix_(keep, keep)]
+        start = np.asarray(hmm.startprob_)[keep] + 1e-6
+        return cls(np.asarray(hmm.means_)[keep], cov[keep], A / A.sum(axis=1, keepdims=True), start / start.sum(),
+                   fps, {"frames": len(X), "clips": len(clips), "states_fitted": n_states,
+                         "states_kept": int(keep.sum()), "log_likelihood": float(hmm.score(X, lengths=lengths))})
 
     @property
     def n_states(self) -> int:
@@ -508,7 +517,7 @@ def reach_clip(targets_body: np.ndarray, hand: str = "r", seconds_per_move: floa
 def default_reach_clips(rng: np.random.Generator | None = None, n: int = 4) -> list[np.ndarray]:
     """Procedural reaching clips into the shared workspace (both hands), placed in the cell.
 
-    Reach targets are 0.35-0.55 m in front of the pelvis at bench height, so the
+    Reach targets are 0.15-0.35 m in front of the pelvis at bench height, so the
     hands enter the robot's workspace; the worker stands at :data:`HUMAN_STAND_XY`.
     """
     rng = rng or np.random.default_rng(0)
@@ -517,7 +526,7 @@ def default_reach_clips(rng: np.random.Generator | None = None, n: int = 4) -> l
     for i in range(n):
         hand = "r" if i % 2 == 0 else "l"
         side = -1.0 if hand == "r" else 1.0
-        t = np.stack([rng.uniform(0.35, 0.55, 3), side * rng.uniform(0.0, 0.25, 3),
+        t = np.stack([rng.uniform(0.15, 0.35, 3), side * rng.uniform(0.0, 0.25, 3),
                       -FLOOR_Z + rng.uniform(0.03, 0.15, 3)], axis=1)
         t[:, 2] = np.minimum(t[:, 2], pelvis_h + 0.35)
         clips.append(place_clip(reach_clip(t, hand=hand)))

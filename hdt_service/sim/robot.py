@@ -32,7 +32,7 @@ CAPSULES_PER_LINK = {"upper_arm_link": 3, "forearm_link": 3}
 """Bounding capsules fitted per link mesh (equal slabs along its principal axis); links not named get one."""
 HOME_Q = np.array([0.0, -1.9, 1.9, -1.57, -1.57, 0.0])
 """Start configuration (radians): gripper above the bench, pointing down (refined by IK in :func:`load_ur3`)."""
-HOME_TCP_M = np.array([0.22, 0.0, 0.25])
+HOME_TCP_M = np.array([0.15, 0.0, 0.30])
 """Tool centre point of the home pose, world metres."""
 ROBOT_CONTYPE, ROBOT_CONAFFINITY = 1, 2
 """MuJoCo collision bits: robot geoms touch the scene (bit 2 set there) but never each other."""
@@ -130,11 +130,11 @@ class UR3:
         self.capsules = self._fit_capsules()
         # capsule end points in their joint's frame, so one batched transform places them all
         frames = [self.model.frames[self.model.getFrameId(c.link)] for c in self.capsules]
-        self._cap_joint = np.array([f.parentJoint for f in frames]) - 1
+        self._cap_joint = np.array([f.parentJoint for f in frames])  # 0 = universe (the base)
         self._cap_local = np.array([[f.placement.act(c.a), f.placement.act(c.b)] for f, c in zip(frames, self.capsules,
                                                                                                strict=True)])
         tcp = self.model.frames[self.tcp_frame]
-        self._tcp_joint = tcp.parentJoint - 1
+        self._tcp_joint = tcp.parentJoint
         self._tcp_R, self._tcp_p = tcp.placement.rotation.copy(), tcp.placement.translation.copy()
         self._q_last: np.ndarray | None = None
         self.capsule_radii = np.array([c.radius for c in self.capsules])
@@ -182,7 +182,7 @@ class UR3:
         q = np.asarray(q, dtype=np.float64)
         self._pin.computeJointJacobians(self.model, self.data, q)
         oMi = self.data.oMi
-        H = np.array([oMi[j].homogeneous for j in range(1, self.model.njoints)])
+        H = np.array([oMi[j].homogeneous for j in range(self.model.njoints)])
         self.segments = _place_points(H, self._cap_joint, self._cap_local)
         Ht = H[self._tcp_joint]
         self.tcp_pos = Ht[:3, :3] @ self._tcp_p + Ht[:3, 3]

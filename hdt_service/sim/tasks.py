@@ -12,7 +12,7 @@ drawer handle, pick object, placing area), all mounted on the moving board
 
 Cell layout (metres, robot base at the origin, bench top z = 0): the board runs
 along y at x = ``BOARD_X``; the placing area and a static pillar (obstacle)
-are on the robot's right; the worker stands across the bench at x = 0.85.
+are on the robot's right; the worker stands at the bench's far edge, pelvis at x = 0.55.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ BOARD_TOP_Z = 0.02
 """Top surface of the board, metres above the bench."""
 PLACE_XY = np.array([0.16, -0.30])
 """Centre of the placing area on the bench, world metres."""
-PILLAR = (np.array([0.24, -0.17, 0.0]), np.array([0.24, -0.17, 0.22]), 0.03)
+PILLAR = (np.array([0.36, -0.27, 0.0]), np.array([0.36, -0.27, 0.20]), 0.03)
 """Static obstacle: a vertical capsule (bottom, top, radius), world metres."""
 STAGES = ("approach", "manipulate", "execute", "done")
 
