@@ -56,7 +56,8 @@ def plot_per_action(result: EvalResult, path: Path, title: str = "") -> None:
     ax.set_xticks(x, names, rotation=45, ha="right")
     ax.set_ylabel("error (mm)")
     ax.set_title(title or "per-action error", fontsize=10)
-    ax.legend()
+    ax.set_ylim(0, 1.25 * max([*p1, *p2, 1e-3]))  # head room for the legend
+    ax.legend(loc="upper right", ncol=2)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
