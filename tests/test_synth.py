@@ -135,6 +135,21 @@ def test_elbows_and_knees_respect_their_limits(small_h36m) -> None:
                 assert _joint_angle(j, i(a), i(b), i(c)).max() <= KNEE_MAX_FLEXION + 1e-3
 
 
+def test_elbows_and_wrists_never_pass_through_the_torso() -> None:
+    data = sy.synthesize(subjects=("S1", "S8"), seed=2, seconds_per_action=6.0, takes=1)
+    i = H36M17.index
+    for acts in data.positions_3d.values():
+        for act, clip in acts.items():
+            j = clip.astype(np.float64)
+            a, b = j[:, i("pelvis")], j[:, i("thorax")]
+            ab = b - a
+            for name in ("l_elbow", "r_elbow", "l_wrist", "r_wrist"):
+                p = j[:, i(name)]
+                t = np.clip(np.sum((p - a) * ab, -1) / np.sum(ab * ab, -1), 0, 1)
+                dist = np.linalg.norm(p - (a + t[:, None] * ab), axis=-1)
+                assert dist.min() > 0.07, (act, name, dist.min())  # outside a 7 cm core around the spine
+
+
 def test_knees_never_bend_backwards(small_h36m) -> None:
     i = H36M17.index
     for acts in small_h36m.positions_3d.values():
