@@ -47,7 +47,7 @@ def h36m(
     from hdt_service.eval import h36m as ev
     from hdt_service.eval.inputs import describe_inputs, load_predictions
     from hdt_service.eval.report import table, write_report
-    from hdt_service.skeleton.camera import CameraFileError, load_cameras
+    from hdt_service.skeleton.camera import CameraFileError, h36m_cameras, load_cameras
 
     if (model is None) == (predictions is None):
         raise _fail("give exactly one of --model or --predictions")
@@ -65,10 +65,11 @@ def h36m(
                 if d2.positions.get(s):
                     views = len(next(iter(d2.positions[s].values())))
                     ev.check_camera_indices(cams, views, f"{data_2d} (subject {s})")
-        if rig is not None:
-            for s in subj:
-                if s in rig:
-                    ev.check_camera_indices(cams, len(rig[s]), f"{cameras_file} (subject {s})")
+        known = rig if rig is not None else h36m_cameras()
+        for s in subj:  # subjects without calibration are only an error where cameras are used (--model)
+            if s in known:
+                source = cameras_file if rig is not None else "the built-in Human3.6M calibration"
+                ev.check_camera_indices(cams, len(known[s]), f"{source} (subject {s})")
         if predictions is not None:
             pred = load_predictions(predictions, subj)
             clips = ev.score_predictions(gt, pred, subj, str(data_3d), str(predictions), progress=True)
