@@ -1,0 +1,93 @@
+"""UR3 model: Pinocchio and MuJoCo agree, IK reaches, capsules bound the meshes, servos hold."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from hdt_service.sim.robot import ARM_LINKS, load_ur3, robot_spec
+
+
+@pytest.fixture(scope="module")
+def ur3():
+    return load_ur3()
+
+
+@pytest.fixture(scope="module")
+def mj(ur3):
+    model = robot_spec(ur3).compile()
+    return model, mujoco.MjData(model)
+
+
+def test_pinocchio_and_mujoco_agree_on_link_poses(ur3, mj):
+    model, data = mj
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for _ in range(50):
+        q = rng.uniform(ur3.q_lower, ur3.q_upper)
+        data.qpos[:6] = q
+        mujoco.mj_kinematics(model, data)
+        for name, (p, R) in ur3.link_poses(q).items():
+            if name == "tcp":
+                i = model.site(name).id
+                p_mj, R_mj = data.site_xpos[i], data.site_xmat[i].reshape(3, 3)
+            else:
+                i = model.body(name).id
+                p_mj, R_mj = data.xpos[i], data.xmat[i].reshape(3, 3)
+            worst = max(worst, float(np.abs(p_mj - p).max()), float(np.abs(R_mj - R).max()))
+    assert worst < 1e-6
+
+
+def test_mujoco_model_has_every_arm_link_and_the_gripper(mj):
+    model, _ = mj
+    for name in (*ARM_LINKS, "tool0", "finger_l", "finger_r"):
+        assert model.body(name).id >= 0
+    assert model.nu == 8  # six arm joints + two fingers
+
+
+def test_fast_forward_matches_pinocchio_frames(ur3):
+    q = ur3.home_q + 0.3
+    poses = ur3.link_poses(q)
+    ur3.forward(q)
+    assert np.allclose(ur3.tcp_pos, poses["tcp"][0], atol=1e-12)
+    assert np.allclose(ur3.tcp_rot, poses["tcp"][1], atol=1e-12)
+
+
+def test_ik_reaches_a_pose_in_the_workspace(ur3):
+    target, down = np.array([0.30, 0.10, 0.12]), np.diag([1.0, -1.0, -1.0])
+    q = ur3.home_q.copy()
+    for _ in range(100):
+        q = ur3.ik_step(q, target, down, dt=0.1)
+    p, R = ur3.tcp(q)
+    assert np.linalg.norm(p - target) < 1e-4
+    assert np.abs(R - down).max() < 1e-3
+
+
+def test_ik_step_respects_joint_speed_limits(ur3):
+    q0 = ur3.home_q.copy()
+    q1 = ur3.ik_step(q0, np.array([0.0, 0.35, 0.1]), None, dt=0.01)
+    assert np.all(np.abs(q1 - q0) <= ur3.v_max * 0.01 + 1e-12)
+
+
+def test_capsules_contain_every_mesh_vertex(ur3):
+    from hdt_service.sim.distance import segment_closest_points
+
+    for link, (verts, _) in ur3.meshes.items():
+        caps = [c for c in ur3.capsules if c.link == link]
+        inside = np.zeros(len(verts), bool)
+        for c in caps:
+            d, _, _ = segment_closest_points(verts, verts, np.broadcast_to(c.a, verts.shape),
+                                             np.broadcast_to(c.b, verts.shape))
+            inside |= d <= c.radius + 1e-9
+        assert inside.all(), f"{link}: {np.sum(~inside)} vertices outside its capsules"
+
+
+def test_position_servos_hold_the_home_pose_without_blowing_up(ur3, mj):
+    model, data = mj
+    mujoco.mj_resetData(model, data)
+    data.qpos[:6] = data.ctrl[:6] = ur3.home_q
+    for _ in range(1000):
+        mujoco.mj_step(model, data)
+    assert np.isfinite(data.qpos).all()
+    assert np.abs(data.qpos[:6] - ur3.home_q).max() < 0.01
