@@ -289,7 +289,7 @@ def _walk(body: Body, rng: np.random.Generator, duration_s: float, extent: float
             continue
         i = min(round(t_mid * FPS), n_all - 1)
         steps.append(Step(side, float(t0), float(t1), footprint(body, root[i], float(yaw[i]), side, 0.7),
-                          lift=0.04 + 0.02 * rng.random(), heel_rise=0.05, heel_time=float(t0 - t_heel)))
+                          lift=0.04 + 0.02 * rng.random(), heel_rise=0.09, heel_time=float(t0 - t_heel)))
     first = {st.side: st for st in reversed(steps)}
     init = np.stack([footprint(body, root[int(first[h].t0 * FPS)], float(yaw[int(first[h].t0 * FPS)]), h, 0.7)
                      for h in (RIGHT, LEFT)])
