@@ -256,3 +256,40 @@ def test_bundled_sample_is_what_its_documented_command_generates() -> None:
         assert sorted(bundled[s]) == sorted(acts)
         for act, clip in acts.items():
             np.testing.assert_allclose(bundled[s][act], clip, atol=1e-5)
+
+
+def test_two_bone_ik_reaches_a_reachable_target_with_rigid_bones() -> None:
+    from hdt_service.data.body import two_bone_ik
+
+    rng = np.random.default_rng(0)
+    root = np.zeros((200, 3))
+    direction = rng.normal(size=(200, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    target = direction * rng.uniform(0.2, 0.5, (200, 1))  # within [d_min, 0.96 (a + b)]
+    pole = np.tile([0.0, 0.0, -1.0], (200, 1))
+    mid, end = two_bone_ik(root, target, 0.3, 0.25, pole, ELBOW_MAX_FLEXION)
+    np.testing.assert_allclose(end, target, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(mid - root, axis=1), 0.3, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(end - mid, axis=1), 0.25, atol=1e-9)
+
+
+def test_two_bone_ik_stops_at_full_extension_and_bends_toward_the_pole() -> None:
+    from hdt_service.data.body import two_bone_ik
+
+    root = np.zeros((1, 3))
+    mid, end = two_bone_ik(root, np.array([[2.0, 0.0, 0.0]]), 0.3, 0.25, np.array([[0.0, 0.0, -1.0]]),
+                           ELBOW_MAX_FLEXION)
+    assert 0.53 < end[0, 0] <= 0.55 and abs(end[0, 1]) < 1e-12  # along the line, no further than a + b
+    mid, _ = two_bone_ik(root, np.array([[0.4, 0.0, 0.0]]), 0.3, 0.25, np.array([[0.0, 0.0, -1.0]]),
+                         ELBOW_MAX_FLEXION)
+    assert mid[0, 2] < -0.1  # the middle joint bends toward the pole (down)
+
+
+def test_a_rig_that_cannot_see_the_whole_body_is_refused() -> None:
+    from dataclasses import replace
+
+    from hdt_service.skeleton.camera import h36m_cameras
+
+    narrow = [replace(c, focal_length=c.focal_length * 8) for c in h36m_cameras()["S1"]]  # a 6 degree view
+    with pytest.raises(sy.PlacementError, match="camera views"):
+        sy.synthesize(subjects=("S1",), actions=("Idle",), takes=1, seconds_per_action=1.0, rig={"S1": narrow})
