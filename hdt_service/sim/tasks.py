@@ -283,7 +283,8 @@ class EpisodeMetrics:
         collision_human, collision_obstacle: which kind of contact.
         overtime: the episode hit the step limit without success or collision.
         steps: episode length in control steps.
-        completion_time_s: steps x control period, seconds (time to success; NaN if none).
+        completion_time_s: steps x control period, seconds: the time to success once it succeeded,
+            the time elapsed so far otherwise (use it where ``success``; no NaN, so infos compare equal).
         trajectory_deviation_m: mean distance of the TCP from the reference path
             (per stage, the straight line from the TCP where the stage began to the stage's target).
         min_separation_m: smallest true gap to the human or any obstacle, metres.
@@ -296,7 +297,7 @@ class EpisodeMetrics:
     collision_obstacle: bool = False
     overtime: bool = False
     steps: int = 0
-    completion_time_s: float = float("nan")
+    completion_time_s: float = 0.0
     trajectory_deviation_m: float = 0.0
     min_separation_m: float = float("inf")
     min_d_rh: float = float("inf")
@@ -317,8 +318,9 @@ class EpisodeMetrics:
         self.collision_human = self.collision_human or d_rh <= 0.0
         self.collision_obstacle = self.collision_obstacle or d_ro <= 0.0
         self.collision = self.collision_human or self.collision_obstacle
-        if status.success and not self.success:
-            self.success, self.completion_time_s = True, self.steps * dt
+        if not self.success:
+            self.completion_time_s = self.steps * dt
+        self.success = self.success or status.success
 
     def as_info(self) -> dict[str, float | bool | int]:
         """The public fields, for ``info``."""

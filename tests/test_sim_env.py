@@ -1,0 +1,145 @@
+"""The gymnasium env: API contract, metrics in info, collisions, PPO and vectorisation."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import hdt_service.sim  # registers the envs
+from hdt_service.sim.env import HRCEnv
+from hdt_service.sim.policies import RecklessPolicy, ScriptedPolicy, StandingPolicy
+
+INFO_KEYS = {"success", "collision", "overtime", "d_rh", "d_ro", "stage", "steps", "completion_time_s",
+             "trajectory_deviation_m", "min_separation_m", "collision_human", "collision_obstacle"}
+
+
+def _episode(env, policy, seed: int) -> dict:
+    obs, info = env.reset(seed=seed)
+    policy.reset()
+    while True:
+        obs, _, terminated, truncated, info = env.step(policy.act(obs))
+        if terminated or truncated:
+            return info
+
+
+@pytest.mark.parametrize("env_id", sorted(hdt_service.sim.ENV_IDS))
+def test_registered_envs_pass_the_gymnasium_checker(env_id):
+    env = gym.make(env_id, human="static")
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_info_always_carries_the_metrics():
+    env = gym.make("hdt/ButtonPress-v0")
+    _, info = env.reset(seed=0)
+    assert set(info) >= INFO_KEYS
+    _, _, _, _, info = env.step(env.action_space.sample())
+    assert set(info) >= INFO_KEYS
+
+
+def test_observation_is_the_paper_state():
+    env = HRCEnv("pick_place", human="static")
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (16,)
+    assert np.allclose(obs[0:3], env.tcp, atol=1e-6)
+    assert obs[14] == pytest.approx(info["d_gt"], abs=1e-6)
+    assert obs[13] == pytest.approx(info["d_rh"], abs=1e-6)
+
+
+def test_same_seed_same_episode():
+    a, b = HRCEnv("drawer_open"), HRCEnv("drawer_open")
+    oa, _ = a.reset(seed=7)
+    ob, _ = b.reset(seed=7)
+    act = np.full(7, 0.3, dtype=np.float32)
+    for _ in range(20):
+        oa, ra, *_ = a.step(act)
+        ob, rb, *_ = b.step(act)
+    assert np.array_equal(oa, ob) and ra == rb
+
+
+@pytest.mark.parametrize("task", ["button_press", "drawer_open", "pick_place"])
+def test_scripted_policy_succeeds_without_a_worker(task):
+    env = HRCEnv(task, human="none")
+    infos = [_episode(env, ScriptedPolicy(env.cfg), seed) for seed in range(5)]
+    assert all(i["success"] and not i["collision"] for i in infos)
+    assert all(np.isfinite(i["completion_time_s"]) for i in infos)
+
+
+def test_reckless_policy_drives_into_a_worker_standing_at_the_bench():
+    env = HRCEnv("pick_place", human="static")
+    infos = [_episode(env, RecklessPolicy(env.cfg), seed) for seed in range(5)]
+    assert all(i["collision"] and i["collision_human"] for i in infos)
+    assert all(i["min_separation_m"] <= 0 for i in infos)
+
+
+def test_standing_robot_is_never_hit_by_a_worker_who_does_not_touch_it():
+    env = HRCEnv("button_press", human="static", max_steps=200)
+    infos = [_episode(env, StandingPolicy(), seed) for seed in range(10)]
+    assert not any(i["collision"] for i in infos)
+    assert all(i["overtime"] and i["steps"] == 200 for i in infos)
+
+
+def test_collision_terminates_with_the_penalty():
+    env = HRCEnv("pick_place", human="static")
+    obs, _ = env.reset(seed=0)
+    policy = RecklessPolicy(env.cfg)
+    while True:
+        obs, _reward, terminated, truncated, info = env.step(policy.act(obs))
+        if terminated or truncated:
+            break
+    assert terminated and info["collision"]
+    assert info["r_stage"] == pytest.approx(env.cfg.reward.collide)
+
+
+def test_stage_bonuses_are_paid_once():
+    env = HRCEnv("button_press", human="none")
+    obs, _ = env.reset(seed=1)
+    policy, bonuses = ScriptedPolicy(env.cfg), []
+    while True:
+        obs, _, terminated, truncated, info = env.step(policy.act(obs))
+        bonuses.append(info["r_stage"])
+        if terminated or truncated:
+            break
+    rc = env.cfg.reward
+    # two stages may complete in one step (a 2 cm step presses the 12 mm button through)
+    assert sum(bonuses) == pytest.approx(rc.approach + rc.manipulate + rc.execute)
+
+
+def test_noise_changes_measured_not_true_distances():
+    clean, noisy = HRCEnv("pick_place", human="static"), HRCEnv("pick_place", human="static", noise_sigma_m=0.02)
+    _, ic = clean.reset(seed=3)
+    _, inoisy = noisy.reset(seed=3)
+    assert ic["d_rh"] == pytest.approx(inoisy["d_rh"])
+    assert inoisy["d_rh_measured"] != pytest.approx(inoisy["d_rh"], abs=1e-9)
+
+
+def test_unknown_task_or_worker_is_rejected_by_name():
+    with pytest.raises(ValueError, match="cooking"):
+        HRCEnv("cooking")
+    with pytest.raises(ValueError, match="robot"):
+        HRCEnv("pick_place", human="robot")
+
+
+def test_vectorised_envs_step_together():
+    envs = gym.make_vec("hdt/PickPlace-v0", num_envs=3, vectorization_mode="sync", human="static")
+    obs, infos = envs.reset(seed=0)
+    assert obs.shape == (3, 16)
+    obs, rewards, _term, _trunc, infos = envs.step(envs.action_space.sample())
+    assert rewards.shape == (3,) and "d_rh" in infos
+    envs.close()
+
+
+def test_stock_ppo_trains_a_few_hundred_steps():
+    torch = pytest.importorskip("torch")
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    torch.set_num_threads(1)
+    venv = make_vec_env("hdt/DrawerOpen-v0", n_envs=2, seed=0, env_kwargs={"human": "hmm"})
+    model = PPO("MlpPolicy", venv, n_steps=128, batch_size=64, n_epochs=2, seed=0, device="cpu")
+    model.learn(total_timesteps=512)
+    action, _ = model.predict(venv.reset(), deterministic=True)
+    assert action.shape == (2, 7)
+    venv.close()

@@ -1,0 +1,177 @@
+"""Worker models: capsule body, clip replay, HMM fit and generation, predictability, stop-and-go."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from hdt_service.sim.human import (
+    HUMAN_CAPSULE_NAMES,
+    HUMAN_STAND_XY,
+    ClipHuman,
+    HMMHuman,
+    HMMHumanConfig,
+    HumanModelError,
+    J,
+    LiveHuman,
+    StaticHuman,
+    WorkerHMM,
+    heading,
+    place_clip,
+    reach_clip,
+    skeleton_capsules,
+    standing_skeleton,
+)
+
+
+@pytest.fixture(scope="module")
+def clips():
+    rng = np.random.default_rng(0)
+    out = []
+    for hand in ("r", "l", "r"):
+        side = -1.0 if hand == "r" else 1.0
+        targets = np.stack([rng.uniform(0.2, 0.35, 2), side * rng.uniform(0.0, 0.2, 2), np.full(2, 0.85)], axis=1)
+        out.append(place_clip(reach_clip(targets, hand=hand, seconds_per_move=1.0, hold_s=0.5)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def hmm(clips):
+    return WorkerHMM.fit(clips, n_states=4, n_iter=15)
+
+
+def _wrist_speeds(model, steps: int, dt: float = 0.1, seed: int = 0) -> np.ndarray:
+    prev = model.reset(np.random.default_rng(seed))
+    speeds = []
+    for _ in range(steps):
+        sk = model.step(dt)
+        speeds.append(np.linalg.norm(sk[[J["l_wrist"], J["r_wrist"]]] - prev[[J["l_wrist"], J["r_wrist"]]], axis=1))
+        prev = sk
+    return np.array(speeds) / dt
+
+
+def test_capsules_follow_the_limbs():
+    sk = standing_skeleton()
+    seg = skeleton_capsules(sk)
+    assert seg.shape == (len(HUMAN_CAPSULE_NAMES), 2, 3)
+    torso = HUMAN_CAPSULE_NAMES.index("torso")
+    assert np.allclose(seg[torso], sk[[J["pelvis"], J["thorax"]]])
+    hand = HUMAN_CAPSULE_NAMES.index("r_hand")
+    assert np.linalg.norm(seg[hand, 1] - seg[hand, 0]) == pytest.approx(0.08)
+
+
+def test_standing_worker_faces_the_robot():
+    sk = standing_skeleton()
+    assert np.allclose(heading(sk), [-1.0, 0.0], atol=1e-9)
+    assert np.allclose(sk[J["pelvis"], :2], HUMAN_STAND_XY)
+
+
+def test_place_clip_turns_a_clip_to_face_the_robot():
+    clip = reach_clip(np.array([[0.3, -0.1, 0.85]]), seconds_per_move=0.5, hold_s=0.1)
+    turned = np.einsum("ij,tkj->tki", np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), clip)
+    placed = place_clip(turned + [3.0, 4.0, 0.0])
+    assert np.allclose(np.median(heading(placed), axis=0), [-1.0, 0.0], atol=1e-6)
+    assert np.allclose(np.median(placed[:, J["pelvis"], :2], axis=0), HUMAN_STAND_XY, atol=1e-6)
+
+
+def test_clip_human_interpolates_between_frames():
+    clip = np.zeros((3, 17, 3))
+    clip[1] += 1.0
+    clip[2] += 2.0
+    human = ClipHuman([clip], fps=10.0, random_start=False)
+    human.reset(np.random.default_rng(0))
+    assert np.allclose(human.step(0.05), 0.5)
+
+
+def test_bad_clips_and_skeletons_are_rejected_with_their_shape():
+    with pytest.raises(HumanModelError, match=r"\(5, 3\)"):
+        ClipHuman([np.zeros((5, 3))])
+    with pytest.raises(HumanModelError, match="NaN"):
+        LiveHuman().set(np.full((17, 3), np.nan), 0)
+
+
+def test_live_human_reports_the_last_skeleton():
+    live = LiveHuman()
+    assert not live.known
+    sk = standing_skeleton() + 0.1
+    live.set(sk, 123)
+    assert live.known and live.t_ns == 123
+    assert np.allclose(live.step(0.1), sk)
+
+
+def test_static_human_never_moves():
+    human = StaticHuman()
+    first = human.reset(np.random.default_rng(0))
+    assert np.array_equal(human.step(1.0), first)
+
+
+def test_hmm_fit_finds_populated_states_and_roundtrips(hmm, tmp_path):
+    assert 2 <= hmm.n_states <= 4
+    assert np.allclose(hmm.transmat.sum(axis=1), 1.0)
+    assert np.all(np.sqrt(hmm.covars) < 0.3)  # no empty state with its meaningless initial spread
+    hmm.save(tmp_path / "w.npz")
+    again = WorkerHMM.load(tmp_path / "w.npz")
+    assert np.allclose(again.means, hmm.means) and np.allclose(again.transmat, hmm.transmat)
+
+
+def test_loading_a_non_hmm_file_names_the_file(tmp_path):
+    np.savez(tmp_path / "x.npz", foo=1)
+    with pytest.raises(HumanModelError, match=r"x\.npz"):
+        WorkerHMM.load(tmp_path / "x.npz")
+
+
+def test_hmm_worker_hands_move_at_10_to_20_cm_per_second(hmm):
+    speeds = _wrist_speeds(HMMHuman(hmm, HMMHumanConfig(predictability=0.5)), 600)
+    assert speeds.max() <= 0.20 + 1e-9
+    moving = speeds.max(axis=1)
+    assert (moving > 0.01).mean() > 0.2  # it does move
+    # a full step of motion (not the last bit before a target) is at least 10 cm/s
+    assert np.percentile(moving[moving > 0.01], 75) >= 0.10 - 1e-9
+
+
+def test_hmm_worker_hands_reach_towards_the_robot(hmm):
+    human = HMMHuman(hmm, HMMHumanConfig(predictability=0.5))
+    human.reset(np.random.default_rng(1))
+    xs = [human.step(0.1)[[J["l_wrist"], J["r_wrist"]], 0].min() for _ in range(600)]
+    assert min(xs) < HUMAN_STAND_XY[0] - 0.15
+
+
+def _state_sequence(hmm, predictability: float) -> list[int]:
+    human = HMMHuman(hmm, HMMHumanConfig(predictability=predictability))
+    human.reset(np.random.default_rng(2))
+    seq = []
+    for _ in range(3000):
+        human.step(0.1)
+        if not seq or seq[-1] != human._state:
+            seq.append(human._state)
+    return seq
+
+
+def _transition_entropy(seq: list[int], k: int) -> float:
+    counts = np.zeros((k, k))
+    for a, b in itertools.pairwise(seq):
+        counts[a, b] += 1
+    p = counts / np.maximum(counts.sum(axis=1, keepdims=True), 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        h = -np.nansum(np.where(p > 0, p * np.log(p), 0.0), axis=1)
+    return float(np.average(h, weights=counts.sum(axis=1) + 1e-9))
+
+
+def test_habitual_workers_are_more_predictable_than_erratic_ones(hmm):
+    habitual = _transition_entropy(_state_sequence(hmm, 1.0), hmm.n_states)
+    erratic = _transition_entropy(_state_sequence(hmm, 0.0), hmm.n_states)
+    assert habitual < erratic
+
+
+def test_stop_and_go_worker_pauses_mid_motion(hmm):
+    smooth = _wrist_speeds(HMMHuman(hmm, HMMHumanConfig(predictability=0.0)), 1500, seed=3).max(axis=1)
+    stop_go = _wrist_speeds(HMMHuman(hmm, HMMHumanConfig(predictability=0.0, stop_and_go=True, pause_rate_hz=1.0)),
+                            1500, seed=3).max(axis=1)
+    assert (stop_go < 1e-6).mean() > (smooth < 1e-6).mean()
+
+
+def test_predictability_outside_unit_interval_is_rejected(hmm):
+    with pytest.raises(HumanModelError, match="predictability"):
+        HMMHuman(hmm, HMMHumanConfig(predictability=1.5))
