@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from hdt_service.data.actions import ACTIONS, Generator
+from hdt_service.data.actions import ACTIONS
 from hdt_service.data.body import Body, pose, sample_body
 from hdt_service.data.detections import detect
 from hdt_service.data.h36m import DEFAULT_METADATA, Dataset2D, Positions3D, save_2d, save_3d
@@ -135,13 +135,14 @@ def _place(joints: np.ndarray, rng: np.random.Generator, centre: np.ndarray, rad
     return R, t
 
 
-def generate_clip(body: Body, generator: Generator, cameras: Sequence[Camera], seq: np.random.SeedSequence,
+def generate_clip(body: Body, action: str, cameras: Sequence[Camera], seq: np.random.SeedSequence,
                   duration_s: float) -> np.ndarray:
     """One take placed in the capture volume: ``(T, 17, 3)`` world metres.
 
     Tries random placements, moving toward the volume centre, then shrinks
     how far the subject travels; raises :class:`PlacementError` if nothing fits.
     """
+    generator = ACTIONS[action]
     motion_seq, place_seq = seq.spawn(2)
     centre = capture_centre(cameras)
     extent = 1.0
@@ -155,7 +156,8 @@ def generate_clip(body: Body, generator: Generator, cameras: Sequence[Camera], s
             if inside_images(joints, cameras):
                 return joints
         extent *= 0.75
-    raise PlacementError(f"could not fit a {duration_s:.1f} s clip of {generator} into all camera views")
+    ids = ", ".join(c.id for c in cameras)
+    raise PlacementError(f"could not fit a {duration_s:.1f} s {action!r} clip into all camera views ({ids})")
 
 
 def synthesize(
@@ -196,7 +198,7 @@ def synthesize(
     det: dict[str, dict[str, list[np.ndarray]]] = {s: {} for s in subjects}
     for s, a, take in tqdm(jobs, desc="synth", unit="take", disable=not progress):
         seq = _seed(seed, s, take)
-        joints = generate_clip(bodies[s], ACTIONS[a], cams[s], seq, seconds_per_action)
+        joints = generate_clip(bodies[s], a, cams[s], seq, seconds_per_action)
         positions[s][take] = joints.astype(np.float32)
         gt[s][take] = [c.project_world(joints).astype(np.float32) for c in cams[s]]
         if detections:

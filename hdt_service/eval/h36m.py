@@ -28,9 +28,9 @@ from typing import Any, Protocol
 import numpy as np
 from tqdm import tqdm
 
-from hdt_service.data.h36m import Dataset2D, Positions3D
+from hdt_service.data.h36m import Dataset2D, Positions3D, check_pairing
 from hdt_service.metrics.pose import action_group, aggregate_by_action, mpjpe, mpjve, n_mpjpe, p_mpjpe
-from hdt_service.skeleton.camera import CameraRig
+from hdt_service.skeleton.camera import CameraRig, cameras_for, normalize_screen
 
 METRICS = ("p1_mm", "p2_mm", "n_mpjpe_mm", "mpjve_mm")
 
@@ -187,8 +187,6 @@ def score_predictions(
 
 def lifter_input(keypoints: np.ndarray, res_w: int, res_h: int) -> np.ndarray:
     """``(T, 17, 2|3)`` pixels -> ``(T, 17, 3)`` normalised screen x, y + confidence (1 where absent)."""
-    from hdt_service.skeleton.camera import normalize_screen
-
     kp = np.asarray(keypoints, dtype=np.float64)
     if kp.shape[-1] == 2:
         kp = np.concatenate([kp, np.ones(kp.shape[:-1] + (1,))], axis=-1)
@@ -205,9 +203,6 @@ def score_lifter(
     The target is ``camera.world_to_camera(ground truth)``, root-relative. 2D
     longer than the 3D (VideoPose3D's video vs mocap) is cut to the 3D length.
     """
-    from hdt_service.data.h36m import check_pairing
-    from hdt_service.skeleton.camera import cameras_for
-
     check_subjects(gt, subjects, path_3d)
     check_pairing(gt, data_2d, list(subjects), path_3d, path_2d)
     predict = lifter.predict_sequence if hasattr(lifter, "predict_sequence") else lifter
