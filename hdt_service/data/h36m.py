@@ -106,18 +106,25 @@ def _check_3d(arr: Any, where: str, allow_nan: bool = False) -> np.ndarray:
     return a
 
 
-def load_3d(path: str | Path, key: str = "positions_3d") -> Positions3D:
-    """Read a 3D file (or a predictions file) as 17-joint arrays in metres (float32, or float64 if stored so)."""
+def load_3d(path: str | Path, key: str = "positions_3d", subjects: list[str] | None = None) -> Positions3D:
+    """Read a 3D file (or a predictions file) as 17-joint arrays in metres (float32, or float64 if stored so).
+
+    With ``subjects``, only those subjects are read and validated (others are
+    skipped, so a predictions file may also hold training subjects); a missing
+    one is not an error here: callers check pairing.
+    """
     path = Path(path)
     obj = _as_nested(_load_npz_key(path, key), path, key)
+    if not obj:
+        raise H36MFormatError(f"{path}: {key!r} holds no subjects")
     out: Positions3D = {}
     for subject, actions in obj.items():
+        if subjects is not None and str(subject) not in subjects:
+            continue
         out[str(subject)] = {
             str(action): _check_3d(arr, f"{path}: subject {subject}, action {action!r}")
             for action, arr in actions.items()
         }
-    if not out:
-        raise H36MFormatError(f"{path}: {key!r} holds no subjects")
     return out
 
 

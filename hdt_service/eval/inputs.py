@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import hdt_service
-from hdt_service.data.h36m import H36MFormatError, Positions3D, _as_nested, _check_3d, _load_npz_key
+from hdt_service.data.h36m import Positions3D, load_3d
 from hdt_service.eval.report import sha256
 
 
@@ -18,18 +18,7 @@ def load_predictions(path: str | Path, subjects: list[str]) -> Positions3D:
     with predictions for the training subjects too is fine. Arrays may have 17
     or 32 joints; they come back as 17-joint arrays (metres, the 3D file's world frame).
     """
-    path = Path(path)
-    obj = _as_nested(_load_npz_key(path, "positions_3d"), path, "positions_3d")
-    out: Positions3D = {}
-    for subject, actions in obj.items():
-        if str(subject) not in subjects:
-            continue
-        out[str(subject)] = {
-            str(a): _check_3d(arr, f"{path}: subject {subject}, action {a!r}") for a, arr in actions.items()
-        }
-    if not obj:
-        raise H36MFormatError(f"{path}: 'positions_3d' holds no subjects")
-    return out
+    return load_3d(path, subjects=subjects)
 
 
 def describe_inputs(files: dict[str, Path | None], **fields: Any) -> dict[str, Any]:
