@@ -305,7 +305,7 @@ class HRCEnv(gym.Env):
         from hdt_service.sim.scene import Scene
 
         if self._scene is None:
-            self._scene = Scene()
+            self._scene = Scene(task=self.task_name)
         self._scene.sync(q=self.q, closed=self.closed, board_y=self.board.y, skeleton=self.skeleton,
                          task=self.task)
         return self._scene.render_rgb("overview")
