@@ -212,10 +212,10 @@ def cases(quick: bool) -> tuple[int, list[dict[str, Any]]]:
 
 def cpu_costs(n: int = 20_000) -> dict[str, float]:
     """Per-message CPU time in this process, µs: what the hdt stack adds to raw Zenoh on each side."""
-    from hdt_service.twin.keys import check_message_key, parse_key
+    from hdt_service.twin.keys import Keys, check_message_key, parse_key
 
     msg = samples.skeleton(time.time_ns())
-    payload, key = s.encode(msg), "hdt/bench/human/0/skeleton"
+    payload, key = s.encode(msg), Keys(CELL).skeleton("0")
 
     def timed(fn) -> float:
         t0 = time.perf_counter()
