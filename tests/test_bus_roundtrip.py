@@ -119,3 +119,18 @@ def test_drop_oldest_queue_keeps_the_newest_items_and_counts_the_rest() -> None:
     t = time.monotonic()
     assert q.get_batch(timeout=0.05) == []
     assert time.monotonic() - t >= 0.04
+
+
+def test_a_mirror_keeps_the_latest_state_of_the_cell(port: int) -> None:
+    with Bus(hub_settings(port, skeleton_stale_s=0.5), hub=True) as bus:
+        state, sub = bus.mirror()
+        with Bus(node_settings(port)) as b2:
+            pub = b2.publisher(b2.keys.skeleton("0"), congestion="block")
+            assert pub.wait_matched(10.0)
+            now = time.time_ns()
+            for seq in range(3):
+                pub.put(samples.skeleton(now, seq=seq))
+            assert wait_for(lambda: sub.stats()["valid"] == 3)
+        assert state.latest(bus.keys.skeleton("0")).seq == 2
+        assert [sk.seq for sk in state.fresh_skeletons(now)] == [2]
+        assert state.fresh_skeletons(now + 10**9) == []

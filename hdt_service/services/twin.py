@@ -20,7 +20,6 @@ from hdt_service.config import Settings
 from hdt_service.logs import setup_logging
 from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus
-from hdt_service.twin.state import TwinState
 
 SERVICE = "twin"
 
@@ -30,21 +29,17 @@ class TwinService:
 
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
-        self.state = TwinState.from_settings(settings)
         self.bus = Bus(settings, service=SERVICE, hub=True)
         self._snap_seq = 0
         self._snap_lock = threading.Lock()
         try:
-            self.sub = self.bus.subscribe(self.bus.keys.everything, self._on_message, name=SERVICE)
+            self.state, self.sub = self.bus.mirror(name=SERVICE)
             self.alive = self.bus.watch_alive()
             self.bus.serve_queryable(self.bus.keys.twin, self._answer)
             self.bus.declare_alive(SERVICE)
         except Exception:
             self.bus.close()
             raise
-
-    def _on_message(self, d) -> None:
-        self.state.record(d.key, d.message, d.t_recv_ns)
 
     def snapshot(self) -> s.TwinSnapshot:
         """The snapshot now (what the queryable answers)."""

@@ -15,6 +15,8 @@ Usage::
         #   d.key, d.message (a validated Skeleton), d.t_recv_ns
         sub.stats()                                         # received, valid, per-reason drops
         snap = bus.snapshot()                               # TwinSnapshot from `hdt serve twin`
+        state, sub = bus.mirror()                           # or keep a TwinState of the cell in-process
+        state.fresh_skeletons(time.time_ns())               # [] means "human unknown": slow to a stop
 
 Sessions: ``hub=True`` (the twin service, ``hdt demo``) listens on
 ``Settings.zenoh_listen`` or ``tcp/127.0.0.1:7447``; everyone else connects to
@@ -47,6 +49,7 @@ import zenoh
 from hdt_service.config import DEFAULT_ENDPOINT, Settings
 from hdt_service.twin import schema as s
 from hdt_service.twin.keys import Keys, KeySpaceError, check_message_key, parse_key
+from hdt_service.twin.state import TwinState
 
 log = logging.getLogger("hdt.twin.bus")
 T = TypeVar("T")
@@ -428,6 +431,17 @@ class Bus:
         sub = Subscription(self.session, key_expr, handler, **kwargs)
         self._closables.append(sub)
         return sub
+
+    def mirror(self, key_expr: str | None = None, **kwargs: Any) -> tuple[TwinState, Subscription]:
+        """A :class:`~hdt_service.twin.state.TwinState` kept current by a subscription to ``key_expr``.
+
+        Default ``hdt/<cell>/**``, staleness limits and history length from the settings; for a
+        planner or simulator that needs the latest skeletons and their staleness in its own process.
+        """
+        state = TwinState.from_settings(self.settings)
+        sub = self.subscribe(key_expr or self.keys.everything, lambda d: state.record(d.key, d.message, d.t_recv_ns),
+                             **kwargs)  # fmt: skip
+        return state, sub
 
     # query ---------------------------------------------------------------
     def serve_queryable(self, key: str, answer: Callable[[str], bytes], queue_size: int = 64) -> QueryServer:
