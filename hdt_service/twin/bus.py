@@ -148,12 +148,14 @@ class DropCounters:
         with self._lock:
             self.valid += 1
 
-    def count_drop(self, reason: str, detail: str = "") -> None:
+    def count_drop(self, reason: str, detail: str = "", *, may_log: bool = True) -> None:
+        """Count one dropped sample; ``may_log=False`` on Zenoh threads (the worker logs it later)."""
         with self._lock:
             self.drops[reason] = self.drops.get(reason, 0) + 1
             self._pending[reason] = self._pending.get(reason, 0) + 1
             self._last_detail = f"{reason}: {detail}"[:300]
-        self.maybe_log()
+        if may_log:
+            self.maybe_log()
 
     def maybe_log(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -230,19 +232,18 @@ class Subscription:
         self._sub = session.declare_subscriber(key_expr, self._on_sample)
         self._worker.start()
 
-    # Runs on a Zenoh thread: count, copy, enqueue. Nothing here may block or raise.
+    # Runs on a Zenoh thread: count, copy, enqueue; no logging, no I/O, nothing that waits.
     def _on_sample(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
             return  # deletes carry no message; the twin keeps the last value until it goes stale
         self.counters.count_received()
         payload = sample.payload
         if len(payload) > self.max_payload_bytes:
-            self.counters.count_drop(
-                "oversize", f"{len(payload)} bytes > {self.max_payload_bytes} on {sample.key_expr}"
-            )
+            detail = f"{len(payload)} bytes > {self.max_payload_bytes} on {sample.key_expr}"
+            self.counters.count_drop("oversize", detail, may_log=False)
             return
         if not self._queue.put((str(sample.key_expr), payload.to_bytes(), time.time_ns())):
-            self.counters.count_drop("queue_full", f"queue of {self._queue.maxsize} full")
+            self.counters.count_drop("queue_full", f"queue of {self._queue.maxsize} full", may_log=False)
 
     def _run(self) -> None:
         while not self._stop.is_set() or len(self._queue):
