@@ -139,6 +139,16 @@ def test_a_non_unit_quaternion_is_invalid() -> None:
         msgspec.structs.replace(MESSAGES[2], orientation=(1.0, 1.0, 0.0, 0.0))
 
 
+def test_keypoints_must_be_in_their_cameras_frame() -> None:
+    obj = json.loads(s.encode(MESSAGES[1]))
+    obj["frame"] = "world"
+    assert _reason(json.dumps(obj)) == "invalid"
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.Draft202012Validator(_load_schema(s.Keypoints2D)).validate(obj)
+    obj["frame"] = "camera:other"
+    assert _reason(json.dumps(obj)) == "invalid"
+
+
 def test_an_unknown_enum_value_is_invalid() -> None:
     obj = json.loads(s.encode(MESSAGES[6]))
     obj["alert"] = "panic"

@@ -60,6 +60,10 @@ Frame = Annotated[
     str,
     Meta(pattern=r"^[A-Za-z0-9_.:-]{1,64}(?!\n)$", description='coordinate frame: "world" or "camera:<id>"'),
 ]
+CameraFrame = Annotated[
+    str,
+    Meta(pattern=r"^camera:[A-Za-z0-9_.-]{1,64}(?!\n)$", description='image frame "camera:<id>" of the message camera'),
+]
 Name = Annotated[str, Meta(min_length=1, max_length=128)]
 Text = Annotated[str, Meta(max_length=4096)]
 
@@ -135,13 +139,14 @@ class Skeleton(Message, tag="hdt.skeleton/1", kw_only=True):
 
 
 class Keypoints2D(Message, tag="hdt.keypoints2d/1", kw_only=True):
-    """A tracked human's 2D keypoints in one camera image (``frame`` = ``camera:<id>``).
+    """A tracked human's 2D keypoints in one camera image (``frame`` must be ``camera:<camera>``).
 
     ``keypoints``: 17 (u, v) pixels, H36M-17 order; ``confidence`` per joint in
     [0, 1] (0 = not detected); ``res_w``/``res_h``: image size in pixels.
     """
 
     short: ClassVar[str] = "keypoints2d"
+    frame: CameraFrame
     track: KeyChunk
     camera: KeyChunk
     keypoints: Joints2D
@@ -149,6 +154,10 @@ class Keypoints2D(Message, tag="hdt.keypoints2d/1", kw_only=True):
     res_w: Annotated[int, Meta(ge=1, le=100_000)]
     res_h: Annotated[int, Meta(ge=1, le=100_000)]
     layout: Literal["h36m17"] = "h36m17"
+
+    def __post_init__(self) -> None:
+        if self.frame != f"camera:{self.camera}":
+            raise ValueError(f"frame must be 'camera:{self.camera}' (the camera's image), got {self.frame!r}")
 
 
 class ObjectPose(Message, tag="hdt.object_pose/1", kw_only=True):
