@@ -105,3 +105,20 @@ def test_viz_serves_the_web_viewer_on_loopback_and_stops_it(xdg) -> None:
     assert viz.returncode == 0, err
     assert f"http://127.0.0.1:{web}/?url=" in err
     assert wait_for(lambda: not _port_open(web), 10), "the web viewer outlived hdt viz"
+
+
+def test_an_object_with_a_known_mesh_gets_it_drawn_at_its_pose(tmp_path: Path, xdg) -> None:
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    (meshes / "cup.obj").write_text("v 0 0 0\nv 0.05 0 0\nv 0 0.05 0\nf 1 2 3\n")
+    path = tmp_path / "mesh.rrd"
+    rec = rr.RecordingStream("hdt-test")
+    rec.set_sinks(rr.FileSink(str(path)))
+    logger = TwinLogger(rec, mesh_dir=meshes)
+    pose = samples.every_message(1_700_000_000_000_000_000)[2]
+    logger.log(pose)
+    logger.log(pose)
+    rec.flush()
+    rec.disconnect()
+    text = _rrd_print(path)
+    assert "/world/object/cup-1/mesh" in text and "Asset3D" in text
