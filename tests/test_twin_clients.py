@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import threading
 import time
 from pathlib import Path
@@ -194,3 +195,20 @@ def test_hdt_replay_names_what_is_wrong_with_its_input(clip, args: list[str], me
     result = CliRunner().invoke(app, ["replay", *[a.replace("{clip}", str(clip[0])) for a in args], "--wait", "0"])
     assert result.exit_code != 0
     assert message in result.output + str(result.exception)
+
+
+def test_hdt_replay_loops_with_increasing_seq_until_interrupted(hub, clip) -> None:
+    port, bus = hub
+    path, _ = clip
+    got, sub = _collect(bus, bus.keys.skeletons)
+    player = _hdt(["replay", f"h36m:{path}", "--subject", "S1", "--action", "Walking", "--rate", "200", "--loop",
+                   "--wait", "15"], port)  # fmt: skip
+    try:
+        assert wait_for(lambda: sub.stats()["valid"] >= 2 * FRAMES + 5, 30), sub.stats()
+    finally:
+        player.send_signal(signal.SIGINT)
+        _out, err = player.communicate(timeout=30)
+    assert player.returncode == 0, err
+    seqs = [d.message.seq for d in got]
+    assert seqs == list(range(len(seqs)))
+    np.testing.assert_allclose(got[FRAMES].message.joints_array(), got[0].message.joints_array())
