@@ -1,0 +1,158 @@
+"""Benchmark of the HRC simulation: env steps per second on one core, per worker model and task.
+
+``python bench/sim.py [--quick] [--json PATH]`` prints a table; the full run
+writes ``docs/benchmarks/sim.md`` and ``docs/benchmarks/sim.png``.
+
+The process pins itself to one CPU core and one BLAS thread. Each case steps
+``hdt_service.sim.env.HRCEnv`` with uniform random actions (drawn beforehand),
+resets included, after a warm-up (numba kernels loaded, the default worker HMM
+fitted). A step is: action -> TCP command -> damped-least-squares IK
+(Pinocchio Jacobian) -> forward kinematics of 12 robot capsules -> board and
+worker update -> task state machine -> d_rh / d_ro over all capsule pairs ->
+reward, observation, info. The target is >= 5,000 steps/s, so that the paper's
+5 M training steps take well under an hour on one core.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import DOCS, machine_info, markdown_table, parse_args, write_outputs
+
+TARGET_STEPS_PER_S = 5000.0
+TRAINING_STEPS = 5_000_000
+
+CASES: list[dict[str, Any]] = [
+    {"task": "pick_place", "human": "none"},
+    {"task": "pick_place", "human": "static"},
+    {"task": "pick_place", "human": "clip"},
+    {"task": "pick_place", "human": "hmm", "predictability": 0.7},
+    {"task": "pick_place", "human": "hmm", "predictability": 0.2, "stop_and_go": True},
+    {"task": "button_press", "human": "hmm", "predictability": 0.7},
+    {"task": "drawer_open", "human": "hmm", "predictability": 0.7},
+    {"task": "pick_place", "human": "hmm", "predictability": 0.7, "noise_sigma_m": 0.01},
+    {"task": "pick_place", "human": "hmm", "predictability": 0.7, "wrapped": True},
+]
+
+
+def _label(case: dict[str, Any]) -> str:
+    parts = [case["human"]]
+    if "predictability" in case:
+        parts.append(f"p={case['predictability']}")
+    if case.get("stop_and_go"):
+        parts.append("stop-and-go")
+    if case.get("noise_sigma_m"):
+        parts.append(f"noise {case['noise_sigma_m'] * 100:.0f} cm")
+    if case.get("wrapped"):
+        parts.append("gymnasium.make")
+    return ", ".join(parts)
+
+
+def _make(case: dict[str, Any]):
+    import gymnasium as gym
+
+    import hdt_service.sim
+    from hdt_service.sim.env import HRCEnv
+
+    kwargs = {k: v for k, v in case.items() if k not in ("task", "wrapped")}
+    if case.get("wrapped"):
+        env_id = {v: k for k, v in hdt_service.sim.ENV_IDS.items()}[case["task"]]
+        return gym.make(env_id, **kwargs)
+    return HRCEnv(case["task"], **kwargs)
+
+
+def measure(case: dict[str, Any], steps: int, repeats: int) -> dict[str, Any]:
+    """Median steps/s over ``repeats`` runs of ``steps`` random-action steps (resets included)."""
+    env = _make(case)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (steps, 7)).astype(np.float32)
+    env.reset(seed=0)
+    for a in actions[: min(2000, steps)]:  # warm-up: kernels, caches
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    rates, episodes = [], 0
+    for r in range(repeats):
+        env.reset(seed=r)
+        t0 = time.perf_counter()
+        for a in actions:
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+                episodes += 1
+        rates.append(steps / (time.perf_counter() - t0))
+    env.close()
+    rate = float(np.median(rates))
+    return {"task": case["task"], "worker": _label(case), "steps_per_s": rate, "us_per_step": 1e6 / rate,
+            "ratio_to_target": rate / TARGET_STEPS_PER_S, "minutes_for_5M": TRAINING_STEPS / rate / 60,
+            "episodes": episodes // repeats, "runs": [round(x, 1) for x in rates]}
+
+
+def plot(rows: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = [f"{r['task']}\n{r['worker']}" for r in rows]
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    ax.barh(range(len(rows)), [r["steps_per_s"] for r in rows], color="#4a7bb7")
+    ax.axvline(TARGET_STEPS_PER_S, color="#c0392b", ls="--", label="target 5,000 steps/s")
+    ax.set_yticks(range(len(rows)), labels, fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlabel("env steps per second, one core")
+    ax.legend(loc="lower right")
+    ax.set_title("hdt HRC env: kinematic stepping + distance queries, worker model running")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(__doc__.splitlines()[0], argv)
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
+    from threadpoolctl import threadpool_limits
+    from tqdm import tqdm
+
+    threadpool_limits(1)
+
+    steps, repeats = (1500, 1) if args.quick else (20000, 3)
+    rows = [measure(c, steps, repeats) for c in tqdm(CASES, desc="cases", unit="case")]
+    cols = ["task", "worker", "steps_per_s", "us_per_step", "ratio_to_target", "minutes_for_5M", "episodes"]
+    table = markdown_table(rows, cols)
+    print(table)
+    machine = machine_info(("numpy", "numba", "pin", "mujoco", "gymnasium", "hmmlearn"))
+    results = {"target_steps_per_s": TARGET_STEPS_PER_S, "steps": steps, "repeats": repeats, "rows": rows}
+    body = (
+        "Env steps per second on **one core** (the process pins itself to one CPU and one BLAS thread), "
+        "uniform random actions, resets included, median of "
+        f"{repeats} runs of {steps:,} steps after a warm-up. "
+        "A step runs the worker model, the TCP command and damped-least-squares IK, forward kinematics of the "
+        "robot's 12 capsules, the task state machine, d_rh / d_ro over every robot-worker/obstacle capsule pair, "
+        "and builds the reward, observation and info (see `bench/sim.py`).\n\n"
+        f"Target: >= {TARGET_STEPS_PER_S:,.0f} steps/s (ratio_to_target >= 1), so that the paper's 5 M "
+        "training steps fit well under an hour (minutes_for_5M).\n\n"
+        + table
+        + "\nThe `gymnasium.make` row adds the standard wrappers (order enforcing, passive env checker) "
+        "that `gymnasium.make` and SB3's `make_vec_env` put around the env.\n\n"
+        "The machine is shared with other jobs while this runs; the per-run rates are in the JSON "
+        "(`--json`).\n\n![steps per second](sim.png)\n"
+    )
+    path = write_outputs("sim", args, results, body, machine)
+    if path is not None:
+        plot(rows, DOCS / "sim.png")
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,321 @@
+"""``hdt serve simtwin``: the MuJoCo twin of the cell on the bus.
+
+Subscribes to the worker skeletons (``hdt/<cell>/human/*/skeleton``), object
+poses (``hdt/<cell>/object/*/pose``: ``board`` sets the board on its track,
+``pick_cube`` the cube) and robot commands (``hdt/<cell>/robot/command``);
+mirrors them in the MuJoCo scene (:class:`hdt_service.sim.scene.Scene`);
+executes the commands on the simulated UR3 (:class:`hdt_service.sim.executor.CommandExecutor`:
+stale or invalid command -> hold, a protective stop); publishes
+``hdt/<cell>/robot/state`` every tick, and ``hdt/<cell>/safety`` when the
+simulated robot touches the worker or an obstacle or enters / leaves a protective stop.
+
+Two queryables (keys the bus's key space has no name for, so they live under
+``hdt/<cell>/sim/``; built by :func:`sim_keys`):
+
+* ``hdt/<cell>/sim/render?camera=overview;depth=0`` -> JSON ``{"camera", "width",
+  "height", "format": "png" | "png16_mm", "data_b64"}`` (RGB PNG, or depth as
+  16-bit PNG in millimetres); an error reply where no OpenGL backend exists;
+* ``hdt/<cell>/sim/status`` -> JSON: executor mode, protective stop and reason,
+  d_rh / d_ro (metres), current contacts, counters.
+
+Threading: bus handlers only hand data over under a lock; the tick loop owns the
+scene (and the renderer's GL context), so render queries wait for the loop.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from urllib.parse import parse_qsl
+
+import numpy as np
+
+from hdt_service.config import Settings
+from hdt_service.logs import setup_logging
+from hdt_service.twin import schema as s
+from hdt_service.twin.bus import Bus, Delivery
+from hdt_service.twin.keys import Keys
+
+SERVICE = "simtwin"
+log = logging.getLogger(f"hdt.{SERVICE}")
+JOINT_NAMES = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint",
+               "wrist_3_joint")
+
+
+def sim_keys(keys: Keys) -> dict[str, str]:
+    """The simtwin's own queryable keys (``render``, ``status``) under ``hdt/<cell>/sim/``."""
+    return {"render": f"{keys.root}/sim/render", "status": f"{keys.root}/sim/status"}
+
+
+@dataclass
+class SimTwinConfig:
+    """Knobs of the simtwin service.
+
+    Attributes:
+        rate_hz: tick rate: command execution, mirroring, robot-state publishing.
+        command_timeout_s: a command older than this is stale: the arm holds (protective stop).
+        task: fixture on the board (``pick_place``, ``button_press``, ``drawer_open``, or ``None``).
+        physics: run MuJoCo dynamics (position servos) instead of kinematic mirroring.
+        render_timeout_s: how long a render query waits for the tick loop.
+    """
+
+    rate_hz: float = 50.0
+    command_timeout_s: float = 0.5
+    task: str | None = "pick_place"
+    physics: bool = False
+    render_timeout_s: float = 5.0
+
+
+@dataclass
+class _Inputs:
+    """What the bus handlers hand to the tick loop (guarded by the service lock)."""
+
+    skeleton: np.ndarray | None = None
+    skeleton_t_ns: int = 0
+    skeleton_track: str = ""
+    board_y: float | None = None
+    cube: np.ndarray | None = None
+    commands: list = field(default_factory=list)
+    renders: list[tuple[dict, Future]] = field(default_factory=list)
+    unmapped_objects: set[str] = field(default_factory=set)
+
+
+class SimTwin:
+    """The service's state and tick (see the module docstring); ``close()`` releases everything it declared."""
+
+    def __init__(self, bus: Bus, config: SimTwinConfig | None = None) -> None:
+        from hdt_service.sim.executor import CommandExecutor
+        from hdt_service.sim.robot import load_ur3
+        from hdt_service.sim.scene import Scene
+        from hdt_service.sim.tasks import PILLAR
+
+        self.bus, self.cfg = bus, config or SimTwinConfig()
+        self.robot = load_ur3()
+        self.scene = Scene(self.robot, task=self.cfg.task)
+        self.executor = CommandExecutor(self.robot, self.cfg.command_timeout_s)
+        self._pillar = (np.array([[PILLAR[0], PILLAR[1]]]), np.array([PILLAR[2]]))
+        self._lock = threading.Lock()
+        self._in = _Inputs()
+        self.board_y = 0.0
+        self.seq = 0
+        self.d_rh: float | None = None
+        self.d_ro: float | None = None
+        self.contacts: list = []
+        self.commands_received = 0
+        self._last_safety: tuple | None = None
+        self._t0 = time.monotonic()
+        k = bus.keys
+        self._state_pub = bus.publisher(k.robot_state)
+        self._safety_pub = bus.publisher(k.safety)
+        bus.subscribe(k.skeletons, self._on_skeleton, expected=s.Skeleton, name="simtwin skeletons")
+        bus.subscribe(k.objects, self._on_object, expected=s.ObjectPose, name="simtwin objects")
+        bus.subscribe(k.robot_command, self._on_command, expected=s.RobotCommand, name="simtwin commands")
+        keys = sim_keys(k)
+        bus.serve_queryable(keys["render"], self._answer_render)
+        bus.serve_queryable(keys["status"], self._answer_status)
+
+    # -- bus handlers (subscription worker threads): hand over only ---------
+    def _on_skeleton(self, d: Delivery) -> None:
+        msg: s.Skeleton = d.message
+        if msg.frame != "world":
+            log.warning("skeleton %s in frame %s ignored: the twin mirrors world skeletons", msg.track, msg.frame)
+            return
+        with self._lock:
+            if msg.t_ns >= self._in.skeleton_t_ns:  # the most recent skeleton of any track is the worker
+                self._in.skeleton = np.asarray(msg.joints, dtype=np.float64)
+                self._in.skeleton_t_ns, self._in.skeleton_track = msg.t_ns, msg.track
+
+    def _on_object(self, d: Delivery) -> None:
+        msg: s.ObjectPose = d.message
+        with self._lock:
+            if msg.id == "board":
+                self._in.board_y = float(msg.position[1])
+            elif msg.id == "pick_cube":
+                self._in.cube = np.asarray(msg.position, dtype=np.float64)
+            elif msg.id not in self._in.unmapped_objects:
+                self._in.unmapped_objects.add(msg.id)
+                log.info("object %r has no body in the sim scene; ignored", msg.id)
+
+    def _on_command(self, d: Delivery) -> None:
+        with self._lock:
+            self._in.commands.append(d.message)
+
+    # -- tick (the loop's thread owns the scene) ------------------------------
+    def now_s(self) -> float:
+        return time.monotonic() - self._t0
+
+    def tick(self, dt: float) -> None:
+        """Execute, mirror, measure and publish one step of ``dt`` seconds."""
+        from hdt_service.sim.executor import CommandRejectedError
+
+        now = self.now_s()
+        with self._lock:
+            inp = self._in
+            commands, renders, inp.commands, inp.renders = inp.commands, inp.renders, [], []
+            skeleton, skel_t_ns, board_y, cube = inp.skeleton, inp.skeleton_t_ns, inp.board_y, inp.cube
+        for cmd in commands:
+            self.commands_received += 1
+            try:
+                self.executor.accept(cmd, now)
+            except CommandRejectedError as e:
+                log.warning("command rejected, holding: %s", e)
+        status = self.executor.tick(now, dt)
+        if board_y is not None:
+            self.board_y = board_y
+        stale = skeleton is None or (time.time_ns() - skel_t_ns) / 1e9 > self.bus.settings.skeleton_stale_s
+        self._mirror(skeleton, cube, dt)
+        self._measure(skeleton)
+        self._publish_state()
+        self._publish_safety(status, stale)
+        for params, fut in renders:
+            try:
+                fut.set_result(self._render(params))
+            except Exception as e:  # reported to the querier by the queryable
+                fut.set_exception(e)
+
+    def _mirror(self, skeleton: np.ndarray | None, cube: np.ndarray | None, dt: float) -> None:
+        sc = self.scene
+        closed = self.executor.gripper < 0.5
+        if self.cfg.physics:
+            sc.set_task(self.board_y, None)
+            if skeleton is None:
+                sc.hide_human()
+            else:
+                sc.set_human(skeleton)
+            sc.step_physics(self.executor.q, closed, dt)
+            self.executor.q = sc.arm_q  # measured joints are the truth in physics mode
+        else:
+            sc.set_task(self.board_y, None)
+            if cube is not None and "pick_cube" in sc._adr:
+                a = sc._adr["pick_cube"]
+                sc.data.qpos[a:a + 3] = cube
+            sc.sync(self.executor.q, closed, self.board_y, skeleton)
+
+    def _measure(self, skeleton: np.ndarray | None) -> None:
+        from hdt_service.sim.distance import min_separation
+        from hdt_service.sim.human import HUMAN_RADII, skeleton_capsules
+
+        r = self.robot
+        r.forward(self.executor.q)
+        seg, rad = r.segments, r.capsule_radii
+        pillar = min_separation(seg, rad, *self._pillar).distance
+        bench = float((seg[2:, :, 2].min(axis=1) - rad[2:]).min())  # base and shoulder stand on the bench
+        self.d_ro = max(min(pillar, bench), 0.0)
+        self.d_rh = None if skeleton is None else \
+            max(min_separation(seg, rad, skeleton_capsules(skeleton), HUMAN_RADII).distance, 0.0)
+        self.contacts = [c for c in self.scene.contacts() if _robot_touches_world(c)]
+
+    def _publish_state(self) -> None:
+        from hdt_service.sim.executor import matrix_to_quat
+        from hdt_service.sim.robot import ARM_LINKS
+
+        p, R = self.robot.tcp(self.executor.q)
+        d, m = self.scene.data, self.scene.model
+        links = tuple(tuple(float(v) for v in d.xpos[m.body(n).id]) for n in ARM_LINKS)
+        self.seq += 1
+        self._state_pub.put(s.RobotState(
+            t_ns=time.time_ns(), seq=self.seq, model="ur3", joint_names=JOINT_NAMES,
+            joint_positions=tuple(float(v) for v in self.executor.q),
+            joint_velocities=tuple(float(v) for v in self.executor.qd),
+            ee_position=tuple(float(v) for v in p), ee_orientation=matrix_to_quat(R),
+            gripper=min(max(self.executor.gripper, 0.0), 1.0), link_names=ARM_LINKS, link_positions=links))
+
+    def _publish_safety(self, status, human_stale: bool) -> None:
+        touching = sorted({f"{c.geom1}-{c.geom2}" for c in self.contacts})
+        key = (status.protective_stop, status.reason.split(" (")[0], tuple(touching))
+        if key == self._last_safety:
+            return  # published on changes only: the planner owns the periodic safety stream
+        self._last_safety = key
+        collision = bool(touching)
+        reason = "simtwin: " + ("contact " + ", ".join(touching) if collision else (status.reason or "executing"))
+        self._safety_pub.put(s.SafetyState(
+            t_ns=time.time_ns(), seq=self.seq, d_rh=self.d_rh, d_ro=self.d_ro, separation_limit=0.0,
+            alert="stop" if status.protective_stop or collision else "clear",
+            protective_stop=status.protective_stop or collision, human_stale=human_stale, collision=collision,
+            reason=reason[:256]))
+        log.info("%s", reason)
+
+    # -- queries -------------------------------------------------------------
+    def _answer_render(self, parameters: str) -> bytes:
+        params = dict(parse_qsl(parameters.replace(";", "&")))
+        fut: Future = Future()
+        with self._lock:
+            self._in.renders.append((params, fut))
+        return fut.result(timeout=self.cfg.render_timeout_s)
+
+    def _render(self, params: dict) -> bytes:
+        import cv2
+
+        camera = params.get("camera", "overview")
+        if params.get("depth", "0") in ("1", "true", "yes"):
+            depth = self.scene.render_depth(camera)
+            ok, png = cv2.imencode(".png", np.clip(depth * 1000.0, 0, 65535).astype(np.uint16))
+            fmt = "png16_mm"
+        else:
+            rgb = self.scene.render_rgb(camera)
+            ok, png = cv2.imencode(".png", rgb[:, :, ::-1])
+            fmt = "png"
+        if not ok:
+            raise RuntimeError("PNG encoding failed")
+        cam = self.scene.cameras[camera]
+        return json.dumps({"camera": camera, "width": cam.res_w, "height": cam.res_h, "format": fmt,
+                           "data_b64": base64.b64encode(png.tobytes()).decode()}).encode()
+
+    def _answer_status(self, parameters: str) -> bytes:
+        st = self.executor.status
+        return json.dumps({
+            "mode": st.mode, "protective_stop": st.protective_stop, "reason": st.reason, "rejected": st.rejected,
+            "commands_received": self.commands_received, "seq": self.seq, "d_rh": self.d_rh, "d_ro": self.d_ro,
+            "contacts": [c.__dict__ for c in self.contacts], "q": [float(v) for v in self.executor.q],
+        }).encode()
+
+    def close(self) -> None:
+        self.scene.close()
+
+
+def _robot_touches_world(c) -> bool:
+    """A contact between a robot geom and the worker or the scene (not robot-robot, not robot-base on bench)."""
+    from hdt_service.sim.robot import ARM_LINKS
+
+    robot_bodies = {*ARM_LINKS, "base_link", "tool0", "finger_l", "finger_r"}
+    a, b = c.body1 in robot_bodies, c.body2 in robot_bodies
+    return a != b
+
+
+def run(settings: Settings, config: SimTwinConfig | None = None, stop: threading.Event | None = None,
+        on_ready: Callable[[SimTwin], None] | None = None) -> None:
+    """Run the simtwin until ``stop`` is set (SIGINT / SIGTERM set it when ``stop`` is None)."""
+    from hdt_service.services.twin import install_stop_signals
+
+    log = setup_logging(SERVICE)
+    config = config or SimTwinConfig()
+    log.info("effective config:\n%s\n  simtwin = %r", settings.describe(), config)
+    if stop is None:
+        stop = threading.Event()
+        install_stop_signals(stop)
+    with Bus(settings, service=SERVICE) as bus:
+        twin = SimTwin(bus, config)
+        bus.declare_alive()
+        log.info("simtwin up: cell %s, robot state on %s, render on %s", settings.cell, bus.keys.robot_state,
+                 sim_keys(bus.keys)["render"])
+        if on_ready:
+            on_ready(twin)
+        period = 1.0 / config.rate_hz
+        next_t = time.monotonic()
+        try:
+            while not stop.is_set():
+                twin.tick(period)
+                next_t += period
+                delay = next_t - time.monotonic()
+                if delay < -1.0:  # fell far behind (machine busy): do not try to catch up
+                    next_t = time.monotonic()
+                stop.wait(max(delay, 0.0))
+        finally:
+            twin.close()
+    log.info("simtwin stopped")

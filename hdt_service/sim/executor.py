@@ -1,0 +1,155 @@
+"""Executes robot commands on the simulated UR3, fail-safe (pure computation, no I/O).
+
+A command is the bus's :class:`~hdt_service.twin.schema.RobotCommand`. The
+executor keeps the latest accepted one and moves the arm towards it each tick,
+within the joint limits and the joint speed limits (scaled by the command's
+``speed_scale``):
+
+* ``joint_position``: towards the joint target (radians);
+* ``joint_velocity``: at the commanded joint speeds (rad/s);
+* ``ee_pose``: damped-least-squares IK towards the TCP pose (world metres, quaternion w, x, y, z);
+* ``ee_delta``: the TCP pose at reception plus (dx, dy, dz, dRx, dRy, dRz), then like ``ee_pose``;
+* ``stop``: protective stop, hold.
+
+Fail-safe: a command older than ``command_timeout_s`` (the producer went quiet)
+holds the arm where it is - a protective stop - until a fresh command arrives;
+an invalid command (wrong joint count, targets outside the joint limits, frame
+other than ``world``) is rejected and the arm holds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hdt_service.sim.robot import UR3
+
+
+@dataclass
+class ExecutorStatus:
+    """What the executor did on the last tick.
+
+    Attributes:
+        mode: the command mode being executed, or ``hold``.
+        protective_stop: the arm is held for safety (stale command, ``stop``, rejected command).
+        reason: why it holds (empty while executing).
+        rejected: commands rejected so far.
+    """
+
+    mode: str = "hold"
+    protective_stop: bool = True
+    reason: str = "no command yet"
+    rejected: int = 0
+
+
+class CommandRejectedError(ValueError):
+    """A command the robot cannot execute; the message says which field is wrong."""
+
+
+def quat_to_matrix(q: tuple[float, float, float, float]) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) -> rotation matrix (3, 3)."""
+    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_to_quat(R: np.ndarray) -> tuple[float, float, float, float]:
+    """Rotation matrix (3, 3) -> unit quaternion (w, x, y, z), w >= 0."""
+    import pinocchio as pin
+
+    q = pin.Quaternion(np.asarray(R, dtype=np.float64))
+    q.normalize()
+    w, x, y, z = q.w, q.x, q.y, q.z
+    s = -1.0 if w < 0 else 1.0
+    return (s * w, s * x, s * y, s * z)
+
+
+class CommandExecutor:
+    """Moves the arm towards the latest accepted command (see the module docstring).
+
+    Args:
+        robot: the UR3 model (limits, IK).
+        command_timeout_s: age beyond which a command is stale and the arm holds.
+    """
+
+    def __init__(self, robot: UR3, command_timeout_s: float = 0.5) -> None:
+        self.robot = robot
+        self.timeout_s = command_timeout_s
+        self.q = robot.home_q.copy()
+        self.qd = np.zeros(6)
+        self.gripper = 1.0  # opening fraction, 1 = open
+        self.status = ExecutorStatus()
+        self._cmd = None
+        self._cmd_t = -np.inf
+        self._target: tuple[np.ndarray, np.ndarray] | None = None  # TCP target of ee modes
+
+    def accept(self, cmd, now_s: float) -> None:
+        """Take a new command received at ``now_s`` (seconds, monotonic); raises :class:`CommandRejectedError`."""
+        try:
+            self._check(cmd)
+        except CommandRejectedError as e:
+            self.status.rejected += 1
+            self._cmd, self._target = None, None
+            self.status.mode, self.status.protective_stop, self.status.reason = "hold", True, f"rejected: {e}"
+            raise
+        self._cmd, self._cmd_t = cmd, now_s
+        self._target = None
+        if cmd.mode == "ee_pose":
+            self._target = (np.asarray(cmd.ee_position, dtype=np.float64), quat_to_matrix(cmd.ee_orientation))
+        elif cmd.mode == "ee_delta":
+            import pinocchio as pin
+
+            p, R = self.robot.tcp(self.q)
+            d = np.asarray(cmd.ee_delta, dtype=np.float64)
+            self._target = (p + d[:3], pin.exp3(d[3:]) @ R)
+        if cmd.gripper is not None:
+            self.gripper = float(cmd.gripper)
+
+    def _check(self, cmd) -> None:
+        if cmd.frame != "world":
+            raise CommandRejectedError(f"frame must be 'world', got {cmd.frame!r}")
+        r = self.robot
+        if cmd.mode == "joint_position":
+            q = np.asarray(cmd.joint_positions, dtype=np.float64)
+            if q.shape != (6,):
+                raise CommandRejectedError(f"joint_positions needs 6 values for the UR3, got {len(q)}")
+            bad = np.flatnonzero((q < r.q_lower) | (q > r.q_upper))
+            if len(bad):
+                raise CommandRejectedError(f"joint_positions outside the joint limits at joints {bad.tolist()}")
+        elif cmd.mode == "joint_velocity" and len(cmd.joint_velocities) != 6:
+            raise CommandRejectedError(f"joint_velocities needs 6 values for the UR3, got {len(cmd.joint_velocities)}")
+
+    def tick(self, now_s: float, dt: float) -> ExecutorStatus:
+        """Advance ``dt`` seconds at time ``now_s``; updates :attr:`q`, :attr:`qd` and :attr:`status`."""
+        cmd, st = self._cmd, self.status
+        q_prev = self.q.copy()
+        if cmd is None:
+            st.mode, st.protective_stop = "hold", True
+            st.reason = st.reason if st.reason.startswith("rejected") else "no command yet"
+        elif now_s - self._cmd_t > self.timeout_s:
+            st.mode, st.protective_stop = "hold", True
+            st.reason = f"command stale ({now_s - self._cmd_t:.2f} s > {self.timeout_s} s)"
+        elif cmd.mode == "stop":
+            st.mode, st.protective_stop, st.reason = "stop", True, "stop commanded"
+        else:
+            st.mode, st.protective_stop, st.reason = cmd.mode, False, ""
+            self.q = self._move(cmd, dt)
+        self.qd = (self.q - q_prev) / dt if dt > 0 else np.zeros(6)
+        return st
+
+    def _move(self, cmd, dt: float) -> np.ndarray:
+        r = self.robot
+        step_max = r.v_max * cmd.speed_scale * dt
+        if cmd.mode == "joint_position":
+            dq = np.clip(np.asarray(cmd.joint_positions) - self.q, -step_max, step_max)
+        elif cmd.mode == "joint_velocity":
+            dq = np.clip(np.asarray(cmd.joint_velocities) * dt, -step_max, step_max)
+        else:  # ee_pose / ee_delta: one IK step per tick, within the same speed limit
+            p, R = self._target
+            q_new = r.ik_step(self.q, p, R, dt=dt * max(cmd.speed_scale, 1e-6))
+            dq = q_new - self.q
+        return np.minimum(np.maximum(self.q + dq, r.q_lower), r.q_upper)
