@@ -42,6 +42,11 @@ from hdt_service.viz.cli import viz as viz_command  # noqa: E402
 
 app.command("viz")(viz_command)
 # sim:
+from hdt_service.services.simtwin_cli import serve_simtwin as serve_simtwin_command  # noqa: E402
+from hdt_service.services.simtwin_cli import train_worker_hmm as train_worker_hmm_command  # noqa: E402
+
+serve_app.command("simtwin")(serve_simtwin_command)
+train_app.command("worker-hmm")(train_worker_hmm_command)
 # demo:
 
 
