@@ -177,7 +177,10 @@ def replay_recording(
             if not raw:
                 payload = restamp(payload, start_wall - t0)
             if line.key not in pubs:
-                pubs[line.key] = bus.session.declare_publisher(line.key, encoding=zenoh.Encoding.APPLICATION_JSON)
+                try:
+                    pubs[line.key] = bus.session.declare_publisher(line.key, encoding=zenoh.Encoding.APPLICATION_JSON)
+                except zenoh.ZError as e:
+                    raise ReplayError(f"{path}: {line.key!r} is not a valid key expression ({e})") from None
             pubs[line.key].put(payload)
             sent += 1
         if not loop:

@@ -10,6 +10,7 @@ every byte that was on the bus, malformed messages included.
 from __future__ import annotations
 
 import base64
+import binascii
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -66,4 +67,9 @@ def _iter_lines(path: Path) -> Iterator[RecordLine]:
                 raise RecordingError(f"{path}:{n}: not a recording line ({e})") from None
             if (line.payload is None) == (line.payload_b64 is None):
                 raise RecordingError(f"{path}:{n}: needs exactly one of payload / payload_b64")
+            if line.payload_b64 is not None:
+                try:
+                    base64.b64decode(line.payload_b64, validate=True)
+                except binascii.Error as e:
+                    raise RecordingError(f"{path}:{n}: payload_b64 is not base64 ({e})") from None
             yield line
