@@ -23,6 +23,7 @@ def test_keys_follow_the_design_key_space() -> None:
     assert K.twin == "hdt/cell0/twin"
     assert K.alive("twin") == "hdt/cell0/alive/twin"
     assert K.everything == "hdt/cell0/**"
+    assert K.sim_render == "hdt/cell0/sim/render"
 
 
 def test_every_message_parses_back_to_its_stream() -> None:

@@ -11,6 +11,7 @@
     hdt/<cell>/safety                      SafetyState
     hdt/<cell>/task/<id>                   Task
     hdt/<cell>/twin                        queryable: TwinSnapshot
+    hdt/<cell>/sim/<what>                  queryables of the simulation twin (render, status)
     hdt/<cell>/alive/<service>             liveliness token per running service
 
 Usage::
@@ -142,6 +143,18 @@ class Keys:
     def twin(self) -> str:
         """The snapshot queryable."""
         return f"{self.root}/twin"
+
+    def sim(self, what: str) -> str:
+        """A queryable of the simulation twin, e.g. ``sim("render")`` = ``hdt/<cell>/sim/render``."""
+        return f"{self.root}/sim/{check_chunk(what, 'sim queryable')}"
+
+    @property
+    def sim_render(self) -> str:
+        return self.sim("render")
+
+    @property
+    def sim_status(self) -> str:
+        return self.sim("status")
 
     def alive(self, service: str) -> str:
         """Liveliness token of one service."""
