@@ -110,10 +110,17 @@ def test_publishing_an_invalid_message_raises_and_sends_nothing(port: int) -> No
         assert pub.sent == 0
 
 
+def test_drop_oldest_queue_bounds_payload_bytes_too() -> None:
+    q: DropOldestQueue[str] = DropOldestQueue(100, max_bytes=10)
+    assert [q.put(x, weight=4) for x in "abc"] == [0, 0, 1]
+    assert q.put("d", weight=10) == 2  # makes room for itself
+    assert q.get_batch(timeout=0) == ["d"]
+    assert q.put("e", weight=50) == 0  # a single item over the budget still goes in (an empty queue)
+
+
 def test_drop_oldest_queue_keeps_the_newest_items_and_counts_the_rest() -> None:
     q: DropOldestQueue[int] = DropOldestQueue(3)
-    for i in range(5):
-        q.put(i)
+    assert [q.put(i) for i in range(5)] == [0, 0, 0, 1, 1]
     assert q.get_batch(timeout=0) == [2, 3, 4]
     assert q.dropped == 2
     t = time.monotonic()

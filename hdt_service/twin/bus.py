@@ -79,30 +79,42 @@ def zenoh_config(settings: Settings, *, hub: bool = False) -> zenoh.Config:
 
 # ------------------------------------------------------------------ queues --
 class DropOldestQueue(Generic[T]):
-    """A bounded FIFO whose ``put`` never blocks: when full, the oldest item is dropped and counted.
+    """A bounded FIFO whose ``put`` never blocks: when full, the oldest items are dropped and counted.
 
+    Bounded by item count (``maxsize``) and, optionally, by the summed ``weight`` of the
+    items (``max_bytes``: payload bytes), so a flood of large payloads cannot exhaust memory.
     Written here because :class:`queue.Queue` can only block or refuse the *newest*
     item; for a live twin the newest sample is the one worth keeping.
     """
 
-    def __init__(self, maxsize: int) -> None:
+    def __init__(self, maxsize: int, max_bytes: int | None = None) -> None:
         if maxsize < 1:
             raise ValueError(f"maxsize must be >= 1, got {maxsize}")
         self.maxsize = maxsize
+        self.max_bytes = max_bytes
         self._items: deque[T] = deque()
+        self._weights: deque[int] = deque()
+        self._bytes = 0
         self._cv = threading.Condition(threading.Lock())
         self.dropped = 0
 
-    def put(self, item: T) -> bool:
-        """Append ``item``; return False if the oldest item had to be dropped to make room."""
+    def put(self, item: T, weight: int = 0) -> int:
+        """Append ``item``; return how many of the oldest items were dropped to make room (usually 0)."""
         with self._cv:
-            full = len(self._items) >= self.maxsize
-            if full:
+            dropped = 0
+            while self._items and (
+                len(self._items) >= self.maxsize
+                or (self.max_bytes is not None and self._bytes + weight > self.max_bytes)
+            ):
                 self._items.popleft()
-                self.dropped += 1
+                self._bytes -= self._weights.popleft()
+                dropped += 1
             self._items.append(item)
+            self._weights.append(weight)
+            self._bytes += weight
+            self.dropped += dropped
             self._cv.notify()
-        return not full
+        return dropped
 
     def get_batch(self, timeout: float) -> list[T]:
         """Everything queued (oldest first), waiting up to ``timeout`` seconds for at least one item."""
@@ -111,6 +123,8 @@ class DropOldestQueue(Generic[T]):
                 self._cv.wait(timeout)
             items = list(self._items)
             self._items.clear()
+            self._weights.clear()
+            self._bytes = 0
             return items
 
     def wake(self) -> None:
@@ -203,7 +217,8 @@ class Subscription:
         expected: if given, any other message type is dropped as ``wrong_schema``.
         check_keys: require concrete keys of the hdt key space and messages that match them.
         max_payload_bytes: larger payloads are dropped as ``oversize`` before being copied.
-        queue_size: bounded queue between Zenoh and the worker (drop-oldest, counted ``queue_full``).
+        queue_size, queue_bytes: bounds of the queue between Zenoh and the worker, in samples and payload
+            bytes (drop-oldest, counted ``queue_full``).
     """
 
     def __init__(
@@ -216,6 +231,7 @@ class Subscription:
         check_keys: bool = True,
         max_payload_bytes: int = 1 << 20,
         queue_size: int = 4096,
+        queue_bytes: int = 64 << 20,
         log_interval_s: float = 5.0,
         name: str | None = None,
     ) -> None:
@@ -225,7 +241,7 @@ class Subscription:
         self.check_keys = check_keys
         self.max_payload_bytes = max_payload_bytes
         self.counters = DropCounters(name or f"subscriber {key_expr}", log_interval_s)
-        self._queue: DropOldestQueue[tuple[str, bytes, int]] = DropOldestQueue(queue_size)
+        self._queue: DropOldestQueue[tuple[str, bytes, int]] = DropOldestQueue(queue_size, queue_bytes)
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._run, name=f"hdt-sub {key_expr}", daemon=True)
         # Declared before the worker starts (samples wait in the queue), so a failed declaration leaks no thread.
@@ -242,8 +258,10 @@ class Subscription:
             detail = f"{len(payload)} bytes > {self.max_payload_bytes} on {sample.key_expr}"
             self.counters.count_drop("oversize", detail, may_log=False)
             return
-        if not self._queue.put((str(sample.key_expr), payload.to_bytes(), time.time_ns())):
-            self.counters.count_drop("queue_full", f"queue of {self._queue.maxsize} full", may_log=False)
+        data = payload.to_bytes()
+        for _ in range(self._queue.put((str(sample.key_expr), data, time.time_ns()), weight=len(data))):
+            self.counters.count_drop("queue_full", f"queue full ({self._queue.maxsize} samples or "
+                                     f"{self._queue.max_bytes} bytes)", may_log=False)  # fmt: skip
 
     def _run(self) -> None:
         while not self._stop.is_set() or len(self._queue):
