@@ -38,6 +38,7 @@ import numpy as np
 
 from hdt_service.config import Settings
 from hdt_service.logs import setup_logging
+from hdt_service.sim.robot import ARM_LINKS
 from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus, Delivery
 from hdt_service.twin.keys import Keys
@@ -213,7 +214,6 @@ class SimTwin:
 
     def _publish_state(self) -> None:
         from hdt_service.sim.executor import matrix_to_quat
-        from hdt_service.sim.robot import ARM_LINKS
 
         p, R = self.robot.tcp(self.executor.q)
         d, m = self.scene.data, self.scene.model
@@ -227,13 +227,15 @@ class SimTwin:
             gripper=min(max(self.executor.gripper, 0.0), 1.0), link_names=ARM_LINKS, link_positions=links))
 
     def _publish_safety(self, status, human_stale: bool) -> None:
-        touching = sorted({f"{c.geom1}-{c.geom2}" for c in self.contacts})
+        touching = sorted({_contact_name(c) for c in self.contacts})
         key = (status.protective_stop, status.reason.split(" (")[0], tuple(touching))
         if key == self._last_safety:
             return  # published on changes only: the planner owns the periodic safety stream
         self._last_safety = key
         collision = bool(touching)
-        reason = "simtwin: " + ("contact " + ", ".join(touching) if collision else (status.reason or "executing"))
+        parts = [f"contact {', '.join(touching)}"] if collision else []
+        parts.append(status.reason or "executing")
+        reason = "simtwin: " + "; ".join(parts)
         self._safety_pub.put(s.SafetyState(
             t_ns=time.time_ns(), seq=self.seq, d_rh=self.d_rh, d_ro=self.d_ro, separation_limit=0.0,
             alert="stop" if status.protective_stop or collision else "clear",
@@ -279,13 +281,17 @@ class SimTwin:
         self.scene.close()
 
 
+_ROBOT_BODIES = {*ARM_LINKS, "base_link", "tool0", "finger_l", "finger_r"}
+
+
+def _contact_name(c) -> str:
+    """``robot body - other geom`` of a robot contact."""
+    return f"{c.body1}-{c.geom2}" if c.body1 in _ROBOT_BODIES else f"{c.body2}-{c.geom1}"
+
+
 def _robot_touches_world(c) -> bool:
     """A contact between a robot geom and the worker or the scene (not robot-robot, not robot-base on bench)."""
-    from hdt_service.sim.robot import ARM_LINKS
-
-    robot_bodies = {*ARM_LINKS, "base_link", "tool0", "finger_l", "finger_r"}
-    a, b = c.body1 in robot_bodies, c.body2 in robot_bodies
-    return a != b
+    return (c.body1 in _ROBOT_BODIES) != (c.body2 in _ROBOT_BODIES)
 
 
 def run(settings: Settings, config: SimTwinConfig | None = None, stop: threading.Event | None = None,

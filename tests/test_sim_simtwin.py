@@ -1,0 +1,169 @@
+"""Command execution (fail-safe) and ``hdt serve simtwin`` as a real process on a real Zenoh session."""
+
+from __future__ import annotations
+
+import base64
+import json
+import signal
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from hdt_service.sim.executor import CommandExecutor, CommandRejectedError, matrix_to_quat, quat_to_matrix
+from hdt_service.sim.human import standing_skeleton
+from hdt_service.sim.robot import load_ur3
+from hdt_service.twin import schema as s
+from hdt_service.twin.bus import Bus
+from hdt_service.twin.testing import child_env, free_tcp_port, hub_settings, spawn, wait_for
+
+NOW = 1_700_000_000_000_000_000
+
+
+def _cmd(**kw) -> s.RobotCommand:
+    return s.RobotCommand(t_ns=NOW, **kw)
+
+
+@pytest.fixture
+def executor() -> CommandExecutor:
+    return CommandExecutor(load_ur3(), command_timeout_s=0.5)
+
+
+def test_joint_position_command_is_reached_within_speed_limits(executor):
+    target = executor.q + np.array([0.4, -0.3, 0.2, 0.1, 0.0, -0.2])
+    executor.accept(_cmd(mode="joint_position", joint_positions=tuple(target)), 0.0)
+    prev = executor.q.copy()
+    for i in range(25):
+        executor.tick(0.02 * (i + 1), 0.02)
+        assert np.all(np.abs(executor.q - prev) <= executor.robot.v_max * 0.02 + 1e-12)
+        prev = executor.q.copy()
+    assert np.allclose(executor.q, target, atol=1e-9)
+    assert not executor.status.protective_stop
+
+
+def test_stale_command_holds_the_arm(executor):
+    q0 = executor.q.copy()
+    executor.accept(_cmd(mode="joint_velocity", joint_velocities=(0.5, 0, 0, 0, 0, 0)), 0.0)
+    executor.tick(0.1, 0.1)
+    moved = executor.q.copy()
+    assert moved[0] > q0[0]
+    st = executor.tick(0.7, 0.1)  # 0.7 s after the command: stale
+    assert st.protective_stop and "stale" in st.reason
+    assert np.array_equal(executor.q, moved) and not executor.qd.any()
+
+
+def test_invalid_commands_are_rejected_and_the_arm_holds(executor):
+    q0 = executor.q.copy()
+    with pytest.raises(CommandRejectedError, match="6 values"):
+        executor.accept(_cmd(mode="joint_position", joint_positions=(0.1, 0.2)), 0.0)
+    with pytest.raises(CommandRejectedError, match="joint limits"):
+        executor.accept(_cmd(mode="joint_position", joint_positions=(0, 0, 9.0, 0, 0, 0)), 0.0)
+    with pytest.raises(CommandRejectedError, match="frame"):
+        executor.accept(_cmd(mode="stop", frame="camera:1"), 0.0)
+    st = executor.tick(0.1, 0.1)
+    assert st.protective_stop and st.rejected == 3 and np.array_equal(executor.q, q0)
+
+
+def test_ee_pose_command_drives_the_tcp_to_the_pose(executor):
+    target = np.array([0.30, -0.10, 0.15])
+    down = np.diag([1.0, -1.0, -1.0])
+    executor.accept(_cmd(mode="ee_pose", ee_position=tuple(target), ee_orientation=matrix_to_quat(down)), 0.0)
+    for i in range(150):
+        executor.tick(0.002 * i, 0.02)
+    p, R = executor.robot.tcp(executor.q)
+    assert np.linalg.norm(p - target) < 1e-3 and np.abs(R - down).max() < 1e-2
+
+
+def test_quaternion_conversions_roundtrip():
+    R = quat_to_matrix((0.7, 0.1, -0.5, 0.3))
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.allclose(quat_to_matrix(matrix_to_quat(R)), R, atol=1e-12)
+
+
+# ------------------------------------------------------------ the service --
+
+@pytest.fixture
+def simtwin() -> Iterator[tuple[Bus, object]]:
+    """This process is the hub; a real ``hdt serve simtwin`` connects to it."""
+    port = free_tcp_port()
+    bus = Bus(hub_settings(port), service="tester", hub=True)
+    proc = spawn(["-m", "hdt_service.cli", "serve", "simtwin", "--rate", "50", "--command-timeout", "0.6"],
+                 child_env(port, listen=False, extra={"HDT_SKELETON_STALE_S": "5"}))
+    try:
+        watcher = bus.watch_alive()
+        if not wait_for(lambda: "simtwin" in watcher.services() or proc.poll() is not None, 60):
+            pytest.fail("simtwin never came up")
+        assert proc.poll() is None, proc.communicate()[1][-3000:]
+        yield bus, proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            proc.communicate(timeout=20)
+        bus.close()
+
+
+def _skeleton(joints: np.ndarray, seq: int) -> s.Skeleton:
+    return s.Skeleton(t_ns=time.time_ns(), seq=seq, track="0", joints=tuple(map(tuple, joints.tolist())),
+                      confidence=(1.0,) * 17)
+
+
+def test_simtwin_mirrors_skeleton_executes_command_and_publishes_state(simtwin):
+    bus, _ = simtwin
+    states, safety, lock = [], [], threading.Lock()
+
+    def keep(into):
+        def handler(d):
+            with lock:
+                into.append(d.message)
+        return handler
+
+    bus.subscribe(bus.keys.robot_state, keep(states), expected=s.RobotState)
+    bus.subscribe(bus.keys.safety, keep(safety), expected=s.SafetyState)
+    assert wait_for(lambda: len(states) > 3, 15), "no robot state from the simtwin"
+    q0 = np.array(states[-1].joint_positions)
+    target = q0 + np.array([0.3, 0.0, -0.2, 0.0, 0.0, 0.0])
+    skel = bus.publisher(bus.keys.skeleton("0"), congestion="block")
+    cmd = bus.publisher(bus.keys.robot_command, congestion="block")
+    for i in range(30):  # 1.5 s of a 10 Hz controller
+        skel.put(_skeleton(standing_skeleton(), i))
+        cmd.put(s.RobotCommand(t_ns=time.time_ns(), seq=i, mode="joint_position",
+                               joint_positions=tuple(map(float, target)), controller="test"))
+        time.sleep(0.05)
+    assert wait_for(lambda: np.allclose(states[-1].joint_positions, target, atol=1e-6), 5), states[-1]
+    last = states[-1]
+    assert last.model == "ur3" and len(last.link_positions) == 6 and last.seq > states[0].seq
+    status = json.loads(bus.query(bus.keys.root + "/sim/status")[0])
+    assert status["mode"] == "joint_position" and status["d_rh"] is not None and status["d_rh"] > 0
+    assert not status["contacts"]
+
+    # the worker's wrist on the tool: a contact, reported on the safety stream
+    tcp = np.array(last.ee_position)
+    inside = standing_skeleton()
+    inside += tcp - inside[16]
+    skel.put(_skeleton(inside, 100))
+    assert wait_for(lambda: any(m.collision for m in safety), 5), safety
+    hit = next(m for m in safety if m.collision)
+    assert hit.protective_stop and "human" in hit.reason
+
+    # the command stream went quiet: the arm holds in a protective stop
+    assert wait_for(lambda: any(m.protective_stop and "stale" in m.reason for m in safety), 5), safety
+    held = np.array(states[-1].joint_positions)
+    time.sleep(0.3)
+    assert np.allclose(states[-1].joint_positions, held)
+
+
+def test_simtwin_renders_on_request(simtwin):
+    bus, _ = simtwin
+    try:
+        reply = json.loads(bus.query(bus.keys.root + "/sim/render?camera=overview", timeout=20)[0])
+    except RuntimeError as e:
+        if "RenderUnavailable" in str(e):
+            pytest.skip(f"no OpenGL backend in the simtwin process: {e}")
+        raise
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(base64.b64decode(reply["data_b64"]), np.uint8), cv2.IMREAD_COLOR)
+    assert reply["format"] == "png" and img.shape == (reply["height"], reply["width"], 3)
+    assert img.std() > 5  # a scene, not a blank frame
