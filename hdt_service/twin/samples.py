@@ -22,7 +22,9 @@ STANDING_17 = np.array(
 )  # fmt: skip
 
 
-def skeleton(t_ns: int, seq: int = 0, track: str = "0", offset: tuple[float, float, float] = (1.2, 0.0, 0.0)):
+def skeleton(
+    t_ns: int, seq: int = 0, track: str = "0", offset: tuple[float, float, float] = (1.2, 0.0, 0.0)
+) -> s.Skeleton:
     """A standing skeleton translated by ``offset`` metres, world frame."""
     return s.skeleton_from_array(STANDING_17 + np.asarray(offset), track=track, t_ns=t_ns, seq=seq, camera="54138969")
 

@@ -20,6 +20,7 @@ import signal
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
@@ -84,7 +85,9 @@ def stop_web_viewer(proc: subprocess.Popen) -> None:
         proc.wait(timeout=5)
 
 
-def run(settings: Settings, opts: VizOptions, stop: threading.Event, on_ready=None) -> int:
+def run(
+    settings: Settings, opts: VizOptions, stop: threading.Event, on_ready: Callable[[Bus], None] | None = None
+) -> int:
     """Log every valid message of ``hdt/<cell>/**`` until ``stop`` (or ``opts.duration_s``); return the count."""
     if not opts.save and not opts.serve:
         raise ValueError("nothing to do: pass --save FILE and/or --serve")
