@@ -27,6 +27,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import DOCS, machine_info, markdown_table, parse_args, write_outputs
 
+REPO = Path(__file__).resolve().parents[1]
+HRC_CLIPS = REPO.parent / "shared" / "data" / "hrc_motions" / "data_3d_h36m.npz"
+"""Recorded HRC task motions (Human3.6M format), used when present (never in tests)."""
+HRC_HMM = REPO / "models" / "worker_hmm" / "hrc_worker_hmm.npz"
+"""The worker HMM fitted on them (``hdt train worker-hmm``, see its model card)."""
 TARGET_STEPS_PER_S = 5000.0
 TRAINING_STEPS = 5_000_000
 
@@ -43,8 +48,19 @@ CASES: list[dict[str, Any]] = [
 ]
 
 
+def recorded_cases() -> list[dict[str, Any]]:
+    """Cases driven by the recorded HRC motions, where the data and the fitted model exist."""
+    out = []
+    if HRC_CLIPS.exists():
+        out.append({"task": "pick_place", "human": "clip", "clip_path": str(HRC_CLIPS)})
+    if HRC_HMM.exists():
+        out.append({"task": "pick_place", "human": "hmm", "predictability": 0.7, "hmm_path": str(HRC_HMM)})
+    return out
+
+
 def _label(case: dict[str, Any]) -> str:
-    parts = [case["human"]]
+    parts = [case["human"] + (" (recorded HRC)" if "clip_path" in case or "hmm_path" in case else
+                              " (procedural)" if case["human"] in ("clip", "hmm") else "")]
     if "predictability" in case:
         parts.append(f"p={case['predictability']}")
     if case.get("stop_and_go"):
@@ -126,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     threadpool_limits(1)
 
     steps, repeats = (1500, 1) if args.quick else (20000, 3)
-    rows = [measure(c, steps, repeats) for c in tqdm(CASES, desc="cases", unit="case")]
+    cases = CASES + recorded_cases()
+    rows = [measure(c, steps, repeats) for c in tqdm(cases, desc="cases", unit="case")]
     cols = ["task", "worker", "steps_per_s", "us_per_step", "ratio_to_target", "minutes_for_5M", "episodes"]
     table = markdown_table(rows, cols)
     print(table)
@@ -142,6 +159,10 @@ def main(argv: list[str] | None = None) -> int:
         f"Target: >= {TARGET_STEPS_PER_S:,.0f} steps/s (ratio_to_target >= 1), so that the paper's 5 M "
         "training steps fit well under an hour (minutes_for_5M).\n\n"
         + table
+        + "\nWorkers: `procedural` = fitted on / replaying the procedural reach clips of "
+        "`hdt_service.sim.human.default_reach_clips` (the env's default); `recorded HRC` = replaying the 62 "
+        "recorded clips of `../shared/data/hrc_motions` / the HMM fitted on them "
+        "(`models/worker_hmm/hrc_worker_hmm.npz`).\n"
         + "\nThe `gymnasium.make` row adds the standard wrappers (order enforcing, passive env checker) "
         "that `gymnasium.make` and SB3's `make_vec_env` put around the env.\n\n"
         "The machine is shared with other jobs while this runs; the per-run rates are in the JSON "

@@ -109,6 +109,10 @@ def _group_minima(seg_a, rad_a, seg_b, rad_b, group, gap, pa, pb, ia, ib):  # pr
     gaps, s, t = np.empty((K, M)), np.empty((K, M)), np.empty((K, M))
     _capsule_gaps(seg_a, rad_a, seg_b, rad_b, gaps, s, t)
     gap[:] = np.inf
+    pa[:] = np.nan
+    pb[:] = np.nan
+    ia[:] = -1
+    ib[:] = -1
     for i in range(K):
         for j in range(M):
             g = group[j]
@@ -134,15 +138,14 @@ def min_separations(seg_a: np.ndarray, rad_a: np.ndarray, seg_b: np.ndarray, rad
     ``groups (M,)`` int gives each of b's capsules its group (e.g. 0 = obstacles, 1 = human);
     an empty group gives an infinite gap. ``index_b`` is the row in ``seg_b``.
     """
-    gap = np.empty(n_groups)
-    pa, pb = np.full((n_groups, 3), np.nan), np.full((n_groups, 3), np.nan)
-    ia, ib = np.full(n_groups, -1, dtype=np.int64), np.full(n_groups, -1, dtype=np.int64)
+    gap, pa, pb = np.empty(n_groups), np.empty((n_groups, 3)), np.empty((n_groups, 3))
+    ia, ib = np.empty(n_groups, dtype=np.int64), np.empty(n_groups, dtype=np.int64)
     if len(seg_a) and len(seg_b):
         _group_minima(np.ascontiguousarray(seg_a, dtype=np.float64), np.ascontiguousarray(rad_a, dtype=np.float64),
                       np.ascontiguousarray(seg_b, dtype=np.float64), np.ascontiguousarray(rad_b, dtype=np.float64),
                       np.ascontiguousarray(groups, dtype=np.int64), gap, pa, pb, ia, ib)
     else:
-        gap[:] = np.inf
+        gap[:], pa[:], pb[:], ia[:], ib[:] = np.inf, np.nan, np.nan, -1, -1
     return [Separation(float(gap[g]), pa[g], pb[g], int(ia[g]), int(ib[g])) for g in range(n_groups)]
 
 

@@ -182,8 +182,8 @@ class HRCEnv(gym.Env):
         # base and shoulder are bolted to the bench: they are not checked against its plane
         self._plane_caps = np.array([i for i, c in enumerate(self.robot.capsules)
                                      if c.link not in ("base_link", "shoulder_link")])
-        self._hazard_pad = None
         self.q = self.robot.home_q.copy()
+        self._dist = (0.0, 0.0)
 
     # -- gymnasium API ---------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -245,6 +245,9 @@ class HRCEnv(gym.Env):
         k = int(np.argmin(zlow))
         # the bench top (z = 0) counts for d_ro; P_o is on the pillar or the worker (the bench is everywhere below)
         self.d_ro, self.p_obstacle, self._d_pillar = min(float(zlow[k]), obst.distance), obst.point_b, obst.distance
+        st: TaskStatus = self.status
+        dt, dp = self.tcp - st.target, self.tcp - st.place
+        self._dist = (math.sqrt(dt @ dt), math.sqrt(dp @ dp))
         sigma, cap = self.cfg.noise_sigma_m, self.cfg.obs_distance_cap_m
         if sigma > 0:
             n0, n1 = self.np_random.normal(0.0, sigma, 2)
@@ -258,9 +261,8 @@ class HRCEnv(gym.Env):
         return self.p_obstacle
 
     def _progress_distances(self) -> tuple[float, float]:
-        st: TaskStatus = self.status
-        dt, dp = self.tcp - st.target, self.tcp - st.place
-        return math.sqrt(dt @ dt), math.sqrt(dp @ dp)
+        """(d_gt, d_gp) metres for the TCP and task status of this step (computed by :meth:`_measure`)."""
+        return self._dist
 
     def _reward(self) -> float:
         rc, st = self.cfg.reward, self.status

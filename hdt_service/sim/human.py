@@ -112,7 +112,9 @@ def place_clip(clip: np.ndarray, stand_xy: np.ndarray = HUMAN_STAND_XY, facing: 
                floor_z: float = FLOOR_Z) -> np.ndarray:
     """Move a clip ``(T, 17, 3)`` (floor at z = 0) rigidly into the cell.
 
-    Yaw turns the clip's median heading onto ``facing``; the median pelvis goes to
+    Yaw turns the clip's median heading onto ``facing``; the working position -
+    the median pelvis over the 20 % of frames where the worker is furthest
+    forward (recorded clips walk up to the table and away again) - goes to
     ``stand_xy``; the floor goes to ``floor_z``. Relative motion is kept.
     """
     clip = np.asarray(clip, dtype=np.float64)
@@ -121,7 +123,10 @@ def place_clip(clip: np.ndarray, stand_xy: np.ndarray = HUMAN_STAND_XY, facing: 
     h = np.median(heading(clip), axis=0)
     yaw = np.arctan2(facing[1], facing[0]) - np.arctan2(h[1], h[0])
     R = _yaw_matrix(yaw)
-    centre = np.median(clip[:, J["pelvis"]], axis=0)
+    pelvis = clip[:, J["pelvis"], :2]
+    forward = pelvis @ h
+    near = forward >= np.quantile(forward, 0.8)
+    centre = np.median(pelvis[near], axis=0)
     out = (clip - [centre[0], centre[1], 0.0]) @ R.T
     return out + [stand_xy[0], stand_xy[1], floor_z]
 
@@ -451,7 +456,7 @@ class HMMHuman:
             self._pause -= dt
             return self._pose()
         delta = self._target - self._wrists
-        dist = np.linalg.norm(delta, axis=1)
+        dist = np.sqrt((delta * delta).sum(axis=1))
         moving = dist.max() > 1e-3
         if moving:
             if cfg.stop_and_go and rng.random() < cfg.pause_rate_hz * dt:

@@ -137,6 +137,7 @@ class UR3:
         self._tcp_joint = tcp.parentJoint
         self._tcp_R, self._tcp_p = tcp.placement.rotation.copy(), tcp.placement.translation.copy()
         self._q_last: np.ndarray | None = None
+        self._q_ref: np.ndarray | None = None
         self.capsule_radii = np.array([c.radius for c in self.capsules])
         self.data = self.model.createData()
         self.q_lower = np.maximum(self.model.lowerPositionLimit, -2 * np.pi)
@@ -187,7 +188,7 @@ class UR3:
         Ht = H[self._tcp_joint]
         self.tcp_pos = Ht[:3, :3] @ self._tcp_p + Ht[:3, 3]
         self.tcp_rot = Ht[:3, :3] @ self._tcp_R
-        self._q_last = q.copy()
+        self._q_last, self._q_ref = q.copy(), q
 
     def tcp(self, q: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """TCP ``(position (3,) world metres, rotation (3, 3) tool->world)``; ``q=None`` reuses :meth:`forward`."""
@@ -220,7 +221,8 @@ class UR3:
         Joint limits are enforced by clipping. Reuses :meth:`forward` when it was last called at ``q``.
         """
         pin = self._pin
-        if self._q_last is None or not np.array_equal(self._q_last, q):
+        fresh = q is self._q_ref and self._q_last is not None and bool((self._q_last == q).all())
+        if not fresh:
             self.forward(q)
         J = pin.getFrameJacobian(self.model, self.data, self.tcp_frame, pin.LOCAL_WORLD_ALIGNED)
         e_p = p_target - self.tcp_pos
@@ -293,7 +295,7 @@ def add_ur3_to_spec(spec, parent, robot: UR3 | None = None, prefix: str = "") ->
                       userface=faces.astype(np.int32).ravel().tolist())
     base = parent.add_body(name=f"{prefix}base_link")
     base.add_geom(contype=ROBOT_CONTYPE, conaffinity=ROBOT_CONAFFINITY, type=mujoco.mjtGeom.mjGEOM_MESH,
-                  meshname=f"{prefix}base_link_mesh", rgba=[0.3, 0.3, 0.35, 1])
+                  meshname=f"{prefix}base_link_mesh", name=f"{prefix}base_link", rgba=[0.3, 0.3, 0.35, 1])
     bodies = {0: base}
     joint_names, actuators = [], []
     for j in range(1, m.njoints):
@@ -315,7 +317,7 @@ def add_ur3_to_spec(spec, parent, robot: UR3 | None = None, prefix: str = "") ->
         joint_names.append(jname)
         if link in robot.meshes:
             body.add_geom(contype=ROBOT_CONTYPE, conaffinity=ROBOT_CONAFFINITY, type=mujoco.mjtGeom.mjGEOM_MESH,
-                          meshname=f"{prefix}{link}_mesh",
+                          meshname=f"{prefix}{link}_mesh", name=f"{prefix}{link}",
                           rgba=[0.55, 0.6, 0.65, 1])
         bodies[j] = body
         act = spec.add_actuator(name=f"{prefix}act_{m.names[j]}", target=jname,
@@ -335,7 +337,7 @@ def _add_gripper(spec, flange, prefix: str) -> list[str]:
     import mujoco
 
     flange.add_geom(contype=ROBOT_CONTYPE, conaffinity=ROBOT_CONAFFINITY, type=mujoco.mjtGeom.mjGEOM_BOX,
-                    size=[0.02, 0.045, 0.02], pos=[0, 0, 0.02],
+                    size=[0.02, 0.045, 0.02], pos=[0, 0, 0.02], name=f"{prefix}palm",
                     rgba=[0.15, 0.15, 0.15, 1], mass=0.2)
     flange.gravcomp = 1.0
     flange.add_site(name=f"{prefix}tcp", pos=[0, 0, TCP_OFFSET_M], size=[0.005, 0, 0])
@@ -347,7 +349,7 @@ def _add_gripper(spec, flange, prefix: str) -> list[str]:
         finger.add_joint(name=jname, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, sign, 0],
                          range=[0, GRIPPER_STROKE_M], damping=2.0, armature=0.01)
         finger.add_geom(contype=ROBOT_CONTYPE, conaffinity=ROBOT_CONAFFINITY, type=mujoco.mjtGeom.mjGEOM_BOX,
-                        size=[0.01, 0.004, 0.035], pos=[0, 0, 0.035],
+                        size=[0.01, 0.004, 0.035], pos=[0, 0, 0.035], name=f"{prefix}finger_{side}",
                         rgba=[0.2, 0.2, 0.2, 1], mass=0.05, friction=[1.5, 0.01, 0.001])
         act = spec.add_actuator(name=f"{prefix}act_finger_{side}", target=jname, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_position(kp=200.0, kv=5.0)
