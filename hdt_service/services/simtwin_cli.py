@@ -50,6 +50,9 @@ def train_worker_hmm(
     out: Annotated[Path, typer.Option(help="where to write the model (.npz); a .json summary and .png go next to it")],
     states: Annotated[int, typer.Option(help="hidden states")] = 8,
     subjects: Annotated[str | None, typer.Option(help="comma-separated subjects to use (default: all)")] = None,
+    holdout: Annotated[
+        str | None, typer.Option(help="comma-separated subjects left out of the fit and scored (log-likelihood)")
+    ] = None,
     iterations: Annotated[int, typer.Option(help="EM iterations")] = 50,
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
 ) -> None:
@@ -65,10 +68,13 @@ def train_worker_hmm(
         positions = load_3d(data)
     except H36MFormatError as e:
         raise typer.BadParameter(str(e)) from None
-    chosen = [x.strip() for x in subjects.split(",")] if subjects else None
-    missing = sorted(set(chosen or ()) - set(positions))
+    held = [x.strip() for x in holdout.split(",")] if holdout else []
+    chosen = [x.strip() for x in subjects.split(",")] if subjects else sorted(set(positions) - set(held))
+    missing = sorted((set(chosen) | set(held)) - set(positions))
     if missing:
         raise typer.BadParameter(f"subjects {missing} not in {data} (has {sorted(positions)})")
+    if set(chosen) & set(held):
+        raise typer.BadParameter(f"subjects {sorted(set(chosen) & set(held))} are both fitted and held out")
     clips = [c for _, _, c in iter_clips(positions, chosen)]
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn()) as progress:
         progress.add_task(f"fitting {states}-state HMM on {len(clips)} clips", total=None)
@@ -78,15 +84,22 @@ def train_worker_hmm(
             raise typer.BadParameter(str(e)) from None
     out.parent.mkdir(parents=True, exist_ok=True)
     hmm.save(out)
-    summary = {"data": str(data), "subjects": chosen or sorted(positions), "clips": len(clips), "states": states,
+    summary = {"data": str(data), "subjects": chosen, "clips": len(clips), "states": states,
                "iterations": iterations, "seed": seed, **hmm.meta,
+               "train_log_likelihood_per_frame": hmm.log_likelihood_per_frame(clips),
                "mean_dwell_s": [round(float(v), 3) for v in hmm.mean_dwell_s()],
                "state_means_m": hmm.means.round(4).tolist()}
+    if held:
+        held_clips = [c for _, _, c in iter_clips(positions, held)]
+        summary["holdout"] = held
+        summary["holdout_log_likelihood_per_frame"] = hmm.log_likelihood_per_frame(held_clips)
     out.with_suffix(".json").write_text(json.dumps(summary, indent=1))
     _plot_states(hmm, out.with_suffix(".png"))
-    typer.echo(f"wrote {out} ({hmm.n_states} states kept of {states}; {hmm.meta['frames']} frames, "
-               f"log-likelihood {hmm.meta['log_likelihood']:.1f}), {out.with_suffix('.json')}, "
-               f"{out.with_suffix('.png')}")
+    scores = f"log-likelihood/frame {summary['train_log_likelihood_per_frame']:.2f} (fit)"
+    if held:
+        scores += f", {summary['holdout_log_likelihood_per_frame']:.2f} (held out: {','.join(held)})"
+    typer.echo(f"wrote {out} ({hmm.n_states} states kept of {states}; {hmm.meta['frames']} frames; {scores}), "
+               f"{out.with_suffix('.json')}, {out.with_suffix('.png')}")
 
 
 def _plot_states(hmm, path: Path) -> None:

@@ -341,6 +341,18 @@ class WorkerHMM:
     def n_states(self) -> int:
         return len(self.means)
 
+    def log_likelihood_per_frame(self, clips: list[np.ndarray]) -> float:
+        """Mean log-likelihood per frame of world clips ``(T, 17, 3)`` under this model (higher = better fit)."""
+        from hmmlearn.hmm import GaussianHMM
+
+        hmm = GaussianHMM(n_components=self.n_states, covariance_type="diag")
+        hmm.n_features = self.means.shape[1]
+        hmm.startprob_, hmm.transmat_ = self.startprob, self.transmat
+        hmm.means_, hmm.covars_ = self.means, self.covars
+        feats = [body_frame_wrists(np.asarray(c, dtype=np.float64)) for c in clips]
+        X = np.concatenate(feats)
+        return float(hmm.score(X, lengths=[len(f) for f in feats])) / len(X)
+
     def save(self, path: str | Path) -> None:
         """Write an npz with the model's arrays."""
         np.savez(path, means=self.means, covars=self.covars, transmat=self.transmat, startprob=self.startprob,
