@@ -143,3 +143,13 @@ def test_stock_ppo_trains_a_few_hundred_steps():
     action, _ = model.predict(venv.reset(), deterministic=True)
     assert action.shape == (2, 7)
     venv.close()
+
+
+def test_physics_mode_servos_follow_the_ik_and_the_task_still_succeeds():
+    from hdt_service.sim.env import EnvConfig
+
+    env = HRCEnv("pick_place", human="none", config=EnvConfig(physics=True))
+    info = _episode(env, ScriptedPolicy(env.cfg), seed=1)
+    assert info["success"] and not info["collision"]
+    assert np.allclose(env.q, env._scene.arm_q)  # the state is the simulated arm's measured joints
+    env.close()

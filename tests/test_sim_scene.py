@@ -111,6 +111,12 @@ RENDER_CHECK = textwrap.dedent("""
         u, v = np.round(cam.project_world(np.array([0.16, -0.30, 0.0]))).astype(int)
         r, g, b = rgb[v, u].astype(int)
         assert g > r + 30 and g > b + 30, rgb[v, u]
+    from hdt_service.sim.env import HRCEnv
+    env = HRCEnv("drawer_open", human="static", render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (240, 320, 3) and frame.std() > 5
+    env.close()
     print("ok")
 """)
 

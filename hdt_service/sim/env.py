@@ -17,7 +17,8 @@
   (``overtime``).
 
 The step is kinematic (Pinocchio + capsule distances, no physics), which is what
-makes ~5,000 steps/s per core possible; MuJoCo is used for ``render()``.
+makes ~5,000 steps/s per core possible; MuJoCo is used for ``render()`` and for
+the optional physics mode (``EnvConfig(physics=True)``).
 """
 
 from __future__ import annotations
@@ -93,6 +94,8 @@ class EnvConfig:
         workspace_lo, workspace_hi: box the TCP command is clipped to, world metres.
         max_tilt_rad: the TCP's z axis stays within this angle of straight down.
         board_speed: range of the board speed, m/s (paper: 5-10 cm/s).
+        physics: optional physics mode: the IK's joint targets drive MuJoCo's position servos for
+            one control period and the arm's measured joints are the state (about 50x slower).
         reward: :class:`RewardConfig`.
     """
 
@@ -107,6 +110,7 @@ class EnvConfig:
     workspace_hi: tuple[float, float, float] = (0.55, 0.45, 0.45)
     max_tilt_rad: float = 0.8
     board_speed: tuple[float, float] = (0.05, 0.10)
+    physics: bool = False
     reward: RewardConfig = field(default_factory=RewardConfig)
 
 
@@ -190,6 +194,11 @@ class HRCEnv(gym.Env):
         super().reset(seed=seed)
         rng = self.np_random
         self.q = self.robot.home_q.copy()
+        if self.cfg.physics:
+            sc = self._mujoco()
+            sc._mj.mj_resetData(sc.model, sc.data)
+            sc.sync(self.q, False, 0.0, None)
+            sc.data.ctrl[:6] = self.q
         self.p_cmd, self.R_cmd = self.robot.tcp(self.q)
         self.closed = False
         self.board.reset(rng)
@@ -226,7 +235,25 @@ class HRCEnv(gym.Env):
         if -R_new[2, 2] >= np.cos(cfg.max_tilt_rad):  # tool z stays near straight down
             self.R_cmd = R_new
         self.closed = bool(a[6] > 0.0)
-        self.q = self.robot.ik_step(self.q, self.p_cmd, self.R_cmd, dt=self.dt)
+        q_target = self.robot.ik_step(self.q, self.p_cmd, self.R_cmd, dt=self.dt)
+        if cfg.physics:
+            sc = self._mujoco()
+            sc.set_task(self.board.y, self.task)
+            if self.skeleton is None:
+                sc.hide_human()
+            else:
+                sc.set_human(self.skeleton)
+            sc.step_physics(q_target, self.closed, self.dt)
+            q_target = sc.arm_q
+        self.q = q_target
+
+    def _mujoco(self):
+        """The MuJoCo scene of this env (physics mode, rendering), built on first use."""
+        if self._scene is None:
+            from hdt_service.sim.scene import Scene
+
+            self._scene = Scene(self.robot, task=self.task_name)
+        return self._scene
 
     def _measure(self) -> None:
         """Forward kinematics at ``self.q`` and the true and measured d_rh, d_ro."""
@@ -304,13 +331,9 @@ class HRCEnv(gym.Env):
         """An RGB frame ``(H, W, 3)`` uint8 of the MuJoCo twin (needs an OpenGL backend)."""
         if self.render_mode != "rgb_array":
             return None
-        from hdt_service.sim.scene import Scene
-
-        if self._scene is None:
-            self._scene = Scene(task=self.task_name)
-        self._scene.sync(q=self.q, closed=self.closed, board_y=self.board.y, skeleton=self.skeleton,
-                         task=self.task)
-        return self._scene.render_rgb("overview")
+        scene = self._mujoco()
+        scene.sync(q=self.q, closed=self.closed, board_y=self.board.y, skeleton=self.skeleton, task=self.task)
+        return scene.render_rgb("overview")
 
     def close(self) -> None:
         if self._scene is not None:

@@ -322,7 +322,7 @@ def add_ur3_to_spec(spec, parent, robot: UR3 | None = None, prefix: str = "") ->
         bodies[j] = body
         act = spec.add_actuator(name=f"{prefix}act_{m.names[j]}", target=jname,
                                 trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        act.set_to_position(kp=300.0, kv=20.0)
+        act.set_to_position(kp=2000.0, kv=80.0)
         actuators.append(act.name)
     tool0 = m.frames[robot.tool0_frame]
     flange = bodies[tool0.parentJoint].add_body(name=f"{prefix}tool0", pos=tool0.placement.translation,
@@ -333,7 +333,10 @@ def add_ur3_to_spec(spec, parent, robot: UR3 | None = None, prefix: str = "") ->
 
 
 def _add_gripper(spec, flange, prefix: str) -> list[str]:
-    """Parallel gripper on the flange: palm box and two fingers on slide joints along tool0 y."""
+    """Parallel gripper on the flange: palm box and two fingers on slide joints along tool0 y.
+
+    The fingertips end at the TCP (``TCP_OFFSET_M`` from the flange), as the kinematic tasks assume.
+    """
     import mujoco
 
     flange.add_geom(contype=ROBOT_CONTYPE, conaffinity=ROBOT_CONAFFINITY, type=mujoco.mjtGeom.mjGEOM_BOX,
@@ -349,7 +352,7 @@ def _add_gripper(spec, flange, prefix: str) -> list[str]:
         finger.add_joint(name=jname, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, sign, 0],
                          range=[0, GRIPPER_STROKE_M], damping=2.0, armature=0.01)
         finger.add_geom(contype=ROBOT_CONTYPE, conaffinity=ROBOT_CONAFFINITY, type=mujoco.mjtGeom.mjGEOM_BOX,
-                        size=[0.01, 0.004, 0.035], pos=[0, 0, 0.035], name=f"{prefix}finger_{side}",
+                        size=[0.01, 0.004, 0.03], pos=[0, 0, 0.03], name=f"{prefix}finger_{side}",
                         rgba=[0.2, 0.2, 0.2, 1], mass=0.05, friction=[1.5, 0.01, 0.001])
         act = spec.add_actuator(name=f"{prefix}act_finger_{side}", target=jname, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_position(kp=200.0, kv=5.0)
