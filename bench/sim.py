@@ -143,12 +143,15 @@ def main(argv: list[str] | None = None) -> int:
 
     steps, repeats = (1500, 1) if args.quick else (20000, 3)
     cases = CASES + recorded_cases()
+    load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     rows = [measure(c, steps, repeats) for c in tqdm(cases, desc="cases", unit="case")]
+    load_after = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     cols = ["task", "worker", "steps_per_s", "us_per_step", "ratio_to_target", "minutes_for_5M", "episodes"]
     table = markdown_table(rows, cols)
     print(table)
     machine = machine_info(("numpy", "numba", "pin", "mujoco", "gymnasium", "hmmlearn"))
-    results = {"target_steps_per_s": TARGET_STEPS_PER_S, "steps": steps, "repeats": repeats, "rows": rows}
+    results = {"target_steps_per_s": TARGET_STEPS_PER_S, "steps": steps, "repeats": repeats, "rows": rows,
+               "load_average_1min": [load_before, load_after]}
     body = (
         "Env steps per second on **one core** (the process pins itself to one CPU and one BLAS thread), "
         "uniform random actions, resets included, median of "
@@ -165,7 +168,8 @@ def main(argv: list[str] | None = None) -> int:
         "(`models/worker_hmm/hrc_worker_hmm.npz`).\n"
         + "\nThe `gymnasium.make` row adds the standard wrappers (order enforcing, passive env checker) "
         "that `gymnasium.make` and SB3's `make_vec_env` put around the env.\n\n"
-        "The machine is shared with other jobs while this runs; the per-run rates are in the JSON "
+        f"The machine is shared with other jobs: the 1-minute load average was {load_before:.2f} before and "
+        f"{load_after:.2f} after this run (on {os.cpu_count()} cores); the per-run rates are in the JSON "
         "(`--json`).\n\n![steps per second](sim.png)\n"
     )
     path = write_outputs("sim", args, results, body, machine)

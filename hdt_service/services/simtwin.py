@@ -193,9 +193,8 @@ class SimTwin:
             self.executor.q = sc.arm_q  # measured joints are the truth in physics mode
         else:
             sc.set_task(self.board_y, None)
-            if cube is not None and "pick_cube" in sc._adr:
-                a = sc._adr["pick_cube"]
-                sc.data.qpos[a:a + 3] = cube
+            if cube is not None:
+                sc.set_cube(cube)
             sc.sync(self.executor.q, closed, self.board_y, skeleton)
 
     def _measure(self, skeleton: np.ndarray | None) -> None:

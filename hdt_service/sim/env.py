@@ -195,10 +195,7 @@ class HRCEnv(gym.Env):
         rng = self.np_random
         self.q = self.robot.home_q.copy()
         if self.cfg.physics:
-            sc = self._mujoco()
-            sc._mj.mj_resetData(sc.model, sc.data)
-            sc.sync(self.q, False, 0.0, None)
-            sc.data.ctrl[:6] = self.q
+            self._mujoco().reset()
         self.p_cmd, self.R_cmd = self.robot.tcp(self.q)
         self.closed = False
         self.board.reset(rng)

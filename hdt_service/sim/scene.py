@@ -235,7 +235,20 @@ class Scene:
         self.hide_human()
         mujoco.mj_forward(m, self.data)
 
+    def reset(self) -> None:
+        """Back to the start: arm at home (servo targets too), no worker, board centred."""
+        self._mj.mj_resetData(self.model, self.data)
+        self.data.ctrl[:6] = self.robot.home_q
+        self.sync(self.robot.home_q, False, 0.0, None)
+
     # -- mirroring ----------------------------------------------------------
+    def set_cube(self, position: np.ndarray) -> None:
+        """Place the pick cube (world metres, upright); no-op in cells without one."""
+        if "pick_cube" in self._adr:
+            a = self._adr["pick_cube"]
+            self.data.qpos[a:a + 3] = position
+            self.data.qpos[a + 3:a + 7] = [1.0, 0.0, 0.0, 0.0]
+
     def set_robot(self, q: np.ndarray, closed: bool) -> None:
         """Arm joints ``q`` (6,) radians; fingers fully closed or open."""
         self.data.qpos[self._arm_qpos] = q
@@ -270,9 +283,8 @@ class Scene:
             d.qpos[adr["button_press"]] = -task.depression
         if isinstance(task, DrawerOpen) and "drawer_slide" in adr:
             d.qpos[adr["drawer_slide"]] = task.opening
-        if isinstance(task, PickPlace) and "pick_cube" in adr:
-            d.qpos[adr["pick_cube"]:adr["pick_cube"] + 3] = task.obj
-            d.qpos[adr["pick_cube"] + 3:adr["pick_cube"] + 7] = [1.0, 0.0, 0.0, 0.0]
+        if isinstance(task, PickPlace):
+            self.set_cube(task.obj)
 
     def sync(self, q: np.ndarray, closed: bool, board_y: float, skeleton: np.ndarray | None,
              task: Task | None = None) -> None:
