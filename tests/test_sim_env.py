@@ -31,6 +31,12 @@ def test_registered_envs_pass_the_gymnasium_checker(env_id):
     env.close()
 
 
+def test_module_qualified_id_works_without_importing_the_package_first():
+    env = gym.make("hdt_service.sim:hdt/DrawerOpen-v0", human="none")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (16,)
+
+
 def test_info_always_carries_the_metrics():
     env = gym.make("hdt/ButtonPress-v0")
     _, info = env.reset(seed=0)

@@ -7,6 +7,9 @@ module loads on ``gymnasium.make``):
   of :class:`hdt_service.sim.env.HRCEnv` (``human``, ``predictability``,
   ``stop_and_go``, ``hmm_path``, ``clip_path``, ``noise_sigma_m``, ``max_steps``, ``config``).
 
+From outside the project, ``gymnasium.make("hdt_service.sim:hdt/PickPlace-v0")`` (and SB3's
+``make_vec_env`` with the same id) imports this package first.
+
 It also makes ``MUJOCO_GL=egl`` the default on headless Linux, before MuJoCo is imported.
 """
 

@@ -117,7 +117,15 @@ class EnvConfig:
 @cache
 def default_worker_hmm() -> WorkerHMM:
     """The worker HMM used when none is given: fitted once per process on procedural reach clips."""
-    return WorkerHMM.fit(default_reach_clips(), n_states=6, n_iter=20)
+    import logging
+
+    monitor = logging.getLogger("hmmlearn.base")
+    level = monitor.level
+    monitor.setLevel(logging.ERROR)  # EM's "not converging" note on these short clips is noise to env users
+    try:
+        return WorkerHMM.fit(default_reach_clips(), n_states=6, n_iter=20)
+    finally:
+        monitor.setLevel(level)
 
 
 def make_human(kind: str, predictability: float = 0.7, stop_and_go: bool = False,
