@@ -24,7 +24,7 @@ the optional physics mode (``EnvConfig(physics=True)``).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from functools import cache
 from pathlib import Path
 from typing import Any, ClassVar
@@ -170,7 +170,9 @@ class HRCEnv(gym.Env):
                  render_mode: str | None = None) -> None:
         if task not in TASKS:
             raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
-        self.cfg = config or EnvConfig()
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.cfg = replace(config) if config is not None else EnvConfig()  # a copy: overrides stay in this env
         if noise_sigma_m is not None:
             self.cfg.noise_sigma_m = noise_sigma_m
         self.task_name = task
@@ -210,6 +212,7 @@ class HRCEnv(gym.Env):
         self.skeleton = self.human.reset(rng) if self.human is not None else None
         self.status = self.task.reset(rng, self.board)
         self.metrics = EpisodeMetrics()
+        self._terms = (0.0, 0.0, 0.0, 0.0)
         self._measure()
         self._prev = self._progress_distances()
         return self._obs(), self._info(0.0)
@@ -327,8 +330,7 @@ class HRCEnv(gym.Env):
         info.update(stage=int(self.status.stage), stage_name=STAGES[self.status.stage], d_rh=float(self.d_rh),
                     d_ro=float(self.d_ro), d_rh_measured=float(self.d_rh_meas), d_ro_measured=float(self.d_ro_meas),
                     d_gt=d_gt, d_gp=d_gp, task=self.task_name)
-        if hasattr(self, "_terms"):
-            info.update(zip(("r_approach", "r_obstacle", "r_place", "r_stage"), self._terms, strict=True))
+        info.update(zip(("r_approach", "r_obstacle", "r_place", "r_stage"), self._terms, strict=True))
         return info
 
     # -- rendering ----------------------------------------------------------
