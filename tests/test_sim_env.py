@@ -159,3 +159,11 @@ def test_physics_mode_servos_follow_the_ik_and_the_task_still_succeeds():
     assert info["success"] and not info["collision"]
     assert np.allclose(env.q, env._scene.arm_q)  # the state is the simulated arm's measured joints
     env.close()
+
+
+def test_the_worker_can_stand_further_from_the_robot():
+    near, far = HRCEnv("pick_place", human="static"), HRCEnv("pick_place", human="static", stand_x_m=0.9)
+    _, i_near = near.reset(seed=0)
+    _, i_far = far.reset(seed=0)
+    assert far.skeleton[0, 0] == pytest.approx(0.9)
+    assert i_far["d_rh"] > i_near["d_rh"] + 0.2

@@ -35,6 +35,7 @@ import numpy as np
 from hdt_service.sim.distance import min_separations
 from hdt_service.sim.human import (
     HUMAN_RADII,
+    HUMAN_STAND_XY,
     ClipHuman,
     HMMHuman,
     HMMHumanConfig,
@@ -44,6 +45,7 @@ from hdt_service.sim.human import (
     default_reach_clips,
     place_clip,
     skeleton_capsules,
+    standing_skeleton,
 )
 from hdt_service.sim.robot import load_ur3
 from hdt_service.sim.tasks import PILLAR, STAGES, TASKS, Board, EpisodeMetrics, TaskStatus
@@ -129,22 +131,30 @@ def default_worker_hmm() -> WorkerHMM:
 
 
 def make_human(kind: str, predictability: float = 0.7, stop_and_go: bool = False,
-               hmm_path: str | Path | None = None, clip_path: str | Path | None = None) -> HumanModel | None:
-    """Build a worker model: ``hmm`` (default), ``clip`` (a Human3.6M-format 3D file), ``static`` or ``none``."""
+               hmm_path: str | Path | None = None, clip_path: str | Path | None = None,
+               stand_x_m: float | None = None) -> HumanModel | None:
+    """Build a worker model: ``hmm`` (default), ``clip`` (a Human3.6M-format 3D file), ``static`` or ``none``.
+
+    ``stand_x_m`` moves the worker's pelvis along the robot-worker axis (default
+    ``HUMAN_STAND_XY``, 0.55 m from the robot base): recorded HRC motions reach
+    further than the procedural worker, so they may need more room to the robot.
+    """
+    stand = HUMAN_STAND_XY if stand_x_m is None else np.array([stand_x_m, HUMAN_STAND_XY[1]])
+    shift = np.array([stand[0] - HUMAN_STAND_XY[0], stand[1] - HUMAN_STAND_XY[1], 0.0])
     if kind == "none":
         return None
     if kind == "static":
-        return StaticHuman()
+        return StaticHuman(standing_skeleton(stand_xy=stand))
     if kind == "hmm":
         hmm = WorkerHMM.load(hmm_path) if hmm_path else default_worker_hmm()
-        return HMMHuman(hmm, HMMHumanConfig(predictability=predictability, stop_and_go=stop_and_go))
+        return HMMHuman(hmm, HMMHumanConfig(predictability=predictability, stop_and_go=stop_and_go),
+                        base=standing_skeleton(stand_xy=stand))
     if kind == "clip":
         if clip_path is None:
-            return ClipHuman(default_reach_clips())
+            return ClipHuman([c + shift for c in default_reach_clips()])
         from hdt_service.data.h36m import iter_clips, load_3d
 
-        clips = [place_clip(c) for _, _, c in iter_clips(load_3d(clip_path))]
-        return ClipHuman(clips)
+        return ClipHuman([place_clip(c, stand_xy=stand) for _, _, c in iter_clips(load_3d(clip_path))])
     raise ValueError(f"human must be one of hmm, clip, static, none; got {kind!r}")
 
 
@@ -158,6 +168,7 @@ class HRCEnv(gym.Env):
         stop_and_go: HMM worker pauses at random (the paper's stop-and-go worker).
         hmm_path: a worker HMM file (``hdt train worker-hmm``); default: fitted on procedural clips.
         clip_path: a Human3.6M-format 3D npz for ``human="clip"``.
+        stand_x_m: where the worker's pelvis stands along x, metres (default 0.55; see :func:`make_human`).
         config: :class:`EnvConfig`; ``noise_sigma_m`` and ``max_steps`` override its fields.
         render_mode: ``rgb_array`` renders the MuJoCo twin from the overview camera.
     """
@@ -166,7 +177,8 @@ class HRCEnv(gym.Env):
 
     def __init__(self, task: str = "pick_place", human: str | HumanModel = "hmm", predictability: float = 0.7,
                  stop_and_go: bool = False, hmm_path: str | None = None, clip_path: str | None = None,
-                 config: EnvConfig | None = None, noise_sigma_m: float | None = None, max_steps: int | None = None,
+                 stand_x_m: float | None = None, config: EnvConfig | None = None,
+                 noise_sigma_m: float | None = None, max_steps: int | None = None,
                  render_mode: str | None = None) -> None:
         if task not in TASKS:
             raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
@@ -179,7 +191,7 @@ class HRCEnv(gym.Env):
         self.max_steps = max_steps or self.cfg.max_steps or DEFAULT_MAX_STEPS[task]
         self.dt = 1.0 / self.cfg.control_hz
         self.robot = load_ur3()
-        self.human = make_human(human, predictability, stop_and_go, hmm_path, clip_path) \
+        self.human = make_human(human, predictability, stop_and_go, hmm_path, clip_path, stand_x_m) \
             if isinstance(human, str) else human
         self.task = TASKS[task](approach_tol_m=self.cfg.approach_tol_m)
         self.board = Board(self.cfg.board_speed)
