@@ -10,13 +10,16 @@ import typer
 
 def viz(
     save: Annotated[Path | None, typer.Option(help="write the Rerun recording to this .rrd file")] = None,
-    serve: Annotated[bool, typer.Option("--serve", help="serve the Rerun web viewer on 127.0.0.1")] = False,
+    serve: Annotated[bool, typer.Option("--serve", help="serve the Rerun web viewer (on --bind, default 127.0.0.1)")] = False,
     web_port: Annotated[int, typer.Option(help="--serve: HTTP port of the web viewer")] = 9090,
     grpc_port: Annotated[int, typer.Option(help="--serve: gRPC port the viewer reads the stream from")] = 9877,
     mesh_dir: Annotated[
         Path | None, typer.Option(help="folder of object meshes named <model>.glb/.obj/.stl, drawn at their poses")
     ] = None,
     duration: Annotated[float, typer.Option(help="stop after this many seconds (0: until Ctrl-C)")] = 0.0,
+    bind: Annotated[
+        str, typer.Option(help="--serve: address the viewer listens on (0.0.0.0 only inside a container)")
+    ] = "127.0.0.1",
 ) -> None:
     """Subscribe to the twin (hdt/<cell>/**) and log skeletons, objects, robot, plan and safety to Rerun."""
     import threading
@@ -38,7 +41,7 @@ def viz(
     stop = threading.Event()
     install_stop_signals(stop)
     opts = VizOptions(save=save, serve=serve, web_port=web_port, grpc_port=grpc_port, mesh_dir=mesh_dir,
-                      duration_s=duration)  # fmt: skip
+                      duration_s=duration, bind=bind)  # fmt: skip
     try:
         n = run(settings, opts, stop)
     except (FileNotFoundError, ValueError) as e:

@@ -44,6 +44,7 @@ class VizOptions:
     grpc_port: int = 9877
     mesh_dir: Path | None = None
     duration_s: float = 0.0  # 0: until SIGINT / SIGTERM
+    bind: str = "127.0.0.1"  # 0.0.0.0 only inside a container whose ports are published
 
 
 def rerun_binary() -> str:
@@ -62,10 +63,10 @@ def rerun_binary() -> str:
     return found
 
 
-def start_web_viewer(web_port: int, grpc_port: int) -> tuple[subprocess.Popen, str, str]:
-    """Start ``rerun --serve-web`` on 127.0.0.1 in its own process group; return (process, gRPC URL, browser URL)."""
+def start_web_viewer(web_port: int, grpc_port: int, bind: str = "127.0.0.1") -> tuple[subprocess.Popen, str, str]:
+    """Start ``rerun --serve-web`` on ``bind`` in its own process group; return (process, gRPC URL, browser URL)."""
     proc = subprocess.Popen(
-        [rerun_binary(), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web_port),
+        [rerun_binary(), "--serve-web", "--bind", bind, "--web-viewer-port", str(web_port),
          "--port", str(grpc_port)],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
@@ -98,7 +99,7 @@ def run(
         opts.save.parent.mkdir(parents=True, exist_ok=True)
         sinks.append(rr.FileSink(str(opts.save)))
     if opts.serve:
-        viewer, grpc_url, browser_url = start_web_viewer(opts.web_port, opts.grpc_port)
+        viewer, grpc_url, browser_url = start_web_viewer(opts.web_port, opts.grpc_port, opts.bind)
         time.sleep(1.0)  # the viewer binds its ports; the gRPC sink also retries on its own
         sinks.append(rr.GrpcSink(grpc_url))
         log.info("web viewer: %s", browser_url)
