@@ -10,7 +10,7 @@ import typer
 
 def viz(
     save: Annotated[Path | None, typer.Option(help="write the Rerun recording to this .rrd file")] = None,
-    serve: Annotated[bool, typer.Option("--serve", help="serve the Rerun web viewer (on --bind, default 127.0.0.1)")] = False,
+    serve: Annotated[bool, typer.Option("--serve", help="serve the Rerun web viewer (see --bind)")] = False,
     web_port: Annotated[int, typer.Option(help="--serve: HTTP port of the web viewer")] = 9090,
     grpc_port: Annotated[int, typer.Option(help="--serve: gRPC port the viewer reads the stream from")] = 9877,
     mesh_dir: Annotated[
