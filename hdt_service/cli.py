@@ -47,6 +47,10 @@ from hdt_service.services.simtwin_cli import train_worker_hmm as train_worker_hm
 
 serve_app.command("simtwin")(serve_simtwin_command)
 train_app.command("worker-hmm")(train_worker_hmm_command)
+# perception:
+from hdt_service.services.perception_cli import serve_perception  # noqa: E402
+
+serve_app.command("perception")(serve_perception)
 # demo:
 
 

@@ -1,0 +1,170 @@
+"""``hdt serve perception``: 2D keypoints on the bus -> lifted 3D world skeletons on the bus.
+
+Subscribes to ``hdt/<cell>/human/*/keypoints2d``. Each (track, camera) stream
+gets its own :class:`~hdt_service.perception.lifter.streaming.StreamingLifter`
+(one 3D pose out per 2D frame in, ``lookahead`` frames late). The
+root-relative camera-frame pose is placed in the world on the ground plane
+(:func:`~hdt_service.perception.placement.place_on_ground`) with that camera's
+calibration and published as ``hdt/<cell>/human/<track>/skeleton`` with the
+source frame's ``t_ns`` and the 2D confidences.
+
+What it refuses, counted per reason (``stats()``) and logged, never raised:
+keypoints from a camera it has no calibration for, frames whose pelvis is
+undetected (no placement without it), and placements the floor constraint
+cannot satisfy. A stream idle for ``reset_after_s`` starts afresh, so a person
+who leaves and comes back is not mixed with their old frames.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hdt_service.config import Settings
+from hdt_service.logs import setup_logging
+from hdt_service.perception.lifter.lifter import Lifter
+from hdt_service.perception.lifter.streaming import StreamingLifter
+from hdt_service.perception.placement import PlacementError, place_on_ground
+from hdt_service.skeleton.camera import Camera, normalize_screen
+from hdt_service.skeleton.layouts import H36M17
+from hdt_service.twin import schema as s
+from hdt_service.twin.bus import Bus, Delivery
+
+SERVICE = "perception"
+log = setup_logging(SERVICE)
+PELVIS = H36M17.index("pelvis")
+
+
+@dataclass
+class _Stream:
+    """One (track, camera) stream: its lifter state and the frames still owed a pose."""
+
+    lifter: StreamingLifter
+    pending: deque = field(default_factory=deque)  # (t_ns, pelvis_px (2,), confidence (17,)) per pushed frame
+    last_seen: float = 0.0
+
+
+class PerceptionService:
+    """Lift every 2D stream of the cell and publish world skeletons.
+
+    Args:
+        settings: bus settings.
+        lifter: the lifter (e.g. ``load_lifter("ac-hpe")``).
+        cameras: calibrated cameras by id (the id in ``Keypoints2D.camera``).
+        lookahead: frames of delay of the streaming lifter (0 = causal).
+        floor_z: world height of the floor, metres.
+        reset_after_s: a stream silent this long starts afresh.
+    """
+
+    def __init__(
+        self,
+        settings: Settings,
+        lifter: Lifter,
+        cameras: dict[str, Camera],
+        lookahead: int = 0,
+        floor_z: float = 0.0,
+        reset_after_s: float = 1.0,
+    ) -> None:
+        if not cameras:
+            raise ValueError("perception needs at least one calibrated camera")
+        self.settings = settings
+        self.lifter = lifter
+        self.cameras = cameras
+        self.lookahead = lookahead
+        self.floor_z = floor_z
+        self.reset_after_s = reset_after_s
+        self.streams: dict[tuple[str, str], _Stream] = {}
+        self.counts: Counter[str] = Counter()
+        self._seq = 0
+        self._lock = threading.Lock()
+        self.bus = Bus(settings, service=SERVICE)
+        try:
+            self.sub = self.bus.subscribe(self.bus.keys.humans, self._on_message, name=SERVICE)
+            self.bus.declare_alive(SERVICE)
+        except Exception:
+            self.bus.close()
+            raise
+
+    # -- per message ----------------------------------------------------
+    def _on_message(self, d: Delivery) -> None:
+        msg = d.message
+        if not isinstance(msg, s.Keypoints2D):
+            return  # skeletons share the humans key space (our own output among them)
+        with self._lock:
+            self.counts["keypoints"] += 1
+            cam = self.cameras.get(msg.camera)
+            if cam is None:
+                self._refuse("unknown_camera", f"no calibration for camera {msg.camera!r}")
+                return
+            if (msg.res_w, msg.res_h) != (cam.res_w, cam.res_h):
+                self._refuse("resolution_mismatch", f"camera {msg.camera}: {msg.res_w}x{msg.res_h} != calibration")
+                return
+            stream = self._stream(msg.track, msg.camera)
+            kp = np.asarray(msg.keypoints, dtype=np.float64)
+            conf = np.asarray(msg.confidence, dtype=np.float64)
+            frame = normalize_screen(np.concatenate([kp, conf[:, None]], axis=1), cam.res_w, cam.res_h)
+            stream.pending.append((msg.t_ns, kp[PELVIS], conf))
+            pose = stream.lifter.push(frame)
+            if pose is not None:
+                self._publish(msg.track, msg.camera, cam, pose, *stream.pending.popleft())
+
+    def _stream(self, track: str, camera: str) -> _Stream:
+        now = time.monotonic()
+        key = (track, camera)
+        st = self.streams.get(key)
+        if st is None or now - st.last_seen > self.reset_after_s:
+            st = self.streams[key] = _Stream(StreamingLifter(self.lifter, lookahead=self.lookahead))
+        st.last_seen = now
+        return st
+
+    def _publish(self, track: str, camera: str, cam: Camera, pose: np.ndarray, t_ns: int, pelvis_px, conf) -> None:
+        if conf[PELVIS] <= 0:
+            self._refuse("pelvis_missing", f"track {track}: pelvis not detected, frame not placed")
+            return
+        try:
+            world = place_on_ground(pose[None], pelvis_px[None], cam, floor_z=self.floor_z)[0]
+        except PlacementError as e:
+            self._refuse("placement", f"track {track}: {e}")
+            return
+        self._seq += 1
+        msg = s.Skeleton(
+            t_ns=t_ns, seq=self._seq, frame="world", track=track, camera=camera,
+            joints=[[float(v) for v in j] for j in world], confidence=[float(c) for c in np.clip(conf, 0, 1)],
+        )  # fmt: skip
+        self.bus.publish(msg)
+        self.counts["skeletons"] += 1
+
+    def _refuse(self, reason: str, detail: str) -> None:
+        first = self.counts[reason] == 0
+        self.counts[reason] += 1
+        if first:  # once per reason; stats() has the running counts
+            log.warning("dropping frames (%s): %s", reason, detail)
+
+    # -- lifecycle ------------------------------------------------------
+    def stats(self) -> dict[str, int]:
+        """Counts: keypoints received, skeletons published, and each refusal reason."""
+        with self._lock:
+            return dict(self.counts)
+
+    def close(self) -> None:
+        self.bus.close()
+
+    def __enter__(self) -> PerceptionService:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def run(settings: Settings, service_kwargs: dict, stop: threading.Event, status_interval_s: float = 10.0) -> None:
+    """Run until ``stop`` is set, logging a status line every ``status_interval_s``."""
+    log.info("effective config:\n%s", settings.describe())
+    with PerceptionService(settings, **service_kwargs) as svc:
+        log.info("perception up: %d camera(s), lifter %s, lookahead %d",
+                 len(svc.cameras), svc.lifter.name, svc.lookahead)  # fmt: skip
+        while not stop.wait(status_interval_s):
+            log.info("status: %s", svc.stats())
