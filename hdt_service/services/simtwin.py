@@ -101,6 +101,8 @@ class SimTwin:
         self.scene = Scene(self.robot, task=self.cfg.task)
         self.executor = CommandExecutor(self.robot, self.cfg.command_timeout_s)
         self._pillar = (np.array([[PILLAR[0], PILLAR[1]]]), np.array([PILLAR[2]]))
+        self._plane_caps = np.array([i for i, c in enumerate(self.robot.capsules)
+                                     if c.link not in ("base_link", "shoulder_link")])
         self._lock = threading.Lock()
         self._in = _Inputs()
         self.board_y = 0.0
@@ -205,7 +207,8 @@ class SimTwin:
         r.forward(self.executor.q)
         seg, rad = r.segments, r.capsule_radii
         pillar = min_separation(seg, rad, *self._pillar).distance
-        bench = float((seg[2:, :, 2].min(axis=1) - rad[2:]).min())  # base and shoulder stand on the bench
+        low = self._plane_caps  # base and shoulder stand on the bench
+        bench = float((seg[low, :, 2].min(axis=1) - rad[low]).min())
         self.d_ro = max(min(pillar, bench), 0.0)
         self.d_rh = None if skeleton is None else \
             max(min_separation(seg, rad, skeleton_capsules(skeleton), HUMAN_RADII).distance, 0.0)
