@@ -71,11 +71,17 @@ class AugmentCfg(BaseModel):
 
 
 class LossCfg(BaseModel):
-    """MotionBERT's loss: MPJPE + ``w_nmpjpe`` N-MPJPE + ``w_velocity`` velocity error (metres)."""
+    """MotionBERT's loss: MPJPE + ``w_nmpjpe`` N-MPJPE + ``w_velocity`` velocity error (metres).
+
+    MotionBERT weights the velocity term 20. With our noisy / dropped-joint 2D
+    augmentation that term's gradient at initialisation was 12x the MPJPE
+    gradient (measured: norm 9.5 vs 0.8) and drove the DSTformer to a static
+    output it never left in a short CPU run; 2 keeps it comparable.
+    """
 
     model_config = ConfigDict(extra="forbid")
     w_nmpjpe: float = 0.5
-    w_velocity: float = 20.0
+    w_velocity: float = 2.0
 
 
 class TrainConfig(BaseModel):

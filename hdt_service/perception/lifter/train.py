@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from hdt_service.metrics.pose import mpjpe_torch, mpjve_torch, n_mpjpe_torch
+from hdt_service.metrics.pose import mpjpe_torch, mpjve_torch
 from hdt_service.perception.lifter.config import PruneCfg, TrainConfig
 from hdt_service.perception.lifter.data import Augment, Sequence, Windows, augment, load_sequences
 from hdt_service.perception.lifter.lifter import Lifter, PruneSpec, build_network
@@ -87,9 +87,24 @@ def forward_train(cfg: TrainConfig, net: torch.nn.Module, x: torch.Tensor, y: to
     return net(x), y
 
 
+def scaled_mpjpe(pred: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """N-MPJPE with the optimal scale clamped to [0.5, 2] (per frame, metres).
+
+    The plain N-MPJPE is scale invariant, so its gradient grows like 1 / |pred|:
+    with a near-zero prediction (any fresh network) it swamps the MPJPE term,
+    and with gradient clipping it drove our DSTformer into a collapsed,
+    all-joints-at-the-root output. Clamping keeps the term's intent (forgive a
+    wrong overall size) without the blow-up.
+    """
+    p = pred - pred[..., :1, :]
+    t = y - y[..., :1, :]
+    s = ((p * t).sum(dim=(-1, -2), keepdim=True) / (p * p).sum(dim=(-1, -2), keepdim=True).clamp_min(1e-12))
+    return torch.linalg.vector_norm(s.clamp(0.5, 2.0) * p - t, dim=-1).mean(dim=-1)
+
+
 def loss_fn(cfg: TrainConfig, pred: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """MotionBERT: MPJPE + w_n N-MPJPE + w_v velocity error (metres)."""
-    loss = mpjpe_torch(pred, y).mean() + cfg.loss.w_nmpjpe * n_mpjpe_torch(pred, y).mean()
+    """MotionBERT: MPJPE + w_n N-MPJPE (scale clamped, :func:`scaled_mpjpe`) + w_v velocity error (metres)."""
+    loss = mpjpe_torch(pred, y).mean() + cfg.loss.w_nmpjpe * scaled_mpjpe(pred, y).mean()
     if pred.shape[1] > 1:
         loss = loss + cfg.loss.w_velocity * mpjve_torch(pred, y).mean()
     return loss
