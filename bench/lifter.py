@@ -1,0 +1,330 @@
+"""Lifter benchmark: the analogue of the AC-HPE paper's Tables 1-3, measured here in one run.
+
+Rows: the shipped AC-HPE DSTformer unpruned, with DADC after block n = 1..4,
+with the four other pruners after block 1 (same kept-frame budget), and the
+two baselines (TCN, MLP). All pruned rows share the shipped weights (trained
+with random pruning, see models/ac-hpe.md). Columns: params, GFLOPs per clip
+(all ops and linear layers only), P1/P2 on the held-out real CMU subjects and
+the held-out synthetic subjects, CPU ms per clip and per streamed frame (1 and
+2 threads), peak extra memory of one clip.
+
+A second table counts FLOPs and times the MotionBERT-Lite size (dim 256, MLP
+ratio 4, depth 5, 8 heads, F = 243; untrained: timing and FLOPs need no
+weights) with and without DADC at n = 1, next to the paper's numbers.
+
+    python bench/lifter.py [--quick] [--json PATH]
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import REPO, machine_info, markdown_table, parse_args, write_outputs
+from hdt_service.metrics.flops import count_flops
+from hdt_service.perception.lifter.data import Sequence, load_sequences
+from hdt_service.perception.lifter.evaluate import clip_input, evaluate
+from hdt_service.perception.lifter.lifter import Lifter, PruneSpec
+from hdt_service.perception.lifter.model import DSTConfig, DSTformer
+from hdt_service.perception.lifter.registry import load_lifter
+from hdt_service.perception.lifter.streaming import StreamingLifter
+
+MOCAP = Path(os.environ.get("HDT_MOCAP_DIR", REPO.parent / "shared" / "data" / "mocap_h36m"))
+SYNTH = REPO / "runs" / "data" / "synth"
+REAL_TEST, SYNTH_TEST = ["T03", "T04"], ["S9", "S11"]
+KEEP = 0.25
+LITE = DSTConfig(num_frames=243, dim=256, depth=5, heads=8, mlp_ratio=4.0, dim_rep=512)
+PAPER = {"full": 131.09, "dadc": 64.33}
+HOT_MS = {"full": 1598.0, "hot": 662.0}
+
+
+def variants() -> list[tuple[str, Lifter]]:
+    """(row name, lifter) for every row of the main table."""
+    base = load_lifter("ac-hpe-full")
+    rows = [("full (unpruned)", base)]
+    rows += [(f"DADC n={n}", base.with_prune(PruneSpec("dadc", n, None, KEEP))) for n in (1, 2, 3, 4)]
+    rows += [("DADC n=1 adaptive", base.with_prune(PruneSpec("dadc", 1, None, None)))]
+    rows += [(f"{p} n=1", base.with_prune(PruneSpec(p, 1, None, KEEP))) for p in ("uniform", "motion", "attention",
+                                                                              "kmeans")]
+    rows += [("TCN (VideoPose3D, RF 81)", load_lifter("tcn")), ("MLP (Martinez)", load_lifter("mlp"))]
+    return rows
+
+
+def test_sets(quick: bool) -> dict[str, list[Sequence]]:
+    if not MOCAP.is_dir():
+        raise SystemExit(f"{MOCAP}: real motion capture not found (set HDT_MOCAP_DIR)")
+    if not (SYNTH / "data_3d_h36m.npz").is_file():
+        from hdt_service.data.synth import synthesize
+
+        synthesize(seed=0).write(SYNTH, preview=False)  # the set the shipped models trained on
+    sets = {"real": load_sequences(MOCAP, REAL_TEST), "synth": load_sequences(SYNTH, SYNTH_TEST)}
+    if quick:
+        sets = {"real": sets["real"][::4], "synth": sets["synth"][::40]}
+    return sets
+
+
+def ms(fn: Any, reps: int, warm: int = 1) -> float:
+    """Median wall milliseconds of ``fn()``."""
+    for _ in range(warm):
+        fn()
+    times = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t) * 1e3)
+    return statistics.median(times)
+
+
+def real_clip(lifter: Lifter, seqs: list[Sequence]) -> torch.Tensor:
+    """The first ``clip_len`` frames of a held-out real sequence, ``(1, L, 17, 3)``."""
+    x = clip_input(lifter)
+    x[0] = torch.from_numpy(seqs[0].inputs[: x.shape[1]])
+    return x
+
+
+def stream_ms(lifter: Lifter, seq: Sequence, lookahead: int, hop: int, frames: int) -> tuple[float, float]:
+    """Mean and p99 ms per pushed frame over ``frames`` frames after a full window of warm-up."""
+    s = StreamingLifter(lifter, lookahead, hop)
+    kp = seq.inputs
+    for t in range(lifter.clip_len):
+        s.push(kp[t % len(kp)])
+    times = []
+    for t in range(frames):
+        t0 = time.perf_counter()
+        s.push(kp[(lifter.clip_len + t) % len(kp)])
+        times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.mean(times)), float(np.percentile(times, 99))
+
+
+def peak_memory_mb(row: str) -> float:
+    """Peak RSS growth (MiB) of one clip's forward pass, in a fresh process (ru_maxrss after - before)."""
+    code = (
+        f"import resource, sys, torch; sys.path.insert(0, {str(REPO)!r}); "
+        "from bench.lifter import variants, real_clip, test_sets; torch.set_num_threads(1); "
+        f"lf = dict(variants())[{row!r}]; x = real_clip(lf, test_sets(True)['real']); "
+        "b = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss; torch.inference_mode()(lf.forward)(x); "
+        "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - b) / 1024)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def measure_row(name: str, lf: Lifter, sets: dict[str, list[Sequence]], quick: bool) -> dict[str, Any]:
+    torch.set_num_threads(2)
+    x = real_clip(lf, sets["real"])
+    fl = count_flops(lambda: lf.forward(x), lf.net)
+    row: dict[str, Any] = {"model": name, "params_M": lf.num_params() / 1e6, "frames_per_clip": lf.clip_len,
+                           "GFLOPs": fl.total / 1e9, "GFLOPs_linear": fl.linear / 1e9}
+    for label, seqs in sets.items():
+        acc = evaluate(lf, seqs)
+        row[f"{label}_P1"], row[f"{label}_P2"] = acc.p1_mm, acc.p2_mm
+        if label == "real":
+            row["real_P1_body"] = acc.p1_body_mm
+    reps, frames = (3, 10) if quick else (15, 60)
+    with torch.inference_mode():
+        for th in (1, 2):
+            torch.set_num_threads(th)
+            row[f"ms_clip_{th}t"] = ms(lambda: lf.forward(x), reps)
+            row[f"ms_frame_causal_{th}t"], row[f"p99_frame_causal_{th}t"] = stream_ms(lf, sets["real"][0], 0, 1,
+                                                                                      frames)
+            if lf.kind == "dstformer":
+                row[f"ms_frame_la4_{th}t"], row[f"p99_frame_la4_{th}t"] = stream_ms(lf, sets["real"][0], 4, 5,
+                                                                                  frames)
+    if lf.kind == "dstformer":
+        budget = lf.pruner.budget(lf.clip_len) if lf.pruner is not None else lf.clip_len
+        row["kept_frames"] = float(budget) if budget is not None else adaptive_kept(lf, sets["real"])
+    if not quick:
+        row["peak_MiB"] = peak_memory_mb(name)
+    return row
+
+
+def adaptive_kept(lf: Lifter, seqs: list[Sequence]) -> float:
+    """Mean number of DADC centres per clip over the held-out real windows."""
+    counts = []
+    net: DSTformer = lf.net  # type: ignore[assignment]
+    n = lf.prune.prune_after if lf.prune else 1
+
+    def hook(_m: Any, _i: Any, out: Any) -> None:
+        if len(counts) < 10_000:
+            h = out[0]
+            counts.append(int(lf.pruner.select(h).valid.sum(dim=1).float().mean()))  # type: ignore[union-attr]
+
+    handle = net.blocks[n - 1].register_forward_hook(hook)
+    try:
+        for s in seqs:
+            lf.predict_sequence(s.inputs)
+    finally:
+        handle.remove()
+    return float(np.mean(counts))
+
+
+def lite_rows(quick: bool) -> list[dict[str, Any]]:
+    """FLOPs and CPU time of MotionBERT-Lite size, unpruned vs DADC n=1 (25 % and 1/3 kept)."""
+    torch.manual_seed(0)
+    net = DSTformer(LITE).eval()
+    cfg = asdict(LITE)
+    x = torch.randn(1, 243, 17, 3)
+    rows = []
+    settings = [("Lite unpruned", None), ("Lite DADC n=1, 61/243 kept", PruneSpec("dadc", 1, None, KEEP)),
+                ("Lite DADC n=1, 81/243 kept (HoT's budget)", PruneSpec("dadc", 1, 81, None))]
+    for name, prune in settings:
+        lf = Lifter("dstformer", net, cfg, prune)
+        fl = count_flops(lambda lf=lf: lf.forward(x), net)
+        row = {"model": name, "params_M": lf.num_params() / 1e6, "GFLOPs": fl.total / 1e9,
+               "GFLOPs_linear": fl.linear / 1e9, "GFLOPs_attention": fl.attention / 1e9}
+        if not quick:
+            with torch.inference_mode():
+                for th in (1, 2):
+                    torch.set_num_threads(th)
+                    row[f"ms_clip_{th}t"] = ms(lambda lf=lf: lf.forward(x), 3)
+        rows.append(row)
+    if not quick:
+        # Streaming at F = 81 with the Lite width: one causal full-window recompute per frame.
+        cfg81 = {**cfg, "num_frames": 81}
+        net81 = DSTformer(DSTConfig(**cfg81)).eval()
+        kp = np.random.default_rng(0).uniform(-0.5, 0.5, (200, 17, 3)).astype(np.float32)
+        seq = Sequence("x", "x", 0, kp, kp)
+        for name, prune in (("Lite F=81 unpruned, streaming", None),
+                            ("Lite F=81 DADC n=1, streaming", PruneSpec("dadc", 1, None, KEEP))):
+            lf = Lifter("dstformer", net81, cfg81, prune)
+            row = {"model": name}
+            with torch.inference_mode():
+                for th in (1, 2):
+                    torch.set_num_threads(th)
+                    row[f"ms_frame_causal_{th}t"], _ = stream_ms(lf, seq, 0, 1, 8)
+            rows.append(row)
+    return rows
+
+
+def targets(rows: dict[str, dict[str, Any]], lite: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    full, dadc = rows["full (unpruned)"], rows["DADC n=1"]
+    lf, ld = lite["Lite unpruned"], lite["Lite DADC n=1, 61/243 kept"]
+    out = []
+
+    def add(target: str, measured: str, met: bool) -> None:
+        out.append({"target": target, "measured": measured, "met": "yes" if met else "NO"})
+
+    cut = 1 - dadc["GFLOPs"] / full["GFLOPs"]
+    add(">= 55 % FLOPs removed (shipped, F=81)", f"{cut:.1%}", cut >= 0.55)
+    cut_l = 1 - ld["GFLOPs"] / lf["GFLOPs"]
+    add(">= 55 % FLOPs removed (Lite, F=243)", f"{cut_l:.1%}", cut_l >= 0.55)
+    for s in ("real", "synth"):
+        r = dadc[f"{s}_P1"] / full[f"{s}_P1"] - 1
+        add(f"DADC P1 within +1 % of unpruned ({s})", f"{dadc[f'{s}_P1']:.1f} vs {full[f'{s}_P1']:.1f} mm "
+            f"({r:+.1%})", r <= 0.01)
+        for other in ("uniform n=1", "kmeans n=1"):
+            o = rows[other][f"{s}_P1"]
+            add(f"DADC at least as accurate as {other.split()[0]} ({s})", f"{dadc[f'{s}_P1']:.1f} vs {o:.1f} mm",
+                dadc[f"{s}_P1"] <= o)
+    if "ms_clip_1t" in ld:
+        sp = lf["ms_clip_1t"] / ld["ms_clip_1t"]
+        add(">= 2.4x faster per clip, Lite F=243, 1 thread", f"{lf['ms_clip_1t']:.0f} -> {ld['ms_clip_1t']:.0f} ms "
+            f"({sp:.2f}x)", sp >= 2.4)
+    sp = full["ms_clip_1t"] / dadc["ms_clip_1t"]
+    add(">= 2.4x faster per clip, shipped F=81, 1 thread", f"{full['ms_clip_1t']:.1f} -> {dadc['ms_clip_1t']:.1f} ms "
+        f"({sp:.2f}x)", sp >= 2.4)
+    c, la = dadc["ms_frame_causal_1t"], dadc["ms_frame_la4_1t"]
+    add("<= 10 ms per streamed frame, 1 core, F=81, causal", f"{c:.1f} ms (p99 {dadc['p99_frame_causal_1t']:.1f})",
+        c <= 10)
+    add("<= 10 ms per streamed frame, 1 core, F=81, look-ahead 4 / hop 5", f"{la:.1f} ms mean (p99 "
+        f"{dadc['p99_frame_la4_1t']:.1f})", la <= 10)
+    for b in ("TCN (VideoPose3D, RF 81)", "MLP (Martinez)"):
+        add(f"DADC more accurate than {b.split()[0]} on real held-out", f"{dadc['real_P1']:.1f} vs "
+            f"{rows[b]['real_P1']:.1f} mm", dadc["real_P1"] < rows[b]["real_P1"])
+    return out
+
+
+MAIN_COLS = ["model", "params_M", "kept_frames", "GFLOPs", "GFLOPs_linear", "real_P1", "real_P2", "real_P1_body",
+             "synth_P1", "synth_P2", "ms_clip_1t", "ms_clip_2t", "ms_frame_causal_1t", "ms_frame_causal_2t",
+             "ms_frame_la4_1t", "ms_frame_la4_2t", "peak_MiB"]
+
+
+def main() -> None:
+    args = parse_args(__doc__.splitlines()[0])
+    sets = test_sets(args.quick)
+    rows = {}
+    for name, lf in variants():
+        if args.quick and name not in ("full (unpruned)", "DADC n=1", "uniform n=1", "kmeans n=1",
+                                       "TCN (VideoPose3D, RF 81)", "MLP (Martinez)"):
+            continue
+        rows[name] = measure_row(name, lf, sets, args.quick)
+        print(json.dumps({k: (round(v, 2) if isinstance(v, float) else v) for k, v in rows[name].items()}))
+    lite = {r["model"]: r for r in lite_rows(args.quick)}
+    tg = targets(rows, lite) if not args.quick else []
+    print(markdown_table(list(rows.values()), [c for c in MAIN_COLS if any(c in r for r in rows.values())]))
+    print(markdown_table(list(lite.values())))
+    if tg:
+        print(markdown_table(tg))
+    frames = {k: sum(len(s.inputs) for s in v) for k, v in sets.items()}
+    body = render(rows, lite, tg, frames)
+    path = write_outputs("lifter", args, {"rows": rows, "lite": lite, "targets": tg, "frames": frames}, body,
+                         machine_info(("torch", "numpy")))
+    if path:
+        print(f"wrote {path}")
+
+
+def render(rows: dict[str, Any], lite: dict[str, Any], tg: list[dict[str, Any]], frames: dict[str, int]) -> str:
+    cols = [c for c in MAIN_COLS if any(c in r for r in rows.values())]
+    ld = lite.get("Lite DADC n=1, 61/243 kept", {})
+    lf = lite.get("Lite unpruned", {})
+    return "\n".join([
+        "Rows of the main table share one set of DSTformer weights (`models/ac-hpe-full.pt` = `models/ac-hpe.pt`, "
+        "dim 64, depth 5, F = 81; trained with random pruning, see `models/ac-hpe.md`); only the pruning changes. "
+        f"The budget is {KEEP:.0%} of the frames (20 of 81) after block n; \"adaptive\" keeps exactly each clip's "
+        "DADC centres (`kept_frames` = their mean). TCN and MLP are the shipped baselines. "
+        f"Accuracy: mean over actions, mm, clean ground-truth 2D; `real` = held-out CMU subjects {REAL_TEST} "
+        f"({frames['real']} frames x views), `synth` = held-out synthetic subjects {SYNTH_TEST} "
+        f"({frames['synth']} frames x views); `real_P1_body` leaves out Neck/Nose and Head (their CMU definition "
+        "differs). GFLOPs: one forward pass on one clip (TCN: 81 frames -> 1 pose, MLP: 1 frame), "
+        "torch.utils.flop_counter under the math SDPA backend (attention counted), `_linear` = nn.Linear only. "
+        "ms_clip: median wall time of that forward pass, batch 1, 1 and 2 threads. ms_frame: mean wall time of "
+        "`StreamingLifter.push` per frame on a held-out real sequence: `causal` = look-ahead 0 (one forward pass "
+        "per frame), `la4` = look-ahead 4 frames, hop 5 (one forward pass per 5 frames). peak_MiB: growth of the "
+        "peak RSS during one clip's forward pass in a fresh process.",
+        "", markdown_table(list(rows.values()), cols),
+        "## MotionBERT-Lite size (untrained; FLOPs and time need no weights)", "",
+        f"Paper (linear layers only): MotionBERT {PAPER['full']} GFLOPs -> AC-HPE DADC {PAPER['dadc']} GFLOPs. "
+        f"Measured here, linear only: {lf.get('GFLOPs_linear', float('nan')):.2f} -> "
+        f"{ld.get('GFLOPs_linear', float('nan')):.2f}; with attention: {lf.get('GFLOPs', float('nan')):.2f} -> "
+        f"{ld.get('GFLOPs', float('nan')):.2f}. HoT on this machine kind (from the issue): {HOT_MS['full']:.0f} -> "
+        f"{HOT_MS['hot']:.0f} ms per 243-frame clip on one core (142.1 -> 66.9 GFLOPs).", "",
+        markdown_table(list(lite.values())),
+        "## Targets", "", markdown_table(tg) if tg else "(not evaluated in --quick)\n",
+        "Timings were taken while the machine was shared with other work; medians are used to damp that.", "",
+        "## Notes on the method", "",
+        "- DADC follows DESIGN.md's equations 1-11 on the block-n tokens averaged over joints (one feature per "
+        "frame), with two documented readings: eq 10 (outliers) is evaluated on the density of eq 4, because on "
+        "the product of eq 7 it flags every non-centre (the densest frame holds both maxima); a clip with no frame "
+        "passing eq 9 keeps its densest frame. With a budget f the centres are kept by rank of density x delta, "
+        "filled with non-outliers by the same rank, outliers last (`hdt_service/perception/lifter/dadc.py`).",
+        "- Token recovery: per joint, the un-pruned block-n tokens of all F frames are the queries and the kept "
+        "final tokens the keys/values of one cross-attention + MLP block, before the regression head (HoT-style).",
+        "- One set of weights serves every pruning row: training drew per step no pruning (30 %), DADC after "
+        "block 1 (35 %) or a random pruner after a random block 1-4 (35 %). The paper trains one network per row; "
+        "our rows therefore compare the frame-selection rules on the same network, not separately trained ones.",
+        "- Streaming (`StreamingLifter`): the DSTformer's temporal attention and window-relative position "
+        "embedding make every window a full recompute; the head and recovery run for the needed frames only, "
+        "and `hop` frames are served per forward pass when the look-ahead allows it (latency between "
+        "look-ahead - hop + 1 and look-ahead frames).",
+        "",
+        "The data used in this project was obtained from mocap.cs.cmu.edu. The database was created with funding "
+        "from NSF EIA-0196217.", "",
+    ])
+
+
+if __name__ == "__main__":
+    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+    main()
