@@ -52,6 +52,9 @@ from hdt_service.services.perception_cli import serve_perception  # noqa: E402
 
 serve_app.command("perception")(serve_perception)
 # demo:
+from hdt_service.services.demo_cli import demo as demo_command  # noqa: E402
+
+app.command("demo")(demo_command)
 
 
 def main() -> None:

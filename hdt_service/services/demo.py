@@ -1,0 +1,255 @@
+"""``hdt demo``: the whole loop on this one machine, on the bundled sample.
+
+1. **Lifters offline**: every shipped lifter (``models/``) is scored with
+   ``hdt eval h36m --model`` semantics on the bundled sample's held-out subject
+   (S9, 4 cameras) -> ``<out>/eval/<model>/``.
+2. **Live twin**: in one process, the twin service (hub, embedded Zenoh
+   default), the perception service (ac-hpe, streaming, ground-plane placement)
+   and a Rerun recorder, all on real Zenoh sessions; the sample's 2D keypoints of
+   one camera are published at 50 Hz as a camera would. The demo measures what
+   came out the other end: world-frame skeletons against the ground truth
+   (absolute and root-relative error), end-to-end latency, and the twin snapshot.
+3. **Simulation**: episodes of the three HRC tasks in the gymnasium env with the
+   scripted policy and the HMM worker -> success, collisions, minimum separation.
+
+Everything lands in ``<out>`` (default ``runs/demo``); ``summary.md`` says what
+was measured.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hdt_service.config import Settings
+from hdt_service.logs import setup_logging
+
+log = setup_logging("demo")
+REPO = Path(__file__).resolve().parents[2]
+SAMPLE = REPO / "pose_data" / "sample"
+
+
+@dataclass
+class DemoResult:
+    """What the demo measured (mm, ms, counts); written as ``summary.json``."""
+
+    lifters: dict[str, dict[str, float]] = field(default_factory=dict)
+    live: dict[str, Any] = field(default_factory=dict)
+    sim: dict[str, dict[str, float]] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------- 1. lifters --
+
+
+def evaluate_lifters(out: Path, sample: Path, subject: str = "S9") -> dict[str, dict[str, float]]:
+    """Score every shipped lifter on ``subject`` of ``sample``; ``{model: mean metrics (mm)}``."""
+    from hdt_service.data.h36m import load_2d, load_3d
+    from hdt_service.eval import h36m as ev
+    from hdt_service.eval.report import write_report
+    from hdt_service.perception.lifter.registry import KNOWN, load_lifter, models_dir
+    from hdt_service.skeleton.camera import load_cameras
+
+    gt = load_3d(sample / "data_3d_h36m.npz")
+    d2 = load_2d(sample / "data_2d_h36m_gt.npz")
+    rig = load_cameras(sample / "cameras.json")
+    results: dict[str, dict[str, float]] = {}
+    for name in KNOWN:
+        if not (models_dir() / f"{name}.pt").is_file():
+            log.warning("lifter %s is not shipped in %s; skipped", name, models_dir())
+            continue
+        lifter = load_lifter(name)
+        clips = ev.score_lifter(gt, d2, rig, [subject], [0, 1, 2, 3], lifter, progress=False)
+        per_action, mean = ev.aggregate(clips)
+        inputs = {"data_3d": str(sample / "data_3d_h36m.npz"), "model": name, "subjects": [subject],
+                  "cameras": [0, 1, 2, 3]}  # fmt: skip
+        write_report(ev.EvalResult(per_action, mean, inputs), out / "eval" / name, f"{name} on {subject}")
+        results[name] = dict(mean)
+        log.info("lifter %-12s P1 %.1f mm  P2 %.1f mm", name, mean["p1_mm"], mean["p2_mm"])
+    return results
+
+
+# ------------------------------------------------------------ 2. live twin --
+
+
+def _hub_settings(port: int | None) -> Settings:
+    base = Settings()
+    if port is not None:
+        return base.model_copy(update={"zenoh_listen": [f"tcp/127.0.0.1:{port}"], "zenoh_connect": []})
+    return base
+
+
+def live_twin(out: Path, sample: Path, subject: str = "S9", action: str = "Reach", camera: int = 0,
+              port: int | None = None) -> dict[str, Any]:  # fmt: skip
+    """Run twin + perception + Rerun recorder on real Zenoh sessions and stream one clip's 2D through them."""
+    from hdt_service.data.h36m import load_2d, load_3d
+    from hdt_service.perception.lifter.registry import load_lifter
+    from hdt_service.services.perception import PerceptionService
+    from hdt_service.services.twin import TwinService
+    from hdt_service.skeleton.camera import load_cameras
+    from hdt_service.twin import schema as s
+    from hdt_service.viz.live import VizOptions
+    from hdt_service.viz.live import run as viz_run
+
+    gt = load_3d(sample / "data_3d_h36m.npz")[subject][action].astype(np.float64)
+    kp2d = load_2d(sample / "data_2d_h36m_gt.npz").positions[subject][action][camera]
+    cam = load_cameras(sample / "cameras.json")[subject][camera]
+    hub = _hub_settings(port)
+    endpoint = (hub.zenoh_listen or ["tcp/127.0.0.1:7447"])[0]
+    node = hub.model_copy(update={"zenoh_listen": [], "zenoh_connect": [endpoint]})
+
+    received: dict[int, tuple[np.ndarray, int]] = {}  # source t_ns -> (joints, receive t_ns)
+    lock = threading.Lock()
+    stop_viz = threading.Event()
+    rrd = out / "live.rrd"
+    with TwinService(hub) as twin, PerceptionService(node, load_lifter("ac-hpe"), {cam.id: cam}) as perc:
+
+        def on_skeleton(d) -> None:
+            with lock:
+                received[d.message.t_ns] = (d.message.joints_array(), d.t_recv_ns)
+
+        twin.bus.subscribe(twin.bus.keys.skeleton("0"), on_skeleton, expected=s.Skeleton)
+        viz = threading.Thread(target=viz_run, args=(node, VizOptions(save=rrd), stop_viz), daemon=True)
+        viz.start()
+        time.sleep(1.5)  # let the sessions meet and the subscriptions propagate
+        pub = twin.bus.publisher(twin.bus.keys.keypoints2d("0"))
+        period = 1 / 50
+        t_start = time.monotonic()
+        sent: list[int] = []
+        for i, px in enumerate(kp2d[: len(gt)]):
+            t_ns = time.time_ns()
+            msg = s.Keypoints2D(
+                t_ns=t_ns, seq=i + 1, frame=f"camera:{cam.id}", track="0", camera=cam.id,
+                keypoints=px[:, :2].tolist(), confidence=[1.0] * 17, res_w=cam.res_w, res_h=cam.res_h,
+            )  # fmt: skip
+            pub.put(msg)
+            sent.append(t_ns)
+            time.sleep(max(0.0, t_start + (i + 1) * period - time.monotonic()))
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            with lock:
+                if len(received) >= len(sent):
+                    break
+            time.sleep(0.05)
+        snapshot = twin.snapshot()
+        stats = perc.stats()
+    stop_viz.set()
+    viz.join(timeout=10)
+
+    from hdt_service.twin.schema import encode
+
+    (out / "twin_snapshot.json").write_bytes(encode(snapshot))
+    frames = [i for i, t in enumerate(sent) if t in received]
+    if not frames:
+        raise RuntimeError(f"no skeleton came back from the perception service (stats {stats})")
+    pred = np.stack([received[sent[i]][0] for i in frames])
+    target = gt[frames]
+    latency_ms = np.array([(received[sent[i]][1] - sent[i]) / 1e6 for i in frames])
+    from hdt_service.metrics.pose import mpjpe
+
+    return {
+        "clip": f"{subject} {action} camera {camera} ({cam.id})",
+        "frames_sent": len(sent),
+        "skeletons_received": len(frames),
+        "world_mpjpe_mm": float(mpjpe(pred, target, root=None).mean() * 1000),
+        "root_relative_mpjpe_mm": float(mpjpe(pred, target).mean() * 1000),
+        "pelvis_error_mm": float(np.linalg.norm(pred[:, 0] - target[:, 0], axis=-1).mean() * 1000),
+        "latency_ms_p50": float(np.percentile(latency_ms, 50)),
+        "latency_ms_p99": float(np.percentile(latency_ms, 99)),
+        "perception_stats": stats,
+        "twin_streams": sorted(snapshot.streams) if hasattr(snapshot, "streams") else [],
+        "rerun_recording": str(rrd),
+    }
+
+
+# ----------------------------------------------------------- 3. simulation --
+
+
+def simulate(episodes: int = 5, seed: int = 0) -> dict[str, dict[str, float]]:
+    """Scripted policy, HMM worker, ``episodes`` per task; rates and means per task."""
+    import gymnasium
+
+    import hdt_service.sim  # noqa: F401  (registers the envs)
+    from hdt_service.sim import ENV_IDS
+    from hdt_service.sim.policies import ScriptedPolicy
+
+    out: dict[str, dict[str, float]] = {}
+    for env_id in ENV_IDS:
+        env = gymnasium.make(env_id, human="hmm")
+        policy = ScriptedPolicy(env.unwrapped.cfg)
+        rows = []
+        for ep in range(episodes):
+            obs, info = env.reset(seed=seed + ep)
+            policy.reset()
+            steps, min_d_rh, done = 0, float("inf"), False
+            while not done:
+                obs, _, terminated, truncated, info = env.step(policy.act(obs))
+                steps += 1
+                min_d_rh = min(min_d_rh, float(info["d_rh"]))
+                done = terminated or truncated
+            rows.append((bool(info["success"]), bool(info["collision"]), bool(info["overtime"]), steps, min_d_rh))
+        env.close()
+        arr = np.array(rows, dtype=np.float64)
+        out[env_id] = {
+            "episodes": episodes,
+            "success_rate": float(arr[:, 0].mean()),
+            "collision_rate": float(arr[:, 1].mean()),
+            "overtime_rate": float(arr[:, 2].mean()),
+            "mean_steps": float(arr[:, 3].mean()),
+            "min_d_rh_m": float(arr[:, 4].min()),
+        }
+        log.info("sim %-20s success %.0f %%  collision %.0f %%", env_id, 100 * out[env_id]["success_rate"],
+                 100 * out[env_id]["collision_rate"])  # fmt: skip
+    return out
+
+
+# ---------------------------------------------------------------- summary --
+
+
+def summary_markdown(res: DemoResult) -> str:
+    """The human-readable summary of one demo run."""
+    lines = ["# hdt demo", "", "## 1. Lifters on the bundled sample (S9, 4 cameras, camera frame)", "",
+             "| model | P1 mm | P2 mm | N-MPJPE mm | MPJVE mm/frame |", "|---|---|---|---|---|"]  # fmt: skip
+    for name, m in res.lifters.items():
+        lines.append(f"| {name} | {m['p1_mm']:.1f} | {m['p2_mm']:.1f} | {m['n_mpjpe_mm']:.1f} | {m['mpjve_mm']:.2f} |")
+    lv = res.live
+    lines += ["", "## 2. Live twin (real Zenoh sessions: keypoints2d -> perception -> skeleton -> twin)", ""]
+    if lv:
+        lines += [
+            f"- clip: {lv['clip']}; {lv['frames_sent']} frames sent at 50 Hz, "
+            f"{lv['skeletons_received']} world skeletons received",
+            f"- world-frame error (placement included): {lv['world_mpjpe_mm']:.1f} mm; "
+            f"root-relative: {lv['root_relative_mpjpe_mm']:.1f} mm; pelvis position: {lv['pelvis_error_mm']:.1f} mm",
+            f"- keypoints-published to skeleton-received latency: p50 {lv['latency_ms_p50']:.1f} ms, "
+            f"p99 {lv['latency_ms_p99']:.1f} ms",
+            f"- twin streams: {', '.join(lv['twin_streams'])}",
+            f"- Rerun recording: `{lv['rerun_recording']}` (open with `rerun {lv['rerun_recording']}`)",
+        ]
+    lines += ["", "## 3. Simulation (scripted policy, HMM worker)", "",
+              "| env | episodes | success | collision | overtime | mean steps | min d_rh m |",
+              "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for env_id, m in res.sim.items():
+        lines.append(f"| {env_id} | {m['episodes']} | {m['success_rate']:.0%} | {m['collision_rate']:.0%} | "
+                     f"{m['overtime_rate']:.0%} | {m['mean_steps']:.0f} | {m['min_d_rh_m']:.3f} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def run(out: Path, episodes: int = 5, port: int | None = None, sample: Path = SAMPLE) -> DemoResult:
+    """All three parts; writes ``summary.json`` and ``summary.md`` into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    res = DemoResult()
+    log.info("1/3 lifters on %s", sample)
+    res.lifters = evaluate_lifters(out, sample)
+    log.info("2/3 live twin over Zenoh")
+    res.live = live_twin(out, sample, port=port)
+    log.info("3/3 simulation, %d episodes per task", episodes)
+    res.sim = simulate(episodes)
+    (out / "summary.json").write_text(json.dumps({"lifters": res.lifters, "live": res.live, "sim": res.sim},
+                                                 indent=1))  # fmt: skip
+    (out / "summary.md").write_text(summary_markdown(res))
+    return res
