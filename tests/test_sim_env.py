@@ -167,3 +167,20 @@ def test_the_worker_can_stand_further_from_the_robot():
     _, i_far = far.reset(seed=0)
     assert far.skeleton[0, 0] == pytest.approx(0.9)
     assert i_far["d_rh"] > i_near["d_rh"] + 0.2
+
+
+def test_a_standing_robot_clear_of_everything_earns_no_proximity_penalty():
+    env = HRCEnv("button_press", human="static")
+    env.reset(seed=0)
+    for _ in range(20):
+        *_, info = env.step(StandingPolicy().act(None))
+        assert info["r_obstacle"] == 0.0 and info["d_ro"] > env.cfg.reward.d_safety_m
+
+
+def test_the_arm_mounting_is_not_an_obstacle():
+    from hdt_service.sim.robot import load_ur3
+
+    ur3 = load_ur3()
+    links = {ur3.capsules[k].link for k in ur3.plane_capsules}
+    assert "base_link" not in links and "shoulder_link" not in links
+    assert {"forearm_link", "wrist_3_link"} <= links

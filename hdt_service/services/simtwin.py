@@ -101,8 +101,7 @@ class SimTwin:
         self.scene = Scene(self.robot, task=self.cfg.task)
         self.executor = CommandExecutor(self.robot, self.cfg.command_timeout_s)
         self._pillar = (np.array([[PILLAR[0], PILLAR[1]]]), np.array([PILLAR[2]]))
-        self._plane_caps = np.array([i for i, c in enumerate(self.robot.capsules)
-                                     if c.link not in ("base_link", "shoulder_link")])
+        self._plane_caps = self.robot.plane_capsules
         self._lock = threading.Lock()
         self._in = _Inputs()
         self.board_y = 0.0

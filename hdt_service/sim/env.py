@@ -66,16 +66,18 @@ class RewardConfig:
         lambda_obstacle: R_o = -lambda_obstacle * max(0, 1 - d_ro / d_safety_m) (the paper's lambda_2).
         lambda_human: the same penalty on d_rh (the human is the obstacle that moves).
         d_safety_m: distance below which the proximity penalties start, metres.
-        collide: R(s) on a collision (paper: -1).
+        collide: R(s) on a collision. The paper uses -1; with -1, stock PPO (300k steps, ButtonPress,
+            HMM worker) learned to end every episode by a collision, because that stops the per-step
+            proximity penalties (measured: collision rate 1.00); hence -10.
         approach, manipulate, execute: R(s) when each stage completes (paper: +1, +5, +10).
     """
 
     lambda_approach: float = 10.0
     lambda_place: float = 10.0
-    lambda_obstacle: float = 0.1
-    lambda_human: float = 0.2
+    lambda_obstacle: float = 0.05
+    lambda_human: float = 0.1
     d_safety_m: float = 0.15
-    collide: float = -1.0
+    collide: float = -10.0
     approach: float = 1.0
     manipulate: float = 5.0
     execute: float = 10.0
@@ -205,9 +207,7 @@ class HRCEnv(gym.Env):
         self._obstacle_rad = np.array([PILLAR[2]])
         self._other_rad = np.concatenate([self._obstacle_rad, HUMAN_RADII])
         self._groups = np.array([0] * len(self._obstacle_rad) + [1] * len(HUMAN_RADII), dtype=np.int64)
-        # base and shoulder are bolted to the bench: they are not checked against its plane
-        self._plane_caps = np.array([i for i, c in enumerate(self.robot.capsules)
-                                     if c.link not in ("base_link", "shoulder_link")])
+        self._plane_caps = self.robot.plane_capsules  # those that can reach the bench top at all
         self.q = self.robot.home_q.copy()
         self._dist = (0.0, 0.0)
 

@@ -138,6 +138,7 @@ class UR3:
         self._tcp_R, self._tcp_p = tcp.placement.rotation.copy(), tcp.placement.translation.copy()
         self._q_last: np.ndarray | None = None
         self._q_ref: np.ndarray | None = None
+        self.plane_capsules = self._capsules_that_reach_the_bench()
         self.capsule_radii = np.array([c.radius for c in self.capsules])
         self.data = self.model.createData()
         self.q_lower = np.maximum(self.model.lowerPositionLimit, -2 * np.pi)
@@ -171,6 +172,32 @@ class UR3:
         b = tool0.act(np.array([0.0, 0.0, TCP_OFFSET_M - 0.03]))
         caps.append(Capsule("wrist_3_link", a, b, 0.04))
         return caps
+
+    def _capsules_that_reach_the_bench(self) -> np.ndarray:
+        """Indices of the capsules that can touch the bench top (z = 0) in some configuration.
+
+        Base and shoulder ride at fixed heights (bolted to the bench / turning about the vertical
+        axis); a capsule on the upper arm whose every point stays closer to the shoulder-lift axis
+        than that axis' height cannot come down to the bench either. Leaving them out keeps d_ro
+        from reporting the arm's own mounting as a nearby obstacle.
+        """
+        import pinocchio as pin
+
+        data = self.model.createData()
+        pin.forwardKinematics(self.model, data, np.zeros(self.model.nq))
+        lift_height = float(data.oMi[2].translation[2])
+        axis = np.asarray(data.joints[2].S).reshape(6, -1)[3:, 0]
+        keep = []
+        for k, (cap, joint) in enumerate(zip(self.capsules, self._cap_joint, strict=True)):
+            if joint <= 1:
+                continue
+            if joint == 2:
+                pts = self._cap_local[k]
+                perp = np.linalg.norm(pts - np.outer(pts @ axis, axis), axis=1).max()
+                if perp + cap.radius < lift_height:
+                    continue
+            keep.append(k)
+        return np.array(keep)
 
     # -- kinematics --------------------------------------------------------
     def forward(self, q: np.ndarray) -> None:
