@@ -17,6 +17,7 @@ from hdt_service.perception.lifter.config import TrainConfig
 from hdt_service.perception.lifter.data import Sequence
 from hdt_service.perception.lifter.evaluate import clip_flops, evaluate
 
+CLIP_OUT = {"dstformer": "one pose per input frame", "tcn": "one output pose", "mlp": "one output pose"}
 CMU_ACK = ("The data used in this project was obtained from mocap.cs.cmu.edu. "
            "The database was created with funding from NSF EIA-0196217.")
 
@@ -86,7 +87,8 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
         f"- kind: `{cfg.kind}`; size: `{json.dumps(metrics.get('model_cfg', cfg.model))}`",
         f"- pruning at inference: `{json.dumps(prune.__dict__) if prune else 'none'}`",
         f"- parameters: {metrics['params']:,}",
-        f"- FLOPs per forward pass on one clip of {metrics['clip_frames']} frames (torch.utils.flop_counter, "
+        f"- FLOPs per forward pass on one clip of {metrics['clip_frames']} input frames ({CLIP_OUT[cfg.kind]}; "
+        "torch.utils.flop_counter, "
         f"attention counted): {fl['total'] / 1e9:.3f} GFLOPs; linear layers only: {fl['linear'] / 1e9:.3f}; "
         f"attention matmuls: {fl['attention'] / 1e9:.3f}",
         f"- weights: `models/{name}.pt`, sha256 `{metrics['sha256']}`",

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from hdt_service.metrics.flops import count_flops
@@ -69,11 +68,3 @@ def clip_flops(lifter: Lifter) -> dict[str, object]:
     x[..., :2] = torch.linspace(-0.5, 0.5, x.shape[1])[None, :, None, None]
     rep = count_flops(lambda: lifter.forward(x), lifter.net)
     return rep.as_dict()
-
-
-def summarize(values: dict[str, Accuracy]) -> dict[str, dict[str, object]]:
-    return {k: v.as_dict() for k, v in values.items()}
-
-
-def mean_mm(x: list[float]) -> float:
-    return float(np.mean(x)) if x else float("nan")

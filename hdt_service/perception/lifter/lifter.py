@@ -17,7 +17,7 @@ Missing joints (NaN) are fed as ``(0, 0)`` with confidence 0, as in training.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -214,8 +214,3 @@ class Lifter:
             raise LifterError(f"{path}: weights do not match the stored config ({e})") from None
         prune = PruneSpec(**obj["prune"]) if obj.get("prune") else None
         return cls(obj["kind"], net, obj["model_cfg"], prune, name or str(path), obj.get("meta", {}))
-
-
-def replace_prune(spec: PruneSpec, **changes: Any) -> PruneSpec:
-    """A copy of ``spec`` with fields changed."""
-    return replace(spec, **changes)
