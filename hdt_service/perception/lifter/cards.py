@@ -113,3 +113,20 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
               "They are not comparable to published Human3.6M results.", "",
               "## Data acknowledgement", "", CMU_ACK, ""]
     return "\n".join(lines)
+
+
+def rerender_card(run_dir: str | Path, name: str) -> Path:
+    """Write ``NAME.md`` again from a finished run's saved config and measured metrics (no re-evaluation)."""
+    from hdt_service.perception.lifter.config import TrainConfig
+    from hdt_service.perception.lifter.lifter import Lifter
+
+    run = Path(run_dir)
+    cfg = TrainConfig.model_validate_json((run / "config.json").read_text())
+    state = json.loads((run / "metrics.json").read_text())
+    mdir = Path(cfg.models_dir)
+    metrics = json.loads((mdir / f"{name}.json").read_text())
+    entry = next(e for e in cfg.ship if e.name == name)
+    prune = Lifter.load(mdir / f"{name}.pt").prune
+    path = mdir / f"{name}.md"
+    path.write_text(render_card(cfg, name, entry.description, prune, metrics, state))
+    return path
