@@ -134,7 +134,7 @@ def test_simtwin_mirrors_skeleton_executes_command_and_publishes_state(simtwin):
     assert wait_for(lambda: np.allclose(states[-1].joint_positions, target, atol=1e-6), 5), states[-1]
     last = states[-1]
     assert last.model == "ur3" and len(last.link_positions) == 6 and last.seq > states[0].seq
-    status = json.loads(bus.query(bus.keys.root + "/sim/status")[0])
+    status = json.loads(bus.query(bus.keys.sim_status)[0])
     assert status["mode"] == "joint_position" and status["d_rh"] is not None and status["d_rh"] > 0
     assert not status["contacts"]
 
@@ -157,7 +157,7 @@ def test_simtwin_mirrors_skeleton_executes_command_and_publishes_state(simtwin):
 def test_simtwin_renders_on_request(simtwin):
     bus, _ = simtwin
     try:
-        reply = json.loads(bus.query(bus.keys.root + "/sim/render?camera=overview", timeout=20)[0])
+        reply = json.loads(bus.query(bus.keys.sim_render + "?camera=overview", timeout=20)[0])
     except RuntimeError as e:
         if "RenderUnavailable" in str(e):
             pytest.skip(f"no OpenGL backend in the simtwin process: {e}")

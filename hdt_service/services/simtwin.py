@@ -9,8 +9,7 @@ stale or invalid command -> hold, a protective stop); publishes
 ``hdt/<cell>/robot/state`` every tick, and ``hdt/<cell>/safety`` when the
 simulated robot touches the worker or an obstacle or enters / leaves a protective stop.
 
-Two queryables (keys the bus's key space has no name for, so they live under
-``hdt/<cell>/sim/``; built by :func:`sim_keys`):
+Two queryables (``Keys.sim_render`` / ``Keys.sim_status`` of the bus's key space):
 
 * ``hdt/<cell>/sim/render?camera=overview;depth=0`` -> JSON ``{"camera", "width",
   "height", "format": "png" | "png16_mm", "data_b64"}`` (RGB PNG, or depth as
@@ -50,8 +49,8 @@ JOINT_NAMES = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wris
 
 
 def sim_keys(keys: Keys) -> dict[str, str]:
-    """The simtwin's own queryable keys (``render``, ``status``) under ``hdt/<cell>/sim/``."""
-    return {"render": f"{keys.root}/sim/render", "status": f"{keys.root}/sim/status"}
+    """The simtwin's queryable keys (``render``, ``status``), from the bus's key space."""
+    return {"render": keys.sim_render, "status": keys.sim_status}
 
 
 @dataclass
