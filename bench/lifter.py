@@ -110,16 +110,32 @@ def stream_ms(lifter: Lifter, seq: Sequence, lookahead: int, hop: int, frames: i
 
 
 def peak_memory_mb(row: str) -> float:
-    """Peak RSS growth (MiB) of one clip's forward pass, in a fresh process (ru_maxrss after - before)."""
+    """Peak RSS growth (MiB) of one clip's forward pass, in a fresh process.
+
+    The child loads the lifter, resets the kernel's peak-RSS mark
+    (``/proc/self/clear_refs`` = 5), runs the first forward pass on a synthetic
+    clip and reports ``VmHWM - VmRSS before``: activations plus one-time kernel
+    set-up (a second pass reuses the allocator's memory and shows ~0).
+    """
     code = (
-        f"import resource, sys, torch; sys.path.insert(0, {str(REPO)!r}); "
-        "from bench.lifter import variants, real_clip, test_sets; torch.set_num_threads(1); "
-        f"lf = dict(variants())[{row!r}]; x = real_clip(lf, test_sets(True)['real']); "
-        "b = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss; torch.inference_mode()(lf.forward)(x); "
-        "print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - b) / 1024)"
+        f"import sys, torch; sys.path.insert(0, {str(REPO)!r}); from bench.lifter import variants, _vm; "
+        "from hdt_service.perception.lifter.evaluate import clip_input; torch.set_num_threads(1); "
+        f"lf = dict(variants())[{row!r}]; x = clip_input(lf); "
+        "x[..., :2] = torch.linspace(-0.5, 0.5, x.shape[1])[None, :, None, None]; x[..., 2] = 1; "
+        "f = torch.inference_mode()(lf.forward); "
+        "open('/proc/self/clear_refs', 'w').write('5'); b = _vm('VmRSS'); "
+        "f(x); print((_vm('VmHWM') - b) / 1024)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
     return float(out.stdout.strip().splitlines()[-1])
+
+
+def _vm(field: str) -> int:
+    """A ``/proc/self/status`` memory field in KiB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1])
+    raise KeyError(field)
 
 
 def measure_row(name: str, lf: Lifter, sets: dict[str, list[Sequence]], quick: bool) -> dict[str, Any]:
@@ -179,7 +195,8 @@ def lite_rows(quick: bool) -> list[dict[str, Any]]:
     x = torch.randn(1, 243, 17, 3)
     rows = []
     settings = [("Lite unpruned", None), ("Lite DADC n=1, 61/243 kept", PruneSpec("dadc", 1, None, KEEP)),
-                ("Lite DADC n=1, 81/243 kept (HoT's budget)", PruneSpec("dadc", 1, 81, None))]
+                ("Lite DADC n=1, 81/243 kept (HoT's budget)", PruneSpec("dadc", 1, 81, None)),
+                ("Lite DADC n=1, 49/243 kept (20 %)", PruneSpec("dadc", 1, None, 0.2))]
     for name, prune in settings:
         lf = Lifter("dstformer", net, cfg, prune)
         fl = count_flops(lambda lf=lf: lf.forward(x), net)
@@ -189,7 +206,7 @@ def lite_rows(quick: bool) -> list[dict[str, Any]]:
             with torch.inference_mode():
                 for th in (1, 2):
                     torch.set_num_threads(th)
-                    row[f"ms_clip_{th}t"] = ms(lambda lf=lf: lf.forward(x), 3)
+                    row[f"ms_clip_{th}t"] = ms(lambda lf=lf: lf.forward(x), 5)
         rows.append(row)
     if not quick:
         # Streaming at F = 81 with the Lite width: one causal full-window recompute per frame.
@@ -247,6 +264,8 @@ def targets(rows: dict[str, dict[str, Any]], lite: dict[str, dict[str, Any]]) ->
     return out
 
 
+LITE_COLS = ["model", "params_M", "GFLOPs", "GFLOPs_linear", "GFLOPs_attention", "ms_clip_1t", "ms_clip_2t",
+             "ms_frame_causal_1t", "ms_frame_causal_2t"]
 MAIN_COLS = ["model", "params_M", "kept_frames", "GFLOPs", "GFLOPs_linear", "real_P1", "real_P2", "real_P1_body",
              "synth_P1", "synth_P2", "ms_clip_1t", "ms_clip_2t", "ms_frame_causal_1t", "ms_frame_causal_2t",
              "ms_frame_la4_1t", "ms_frame_la4_2t", "peak_MiB"]
@@ -265,7 +284,7 @@ def main() -> None:
     lite = {r["model"]: r for r in lite_rows(args.quick)}
     tg = targets(rows, lite) if not args.quick else []
     print(markdown_table(list(rows.values()), [c for c in MAIN_COLS if any(c in r for r in rows.values())]))
-    print(markdown_table(list(lite.values())))
+    print(markdown_table(list(lite.values()), LITE_COLS))
     if tg:
         print(markdown_table(tg))
     frames = {k: sum(len(s.inputs) for s in v) for k, v in sets.items()}
@@ -293,7 +312,8 @@ def render(rows: dict[str, Any], lite: dict[str, Any], tg: list[dict[str, Any]],
         "ms_clip: median wall time of that forward pass, batch 1, 1 and 2 threads. ms_frame: mean wall time of "
         "`StreamingLifter.push` per frame on a held-out real sequence: `causal` = look-ahead 0 (one forward pass "
         "per frame), `la4` = look-ahead 4 frames, hop 5 (one forward pass per 5 frames). peak_MiB: growth of the "
-        "peak RSS during one clip's forward pass in a fresh process.",
+        "peak RSS (VmHWM) over the RSS before the first forward pass on one clip, in a fresh process (activations plus "
+        "one-time kernel set-up).",
         "", markdown_table(list(rows.values()), cols),
         "## MotionBERT-Lite size (untrained; FLOPs and time need no weights)", "",
         f"Paper (linear layers only): MotionBERT {PAPER['full']} GFLOPs -> AC-HPE DADC {PAPER['dadc']} GFLOPs. "
@@ -301,7 +321,7 @@ def render(rows: dict[str, Any], lite: dict[str, Any], tg: list[dict[str, Any]],
         f"{ld.get('GFLOPs_linear', float('nan')):.2f}; with attention: {lf.get('GFLOPs', float('nan')):.2f} -> "
         f"{ld.get('GFLOPs', float('nan')):.2f}. HoT on this machine kind (from the issue): {HOT_MS['full']:.0f} -> "
         f"{HOT_MS['hot']:.0f} ms per 243-frame clip on one core (142.1 -> 66.9 GFLOPs).", "",
-        markdown_table(list(lite.values())),
+        markdown_table(list(lite.values()), LITE_COLS),
         "## Targets", "", markdown_table(tg) if tg else "(not evaluated in --quick)\n",
         "Timings were taken while the machine was shared with other work; medians are used to damp that.", "",
         "## Notes on the method", "",
