@@ -45,7 +45,8 @@ def buses():
     port = free_tcp_port()
     cam = h36m_cameras()["S9"][0]
     with Bus(hub_settings(port), service="test", hub=True) as hub:
-        svc = PerceptionService(node_settings(port), _untrained_mlp(), {cam.id: cam})
+        svc = PerceptionService(node_settings(port), _untrained_mlp(), {cam.id: cam}, lookahead=0,
+                                placement="ground", ankle_height_m=0.0)  # fmt: skip
         try:
             assert hub.wait_connected(10)
             yield hub, svc, cam
@@ -95,3 +96,24 @@ def test_unknown_camera_and_missing_pelvis_are_counted_not_published(buses) -> N
     stats = svc.stats()
     assert stats["unknown_camera"] == 1 and stats["pelvis_missing"] == 1
     assert stats.get("skeletons", 0) == 0 and got == []
+
+
+def test_lookahead_delays_each_pose_by_that_many_frames_and_keeps_its_timestamp() -> None:
+    port = free_tcp_port()
+    cam = h36m_cameras()["S9"][0]
+    with (
+        Bus(hub_settings(port), service="test", hub=True) as hub,
+        PerceptionService(node_settings(port), _untrained_mlp(), {cam.id: cam}, lookahead=2) as svc,
+    ):
+        assert hub.wait_connected(10)
+        got = []
+        hub.subscribe(hub.keys.skeleton("7"), lambda d: got.append(d.message), expected=s.Skeleton)
+        time.sleep(0.5)
+        t0 = time.time_ns()
+        for i in range(5):
+            hub.publish(_keypoints(cam, t0 + i * 20_000_000, i + 1, cam.id))
+        assert wait_for(lambda: len(got) == 3, timeout=10)
+        time.sleep(0.3)
+        assert sorted(m.t_ns for m in got) == [t0 + i * 20_000_000 for i in range(3)]
+        assert all(np.isfinite(m.joints_array()).all() for m in got)
+        assert svc.placement == "reprojection"

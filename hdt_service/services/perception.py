@@ -2,11 +2,13 @@
 
 Subscribes to ``hdt/<cell>/human/*/keypoints2d``. Each (track, camera) stream
 gets its own :class:`~hdt_service.perception.lifter.streaming.StreamingLifter`
-(one 3D pose out per 2D frame in, ``lookahead`` frames late). The
-root-relative camera-frame pose is placed in the world on the ground plane
-(:func:`~hdt_service.perception.placement.place_on_ground`) with that camera's
-calibration and published as ``hdt/<cell>/human/<track>/skeleton`` with the
-source frame's ``t_ns`` and the 2D confidences.
+(one 3D pose out per 2D frame in, ``lookahead`` frames late; a DSTformer
+serves ``lookahead + 1`` frames per forward pass, which is what keeps it
+ahead of a 50 Hz camera on one core, see ``docs/benchmarks/lifter.md``). The
+root-relative camera-frame pose is placed in the world with that camera's
+calibration (:mod:`hdt_service.perception.placement`: reprojection by default,
+or the ground plane) and published as ``hdt/<cell>/human/<track>/skeleton``
+with the source frame's ``t_ns`` and the 2D confidences.
 
 What it refuses, counted per reason (``stats()``) and logged, never raised:
 keypoints from a camera it has no calibration for, frames whose pelvis is
@@ -28,7 +30,7 @@ from hdt_service.config import Settings
 from hdt_service.logs import setup_logging
 from hdt_service.perception.lifter.lifter import Lifter
 from hdt_service.perception.lifter.streaming import StreamingLifter
-from hdt_service.perception.placement import PlacementError, place_on_ground
+from hdt_service.perception.placement import PlacementError, place_by_reprojection, place_on_ground
 from hdt_service.skeleton.camera import Camera, normalize_screen
 from hdt_service.skeleton.layouts import H36M17
 from hdt_service.twin import schema as s
@@ -44,7 +46,7 @@ class _Stream:
     """One (track, camera) stream: its lifter state and the frames still owed a pose."""
 
     lifter: StreamingLifter
-    pending: deque = field(default_factory=deque)  # (t_ns, pelvis_px (2,), confidence (17,)) per pushed frame
+    pending: deque = field(default_factory=deque)  # (t_ns, pixels (17, 2), confidence (17,)) per pushed frame
     last_seen: float = 0.0
 
 
@@ -56,7 +58,9 @@ class PerceptionService:
         lifter: the lifter (e.g. ``load_lifter("ac-hpe")``).
         cameras: calibrated cameras by id (the id in ``Keypoints2D.camera``).
         lookahead: frames of delay of the streaming lifter (0 = causal).
-        floor_z: world height of the floor, metres.
+        placement: ``reprojection`` (default) or ``ground`` (see :mod:`~hdt_service.perception.placement`).
+        floor_z: world height of the floor, metres (``ground``).
+        ankle_height_m: ankle joint height above the floor when standing, metres (``ground``).
         reset_after_s: a stream silent this long starts afresh.
     """
 
@@ -65,17 +69,24 @@ class PerceptionService:
         settings: Settings,
         lifter: Lifter,
         cameras: dict[str, Camera],
-        lookahead: int = 0,
+        lookahead: int = 4,
+        placement: str = "reprojection",
         floor_z: float = 0.0,
+        ankle_height_m: float = 0.07,
         reset_after_s: float = 1.0,
     ) -> None:
         if not cameras:
             raise ValueError("perception needs at least one calibrated camera")
+        if placement not in ("reprojection", "ground"):
+            raise ValueError(f"placement must be 'reprojection' or 'ground', got {placement!r}")
         self.settings = settings
         self.lifter = lifter
         self.cameras = cameras
         self.lookahead = lookahead
+        self.hop = lookahead + 1 if lifter.kind == "dstformer" else 1
+        self.placement = placement
         self.floor_z = floor_z
+        self.ankle_height_m = ankle_height_m
         self.reset_after_s = reset_after_s
         self.streams: dict[tuple[str, str], _Stream] = {}
         self.counts: Counter[str] = Counter()
@@ -107,7 +118,7 @@ class PerceptionService:
             kp = np.asarray(msg.keypoints, dtype=np.float64)
             conf = np.asarray(msg.confidence, dtype=np.float64)
             frame = normalize_screen(np.concatenate([kp, conf[:, None]], axis=1), cam.res_w, cam.res_h)
-            stream.pending.append((msg.t_ns, kp[PELVIS], conf))
+            stream.pending.append((msg.t_ns, kp, conf))
             pose = stream.lifter.push(frame)
             if pose is not None:
                 self._publish(msg.track, msg.camera, cam, pose, *stream.pending.popleft())
@@ -117,16 +128,20 @@ class PerceptionService:
         key = (track, camera)
         st = self.streams.get(key)
         if st is None or now - st.last_seen > self.reset_after_s:
-            st = self.streams[key] = _Stream(StreamingLifter(self.lifter, lookahead=self.lookahead))
+            st = self.streams[key] = _Stream(StreamingLifter(self.lifter, lookahead=self.lookahead, hop=self.hop))
         st.last_seen = now
         return st
 
-    def _publish(self, track: str, camera: str, cam: Camera, pose: np.ndarray, t_ns: int, pelvis_px, conf) -> None:
-        if conf[PELVIS] <= 0:
-            self._refuse("pelvis_missing", f"track {track}: pelvis not detected, frame not placed")
-            return
+    def _publish(self, track: str, camera: str, cam: Camera, pose: np.ndarray, t_ns: int, px, conf) -> None:
         try:
-            world = place_on_ground(pose[None], pelvis_px[None], cam, floor_z=self.floor_z)[0]
+            if self.placement == "ground":
+                if conf[PELVIS] <= 0:
+                    self._refuse("pelvis_missing", f"track {track}: pelvis not detected, frame not placed")
+                    return
+                world = place_on_ground(pose[None], px[None, PELVIS], cam, floor_z=self.floor_z,
+                                        ankle_height_m=self.ankle_height_m)[0]  # fmt: skip
+            else:
+                world = place_by_reprojection(pose[None], px[None], cam, confidence=conf[None])[0]
         except PlacementError as e:
             self._refuse("placement", f"track {track}: {e}")
             return
@@ -164,7 +179,7 @@ def run(settings: Settings, service_kwargs: dict, stop: threading.Event, status_
     """Run until ``stop`` is set, logging a status line every ``status_interval_s``."""
     log.info("effective config:\n%s", settings.describe())
     with PerceptionService(settings, **service_kwargs) as svc:
-        log.info("perception up: %d camera(s), lifter %s, lookahead %d",
-                 len(svc.cameras), svc.lifter.name, svc.lookahead)  # fmt: skip
+        log.info("perception up: %d camera(s), lifter %s, lookahead %d, hop %d, placement %s",
+                 len(svc.cameras), svc.lifter.name, svc.lookahead, svc.hop, svc.placement)  # fmt: skip
         while not stop.wait(status_interval_s):
             log.info("status: %s", svc.stats())

@@ -14,8 +14,12 @@ def serve_perception(
         str | None, typer.Option(help="which entry of the cameras file is this cell's rig (default: the only one)")
     ] = None,
     model: Annotated[str, typer.Option(help="lifter name (ac-hpe, ac-hpe-full, tcn, mlp) or .pt path")] = "ac-hpe",
-    lookahead: Annotated[int, typer.Option(help="frames of delay of the streaming lifter (0 = causal)")] = 0,
-    floor_z: Annotated[float, typer.Option(help="world height of the floor, metres")] = 0.0,
+    lookahead: Annotated[
+        int, typer.Option(min=0, help="frames of delay of the streaming lifter (0 = causal; a DSTformer then "
+                          "serves lookahead+1 frames per forward pass)")
+    ] = 4,
+    placement: Annotated[str, typer.Option(help="world placement: reprojection or ground")] = "reprojection",
+    floor_z: Annotated[float, typer.Option(help="ground placement: world height of the floor, metres")] = 0.0,
     status_interval: Annotated[float, typer.Option(help="seconds between status log lines")] = 10.0,
 ) -> None:
     """Lift 2D keypoints from the bus to 3D world skeletons (streaming, ground-plane placement)."""
@@ -43,5 +47,8 @@ def serve_perception(
         raise typer.BadParameter(str(e)) from None
     stop = threading.Event()
     install_stop_signals(stop)
-    kwargs = {"lifter": lifter, "cameras": cameras, "lookahead": lookahead, "floor_z": floor_z}
+    if placement not in ("reprojection", "ground"):
+        raise typer.BadParameter(f"--placement must be reprojection or ground, got {placement!r}")
+    kwargs = {"lifter": lifter, "cameras": cameras, "lookahead": lookahead, "placement": placement,
+              "floor_z": floor_z}  # fmt: skip
     perception.run(settings, kwargs, stop, status_interval_s=status_interval)
