@@ -4,7 +4,8 @@
    ``hdt eval h36m --model`` semantics on the bundled sample's held-out subject
    (S9, 4 cameras) -> ``<out>/eval/<model>/``.
 2. **Live twin**: in one process, the twin service (hub, embedded Zenoh
-   default), the perception service (ac-hpe, streaming, ground-plane placement)
+   default), the perception service (ac-hpe, streaming, 4-frame look-ahead,
+   reprojection placement)
    and a Rerun recorder, all on real Zenoh sessions; the sample's 2D keypoints of
    one camera are published at 50 Hz as a camera would. The demo measures what
    came out the other end: world-frame skeletons against the ground truth
@@ -222,7 +223,8 @@ def summary_markdown(res: DemoResult) -> str:
     if lv:
         lines += [
             f"- clip: {lv['clip']}; {lv['frames_sent']} frames sent at 50 Hz, "
-            f"{lv['skeletons_received']} world skeletons received",
+            f"{lv['skeletons_received']} world skeletons received (the last frames of a stream wait for "
+            "look-ahead frames that never come)",
             f"- world-frame error (placement included): {lv['world_mpjpe_mm']:.1f} mm; "
             f"root-relative: {lv['root_relative_mpjpe_mm']:.1f} mm; pelvis position: {lv['pelvis_error_mm']:.1f} mm",
             f"- keypoints-published to skeleton-received latency: p50 {lv['latency_ms_p50']:.1f} ms, "
