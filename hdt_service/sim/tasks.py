@@ -18,6 +18,7 @@ are on the robot's right; the worker stands at the bench's far edge, pelvis at x
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -88,7 +89,7 @@ class TaskStatus:
         return self.stage == 3
 
 
-class Task:
+class Task(ABC):
     """Common interface: ``reset(rng, board)`` then ``update(tcp, closed, board_dy)`` per control step."""
 
     name = "task"
@@ -111,11 +112,13 @@ class Task:
             self.reached.add(name)
             events.append(name)
 
+    @abstractmethod
     def update(self, tcp: np.ndarray, closed: bool, board_dy: float) -> TaskStatus:
-        raise NotImplementedError
+        """Advance one control step: TCP position (world metres), gripper closed, board shift (metres)."""
 
+    @abstractmethod
     def _status(self, events: list[str]) -> TaskStatus:
-        raise NotImplementedError
+        """The task's status now, with ``events`` completed this step."""
 
 
 class ButtonPress(Task):
