@@ -184,3 +184,15 @@ def test_the_arm_mounting_is_not_an_obstacle():
     links = {ur3.capsules[k].link for k in ur3.plane_capsules}
     assert "base_link" not in links and "shoulder_link" not in links
     assert {"forearm_link", "wrist_3_link"} <= links
+
+
+@pytest.mark.parametrize(
+    ("action", "message"),
+    [(np.full(7, np.nan, np.float32), "finite"), (np.zeros(6, np.float32), r"shape \(7,\)")],
+)
+def test_bad_actions_are_refused_with_a_clear_error(action, message) -> None:
+    env = gym.make("hdt/ButtonPress-v0", human="none")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=message):
+        env.unwrapped.step(action)
+    env.close()

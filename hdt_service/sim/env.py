@@ -230,7 +230,12 @@ class HRCEnv(gym.Env):
         return self._obs(), self._info(0.0)
 
     def step(self, action):
-        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (7,):
+            raise ValueError(f"action must have shape (7,) = (dx, dy, dz, dRx, dRy, dRz, gripper), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"action must be finite, got {a.tolist()}")
+        a = np.clip(a, -1.0, 1.0)
         self._command(a)
         self.board_dy = self.board.step(self.dt)
         if self.human is not None:
