@@ -232,7 +232,8 @@ def summary_markdown(res: DemoResult) -> str:
             f"- twin streams: {', '.join(lv['twin_streams'])}",
             f"- Rerun recording: `{lv['rerun_recording']}` (open with `rerun {lv['rerun_recording']}`)",
         ]
-    lines += ["", "## 3. Simulation (scripted policy, HMM worker)", "",
+    lines += ["", "## 3. Simulation (HMM worker; the scripted reference policy follows the task stages and "
+              "ignores the worker, so its collisions show what a planner must avoid)", "",
               "| env | episodes | success | collision | overtime | mean steps | min d_rh m |",
               "|---|---|---|---|---|---|---|"]  # fmt: skip
     for env_id, m in res.sim.items():
