@@ -78,8 +78,28 @@ def evaluate_lifters(out: Path, sample: Path, subject: str = "S9") -> dict[str, 
 # ------------------------------------------------------------ 2. live twin --
 
 
+def _port_free(port: int) -> bool:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
 def _hub_settings(port: int | None) -> Settings:
+    """The demo hub's settings: ``port``, else ``HDT_ZENOH_LISTEN``, else 7447 (a free port if 7447 is taken)."""
     base = Settings()
+    if port is None and not base.zenoh_listen:
+        port = 7447
+        if not _port_free(port):
+            from hdt_service.twin.testing import free_tcp_port
+
+            port = free_tcp_port()
+            log.warning("tcp/127.0.0.1:7447 is taken (is `hdt serve twin` running?): the demo's hub uses port %d",
+                        port)  # fmt: skip
     if port is not None:
         return base.model_copy(update={"zenoh_listen": [f"tcp/127.0.0.1:{port}"], "zenoh_connect": []})
     return base
