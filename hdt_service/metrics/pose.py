@@ -19,7 +19,7 @@ returns the per-frame error ``(...)`` in metres (average it yourself, or use
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 
 import numpy as np
 import torch
@@ -194,7 +194,7 @@ def aggregate_by_action(
             :func:`action_group`.
 
     Returns:
-        ``({action: (mean, frame_count)}, mean_over_actions)``; values in the
+        ``({action: (mean, frame_count)}, mean over actions)``; values in the
         units of the input.
     """
     sums: dict[str, float] = defaultdict(float)
@@ -208,7 +208,3 @@ def aggregate_by_action(
     mean = float(np.mean([v for v, _ in per_action.values()])) if per_action else float("nan")
     return per_action, mean
 
-
-def mean_over_actions(per_action: Mapping[str, float]) -> float:
-    """Unweighted mean over actions."""
-    return float(np.mean(list(per_action.values()))) if per_action else float("nan")

@@ -109,6 +109,7 @@ def live_twin(out: Path, sample: Path, subject: str = "S9", action: str = "Reach
               port: int | None = None) -> dict[str, Any]:  # fmt: skip
     """Run twin + perception + Rerun recorder on real Zenoh sessions and stream one clip's 2D through them."""
     from hdt_service.data.h36m import load_2d, load_3d
+    from hdt_service.metrics.pose import mpjpe
     from hdt_service.perception.lifter.registry import load_lifter
     from hdt_service.services.perception import PerceptionService
     from hdt_service.services.twin import TwinService
@@ -162,17 +163,13 @@ def live_twin(out: Path, sample: Path, subject: str = "S9", action: str = "Reach
     stop_viz.set()
     viz.join(timeout=10)
 
-    from hdt_service.twin.schema import encode
-
-    (out / "twin_snapshot.json").write_bytes(encode(snapshot))
+    (out / "twin_snapshot.json").write_bytes(s.encode(snapshot))
     frames = [i for i, t in enumerate(sent) if t in received]
     if not frames:
         raise RuntimeError(f"no skeleton came back from the perception service (stats {stats})")
     pred = np.stack([received[sent[i]][0] for i in frames])
     target = gt[frames]
     latency_ms = np.array([(received[sent[i]][1] - sent[i]) / 1e6 for i in frames])
-    from hdt_service.metrics.pose import mpjpe
-
     return {
         "clip": f"{subject} {action} camera {camera} ({cam.id})",
         "frames_sent": len(sent),
@@ -183,7 +180,7 @@ def live_twin(out: Path, sample: Path, subject: str = "S9", action: str = "Reach
         "latency_ms_p50": float(np.percentile(latency_ms, 50)),
         "latency_ms_p99": float(np.percentile(latency_ms, 99)),
         "perception_stats": stats,
-        "twin_streams": sorted(snapshot.streams) if hasattr(snapshot, "streams") else [],
+        "twin_streams": sorted(snapshot.streams),
         "rerun_recording": str(rrd),
     }
 
