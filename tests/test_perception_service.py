@@ -113,7 +113,10 @@ def test_lookahead_delays_each_pose_by_that_many_frames_and_keeps_its_timestamp(
         for i in range(5):
             hub.publish(_keypoints(cam, t0 + i * 20_000_000, i + 1, cam.id))
         assert wait_for(lambda: len(got) == 3, timeout=10)
-        time.sleep(0.3)
         assert sorted(m.t_ns for m in got) == [t0 + i * 20_000_000 for i in range(3)]
+        # The stream then falls silent: the last two poses are flushed, nothing is lost.
+        assert wait_for(lambda: len(got) == 5, timeout=5)
+        assert sorted(m.t_ns for m in got) == [t0 + i * 20_000_000 for i in range(5)]
+        assert svc.stats()["flushed"] == 2
         assert all(np.isfinite(m.joints_array()).all() for m in got)
         assert svc.placement == "reprojection"

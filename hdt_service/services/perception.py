@@ -13,8 +13,10 @@ with the source frame's ``t_ns`` and the 2D confidences.
 What it refuses, counted per reason (``stats()``) and logged, never raised:
 keypoints from a camera it has no calibration for, frames whose pelvis is
 undetected (no placement without it), and placements the floor constraint
-cannot satisfy. A stream idle for ``reset_after_s`` starts afresh, so a person
-who leaves and comes back is not mixed with their old frames.
+cannot satisfy. A stream silent for ``flush_after_s`` gets the poses it still
+owes (the last ``lookahead`` frames, lifted with the newest frame repeated as
+their future) and ends; its next frame starts a fresh stream, so a person who
+leaves and comes back is not mixed with their old frames.
 """
 
 from __future__ import annotations
@@ -61,7 +63,8 @@ class PerceptionService:
         placement: ``reprojection`` (default) or ``ground`` (see :mod:`~hdt_service.perception.placement`).
         floor_z: world height of the floor, metres (``ground``).
         ankle_height_m: ankle joint height above the floor when standing, metres (``ground``).
-        reset_after_s: a stream silent this long starts afresh.
+        flush_after_s: a stream silent this long publishes the poses it still owes and ends
+            (its next frame starts afresh).
     """
 
     def __init__(
@@ -73,7 +76,7 @@ class PerceptionService:
         placement: str = "reprojection",
         floor_z: float = 0.0,
         ankle_height_m: float = 0.07,
-        reset_after_s: float = 1.0,
+        flush_after_s: float = 0.25,
     ) -> None:
         if not cameras:
             raise ValueError("perception needs at least one calibrated camera")
@@ -87,7 +90,9 @@ class PerceptionService:
         self.placement = placement
         self.floor_z = floor_z
         self.ankle_height_m = ankle_height_m
-        self.reset_after_s = reset_after_s
+        if flush_after_s <= 0:
+            raise ValueError(f"flush_after_s must be > 0 seconds, got {flush_after_s}")
+        self.flush_after_s = flush_after_s
         self.streams: dict[tuple[str, str], _Stream] = {}
         self.counts: Counter[str] = Counter()
         self._seq = 0
@@ -99,6 +104,9 @@ class PerceptionService:
         except Exception:
             self.bus.close()
             raise
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_loop, name="perception-flush", daemon=True)
+        self._flusher.start()
 
     # -- per message ----------------------------------------------------
     def _on_message(self, d: Delivery) -> None:
@@ -124,13 +132,34 @@ class PerceptionService:
                 self._publish(msg.track, msg.camera, cam, pose, *stream.pending.popleft())
 
     def _stream(self, track: str, camera: str) -> _Stream:
-        now = time.monotonic()
         key = (track, camera)
         st = self.streams.get(key)
-        if st is None or now - st.last_seen > self.reset_after_s:
+        if st is None:
             st = self.streams[key] = _Stream(StreamingLifter(self.lifter, lookahead=self.lookahead, hop=self.hop))
-        st.last_seen = now
+        st.last_seen = time.monotonic()
         return st
+
+    def flush_idle(self, now: float | None = None) -> int:
+        """End every stream silent for ``flush_after_s``, publishing the poses it owes; returns how many."""
+        now = time.monotonic() if now is None else now
+        published = 0
+        with self._lock:
+            for key in [k for k, st in self.streams.items() if now - st.last_seen > self.flush_after_s]:
+                st = self.streams.pop(key)
+                cam = self.cameras[key[1]]
+                poses = st.lifter.flush()
+                for pose in poses:
+                    self._publish(key[0], key[1], cam, pose, *st.pending.popleft())
+                self.counts["flushed"] += len(poses)
+                published += len(poses)
+        return published
+
+    def _flush_loop(self) -> None:
+        while not self._stop.wait(self.flush_after_s / 2):
+            try:
+                self.flush_idle()
+            except Exception:  # a bad frame must not end the flusher; the message says which
+                log.exception("flushing idle streams failed")
 
     def _publish(self, track: str, camera: str, cam: Camera, pose: np.ndarray, t_ns: int, px, conf) -> None:
         try:
@@ -166,6 +195,8 @@ class PerceptionService:
             return dict(self.counts)
 
     def close(self) -> None:
+        self._stop.set()
+        self._flusher.join(timeout=2)
         self.bus.close()
 
     def __enter__(self) -> PerceptionService:

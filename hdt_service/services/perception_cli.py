@@ -20,6 +20,8 @@ def serve_perception(
     ] = 4,
     placement: Annotated[str, typer.Option(help="world placement: reprojection or ground")] = "reprojection",
     floor_z: Annotated[float, typer.Option(help="ground placement: world height of the floor, metres")] = 0.0,
+    flush_after: Annotated[float, typer.Option(min=0.001, help="seconds of silence after which a stream "
+                                               "publishes the poses it still owes and ends")] = 0.25,
     status_interval: Annotated[float, typer.Option(help="seconds between status log lines")] = 10.0,
 ) -> None:
     """Lift 2D keypoints from the bus to 3D world skeletons (streaming, ground-plane placement)."""
@@ -50,5 +52,5 @@ def serve_perception(
     if placement not in ("reprojection", "ground"):
         raise typer.BadParameter(f"--placement must be reprojection or ground, got {placement!r}")
     kwargs = {"lifter": lifter, "cameras": cameras, "lookahead": lookahead, "placement": placement,
-              "floor_z": floor_z}  # fmt: skip
+              "floor_z": floor_z, "flush_after_s": flush_after}  # fmt: skip
     perception.run(settings, kwargs, stop, status_interval_s=status_interval)
