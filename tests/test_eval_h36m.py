@@ -357,3 +357,47 @@ def test_cameras_file_without_the_subject_exits_2(small_h36m, tmp_path, monkeypa
     res = _run("--data-3d", str(small_h36m.data_3d), "--data-2d", str(small_h36m.data_2d), "--cameras", "0",
                "--cameras-file", str(only_s1), "--model", "oracle", "--out", str(tmp_path / "o"))
     _expect_error(res, "S9", "cameras file")
+
+
+def _tiny_dstformer(tmp_path, p_causal: float):
+    import torch
+
+    from hdt_service.perception.lifter.lifter import Lifter
+    from hdt_service.perception.lifter.model import DSTConfig, DSTformer
+
+    torch.manual_seed(0)
+    cfg = {"num_frames": 9, "dim": 16, "depth": 2, "heads": 2, "dim_rep": 16}
+    net = DSTformer(DSTConfig(**cfg))
+    with torch.no_grad():  # weights large enough that every frame's output depends on the others
+        for p in net.parameters():
+            p.normal_(0, 0.3)
+    lf = Lifter("dstformer", net, cfg, meta={"train_config": {"p_causal": p_causal}})
+    path = tmp_path / f"tiny-{p_causal}.pt"
+    lf.save(path)
+    return path
+
+
+def test_cli_causal_scores_what_the_causal_stream_emits(small_h36m, tmp_path) -> None:
+    from hdt_service.perception.lifter.causal import predict_causal
+    from hdt_service.perception.lifter.lifter import Lifter
+
+    model = _tiny_dstformer(tmp_path, 0.25)
+    args = ("--data-3d", str(small_h36m.data_3d), "--data-2d", str(small_h36m.data_2d), "--cameras", "0",
+            "--cameras-file", str(small_h36m.cameras), "--model", str(model), "--subjects", "S9")
+    res = _run(*args, "--causal", "--chunks", "3", "--out", str(tmp_path / "causal"))
+    assert res.exit_code == 0, res.output
+    r = json.loads((tmp_path / "causal" / "results.json").read_text())
+    assert r["inputs"]["inference"] == "causal stream, cached keys/values, K = 3 staggered clip(s)"
+    lf = Lifter.load(model)
+    clips = ev.score_lifter(small_h36m.positions_3d, small_h36m.dataset_2d, small_h36m.rig, ["S9"], [0],
+                            lambda kp: predict_causal(lf, kp, 3))
+    assert r["mean"]["p1_mm"] == pytest.approx(ev.aggregate(clips)[1]["p1_mm"], rel=1e-6)
+    assert _run(*args, "--out", str(tmp_path / "offline")).exit_code == 0
+    offline = json.loads((tmp_path / "offline" / "results.json").read_text())
+    assert offline["mean"]["p1_mm"] != pytest.approx(r["mean"]["p1_mm"], rel=1e-3)
+
+
+def test_cli_causal_refuses_a_model_not_trained_causally(small_h36m, tmp_path) -> None:
+    res = _run("--data-3d", str(small_h36m.data_3d), "--data-2d", str(small_h36m.data_2d), "--subjects", "S9",
+               "--model", str(_tiny_dstformer(tmp_path, 0.0)), "--causal", "--out", str(tmp_path / "o"))
+    _expect_error(res, "--causal", "causal steps")

@@ -102,3 +102,15 @@ def test_mlp_lifts_every_frame_on_its_own() -> None:
     x2 = x.clone()
     x2[:, 0] += 1.0
     assert torch.allclose(mlp(x2)[:, 1:], y[:, 1:])
+
+
+def test_output_is_root_relative() -> None:
+    """Joint 0 (pelvis) is at the origin whatever the weights: placement and the published skeleton rely on it."""
+    torch.manual_seed(0)
+    net = DSTformer(CFG)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.normal_(0, 0.3)
+        y = net(torch.rand(2, CFG.num_frames, 17, 3))
+    assert torch.equal(y[..., 0, :], torch.zeros_like(y[..., 0, :]))
+    assert y[..., 1:, :].abs().max() > 1e-3

@@ -97,3 +97,22 @@ def test_baselines_cannot_prune() -> None:
     cfg = MLPConfig(hidden=16)
     with pytest.raises(LifterError, match="only a dstformer"):
         Lifter("mlp", FrameMLP(cfg), asdict(cfg), PruneSpec())
+
+
+def test_shipped_models_load_and_match_their_cards() -> None:
+    """Every name in the registry has weights in models/ whose hash and settings are the ones its card states."""
+    import hashlib
+    import json
+
+    from hdt_service.perception.lifter.registry import KNOWN, models_dir
+
+    for name in KNOWN:
+        lf = load_lifter(name)
+        meta = json.loads((models_dir() / f"{name}.json").read_text())
+        assert hashlib.sha256((models_dir() / f"{name}.pt").read_bytes()).hexdigest() == meta["sha256"], name
+        assert meta["sha256"] in (models_dir() / f"{name}.md").read_text(), name
+        assert lf.num_params() == meta["params"], name
+    default = load_lifter("ac-hpe")
+    assert default.prune is not None and default.prune.pruner == "dadc"
+    assert default.trained_causal  # the live causal stream uses its cached path
+    assert load_lifter("ac-hpe-full").prune is None

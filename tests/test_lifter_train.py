@@ -62,3 +62,18 @@ def test_invalid_config_names_the_bad_field(tmp_path: Path) -> None:
     res = CliRunner().invoke(app, ["train", "lifter", "--config", str(path)])
     assert res.exit_code == 2
     assert "stepz" in res.output
+
+
+def test_causal_steps_ship_weights_that_stream_with_cached_keys(tmp_path: Path) -> None:
+    from hdt_service.perception.lifter.streaming import StreamingLifter
+
+    path = write_config(tmp_path, "dstformer", 2)
+    cfg = json.loads(path.read_text())
+    path.write_text(json.dumps({**cfg, "p_causal": 0.5}))
+    res = CliRunner().invoke(app, ["train", "lifter", "--config", str(path)])
+    assert res.exit_code == 0, res.output
+    curve = json.loads((tmp_path / "run" / "curve.json").read_text())
+    assert all(c["val_causal_mpjpe_mm"] > 0 for c in curve)
+    lf = load_lifter(str(tmp_path / "models" / "tiny-dstformer.pt"))
+    assert lf.trained_causal
+    assert StreamingLifter(lf, lookahead=0).mode == "cached"

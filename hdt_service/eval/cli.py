@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+import numpy as np
 import typer
+
+if TYPE_CHECKING:
+    from hdt_service.perception.lifter.lifter import Lifter
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -35,11 +41,16 @@ def h36m(
     model: str | None = typer.Option(None, "--model", help="Lifter name or checkpoint path."),
     predictions: Path | None = typer.Option(None, "--predictions", help="npz with positions_3d, world frame."),
     out: Path = typer.Option(..., "--out", help="Output folder for results.json/.csv and per_action.png."),
+    causal: bool = typer.Option(False, "--causal", help="With --model: lift as the live causal stream does "
+                                "(DSTformer trained with causal steps, cached keys/values, no look-ahead)."),
+    chunks: int = typer.Option(1, "--chunks", min=1, help="With --causal: staggered causal clips (the stream's "
+                               "default: 1)."),
 ) -> None:
     """Score 3D poses on a Human3.6M-format set: P1 (MPJPE), P2 (P-MPJPE), N-MPJPE, MPJVE per action.
 
     Either --predictions (world frame of --data-3d) or --model (a lifter run on each selected
     camera's 2D, scored in that camera's frame). All errors are root-relative (pelvis).
+    --causal scores what the live causal stream emits (each frame from past frames only).
     """
     from rich.console import Console
 
@@ -51,6 +62,8 @@ def h36m(
 
     if (model is None) == (predictions is None):
         raise _fail("give exactly one of --model or --predictions")
+    if causal and model is None:
+        raise _fail("--causal needs --model (it changes how the lifter runs)")
     subj = [s.strip() for s in subjects.split(",") if s.strip()]
     if not subj:
         raise _fail("--subjects is empty")
@@ -78,7 +91,8 @@ def h36m(
             if d2 is None:
                 raise _fail("--model needs --data-2d (the 2D keypoints the lifter lifts)")
             lifter = _load_lifter(model)
-            clips = ev.score_lifter(gt, d2, rig, subj, cams, lifter, str(data_3d), str(data_2d), progress=True)
+            run = _causal_runner(lifter, model, chunks) if causal else lifter
+            clips = ev.score_lifter(gt, d2, rig, subj, cams, run, str(data_3d), str(data_2d), progress=True)
             frame = "each camera's frame (root-relative)"
     except (H36MFormatError, CameraFileError, ev.EvalError) as e:
         raise _fail(str(e)) from None
@@ -90,6 +104,8 @@ def h36m(
         {"data_3d": data_3d, "data_2d": data_2d, "cameras_file": cameras_file, "predictions": predictions,
          "model_file": model_path},
         model=model, subjects=subj, cameras=cams if model is not None else None,
+        inference=None if model is None else (
+            f"causal stream, cached keys/values, K = {chunks} staggered clip(s)" if causal else "offline clips"),
         scored_in=frame, root_joint="pelvis (H36M-17 joint 0)",
         mpjve_units="mm per frame at the 3D file's frame rate (50 Hz for Human3.6M)",
         aggregation="per action group (name before the first space): mean over all frames of its clips; "
@@ -103,6 +119,17 @@ def h36m(
     console.print(table(result, title))
     for p in paths:
         console.print(f"  wrote {p}")
+
+
+def _causal_runner(lifter: Lifter, model: str, chunks: int) -> Callable[[np.ndarray], np.ndarray]:
+    """``keypoints -> poses`` as :class:`~hdt_service.perception.lifter.causal.CausalStream` emits them."""
+    from hdt_service.perception.lifter.causal import predict_causal
+
+    if lifter.kind != "dstformer" or not lifter.trained_causal:
+        raise _fail(f"--causal: {model} is not a DSTformer trained with causal steps (p_causal > 0)")
+    if chunks > lifter.clip_len:
+        raise _fail(f"--chunks must be at most the clip length {lifter.clip_len}, got {chunks}")
+    return lambda kp: predict_causal(lifter, kp, chunks)
 
 
 def _load_lifter(model: str):  # -> Lifter (imported lazily: torch)

@@ -38,11 +38,22 @@ def ship_models(cfg: TrainConfig, net: torch.nn.Module, tests: dict[str, list[Se
         return out
     mdir = Path(cfg.models_dir)
     mdir.mkdir(parents=True, exist_ok=True)
+    causal: dict[str, Any] | None = None
+    if cfg.kind == "dstformer" and cfg.p_causal > 0:
+        # The causal stream runs the weights unpruned, so one measurement serves every entry.
+        from hdt_service.perception.lifter.causal import DEFAULT_CHUNKS, predict_causal
+
+        lf = as_lifter(cfg, net, None, "causal")
+        causal = {label: evaluate(lf, seqs, predict=lambda kp: predict_causal(lf, kp, DEFAULT_CHUNKS)).as_dict()
+                  for label, seqs in tests.items()}
     for entry in cfg.ship:
         lifter = as_lifter(cfg, net, entry.prune, entry.name)
         acc = {label: evaluate(lifter, seqs).as_dict() for label, seqs in tests.items()}
         metrics = {"params": lifter.num_params(), "flops_per_clip": clip_flops(lifter),
                    "clip_frames": lifter.clip_len, "model_cfg": lifter.model_cfg, "heldout": acc}
+        if causal is not None:
+            metrics["heldout_causal"] = causal
+            metrics["causal_chunks"] = DEFAULT_CHUNKS
         path = mdir / f"{entry.name}.pt"
         lifter.save(path, extra={"name": entry.name, "train_config": cfg.model_dump(), "metrics": metrics,
                                  "training": state, "description": entry.description})
@@ -107,8 +118,19 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
     if cfg.prune_training is not None:
         lines.append(f"- pruning during training (one set of weights for pruned and unpruned inference): "
                      f"`{cfg.prune_training.model_dump_json()}`")
+    if cfg.p_causal:
+        lines.append(f"- causal steps: {cfg.p_causal:.0%} of the steps ran the network unpruned with causal "
+                     "temporal attention, so these weights also stream causally with cached keys/values")
     lines += ["", "## Held-out accuracy (clean ground-truth 2D, mean over actions)", "",
-              *_acc_table(metrics["heldout"], cfg), *per_action, "",
+              *_acc_table(metrics["heldout"], cfg), *per_action, ""]
+    if "heldout_causal" in metrics:
+        lines += ["### Causal streaming (look-ahead 0)", "",
+                  "What `StreamingLifter(lifter, lookahead=0)` emits (`hdt eval h36m --model "
+                  f"{name} --causal`): each pose from past frames only, the network unpruned with causal temporal "
+                  f"attention and cached keys/values, K = {metrics['causal_chunks']} staggered clip(s) "
+                  "(`hdt_service/perception/lifter/causal.py`).", "",
+                  *_acc_table(metrics["heldout_causal"], cfg), ""]
+    lines += [
               "These numbers come from the training run above (small data, short CPU training). "
               "They are not comparable to published Human3.6M results.", "",
               "## Data acknowledgement", "", CMU_ACK, ""]

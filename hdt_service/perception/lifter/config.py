@@ -11,7 +11,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 
 class DataSourceCfg(BaseModel):
@@ -101,6 +101,11 @@ class TrainConfig(BaseModel):
     models_dir: str = Field("models", description="where shipped models and cards go")
     ship: list[ShipCfg] = Field(default_factory=list)
     prune_training: PruneTrainingCfg | None = None
+    p_causal: float = Field(
+        0.0, ge=0, le=1,
+        description="dstformer: fraction of steps with causal temporal attention (unpruned), so the same "
+                    "weights also serve cached causal streaming",
+    )
     augment: AugmentCfg = Field(default_factory=AugmentCfg)
     loss: LossCfg = Field(default_factory=LossCfg)
     out_frames: int = Field(27, ge=1, description="frames regressed per training window (tcn, mlp)")
@@ -115,6 +120,12 @@ class TrainConfig(BaseModel):
     eval_every: int = Field(100, ge=1, description="steps between validation points on the curve")
     val_windows: int = Field(64, ge=1, description="held-out windows per validation point")
     command: str = Field("", description="the command line, filled in by the CLI for the model card")
+
+    @model_validator(mode="after")
+    def _causal_needs_dstformer(self) -> TrainConfig:
+        if self.p_causal > 0 and self.kind != "dstformer":
+            raise ValueError(f"p_causal is for a dstformer (temporal attention), not a {self.kind}")
+        return self
 
 
 class ConfigError(ValueError):

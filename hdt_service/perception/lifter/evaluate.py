@@ -6,8 +6,10 @@ capture defines those differently from Human3.6M (see the data README).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from hdt_service.metrics.flops import count_flops
@@ -36,13 +38,18 @@ class Accuracy:
         }
 
 
-def evaluate(lifter: Lifter, sequences: list[Sequence]) -> Accuracy:
-    """Run ``lifter.predict_sequence`` on every sequence (clean ground-truth 2D) and aggregate."""
+def evaluate(lifter: Lifter, sequences: list[Sequence],
+             predict: Callable[[np.ndarray], np.ndarray] | None = None) -> Accuracy:
+    """Run ``lifter.predict_sequence`` (or ``predict``, e.g. causal streaming) on every sequence and aggregate.
+
+    Inputs are the sequences' clean ground-truth 2D.
+    """
     if not sequences:
         raise ValueError("no sequences to evaluate")
+    run = predict or lifter.predict_sequence
     e1, e2, b1, b2 = [], [], [], []
     for s in sequences:
-        pred = lifter.predict_sequence(s.inputs)
+        pred = run(s.inputs)
         e1.append((s.action, mpjpe(pred, s.targets)))
         e2.append((s.action, p_mpjpe(pred, s.targets)))
         b1.append((s.action, mpjpe(pred[:, BODY_JOINTS], s.targets[:, BODY_JOINTS])))

@@ -132,6 +132,11 @@ class Lifter:
             return self.net.cfg.receptive_field  # type: ignore[union-attr]
         return 1
 
+    @property
+    def trained_causal(self) -> bool:
+        """True when the weights were trained with causal steps (``p_causal`` > 0) and can stream causally."""
+        return float((self.meta.get("train_config") or {}).get("p_causal") or 0) > 0
+
     def with_prune(self, prune: PruneSpec | None, name: str | None = None) -> Lifter:
         """The same weights with another pruning setting."""
         return Lifter(self.kind, self.net, self.model_cfg, prune, name or self.name, self.meta)

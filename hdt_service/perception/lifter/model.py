@@ -14,6 +14,11 @@ attention (as in HoT) then restores all F frames: per joint, the queries are
 the un-pruned block-``n`` tokens of every frame, the keys/values the final
 kept tokens. With no pruner the recovery layer is skipped, so the same weights
 give the unpruned network.
+
+Causal mode (``causal=True``, unpruned): temporal attention is masked so frame
+t sees frames 0..t; weights trained with some causal steps (``p_causal``)
+serve offline clips bidirectionally and live streams causally, with cached
+keys and values (:mod:`.causal`).
 """
 
 from __future__ import annotations
@@ -64,14 +69,18 @@ class Attention(nn.Module):
         self.proj = nn.Linear(dim, dim)
 
     def forward(
-        self, x: torch.Tensor, key_mask: torch.Tensor | None = None, need_scores: bool = False
+        self, x: torch.Tensor, key_mask: torch.Tensor | None = None, need_scores: bool = False, causal: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         N, L, C = x.shape
         q, k, v = self.qkv(x).reshape(N, L, 3, self.heads, C // self.heads).permute(2, 0, 3, 1, 4)
         mask = None if key_mask is None else key_mask[:, None, None, :]
-        out = fn.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+        if causal and mask is not None:
+            raise ValueError("causal attention takes no key mask (pruned frames are not causal)")
+        out = fn.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal)
         scores = None
         if need_scores:
+            if causal:
+                raise ValueError("received-attention scores are not defined for causal attention")
             # Received attention per key, averaged over heads and queries: (N, L).
             logits = (q @ k.transpose(-1, -2)) * (C // self.heads) ** -0.5
             if mask is not None:
@@ -120,8 +129,10 @@ class AxisBlock(nn.Module):
         self.mlp = _mlp(dim, mlp_ratio)
 
     def forward(
-        self, x: torch.Tensor, frame_mask: torch.Tensor | None = None, need_scores: bool = False
+        self, x: torch.Tensor, frame_mask: torch.Tensor | None = None, need_scores: bool = False,
+        causal: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``causal`` (temporal axis only): frame t attends to frames 0..t of the clip."""
         B, F, J, C = x.shape
         if self.axis == "spatial":
             seq = x.reshape(B * F, J, C)
@@ -131,7 +142,7 @@ class AxisBlock(nn.Module):
             return seq.reshape(B, F, J, C), None
         seq = x.transpose(1, 2).reshape(B * J, F, C)
         mask = None if frame_mask is None else frame_mask.repeat_interleave(J, dim=0)
-        a, scores = self.attn(self.norm1(seq), key_mask=mask, need_scores=need_scores)
+        a, scores = self.attn(self.norm1(seq), key_mask=mask, need_scores=need_scores, causal=causal)
         seq = seq + a
         seq = seq + self.mlp(self.norm2(seq))
         if scores is not None:
@@ -154,26 +165,30 @@ class DualStreamBlock(nn.Module):
         nn.init.constant_(self.fuse.bias, 0.5)
 
     def forward(
-        self, x: torch.Tensor, frame_mask: torch.Tensor | None = None, need_scores: bool = False
+        self, x: torch.Tensor, frame_mask: torch.Tensor | None = None, need_scores: bool = False,
+        causal: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         x_st, _ = self.st_s(x)
-        x_st, scores = self.st_t(x_st, frame_mask, need_scores)
-        x_ts, _ = self.ts_t(x, frame_mask)
+        x_st, scores = self.st_t(x_st, frame_mask, need_scores, causal)
+        x_ts, _ = self.ts_t(x, frame_mask, causal=causal)
         x_ts, _ = self.ts_s(x_ts)
         alpha = self.fuse(torch.cat([x_st, x_ts], dim=-1)).softmax(dim=-1)
         return x_st * alpha[..., :1] + x_ts * alpha[..., 1:], scores
 
 
 class TokenRecovery(nn.Module):
-    """Restore F frames from f kept ones: per joint, block-n tokens of all frames query the kept tokens."""
+    """Restore F frames from f kept ones: per joint, block-n tokens of all frames query the kept tokens.
 
-    def __init__(self, dim: int, heads: int, mlp_ratio: float) -> None:
+    One pre-norm cross attention with a residual, as HoT's token-recovering attention; no MLP after it
+    (the regression head's tanh layer follows). An MLP here would run on all F frames and, at the
+    MotionBERT-Lite size, cost 4.3 of the pruned model's 57 GFLOPs.
+    """
+
+    def __init__(self, dim: int, heads: int) -> None:
         super().__init__()
         self.norm_q = nn.LayerNorm(dim)
         self.norm_kv = nn.LayerNorm(dim)
         self.attn = CrossAttention(dim, heads)
-        self.norm2 = nn.LayerNorm(dim)
-        self.mlp = _mlp(dim, mlp_ratio)
 
     def forward(self, queries: torch.Tensor, kept: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
         """``queries (B, Fq, J, C)``, ``kept (B, f, J, C)``, ``valid (B, f)`` -> ``(B, Fq, J, C)``."""
@@ -183,7 +198,6 @@ class TokenRecovery(nn.Module):
         kv = kept.transpose(1, 2).reshape(B * J, f, C)
         mask = None if valid is None else valid.repeat_interleave(J, dim=0)
         x = q + self.attn(self.norm_q(q), self.norm_kv(kv), mask)
-        x = x + self.mlp(self.norm2(x))
         return x.reshape(B, J, Fq, C).transpose(1, 2)
 
 
@@ -210,7 +224,7 @@ class DSTformer(nn.Module):
         nn.init.trunc_normal_(self.pos_joint, std=0.02)
         nn.init.trunc_normal_(self.pos_time, std=0.02)
         self.blocks = nn.ModuleList([DualStreamBlock(C, cfg.heads, cfg.mlp_ratio) for _ in range(cfg.depth)])
-        self.recovery = TokenRecovery(C, cfg.heads, cfg.mlp_ratio)
+        self.recovery = TokenRecovery(C, cfg.heads)
         self.norm = nn.LayerNorm(C)
         self.pre_logits = nn.Sequential(nn.Linear(C, cfg.dim_rep), nn.Tanh())
         self.head = nn.Linear(cfg.dim_rep, 3)
@@ -221,6 +235,7 @@ class DSTformer(nn.Module):
         pruner: FramePruner | None = None,
         prune_after: int = 1,
         out_frames: torch.Tensor | None = None,
+        causal: bool = False,
     ) -> torch.Tensor:
         """Lift ``x (B, F, J, 3)`` to ``(B, F, J, 3)`` metres (or ``(B, len(out_frames), J, 3)``).
 
@@ -229,11 +244,16 @@ class DSTformer(nn.Module):
             prune_after: block index n in ``1..depth``.
             out_frames: ``(Fo,)`` frame indices to regress (streaming needs only one);
                 default all F.
+            causal: temporal attention of frame t sees frames 0..t only (no pruning then):
+                the output of frame t depends on no later frame, which is what lets
+                :class:`~hdt_service.perception.lifter.causal.CausalStream` cache keys and values.
         """
         if tuple(x.shape[1:3]) != (self.cfg.num_frames, self.cfg.num_joints):
             raise ValueError(
                 f"expected (B, {self.cfg.num_frames}, {self.cfg.num_joints}, 3) input, got {tuple(x.shape)}"
             )
+        if causal and pruner is not None:
+            raise ValueError("causal attention and frame pruning do not combine (clustering sees the whole clip)")
         if pruner is not None and not 1 <= prune_after <= self.cfg.depth:
             raise ValueError(f"prune_after must be in 1..{self.cfg.depth}, got {prune_after}")
         h = self.embed(x) + self.pos_joint + self.pos_time
@@ -242,7 +262,7 @@ class DSTformer(nn.Module):
         mask = None
         for i, block in enumerate(self.blocks, start=1):
             want = pruner is not None and i == prune_after and pruner.needs_attention
-            h, scores = block(h, mask, need_scores=want)
+            h, scores = block(h, mask, need_scores=want, causal=causal)
             if pruner is not None and i == prune_after:
                 sel = pruner.select(h, scores)
                 queries = h
@@ -254,4 +274,13 @@ class DSTformer(nn.Module):
             h = self.recovery(queries, h, mask)
         elif out_frames is not None:
             h = h[:, out_frames]
-        return self.head(self.pre_logits(self.norm(h)))
+        return root_relative(self.head(self.pre_logits(self.norm(h))))
+
+
+def root_relative(y: torch.Tensor) -> torch.Tensor:
+    """``(..., J, 3)`` with joint 0 (pelvis) moved to the origin.
+
+    The losses are all root-aligned, so the network is free to put its pelvis anywhere (the shipped
+    weights put it ~0.3 m off); the output contract is root-relative, and placement relies on it.
+    """
+    return y - y[..., :1, :]

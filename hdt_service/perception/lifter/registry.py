@@ -12,8 +12,8 @@ from pathlib import Path
 from hdt_service.perception.lifter.lifter import Lifter, LifterError
 
 KNOWN: dict[str, str] = {
-    "ac-hpe": "DSTformer with DADC frame pruning after block 1 (the default)",
-    "ac-hpe-full": "the same DSTformer weights, unpruned",
+    "ac-hpe": "DSTformer with DADC frame pruning after block 1, 20 % of the frames kept (the default)",
+    "ac-hpe-full": "the same DSTformer weights, unpruned (both stream causally with cached keys/values)",
     "tcn": "VideoPose3D-style dilated temporal convolutions, receptive field 81",
     "mlp": "Martinez-style single-frame MLP",
 }

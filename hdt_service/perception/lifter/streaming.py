@@ -7,7 +7,11 @@ poses still owed at the end of a stream.
 
 What is computed per frame (honestly):
 
-* DSTformer: the network sees the last F frames (the oldest frame repeated
+* DSTformer, causal (``lookahead = 0``) with weights trained for it (``p_causal``
+  in the training config, :attr:`Lifter.trained_causal`): :class:`~.causal.CausalStream`,
+  causal temporal attention with per-layer key/value caches, so a frame costs
+  one frame's tokens through the network, not a window (``mode="cached"``).
+* DSTformer otherwise (``mode="window"``): the network sees the last F frames (the oldest frame repeated
   until F have arrived, a causal version of MotionBERT's padding). Its
   temporal attention mixes every frame and the temporal position embedding
   shifts with the window, so nothing inside the window can be reused when it
@@ -30,7 +34,10 @@ from collections import deque
 import numpy as np
 import torch
 
+from hdt_service.perception.lifter.causal import DEFAULT_CHUNKS, CausalStream
 from hdt_service.perception.lifter.lifter import Lifter, LifterError, clean_keypoints
+
+MODES = ("auto", "window", "cached")
 
 
 class StreamingLifter:
@@ -40,15 +47,28 @@ class StreamingLifter:
         lifter: the lifter (any kind).
         lookahead: frames of delay; 0 = causal (pose of the newest frame).
         hop: output frames per forward pass (DSTformer only); ``1 <= hop <= lookahead + 1``.
+        mode: ``"cached"`` = causal DSTformer with key/value caches (needs ``lookahead = 0``);
+            ``"window"`` = a forward pass over the last F frames; ``"auto"`` = cached when
+            ``lookahead = 0`` and the weights were trained causally, else window.
+        chunks: staggered causal clips of the cached mode (:class:`~.causal.CausalStream`).
     """
 
-    def __init__(self, lifter: Lifter, lookahead: int = 0, hop: int = 1) -> None:
+    def __init__(self, lifter: Lifter, lookahead: int = 0, hop: int = 1, mode: str = "auto",
+                 chunks: int = DEFAULT_CHUNKS) -> None:
         if lookahead < 0:
             raise LifterError(f"lookahead must be >= 0 frames, got {lookahead}")
         if not 1 <= hop <= lookahead + 1:
             raise LifterError(f"hop must be in 1..lookahead+1 = 1..{lookahead + 1}, got {hop}")
         if hop > 1 and lifter.kind != "dstformer":
             raise LifterError(f"hop > 1 only helps a dstformer, not a {lifter.kind}")
+        if mode not in MODES:
+            raise LifterError(f"mode must be one of {MODES}, got {mode!r}")
+        if mode == "auto":
+            mode = "cached" if lookahead == 0 and lifter.kind == "dstformer" and lifter.trained_causal else "window"
+        if mode == "cached" and lookahead != 0:
+            raise LifterError(f"mode 'cached' is causal: it needs lookahead 0, got {lookahead}")
+        self.mode = mode
+        self._causal = CausalStream(lifter, chunks) if mode == "cached" else None
         self.lifter = lifter
         self.lookahead = lookahead
         self.hop = hop
@@ -63,10 +83,15 @@ class StreamingLifter:
         self.buffer.clear()
         self.t = -1
         self._cache.clear()
+        if self._causal is not None:
+            self._causal.reset()
 
     def push(self, keypoints: np.ndarray) -> np.ndarray | None:
         """Add one frame ``(17, 3)`` (screen x, y, confidence); pose of frame ``t - lookahead`` or None."""
         kp = clean_keypoints(np.asarray(keypoints)[None])[0]
+        if self._causal is not None:
+            self.t += 1
+            return self._causal.push(kp)
         self.buffer.append(kp)
         self.t += 1
         e = self.t - self.lookahead

@@ -77,10 +77,10 @@ def draw_pruner(cfg: TrainConfig, rng: np.random.Generator) -> tuple[FramePruner
 
 
 def forward_train(cfg: TrainConfig, net: torch.nn.Module, x: torch.Tensor, y: torch.Tensor,
-                  pruner: FramePruner | None, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Prediction and matching target for a batch."""
+                  pruner: FramePruner | None, n: int, causal: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """Prediction and matching target for a batch (``causal``: dstformer, unpruned)."""
     if cfg.kind == "dstformer":
-        return net(x, pruner=pruner, prune_after=n), y
+        return net(x, pruner=None if causal else pruner, prune_after=n, causal=causal), y
     if cfg.kind == "tcn":
         pad = (net.cfg.receptive_field - 1) // 2  # type: ignore[union-attr]
         return net(x), y[:, pad : pad + cfg.out_frames]
@@ -124,20 +124,20 @@ def lr_at(cfg: TrainConfig, step: int, elapsed_s: float) -> float:
 
 
 @torch.no_grad()
-def validate(cfg: TrainConfig, net: torch.nn.Module, windows: Windows | None) -> float | None:
-    """Mean MPJPE (mm) on fixed held-out windows, unpruned (or the main pruning)."""
+def validate(cfg: TrainConfig, net: torch.nn.Module, windows: Windows | None, causal: bool = False) -> float | None:
+    """Mean MPJPE (mm) on fixed held-out windows: the main pruning (or unpruned), or ``causal``."""
     if windows is None:
         return None
     net.eval()
     rows = np.linspace(0, len(windows) - 1, min(cfg.val_windows, len(windows))).astype(np.int64)
     pruner, n = None, 1
-    if cfg.prune_training is not None:
+    if cfg.prune_training is not None and not causal:
         m = cfg.prune_training.main
         pruner, n = PruneSpec(m.pruner, m.prune_after, m.keep, m.keep_ratio, m.k).build(), m.prune_after
     errs = []
     for i in range(0, len(rows), cfg.batch_size):
         x, y = windows.batch(rows[i : i + cfg.batch_size])
-        pred, tgt = forward_train(cfg, net, x, y, pruner, n)
+        pred, tgt = forward_train(cfg, net, x, y, pruner, n, causal)
         errs.append(mpjpe_torch(pred, tgt).mean().item())
     net.train()
     return float(np.mean(errs)) * 1e3
@@ -154,7 +154,10 @@ def plot_curve(curve: list[dict[str, Any]], path: Path) -> None:
     ax.plot(steps, [c["train_mpjpe_mm"] for c in curve], label="train MPJPE (augmented 2D)")
     val = [(c["step"], c["val_mpjpe_mm"]) for c in curve if c.get("val_mpjpe_mm") is not None]
     if val:
-        ax.plot(*zip(*val, strict=True), label="held-out MPJPE (clean 2D)")
+        ax.plot(*zip(*val, strict=True), label="held-out MPJPE (clean 2D; the main pruning, if any)")
+    val_c = [(c["step"], c["val_causal_mpjpe_mm"]) for c in curve if c.get("val_causal_mpjpe_mm") is not None]
+    if val_c:
+        ax.plot(*zip(*val_c, strict=True), label="held-out MPJPE, causal (clean 2D)")
     ax.set_xlabel("step")
     ax.set_ylabel("MPJPE (mm)")
     ax.set_yscale("log")
@@ -201,9 +204,11 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         rows = rng.integers(0, len(split.train), cfg.batch_size)
         x, y = augment(*split.train.batch(rows), aug, gen)
         pruner, n = draw_pruner(cfg, rng)
+        # Drawn only when asked for, so configs without causal steps keep their random stream.
+        causal = cfg.p_causal > 0 and bool(rng.random() < cfg.p_causal)
         for g in opt.param_groups:
             g["lr"] = lr_at(cfg, step, time.monotonic() - t0)
-        pred, tgt = forward_train(cfg, net, x, y, pruner, n)
+        pred, tgt = forward_train(cfg, net, x, y, pruner, n, causal)
         loss = loss_fn(cfg, pred, tgt)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -213,8 +218,11 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         step += 1
         bar.update(1)
         if step % cfg.eval_every == 0 or step == cfg.steps:
-            curve.append({"step": step, "train_mpjpe_mm": float(np.mean(recent)),
-                          "val_mpjpe_mm": validate(cfg, net, val), "elapsed_s": time.monotonic() - t0})
+            point = {"step": step, "train_mpjpe_mm": float(np.mean(recent)),
+                     "val_mpjpe_mm": validate(cfg, net, val), "elapsed_s": time.monotonic() - t0}
+            if cfg.p_causal > 0:
+                point["val_causal_mpjpe_mm"] = validate(cfg, net, val, causal=True)
+            curve.append(point)
             recent = []
             bar.set_postfix(train=f"{curve[-1]['train_mpjpe_mm']:.1f}", val=f"{curve[-1]['val_mpjpe_mm'] or 0:.1f}")
             save_checkpoint(ck, net, opt, step, curve, time.monotonic() - t0, rng, gen)

@@ -1,0 +1,175 @@
+"""Causal streaming of a DSTformer with cached keys and values: one new frame costs one frame's work.
+
+With causal temporal attention (``DSTformer(..., causal=True)``) the tokens of
+frame t at every layer depend on frames 0..t of the clip only, so when frame
+t+1 arrives nothing computed for 0..t changes: each layer keeps the keys and
+values of its two temporal attentions, and a new frame runs the whole network
+for its own 17 tokens, attending to the cache. That is exact, not an
+approximation: :class:`CausalStream` returns what the causal network returns
+on the whole clip (tested).
+
+The clip has absolute temporal position embeddings for slots 0..F-1, so a
+clip cannot slide. The stream therefore runs ``chunks`` = K causal clips
+staggered by F // K frames: clip k starts at frame ``k * (F // K)`` and
+restarts every F frames. Each frame enters every running clip (one batched
+step), and the pose is read from the clip that has seen the most frames, so
+after the first F frames every pose has between ``F - F // K`` and F frames of
+past context (K = 3, F = 81: 55 to 81). K = 1 (the default) restarts its one
+clip every F frames: the frame after a restart sees only itself, which the
+causal training covers (every slot 0..F-1 is trained), and measured on the
+held-out sets it costs no accuracy against K = 2 or 3. :func:`causal_schedule` is that rule,
+and :func:`predict_causal` computes the same poses offline for a whole
+sequence (one batched forward pass per clip) for evaluation.
+
+Use weights trained with causal steps (``p_causal`` > 0 in the training
+config, see the model card); a network trained bidirectionally only gives
+poor poses when run causally.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from hdt_service.perception.lifter.lifter import Lifter, LifterError, clean_keypoints
+from hdt_service.perception.lifter.model import AxisBlock, DSTformer, root_relative
+
+# One clip by default: on the held-out sets K = 1, 2, 3 are equally accurate (P1 83.8 / 83.7 / 83.9 mm real,
+# MPJVE 5.56 / 5.52 / 5.52 mm per frame) and K = 1 costs least (docs/benchmarks/lifter.md).
+DEFAULT_CHUNKS = 1
+
+
+def causal_schedule(t: int, num_frames: int, chunks: int) -> tuple[int, int]:
+    """The staggered clip that serves frame ``t``: ``(k, position of t in clip k)``.
+
+    Clip k starts at ``s_k = k * (F // K)`` and restarts every F frames, so frame
+    t sits at slot ``(t - s_k) mod F`` of it; the clip with the largest slot
+    (the most past context) serves. Until clip k has started only earlier
+    clips count.
+    """
+    step = num_frames // chunks
+    best_k, best_p = 0, -1
+    for k in range(chunks):
+        s = k * step
+        if t < s:
+            break
+        p = (t - s) % num_frames
+        if p > best_p:
+            best_k, best_p = k, p
+    return best_k, best_p
+
+
+def _check(lifter: Lifter, chunks: int) -> DSTformer:
+    if lifter.kind != "dstformer":
+        raise LifterError(f"causal streaming with cached keys/values needs a dstformer, not a {lifter.kind}")
+    F = lifter.clip_len
+    if not 1 <= chunks <= F:
+        raise LifterError(f"chunks must be in 1..{F} (the clip length), got {chunks}")
+    return lifter.net  # type: ignore[return-value]
+
+
+@torch.inference_mode()
+def predict_causal(lifter: Lifter, keypoints: np.ndarray, chunks: int = DEFAULT_CHUNKS, batch: int = 16) -> np.ndarray:
+    """What :class:`CausalStream` emits for a whole sequence, computed offline: ``(T, 17, 3)`` metres.
+
+    Each frame is regressed by the causal network from the staggered clip of
+    :func:`causal_schedule` (frames after t are never seen: the clip's later
+    slots are padded and causal attention ignores them).
+    """
+    net = _check(lifter, chunks)
+    kp = torch.from_numpy(clean_keypoints(keypoints))
+    T, F = kp.shape[0], lifter.clip_len
+    starts = np.empty(T, dtype=np.int64)
+    for t in range(T):
+        starts[t] = t - causal_schedule(t, F, chunks)[1]
+    out = torch.empty(T, 17, 3)
+    uniq = np.unique(starts)
+    for i in range(0, len(uniq), batch):
+        group = uniq[i : i + batch]
+        # Slots past the sequence end repeat its last frame; causal attention never looks at them.
+        idx = torch.from_numpy(np.minimum(group[:, None] + np.arange(F)[None], T - 1))
+        y = net(kp[idx], causal=True)
+        for s, ys in zip(group, y, strict=True):
+            ts = np.nonzero(starts == s)[0]
+            out[ts] = ys[torch.from_numpy(ts - s)]
+    return out.numpy()
+
+
+class CausalStream:
+    """Per-frame causal DSTformer inference with per-layer key/value caches (see the module docstring).
+
+    Args:
+        lifter: a dstformer lifter (its pruning is ignored: causal streaming runs unpruned).
+        chunks: K staggered clips; more clips = more guaranteed context and more work per frame.
+
+    ``push(keypoints (17, 3))`` returns the pose ``(17, 3)`` (root-relative
+    camera-frame metres) of the frame just pushed.
+    """
+
+    def __init__(self, lifter: Lifter, chunks: int = DEFAULT_CHUNKS) -> None:
+        self.net = _check(lifter, chunks)
+        cfg = self.net.cfg
+        self.F, self.K, self.J, self.C, self.H = cfg.num_frames, chunks, cfg.num_joints, cfg.dim, cfg.heads
+        self.step = self.F // chunks
+        dh = self.C // self.H
+        # One cache per temporal AxisBlock (st_t and ts_t of every block): keys and values (K, J, H, F, dh).
+        shape = (chunks, self.J, self.H, self.F, dh)
+        self._k = [torch.zeros(shape) for _ in range(2 * len(self.net.blocks))]
+        self._v = [torch.zeros(shape) for _ in range(2 * len(self.net.blocks))]
+        self._slots = torch.arange(self.F)
+        self.scale = dh**-0.5
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream (a new person / a new camera)."""
+        self.t = -1
+        self.pos = torch.full((self.K,), -1, dtype=torch.long)  # slot of the newest frame in each clip
+
+    @torch.inference_mode()
+    def push(self, keypoints: np.ndarray) -> np.ndarray:
+        """Add one frame ``(17, 3)`` (screen x, y, confidence); the pose ``(17, 3)`` m of that frame."""
+        kp = torch.from_numpy(clean_keypoints(np.asarray(keypoints)[None])[0])
+        self.t += 1
+        active = min(self.K, self.t // self.step + 1)
+        for k in range(active):
+            self.pos[k] = (self.t - k * self.step) % self.F
+        pos = self.pos[:active]
+        # Every clip writes frame t to ring slot t mod F (one slice write, not a scatter). Attention
+        # ignores key order (positions live in the tokens), so clip k only needs to know which slots
+        # hold frames of its current run: those of age (t - frame) <= pos[k].
+        ring = self.t % self.F
+        age = (ring - self._slots) % self.F
+        # Additive mask, one row per (clip, joint, head) query: 0 where the slot is in the clip, -inf not.
+        bias = torch.zeros(active, self.F).masked_fill_(age[None] > pos[:, None], float("-inf"))
+        bias = bias.repeat_interleave(self.J * self.H, dim=0)[:, None, :]
+        net = self.net
+        # Tokens of the new frame in each running clip: (A, 1, J, C).
+        h = net.embed(kp)[None, None] + net.pos_joint + net.pos_time[0, pos][:, None]
+        for b, blk in enumerate(net.blocks):
+            x_st, _ = blk.st_s(h)
+            x_st = self._temporal_step(blk.st_t, x_st, 2 * b, active, ring, bias)
+            x_ts = self._temporal_step(blk.ts_t, h, 2 * b + 1, active, ring, bias)
+            x_ts, _ = blk.ts_s(x_ts)
+            alpha = blk.fuse(torch.cat([x_st, x_ts], dim=-1)).softmax(dim=-1)
+            h = x_st * alpha[..., :1] + x_ts * alpha[..., 1:]
+        best = int(torch.argmax(pos))
+        return root_relative(net.head(net.pre_logits(net.norm(h[best, 0])))).numpy()
+
+    def _temporal_step(self, blk: AxisBlock, x: torch.Tensor, i: int, active: int, ring: int,
+                       bias: torch.Tensor) -> torch.Tensor:
+        """One temporal AxisBlock for the new frame's tokens ``x (A, 1, J, C)``, attending to cache ``i``."""
+        A, _, J, C = x.shape
+        H, F, dh = self.H, self.F, C // self.H
+        seq = x.reshape(A * J, C)
+        q, k, v = blk.attn.qkv(blk.norm1(seq)).reshape(A * J, 3, H, dh).unbind(1)
+        keys = self._k[i][:active].view(A * J, H, F, dh)
+        vals = self._v[i][:active].view(A * J, H, F, dh)
+        keys[:, :, ring] = k
+        vals[:, :, ring] = v
+        # One query per row: mask, scale and q.k in one baddbmm beat the CPU SDPA kernel here (~5x).
+        logits = torch.baddbmm(bias, q.reshape(A * J * H, 1, dh), keys.view(A * J * H, F, dh).transpose(1, 2),
+                               alpha=self.scale)
+        a = torch.bmm(logits.softmax(dim=-1), vals.view(A * J * H, F, dh))  # (A*J*H, 1, dh)
+        seq = seq + blk.attn.proj(a.view(A * J, C))
+        seq = seq + blk.mlp(blk.norm2(seq))
+        return seq.reshape(A, 1, J, C)

@@ -1,0 +1,121 @@
+"""Causal DSTformer and its cached stream: exact, causal, and chosen only for weights trained for it."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+import torch
+
+from hdt_service.perception.lifter.causal import CausalStream, causal_schedule, predict_causal
+from hdt_service.perception.lifter.config import TrainConfig
+from hdt_service.perception.lifter.lifter import Lifter, LifterError, PruneSpec
+from hdt_service.perception.lifter.model import DSTConfig, DSTformer
+from hdt_service.perception.lifter.streaming import StreamingLifter
+
+F = 9
+
+
+def lifter(trained_causal: bool = True, prune: PruneSpec | None = None) -> Lifter:
+    torch.manual_seed(0)
+    cfg = DSTConfig(num_frames=F, dim=16, depth=2, heads=2, dim_rep=16)
+    net = DSTformer(cfg)
+    # Larger weights than the initialisation, so every layer visibly mixes frames.
+    with torch.no_grad():
+        for p in net.parameters():
+            p.normal_(0, 0.3)
+    meta = {"train_config": {"p_causal": 0.25 if trained_causal else 0.0}}
+    return Lifter("dstformer", net, asdict(cfg), prune, "tiny", meta)
+
+
+def keypoints(T: int, seed: int = 0) -> np.ndarray:
+    kp = np.random.default_rng(seed).uniform(-0.5, 0.5, (T, 17, 3)).astype(np.float32)
+    kp[..., 2] = 1.0
+    return kp
+
+
+def test_causal_network_output_does_not_depend_on_later_frames() -> None:
+    net = lifter().net
+    x = torch.from_numpy(keypoints(F))[None]
+    y = x.clone()
+    y[:, 5:] = torch.from_numpy(keypoints(F, seed=1))[None, 5:]
+    with torch.no_grad():
+        a, b = net(x, causal=True), net(y, causal=True)
+        full_a, full_b = net(x), net(y)
+    torch.testing.assert_close(a[:, :5], b[:, :5])
+    assert (a[:, 5:] - b[:, 5:]).abs().max() > 1e-3
+    # Without the mask the early frames do see the later ones.
+    assert (full_a[:, :5] - full_b[:, :5]).abs().max() > 1e-3
+
+
+def test_causal_mode_refuses_pruning() -> None:
+    lf = lifter(prune=PruneSpec(keep=3))
+    with pytest.raises(ValueError, match="causal"):
+        lf.net(torch.zeros(1, F, 17, 3), pruner=lf.pruner, causal=True)
+
+
+@pytest.mark.parametrize("chunks", [1, 2, 3])
+def test_cached_stream_equals_the_causal_network_on_its_clip(chunks: int) -> None:
+    lf, kp = lifter(), keypoints(4 * F + 3)
+    stream = CausalStream(lf, chunks)
+    with torch.no_grad():
+        for t in range(len(kp)):
+            pose = stream.push(kp[t])
+            _, p = causal_schedule(t, F, chunks)
+            clip = np.minimum(np.arange(t - p, t - p + F), len(kp) - 1)  # slots after t do not matter
+            expected = lf.net(torch.from_numpy(kp[clip])[None], causal=True)[0, p].numpy()
+            np.testing.assert_allclose(pose, expected, atol=2e-5, err_msg=f"frame {t}")
+
+
+@pytest.mark.parametrize("chunks", [1, 2, 3])
+def test_offline_causal_prediction_equals_the_stream(chunks: int) -> None:
+    lf, kp = lifter(), keypoints(5 * F + 2)
+    stream = CausalStream(lf, chunks)
+    streamed = np.stack([stream.push(k) for k in kp])
+    np.testing.assert_allclose(predict_causal(lf, kp, chunks, batch=2), streamed, atol=2e-5)
+
+
+@pytest.mark.parametrize("chunks", [1, 2, 3, 4])
+def test_schedule_guarantees_past_context_after_the_first_clip(chunks: int) -> None:
+    for t in range(F, 10 * F):
+        _, p = causal_schedule(t, F, chunks)
+        assert F - F // chunks <= p + 1 <= F
+    # Before that, the first clip sees every frame so far.
+    assert [causal_schedule(t, F, chunks)[1] for t in range(F)] == list(range(F))
+
+
+def test_stream_handles_missing_joints_and_reset() -> None:
+    lf, kp = lifter(), keypoints(12)
+    kp[3, 4] = np.nan
+    stream = CausalStream(lf, 2)
+    first = [stream.push(k) for k in kp]
+    assert all(np.isfinite(p).all() for p in first)
+    stream.reset()
+    np.testing.assert_allclose(stream.push(kp[0]), first[0], atol=1e-6)
+
+
+def test_streaming_lifter_picks_the_cached_path_only_for_causally_trained_weights() -> None:
+    assert StreamingLifter(lifter(True), lookahead=0).mode == "cached"
+    assert StreamingLifter(lifter(False), lookahead=0).mode == "window"
+    assert StreamingLifter(lifter(True), lookahead=2, hop=3).mode == "window"
+    with pytest.raises(LifterError, match="lookahead 0"):
+        StreamingLifter(lifter(True), lookahead=2, mode="cached")
+    lf, kp = lifter(), keypoints(2 * F)
+    stream = StreamingLifter(lf, lookahead=0)
+    np.testing.assert_allclose(np.stack([stream.push(k) for k in kp]), predict_causal(lf, kp), atol=2e-5)
+
+
+def test_cached_stream_needs_a_dstformer() -> None:
+    from hdt_service.perception.lifter.baselines import FrameMLP, MLPConfig
+
+    cfg = MLPConfig(hidden=8)
+    with pytest.raises(LifterError, match="dstformer"):
+        CausalStream(Lifter("mlp", FrameMLP(cfg), asdict(cfg)))
+    with pytest.raises(LifterError, match="chunks"):
+        CausalStream(lifter(), chunks=F + 1)
+
+
+def test_causal_training_is_only_for_a_dstformer() -> None:
+    with pytest.raises(ValueError, match="p_causal"):
+        TrainConfig.model_validate({"kind": "tcn", "p_causal": 0.2, "data": []})
