@@ -1,12 +1,13 @@
 """Lifter benchmark: the analogue of the AC-HPE paper's Tables 1-3, measured here in one run.
 
 Rows: the shipped AC-HPE DSTformer unpruned, with DADC after block n = 1..4,
-with the four other pruners after block 1 (same kept-frame budget), and the
-two baselines (TCN, MLP). All pruned rows share the shipped weights (trained
-with random pruning, see models/ac-hpe.md). Columns: params, GFLOPs per clip
-(all ops and linear layers only), P1/P2 on the held-out real CMU subjects and
-the held-out synthetic subjects, CPU ms per clip and per streamed frame (1 and
-2 threads), peak extra memory of one clip.
+with the four other pruners after block 1 (same kept-frame budget), the same
+weights streamed causally with cached keys/values (K = 1, 2, 3 staggered
+clips), and the two baselines (TCN, MLP). All DSTformer rows share the shipped
+weights (trained with random pruning and causal steps, see models/ac-hpe.md).
+Columns: params, GFLOPs per clip (all ops and linear layers only), P1/P2 on the
+held-out real CMU subjects and the held-out synthetic subjects, CPU ms per
+clip and per streamed frame (1 and 2 threads), peak extra memory of one clip.
 
 A second table counts FLOPs and times the MotionBERT-Lite size (dim 256, MLP
 ratio 4, depth 5, 8 heads, F = 243; untrained: timing and FLOPs need no
@@ -33,8 +34,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import REPO, machine_info, markdown_table, parse_args, write_outputs
+from bench.common import DOCS, REPO, machine_info, markdown_table, parse_args, write_outputs
 from hdt_service.metrics.flops import count_flops
+from hdt_service.perception.lifter.causal import DEFAULT_CHUNKS, CausalStream, predict_causal
 from hdt_service.perception.lifter.data import Sequence, load_sequences
 from hdt_service.perception.lifter.evaluate import clip_input, evaluate
 from hdt_service.perception.lifter.lifter import Lifter, PruneSpec
@@ -45,10 +47,13 @@ from hdt_service.perception.lifter.streaming import StreamingLifter
 MOCAP = Path(os.environ.get("HDT_MOCAP_DIR", REPO.parent / "shared" / "data" / "mocap_h36m"))
 SYNTH = REPO / "runs" / "data" / "synth"
 REAL_TEST, SYNTH_TEST = ["T03", "T04"], ["S9", "S11"]
-KEEP = 0.25
+KEEP = 0.2  # the shipped budget (configs/ac_hpe.toml [ship.prune])
+CHUNKS = (1, 2, 3)  # causal stream clips (the StreamingLifter default: DEFAULT_CHUNKS)
 LITE = DSTConfig(num_frames=243, dim=256, depth=5, heads=8, mlp_ratio=4.0, dim_rep=512)
 PAPER = {"full": 131.09, "dadc": 64.33}
 HOT_MS = {"full": 1598.0, "hot": 662.0}
+LITE_DADC = "Lite DADC n=1, 49/243 kept (20 %, shipped budget)"
+CAUSAL_ROW = "causal cached stream, K={k}"
 
 
 def variants() -> list[tuple[str, Lifter]]:
@@ -95,9 +100,10 @@ def real_clip(lifter: Lifter, seqs: list[Sequence]) -> torch.Tensor:
     return x
 
 
-def stream_ms(lifter: Lifter, seq: Sequence, lookahead: int, hop: int, frames: int) -> tuple[float, float]:
+def stream_ms(lifter: Lifter, seq: Sequence, lookahead: int, hop: int, frames: int, mode: str = "window",
+              chunks: int = DEFAULT_CHUNKS) -> tuple[float, float]:
     """Mean and p99 ms per pushed frame over ``frames`` frames after a full window of warm-up."""
-    s = StreamingLifter(lifter, lookahead, hop)
+    s = StreamingLifter(lifter, lookahead, hop, mode=mode, chunks=chunks)
     kp = seq.inputs
     for t in range(lifter.clip_len):
         s.push(kp[t % len(kp)])
@@ -107,6 +113,13 @@ def stream_ms(lifter: Lifter, seq: Sequence, lookahead: int, hop: int, frames: i
         s.push(kp[(lifter.clip_len + t) % len(kp)])
         times.append((time.perf_counter() - t0) * 1e3)
     return float(np.mean(times)), float(np.percentile(times, 99))
+
+
+def streamed(lf: Lifter, kp: np.ndarray, lookahead: int, hop: int) -> np.ndarray:
+    """Every pose a window-mode :class:`StreamingLifter` emits for ``kp``, flushed at the end: ``(T, 17, 3)``."""
+    s = StreamingLifter(lf, lookahead, hop, mode="window")
+    out = [p for p in (s.push(k) for k in kp) if p is not None] + s.flush()
+    return np.stack(out)
 
 
 def peak_memory_mb(row: str) -> float:
@@ -159,11 +172,42 @@ def measure_row(name: str, lf: Lifter, sets: dict[str, list[Sequence]], quick: b
             if lf.kind == "dstformer":
                 row[f"ms_frame_la4_{th}t"], row[f"p99_frame_la4_{th}t"] = stream_ms(lf, sets["real"][0], 4, 5,
                                                                                   frames)
+    if name in ("full (unpruned)", "DADC n=1") and not quick:
+        # What the live service emits with its look-ahead-4 window stream (real set only: ~1 pass per 5 frames).
+        torch.set_num_threads(2)
+        row["real_P1_la4"] = evaluate(lf, sets["real"], predict=lambda kp: streamed(lf, kp, 4, 5)).p1_mm
     if lf.kind == "dstformer":
         budget = lf.pruner.budget(lf.clip_len) if lf.pruner is not None else lf.clip_len
         row["kept_frames"] = float(budget) if budget is not None else adaptive_kept(lf, sets["real"])
     if not quick:
         row["peak_MiB"] = peak_memory_mb(name)
+    return row
+
+
+def causal_row(name: str, lf: Lifter, chunks: int, sets: dict[str, list[Sequence]], quick: bool) -> dict[str, Any]:
+    """The unpruned weights streamed causally with cached keys/values (:class:`CausalStream`, K = ``chunks``).
+
+    Accuracy from :func:`predict_causal` (what the stream emits, computed offline; the equality is
+    tested); GFLOPs_frame = one ``push`` after the first clip filled.
+    """
+    torch.set_num_threads(2)
+    row: dict[str, Any] = {"model": name, "params_M": lf.num_params() / 1e6}
+    for label, seqs in sets.items():
+        acc = evaluate(lf, seqs, predict=lambda kp: predict_causal(lf, kp, chunks))
+        row[f"{label}_P1"], row[f"{label}_P2"] = acc.p1_mm, acc.p2_mm
+        if label == "real":
+            row["real_P1_body"] = acc.p1_body_mm
+    st = CausalStream(lf, chunks)
+    kp = sets["real"][0].inputs
+    for t in range(lf.clip_len):
+        st.push(kp[t % len(kp)])
+    row["GFLOPs_frame"] = count_flops(lambda: st.push(kp[0]), lf.net).total / 1e9
+    frames = 10 if quick else 200
+    with torch.inference_mode():
+        for th in (1, 2):
+            torch.set_num_threads(th)
+            row[f"ms_frame_causal_{th}t"], row[f"p99_frame_causal_{th}t"] = stream_ms(
+                lf, sets["real"][0], 0, 1, frames, mode="cached", chunks=chunks)
     return row
 
 
@@ -188,15 +232,15 @@ def adaptive_kept(lf: Lifter, seqs: list[Sequence]) -> float:
 
 
 def lite_rows(quick: bool) -> list[dict[str, Any]]:
-    """FLOPs and CPU time of MotionBERT-Lite size, unpruned vs DADC n=1 (25 % and 1/3 kept)."""
+    """FLOPs and CPU time of MotionBERT-Lite size, unpruned vs DADC n=1 (20 %, 25 % and 1/3 kept)."""
     torch.manual_seed(0)
     net = DSTformer(LITE).eval()
     cfg = asdict(LITE)
     x = torch.randn(1, 243, 17, 3)
     rows = []
-    settings = [("Lite unpruned", None), ("Lite DADC n=1, 61/243 kept", PruneSpec("dadc", 1, None, KEEP)),
-                ("Lite DADC n=1, 81/243 kept (HoT's budget)", PruneSpec("dadc", 1, 81, None)),
-                ("Lite DADC n=1, 49/243 kept (20 %)", PruneSpec("dadc", 1, None, 0.2))]
+    settings = [("Lite unpruned", None), (LITE_DADC, PruneSpec("dadc", 1, None, KEEP)),
+                ("Lite DADC n=1, 61/243 kept (25 %)", PruneSpec("dadc", 1, None, 0.25)),
+                ("Lite DADC n=1, 81/243 kept (HoT's budget)", PruneSpec("dadc", 1, 81, None))]
     for name, prune in settings:
         lf = Lifter("dstformer", net, cfg, prune)
         fl = count_flops(lambda lf=lf: lf.forward(x), net)
@@ -209,26 +253,28 @@ def lite_rows(quick: bool) -> list[dict[str, Any]]:
                     row[f"ms_clip_{th}t"] = ms(lambda lf=lf: lf.forward(x), 5)
         rows.append(row)
     if not quick:
-        # Streaming at F = 81 with the Lite width: one causal full-window recompute per frame.
+        # Streaming at F = 81 with the Lite width: a full-window recompute per frame, and the cached stream.
         cfg81 = {**cfg, "num_frames": 81}
         net81 = DSTformer(DSTConfig(**cfg81)).eval()
         kp = np.random.default_rng(0).uniform(-0.5, 0.5, (200, 17, 3)).astype(np.float32)
         seq = Sequence("x", "x", 0, kp, kp)
-        for name, prune in (("Lite F=81 unpruned, streaming", None),
-                            ("Lite F=81 DADC n=1, streaming", PruneSpec("dadc", 1, None, KEEP))):
+        for name, prune, mode in (("Lite F=81 unpruned, window streaming", None, "window"),
+                                  ("Lite F=81 DADC n=1, window streaming", PruneSpec("dadc", 1, None, KEEP), "window"),
+                                  ("Lite F=81 causal cached stream, K=2", None, "cached")):
             lf = Lifter("dstformer", net81, cfg81, prune)
             row = {"model": name}
             with torch.inference_mode():
                 for th in (1, 2):
                     torch.set_num_threads(th)
-                    row[f"ms_frame_causal_{th}t"], _ = stream_ms(lf, seq, 0, 1, 8)
+                    row[f"ms_frame_causal_{th}t"], _ = stream_ms(lf, seq, 0, 1, 8 if mode == "window" else 60,
+                                                                 mode=mode)
             rows.append(row)
     return rows
 
 
 def targets(rows: dict[str, dict[str, Any]], lite: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     full, dadc = rows["full (unpruned)"], rows["DADC n=1"]
-    lf, ld = lite["Lite unpruned"], lite["Lite DADC n=1, 61/243 kept"]
+    lf, ld = lite["Lite unpruned"], lite[LITE_DADC]
     out = []
 
     def add(target: str, measured: str, met: bool) -> None:
@@ -253,9 +299,11 @@ def targets(rows: dict[str, dict[str, Any]], lite: dict[str, dict[str, Any]]) ->
     sp = full["ms_clip_1t"] / dadc["ms_clip_1t"]
     add(">= 2.4x faster per clip, shipped F=81, 1 thread", f"{full['ms_clip_1t']:.1f} -> {dadc['ms_clip_1t']:.1f} ms "
         f"({sp:.2f}x)", sp >= 2.4)
-    c, la = dadc["ms_frame_causal_1t"], dadc["ms_frame_la4_1t"]
-    add("<= 10 ms per streamed frame, 1 core, F=81, causal", f"{c:.1f} ms (p99 {dadc['p99_frame_causal_1t']:.1f})",
-        c <= 10)
+    cc = rows[CAUSAL_ROW.format(k=DEFAULT_CHUNKS)]
+    c, la = cc["ms_frame_causal_1t"], dadc["ms_frame_la4_1t"]
+    add(f"<= 10 ms per streamed frame, 1 core, F=81, causal (cached stream, K={DEFAULT_CHUNKS})",
+        f"{c:.1f} ms mean (p99 {cc['p99_frame_causal_1t']:.1f}); window recompute: "
+        f"{dadc['ms_frame_causal_1t']:.1f} ms", c <= 10)
     add("<= 10 ms per streamed frame, 1 core, F=81, look-ahead 4 / hop 5", f"{la:.1f} ms mean (p99 "
         f"{dadc['p99_frame_la4_1t']:.1f})", la <= 10)
     for b in ("TCN (VideoPose3D, RF 81)", "MLP (Martinez)"):
@@ -266,9 +314,9 @@ def targets(rows: dict[str, dict[str, Any]], lite: dict[str, dict[str, Any]]) ->
 
 LITE_COLS = ["model", "params_M", "GFLOPs", "GFLOPs_linear", "GFLOPs_attention", "ms_clip_1t", "ms_clip_2t",
              "ms_frame_causal_1t", "ms_frame_causal_2t"]
-MAIN_COLS = ["model", "params_M", "kept_frames", "GFLOPs", "GFLOPs_linear", "real_P1", "real_P2", "real_P1_body",
-             "synth_P1", "synth_P2", "ms_clip_1t", "ms_clip_2t", "ms_frame_causal_1t", "ms_frame_causal_2t",
-             "ms_frame_la4_1t", "ms_frame_la4_2t", "peak_MiB"]
+MAIN_COLS = ["model", "params_M", "kept_frames", "GFLOPs", "GFLOPs_linear", "GFLOPs_frame", "real_P1", "real_P2",
+             "real_P1_body", "real_P1_la4", "synth_P1", "synth_P2", "ms_clip_1t", "ms_clip_2t", "ms_frame_causal_1t",
+             "ms_frame_causal_2t", "ms_frame_la4_1t", "ms_frame_la4_2t", "peak_MiB"]
 
 
 def main() -> None:
@@ -281,6 +329,11 @@ def main() -> None:
             continue
         rows[name] = measure_row(name, lf, sets, args.quick)
         print(json.dumps({k: (round(v, 2) if isinstance(v, float) else v) for k, v in rows[name].items()}))
+        if name == "full (unpruned)":
+            for k in CHUNKS if not args.quick else (DEFAULT_CHUNKS,):
+                cname = CAUSAL_ROW.format(k=k)
+                rows[cname] = causal_row(cname, lf, k, sets, args.quick)
+                print(json.dumps({c: (round(v, 2) if isinstance(v, float) else v) for c, v in rows[cname].items()}))
     lite = {r["model"]: r for r in lite_rows(args.quick)}
     tg = targets(rows, lite) if not args.quick else []
     print(markdown_table(list(rows.values()), [c for c in MAIN_COLS if any(c in r for r in rows.values())]))
@@ -288,6 +341,8 @@ def main() -> None:
     if tg:
         print(markdown_table(tg))
     frames = {k: sum(len(s.inputs) for s in v) for k, v in sets.items()}
+    if not args.quick:
+        plot(rows, DOCS / "lifter.png")
     body = render(rows, lite, tg, frames)
     path = write_outputs("lifter", args, {"rows": rows, "lite": lite, "targets": tg, "frames": frames}, body,
                          machine_info(("torch", "numpy")))
@@ -295,26 +350,59 @@ def main() -> None:
         print(f"wrote {path}")
 
 
+def plot(rows: dict[str, dict[str, Any]], path: Path) -> None:
+    """Accuracy against CPU time: real-held-out P1 vs ms per clip and per streamed frame, 1 thread."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    for ax, col, title in ((axes[0], "ms_clip_1t", "one clip (F = 81 frames -> 81 poses; TCN/MLP: 1 pose)"),
+                           (axes[1], "ms_frame_causal_1t", "one streamed frame, look-ahead 0")):
+        for name, r in rows.items():
+            if col not in r or "real_P1" not in r:
+                continue
+            kind = "o" if name.startswith(("full", "DADC")) else ("s" if name.startswith("causal") else "^")
+            ax.scatter(r[col], r["real_P1"], marker=kind)
+            ax.annotate(name, (r[col], r["real_P1"]), fontsize=7, xytext=(3, 2), textcoords="offset points")
+        ax.set_xscale("log")
+        ax.set_xlabel(f"CPU ms, 1 thread: {title}")
+        ax.grid(alpha=0.3)
+    axes[1].axvline(10, color="grey", ls="--", lw=0.8)
+    axes[0].set_ylabel("P1 MPJPE, held-out real CMU subjects (mm)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def render(rows: dict[str, Any], lite: dict[str, Any], tg: list[dict[str, Any]], frames: dict[str, int]) -> str:
     cols = [c for c in MAIN_COLS if any(c in r for r in rows.values())]
-    ld = lite.get("Lite DADC n=1, 61/243 kept", {})
+    ld = lite.get(LITE_DADC, {})
+    kept = PruneSpec("dadc", 1, None, KEEP).build().budget(81)
     lf = lite.get("Lite unpruned", {})
     return "\n".join([
-        "Rows of the main table share one set of DSTformer weights (`models/ac-hpe-full.pt` = `models/ac-hpe.pt`, "
-        "dim 64, depth 5, F = 81; trained with random pruning, see `models/ac-hpe.md`); only the pruning changes. "
-        f"The budget is {KEEP:.0%} of the frames (20 of 81) after block n; \"adaptive\" keeps exactly each clip's "
-        "DADC centres (`kept_frames` = their mean). TCN and MLP are the shipped baselines. "
+        "The DSTformer rows of the main table share one set of weights (`models/ac-hpe-full.pt` = "
+        "`models/ac-hpe.pt`, dim 64, depth 5, F = 81; trained with random pruning and causal steps, see "
+        "`models/ac-hpe.md`); only the pruning or the streaming changes. "
+        f"The budget is {KEEP:.0%} of the frames ({kept} of 81) after block n; \"adaptive\" keeps exactly each "
+        "clip's DADC centres (`kept_frames` = their mean). \"causal cached stream, K=k\": the unpruned weights run "
+        "causally, one frame at a time with per-layer key/value caches and k staggered clips "
+        "(`hdt_service/perception/lifter/causal.py`); its accuracy is what the live stream emits (each pose from "
+        "past frames only), GFLOPs_frame the work of one frame. TCN and MLP are the shipped baselines. "
         f"Accuracy: mean over actions, mm, clean ground-truth 2D; `real` = held-out CMU subjects {REAL_TEST} "
         f"({frames['real']} frames x views), `synth` = held-out synthetic subjects {SYNTH_TEST} "
         f"({frames['synth']} frames x views); `real_P1_body` leaves out Neck/Nose and Head (their CMU definition "
-        "differs). GFLOPs: one forward pass on one clip (TCN: 81 frames -> 1 pose, MLP: 1 frame), "
+        "differs); `real_P1_la4` = what the window stream with look-ahead 4, hop 5 emits (`hdt serve "
+        "perception --lookahead 4`). GFLOPs: one forward pass on one clip (TCN: 81 frames -> 1 pose, MLP: 1 frame), "
         "torch.utils.flop_counter under the math SDPA backend (attention counted), `_linear` = nn.Linear only. "
         "ms_clip: median wall time of that forward pass, batch 1, 1 and 2 threads. ms_frame: mean wall time of "
-        "`StreamingLifter.push` per frame on a held-out real sequence: `causal` = look-ahead 0 (one forward pass "
-        "per frame), `la4` = look-ahead 4 frames, hop 5 (one forward pass per 5 frames). peak_MiB: growth of the "
+        "`StreamingLifter.push` per frame on a held-out real sequence: `causal` = look-ahead 0 (for the causal "
+        "rows the cached stream, for the others one full-window forward pass per frame), `la4` = look-ahead 4 "
+        "frames, hop 5 (one forward pass per 5 frames). peak_MiB: growth of the "
         "peak RSS (VmHWM) over the RSS before the first forward pass on one clip, in a fresh process (activations plus "
         "one-time kernel set-up).",
-        "", markdown_table(list(rows.values()), cols),
+        "", markdown_table(list(rows.values()), cols), "", "![P1 against CPU time](lifter.png)", "",
         "## MotionBERT-Lite size (untrained; FLOPs and time need no weights)", "",
         f"Paper (linear layers only): MotionBERT {PAPER['full']} GFLOPs -> AC-HPE DADC {PAPER['dadc']} GFLOPs. "
         f"Measured here, linear only: {lf.get('GFLOPs_linear', float('nan')):.2f} -> "
@@ -323,7 +411,8 @@ def render(rows: dict[str, Any], lite: dict[str, Any], tg: list[dict[str, Any]],
         f"{HOT_MS['hot']:.0f} ms per 243-frame clip on one core (142.1 -> 66.9 GFLOPs).", "",
         markdown_table(list(lite.values()), LITE_COLS),
         "## Targets", "", markdown_table(tg) if tg else "(not evaluated in --quick)\n",
-        "Timings were taken while the machine was shared with other work; medians are used to damp that.", "",
+        "Clip timings are medians of repeated passes; single rows can still be disturbed by other work on the "
+        "machine.", "",
         "## Notes on the method", "",
         "- DADC follows DESIGN.md's equations 1-11 on the block-n tokens averaged over joints (one feature per "
         "frame), with two documented readings: eq 10 (outliers) is evaluated on the density of eq 4, because on "
@@ -331,14 +420,21 @@ def render(rows: dict[str, Any], lite: dict[str, Any], tg: list[dict[str, Any]],
         "passing eq 9 keeps its densest frame. With a budget f the centres are kept by rank of density x delta, "
         "filled with non-outliers by the same rank, outliers last (`hdt_service/perception/lifter/dadc.py`).",
         "- Token recovery: per joint, the un-pruned block-n tokens of all F frames are the queries and the kept "
-        "final tokens the keys/values of one cross-attention + MLP block, before the regression head (HoT-style).",
-        "- One set of weights serves every pruning row: training drew per step no pruning (30 %), DADC after "
-        "block 1 (35 %) or a random pruner after a random block 1-4 (35 %). The paper trains one network per row; "
-        "our rows therefore compare the frame-selection rules on the same network, not separately trained ones.",
-        "- Streaming (`StreamingLifter`): the DSTformer's temporal attention and window-relative position "
+        "final tokens the keys/values of one pre-norm cross attention with a residual (HoT's token-recovering "
+        "attention), before the regression head. No MLP after it: on all 243 frames of the Lite size it would "
+        "cost 4.3 GFLOPs.",
+        "- One set of weights serves every row: training drew per step causal attention, unpruned (25 %), else "
+        "no pruning (30 % of the rest), DADC after block 1 (35 %) or a random pruner after a random block 1-4 "
+        "(35 %). The paper trains one network per row; our rows therefore compare the frame-selection rules on "
+        "the same network, not separately trained ones.",
+        "- Streaming (`StreamingLifter`): bidirectional temporal attention and window-relative position "
         "embedding make every window a full recompute; the head and recovery run for the needed frames only, "
         "and `hop` frames are served per forward pass when the look-ahead allows it (latency between "
-        "look-ahead - hop + 1 and look-ahead frames).",
+        "look-ahead - hop + 1 and look-ahead frames). Causal (look-ahead 0) streaming instead masks the "
+        "temporal attention, so a new frame never changes what was computed for earlier ones: each layer keeps "
+        "its keys and values, and a frame costs its own 17 tokens through the network. The absolute position "
+        "embedding keeps a clip from sliding, so K clips staggered by F/K frames run side by side (one batched "
+        "step) and the one with the most past context serves: at least F - F/K frames after the first F.",
         "",
         "The data used in this project was obtained from mocap.cs.cmu.edu. The database was created with funding "
         "from NSF EIA-0196217.", "",
