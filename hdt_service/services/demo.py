@@ -4,8 +4,8 @@
    ``hdt eval h36m --model`` semantics on the bundled sample's held-out subject
    (S9, 4 cameras) -> ``<out>/eval/<model>/``.
 2. **Live twin**: in one process, the twin service (hub, embedded Zenoh
-   default), the perception service (ac-hpe, streaming, 4-frame look-ahead,
-   reprojection placement)
+   default), the perception service (ac-hpe, causal stream with cached
+   keys/values, reprojection placement)
    and a Rerun recorder, all on real Zenoh sessions; the sample's 2D keypoints of
    one camera are published at 50 Hz as a camera would. The demo measures what
    came out the other end: world-frame skeletons against the ground truth
@@ -160,6 +160,7 @@ def live_twin(out: Path, sample: Path, subject: str = "S9", action: str = "Reach
             time.sleep(0.05)
         snapshot = twin.snapshot()
         stats = perc.stats()
+        stream = f"{perc.stream_mode} stream, look-ahead {perc.lookahead} frames"
     stop_viz.set()
     viz.join(timeout=10)
 
@@ -180,6 +181,7 @@ def live_twin(out: Path, sample: Path, subject: str = "S9", action: str = "Reach
         "latency_ms_p50": float(np.percentile(latency_ms, 50)),
         "latency_ms_p99": float(np.percentile(latency_ms, 99)),
         "perception_stats": stats,
+        "perception_stream": stream,
         "twin_streams": sorted(snapshot.streams),
         "rerun_recording": str(rrd),
     }
@@ -239,7 +241,8 @@ def summary_markdown(res: DemoResult) -> str:
     lines += ["", "## 2. Live twin (real Zenoh sessions: keypoints2d -> perception -> skeleton -> twin)", ""]
     if lv:
         lines += [
-            f"- clip: {lv['clip']}; {lv['frames_sent']} frames sent at 50 Hz, "
+            f"- clip: {lv['clip']}; lifter ac-hpe, {lv['perception_stream']}; {lv['frames_sent']} frames sent at "
+            "50 Hz, "
             f"{lv['skeletons_received']} world skeletons received (the last look-ahead frames are flushed when "
             "the stream falls silent)",
             f"- world-frame error (placement included): {lv['world_mpjpe_mm']:.1f} mm; "

@@ -2,9 +2,11 @@
 
 Subscribes to ``hdt/<cell>/human/*/keypoints2d``. Each (track, camera) stream
 gets its own :class:`~hdt_service.perception.lifter.streaming.StreamingLifter`
-(one 3D pose out per 2D frame in, ``lookahead`` frames late; a DSTformer
-serves ``lookahead + 1`` frames per forward pass, which is what keeps it
-ahead of a 50 Hz camera on one core, see ``docs/benchmarks/lifter.md``). The
+(one 3D pose out per 2D frame in, ``lookahead`` frames late). The default,
+``lookahead = 0``, is causal: the shipped DSTformer runs with cached
+keys/values, one frame's work per frame (~5 ms on one core), no look-ahead
+latency. With ``lookahead > 0`` a DSTformer recomputes its window and serves
+``lookahead + 1`` frames per forward pass (see ``docs/benchmarks/lifter.md``). The
 root-relative camera-frame pose is placed in the world with that camera's
 calibration (:mod:`hdt_service.perception.placement`: reprojection by default,
 or the ground plane) and published as ``hdt/<cell>/human/<track>/skeleton``
@@ -27,6 +29,7 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 
 from hdt_service.config import Settings
 from hdt_service.logs import setup_logging
@@ -65,6 +68,9 @@ class PerceptionService:
         ankle_height_m: ankle joint height above the floor when standing, metres (``ground``).
         flush_after_s: a stream silent this long publishes the poses it still owes and ends
             (its next frame starts afresh).
+        torch_threads: torch intra-op threads of this process (``torch.set_num_threads``). 1 by
+            default: the per-frame stream is hundreds of small ops, and with 2 threads their OpenMP
+            workers fought the service's own threads (demo, live: p50 latency 258 ms with 2, 11 ms with 1).
     """
 
     def __init__(
@@ -72,21 +78,27 @@ class PerceptionService:
         settings: Settings,
         lifter: Lifter,
         cameras: dict[str, Camera],
-        lookahead: int = 4,
+        lookahead: int = 0,
         placement: str = "reprojection",
         floor_z: float = 0.0,
         ankle_height_m: float = 0.07,
         flush_after_s: float = 0.25,
+        torch_threads: int = 1,
     ) -> None:
         if not cameras:
             raise ValueError("perception needs at least one calibrated camera")
         if placement not in ("reprojection", "ground"):
             raise ValueError(f"placement must be 'reprojection' or 'ground', got {placement!r}")
+        if torch_threads < 1:
+            raise ValueError(f"torch_threads must be >= 1, got {torch_threads}")
+        torch.set_num_threads(torch_threads)
         self.settings = settings
         self.lifter = lifter
         self.cameras = cameras
         self.lookahead = lookahead
         self.hop = lookahead + 1 if lifter.kind == "dstformer" else 1
+        # Built once here so bad settings fail at start, not on the first frame; "cached" or "window".
+        self.stream_mode = StreamingLifter(lifter, lookahead=lookahead, hop=self.hop).mode
         self.placement = placement
         self.floor_z = floor_z
         self.ankle_height_m = ankle_height_m
@@ -210,7 +222,8 @@ def run(settings: Settings, service_kwargs: dict, stop: threading.Event, status_
     """Run until ``stop`` is set, logging a status line every ``status_interval_s``."""
     log.info("effective config:\n%s", settings.describe())
     with PerceptionService(settings, **service_kwargs) as svc:
-        log.info("perception up: %d camera(s), lifter %s, lookahead %d, hop %d, placement %s",
-                 len(svc.cameras), svc.lifter.name, svc.lookahead, svc.hop, svc.placement)  # fmt: skip
+        log.info("perception up: %d camera(s), lifter %s, lookahead %d, hop %d, %s stream, placement %s",
+                 len(svc.cameras), svc.lifter.name, svc.lookahead, svc.hop, svc.stream_mode,
+                 svc.placement)  # fmt: skip
         while not stop.wait(status_interval_s):
             log.info("status: %s", svc.stats())

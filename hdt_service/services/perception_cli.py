@@ -15,13 +15,16 @@ def serve_perception(
     ] = None,
     model: Annotated[str, typer.Option(help="lifter name (ac-hpe, ac-hpe-full, tcn, mlp) or .pt path")] = "ac-hpe",
     lookahead: Annotated[
-        int, typer.Option(min=0, help="frames of delay of the streaming lifter (0 = causal; a DSTformer then "
-                          "serves lookahead+1 frames per forward pass)")
-    ] = 4,
+        int, typer.Option(min=0, help="frames of delay of the streaming lifter (0 = causal, with cached "
+                          "keys/values for a causally trained DSTformer; >0: a DSTformer recomputes its window "
+                          "and serves lookahead+1 frames per forward pass)")
+    ] = 0,
     placement: Annotated[str, typer.Option(help="world placement: reprojection or ground")] = "reprojection",
     floor_z: Annotated[float, typer.Option(help="ground placement: world height of the floor, metres")] = 0.0,
     flush_after: Annotated[float, typer.Option(min=0.001, help="seconds of silence after which a stream "
                                                "publishes the poses it still owes and ends")] = 0.25,
+    threads: Annotated[int, typer.Option(min=1, help="torch intra-op threads (1 is fastest for the causal "
+                                         "per-frame stream)")] = 1,
     status_interval: Annotated[float, typer.Option(help="seconds between status log lines")] = 10.0,
 ) -> None:
     """Lift 2D keypoints from the bus to 3D world skeletons (streaming, ground-plane placement)."""
@@ -52,5 +55,5 @@ def serve_perception(
     if placement not in ("reprojection", "ground"):
         raise typer.BadParameter(f"--placement must be reprojection or ground, got {placement!r}")
     kwargs = {"lifter": lifter, "cameras": cameras, "lookahead": lookahead, "placement": placement,
-              "floor_z": floor_z, "flush_after_s": flush_after}  # fmt: skip
+              "floor_z": floor_z, "flush_after_s": flush_after, "torch_threads": threads}  # fmt: skip
     perception.run(settings, kwargs, stop, status_interval_s=status_interval)
