@@ -17,13 +17,14 @@ after the first F frames every pose has between ``F - F // K`` and F frames of
 past context (K = 3, F = 81: 55 to 81). K = 1 (the default) restarts its one
 clip every F frames: the frame after a restart sees only itself, which the
 causal training covers (every slot 0..F-1 is trained), and measured on the
-held-out sets it costs no accuracy against K = 2 or 3. :func:`causal_schedule` is that rule,
-and :func:`predict_causal` computes the same poses offline for a whole
-sequence (one batched forward pass per clip) for evaluation.
+held-out sets it costs no accuracy against K = 2 or 3. :func:`causal_schedule`
+is that rule, and :func:`predict_causal` computes the same poses offline for a
+whole sequence (one batched forward pass per clip) for evaluation.
 
 Use weights trained with causal steps (``p_causal`` > 0 in the training
-config, see the model card); a network trained bidirectionally only gives
-poor poses when run causally.
+config, :attr:`Lifter.trained_causal`): a network trained only
+bidirectionally never saw the causal mask, so ``StreamingLifter`` keeps such
+weights on the window path.
 """
 
 from __future__ import annotations
