@@ -4,7 +4,7 @@ Subscribes to ``hdt/<cell>/human/*/keypoints2d``. Each (track, camera) stream
 gets its own :class:`~hdt_service.perception.lifter.streaming.StreamingLifter`
 (one 3D pose out per 2D frame in, ``lookahead`` frames late). The default,
 ``lookahead = 0``, is causal: the shipped DSTformer runs with cached
-keys/values, one frame's work per frame (~5 ms on one core), no look-ahead
+keys/values, one frame's work per frame (~4 ms on one core), no look-ahead
 latency. With ``lookahead > 0`` a DSTformer recomputes its window and serves
 ``lookahead + 1`` frames per forward pass (see ``docs/benchmarks/lifter.md``). The
 root-relative camera-frame pose is placed in the world with that camera's
