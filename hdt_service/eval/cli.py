@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # imported lazily at run time: every `hdt` command loads this module
+    from collections.abc import Callable
+
+    import numpy as np
+
     from hdt_service.perception.lifter.lifter import Lifter
 
 app = typer.Typer(no_args_is_help=True)
@@ -127,8 +129,6 @@ def _causal_runner(lifter: Lifter, model: str, chunks: int) -> Callable[[np.ndar
 
     if lifter.kind != "dstformer" or not lifter.trained_causal:
         raise _fail(f"--causal: {model} is not a DSTformer trained with causal steps (p_causal > 0)")
-    if chunks > lifter.clip_len:
-        raise _fail(f"--chunks must be at most the clip length {lifter.clip_len}, got {chunks}")
     return lambda kp: predict_causal(lifter, kp, chunks)
 
 

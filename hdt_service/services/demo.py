@@ -243,8 +243,7 @@ def summary_markdown(res: DemoResult) -> str:
         lines += [
             f"- clip: {lv['clip']}; lifter ac-hpe, {lv['perception_stream']}; {lv['frames_sent']} frames sent at "
             "50 Hz, "
-            f"{lv['skeletons_received']} world skeletons received (the last look-ahead frames are flushed when "
-            "the stream falls silent)",
+            f"{lv['skeletons_received']} world skeletons received",
             f"- world-frame error (placement included): {lv['world_mpjpe_mm']:.1f} mm; "
             f"root-relative: {lv['root_relative_mpjpe_mm']:.1f} mm; pelvis position: {lv['pelvis_error_mm']:.1f} mm",
             f"- keypoints-published to skeleton-received latency: p50 {lv['latency_ms_p50']:.1f} ms, "

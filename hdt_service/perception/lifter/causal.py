@@ -35,8 +35,9 @@ import torch
 from hdt_service.perception.lifter.lifter import Lifter, LifterError, clean_keypoints
 from hdt_service.perception.lifter.model import AxisBlock, DSTformer, root_relative
 
-# One clip by default: on the held-out sets K = 1, 2, 3 are equally accurate (P1 83.8 / 83.7 / 83.9 mm real,
-# MPJVE 5.56 / 5.52 / 5.52 mm per frame) and K = 1 costs least (docs/benchmarks/lifter.md).
+# One clip by default: on the held-out sets K = 1, 2, 3 are equally accurate (real P1 83.8 / 83.7 / 83.9 mm,
+# docs/benchmarks/lifter.md) and K = 1 costs least. A one-off check (predict_causal + metrics.pose.mpjve on
+# the real held-out subjects) gave MPJVE 5.56 / 5.52 / 5.52 mm per frame: no jitter from K = 1's restarts.
 DEFAULT_CHUNKS = 1
 
 
