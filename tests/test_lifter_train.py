@@ -77,3 +77,41 @@ def test_causal_steps_ship_weights_that_stream_with_cached_keys(tmp_path: Path) 
     lf = load_lifter(str(tmp_path / "models" / "tiny-dstformer.pt"))
     assert lf.trained_causal
     assert StreamingLifter(lf, lookahead=0).mode == "cached"
+
+
+def test_init_from_starts_a_fine_tune_from_shipped_weights(tmp_path: Path) -> None:
+    import torch
+
+    from hdt_service.perception.lifter.cards import sha256
+    from hdt_service.perception.lifter.config import load_config
+    from hdt_service.perception.lifter.lifter import build_network
+    from hdt_service.perception.lifter.train import init_weights
+
+    base_cfg = write_config(tmp_path / "base", "dstformer", 2)
+    assert CliRunner().invoke(app, ["train", "lifter", "--config", str(base_cfg)]).exit_code == 0
+    base = tmp_path / "base" / "models" / "tiny-dstformer.pt"
+    path = write_config(tmp_path / "ft", "dstformer", 2)
+    cfg = json.loads(path.read_text())
+    path.write_text(json.dumps({**cfg, "init_from": str(base)}))
+
+    net = build_network("dstformer", MODELS["dstformer"])
+    init_weights(load_config(path), net)
+    want = load_lifter(str(base)).net.state_dict()
+    assert all(torch.equal(v, want[k]) for k, v in net.state_dict().items())
+
+    res = CliRunner().invoke(app, ["train", "lifter", "--config", str(path)])
+    assert res.exit_code == 0, res.output
+    card = (tmp_path / "ft" / "models" / "tiny-dstformer.md").read_text()
+    assert f"started from the weights of `{base}` (sha256 `{sha256(base)}`)" in card
+
+
+def test_init_from_a_network_of_another_size_is_refused(tmp_path: Path) -> None:
+    base_cfg = write_config(tmp_path / "base", "mlp", 2)
+    assert CliRunner().invoke(app, ["train", "lifter", "--config", str(base_cfg)]).exit_code == 0
+    path = write_config(tmp_path / "ft", "dstformer", 2)
+    cfg = json.loads(path.read_text())
+    path.write_text(json.dumps({**cfg, "init_from": str(tmp_path / "base" / "models" / "tiny-mlp.pt")}))
+    res = CliRunner().invoke(app, ["train", "lifter", "--config", str(path)])
+    assert res.exit_code == 1
+    assert "init_from" in res.output and "mlp" in res.output
+    assert not (tmp_path / "ft" / "run" / "checkpoint.pt").exists()

@@ -85,6 +85,8 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
     for label, a in metrics["heldout"].items():
         per_action.append(f"\n**{label}** per action (P1 / P2 mm): " + ", ".join(
             f"{act} {v[0]:.1f} / {v[1]:.1f}" for act, v in a["per_action"].items()))
+    # Shipped names load by name; other models (the pruner ablation) by path.
+    ref = name if Path(cfg.models_dir) == Path("models") else f"{Path(cfg.models_dir) / name}.pt"
     lines = [
         f"# `{name}` lifter",
         "",
@@ -92,7 +94,7 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
         "",
         "Input `(T, 17, 3)` normalised screen x, y + confidence (H36M-17 order); output `(T, 17, 3)` "
         "root-relative camera-frame metres. Load with `hdt_service.perception.lifter.registry.load_lifter"
-        f"(\"{name}\")` or `hdt eval h36m --model {name}`.",
+        f"(\"{ref}\")` or `hdt eval h36m --model {ref}`.",
         "",
         "## Network",
         f"- kind: `{cfg.kind}`; size: `{json.dumps(metrics.get('model_cfg', cfg.model))}`",
@@ -102,10 +104,12 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
         "torch.utils.flop_counter, "
         f"attention counted): {fl['total'] / 1e9:.3f} GFLOPs; linear layers only: {fl['linear'] / 1e9:.3f}; "
         f"attention matmuls: {fl['attention'] / 1e9:.3f}",
-        f"- weights: `models/{name}.pt`, sha256 `{metrics['sha256']}`",
+        f"- weights: `{Path(cfg.models_dir) / name}.pt`, sha256 `{metrics['sha256']}`",
         "",
         "## Training",
         f"- command: `{cfg.command or 'hdt train lifter --config <file>'}`",
+        *([f"- fine-tune: started from the weights of `{cfg.init_from}` (sha256 `{state['init_sha256']}`); "
+           "the steps below are this run's own"] if cfg.init_from else []),
         f"- steps: {state['steps_done']} of {cfg.steps} (batch {cfg.batch_size}, window {state['window']} frames), "
         f"{state['train_seconds'] / 60:.1f} min wall time on {cfg.threads} CPU thread(s)",
         f"- training data: {state['train_frames']:,} frames x camera views, {state['train_windows']:,} windows "
@@ -116,8 +120,9 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
         f"seed {cfg.seed}",
     ]
     if cfg.prune_training is not None:
-        lines.append(f"- pruning during training (one set of weights for pruned and unpruned inference): "
-                     f"`{cfg.prune_training.model_dump_json()}`")
+        why = ("one set of weights for pruned and unpruned inference" if cfg.prune_training.p_unpruned > 0
+               else "every step pruned")
+        lines.append(f"- pruning during training ({why}): `{cfg.prune_training.model_dump_json()}`")
     if cfg.p_causal:
         lines.append(f"- causal steps: {cfg.p_causal:.0%} of the steps ran the network unpruned with causal "
                      "temporal attention, so these weights also stream causally with cached keys/values")

@@ -106,6 +106,10 @@ class TrainConfig(BaseModel):
         description="dstformer: fraction of steps with causal temporal attention (unpruned), so the same "
                     "weights also serve cached causal streaming",
     )
+    init_from: str = Field(
+        "", description="a lifter checkpoint (a shipped name such as ``ac-hpe-full`` or a .pt path) whose weights "
+                        "start a fresh run (a fine-tune); its kind and network size must match this config",
+    )
     augment: AugmentCfg = Field(default_factory=AugmentCfg)
     loss: LossCfg = Field(default_factory=LossCfg)
     out_frames: int = Field(27, ge=1, description="frames regressed per training window (tcn, mlp)")

@@ -26,18 +26,28 @@ def models_dir() -> Path:
     return Path(env) if env else Path(__file__).resolve().parents[3] / "models"
 
 
+def checkpoint_path(name_or_path: str) -> Path:
+    """The file behind a shipped name (see :data:`KNOWN`) or a checkpoint path.
+
+    Raises:
+        LifterError: unknown name (the message lists the known ones), or missing weights.
+    """
+    if name_or_path in KNOWN:
+        path = models_dir() / f"{name_or_path}.pt"
+        if not path.is_file():
+            raise LifterError(f"lifter {name_or_path!r}: weights {path} are missing (set HDT_MODELS_DIR?)")
+        return path
+    p = Path(name_or_path)
+    if p.suffix == ".pt" or p.is_file():
+        return p
+    raise LifterError(f"unknown lifter {name_or_path!r}; known names: {', '.join(KNOWN)} (or a path to a .pt file)")
+
+
 def load_lifter(name_or_path: str = DEFAULT) -> Lifter:
     """A shipped lifter by name (see :data:`KNOWN`) or a checkpoint file path.
 
     Raises:
         LifterError: unknown name (the message lists the known ones), or a bad file.
     """
-    p = Path(name_or_path)
-    if name_or_path in KNOWN:
-        path = models_dir() / f"{name_or_path}.pt"
-        if not path.is_file():
-            raise LifterError(f"lifter {name_or_path!r}: weights {path} are missing (set HDT_MODELS_DIR?)")
-        return Lifter.load(path, name=name_or_path)
-    if p.suffix == ".pt" or p.is_file():
-        return Lifter.load(p)
-    raise LifterError(f"unknown lifter {name_or_path!r}; known names: {', '.join(KNOWN)} (or a path to a .pt file)")
+    path = checkpoint_path(name_or_path)
+    return Lifter.load(path, name=name_or_path if name_or_path in KNOWN else None)

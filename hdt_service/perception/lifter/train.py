@@ -193,6 +193,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         rng.bit_generator.state = st["rng"]
         gen.set_state(st["gen"])
         log.info("resumed from %s at step %d", ck, step)
+    elif cfg.init_from:
+        init_weights(cfg, net)
     aug = Augment(**cfg.augment.model_dump())
     log.info("%d training windows of %d frames; %d parameters", len(split.train), length,
              sum(p.numel() for p in net.parameters()))
@@ -235,11 +237,32 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         plot_curve(curve, out / "learning_curve.png")
     state = {"steps_done": step, "train_seconds": elapsed, "train_windows": len(split.train),
              "train_frames": int(sum(s.inputs.shape[0] for s in split.train.sequences)), "window": length}
+    if cfg.init_from:
+        from hdt_service.perception.lifter.cards import sha256
+        from hdt_service.perception.lifter.registry import checkpoint_path
+
+        state["init_sha256"] = sha256(checkpoint_path(cfg.init_from))
     from hdt_service.perception.lifter.cards import ship_models
 
     state["shipped"] = ship_models(cfg, net, split.test, state)
     (out / "metrics.json").write_text(json.dumps(state, indent=1))
     return state
+
+
+def init_weights(cfg: TrainConfig, net: torch.nn.Module) -> None:
+    """Start ``net`` from the weights of ``cfg.init_from`` (a fine-tune); the optimiser starts fresh.
+
+    Raises:
+        ValueError: the checkpoint is of another kind or network size.
+    """
+    from hdt_service.perception.lifter.registry import load_lifter
+
+    base = load_lifter(cfg.init_from)
+    if base.kind != cfg.kind or asdict(base.net.cfg) != asdict(net.cfg):  # type: ignore[call-overload]
+        raise ValueError(f"init_from {cfg.init_from!r} is a {base.kind} of size {base.model_cfg}; this config "
+                         f"trains a {cfg.kind} of size {asdict(net.cfg)}")  # type: ignore[call-overload]
+    net.load_state_dict(base.net.state_dict())
+    log.info("initialised from %s", cfg.init_from)
 
 
 def save_checkpoint(path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer, step: int,
