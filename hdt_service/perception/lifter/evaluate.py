@@ -7,7 +7,7 @@ capture defines those differently from Human3.6M (see the data README).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -22,7 +22,11 @@ BODY_JOINTS = [j for j in range(17) if j not in (9, 10)]
 
 @dataclass(frozen=True)
 class Accuracy:
-    """Errors in millimetres, means over actions; ``per_action`` maps action -> (P1, P2)."""
+    """Errors in millimetres, means over actions; ``per_action`` maps action -> (P1, P2).
+
+    ``frame_errors`` holds the per-frame P1 errors (metres) of each evaluated sequence, in order, for
+    paired comparisons (:func:`hdt_service.metrics.stats.paired_block_bootstrap`); not in :meth:`as_dict`.
+    """
 
     p1_mm: float
     p2_mm: float
@@ -30,6 +34,7 @@ class Accuracy:
     p2_body_mm: float
     frames: int
     per_action: dict[str, tuple[float, float]]
+    frame_errors: tuple[np.ndarray, ...] = field(default=(), repr=False, compare=False)
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -60,7 +65,7 @@ def evaluate(lifter: Lifter, sequences: list[Sequence],
     _, mb2 = aggregate_by_action(b2)
     per_action = {a: (pa1[a][0] * 1e3, pa2[a][0] * 1e3) for a in pa1}
     frames = int(sum(len(e) for _, e in e1))
-    return Accuracy(m1 * 1e3, m2 * 1e3, mb1 * 1e3, mb2 * 1e3, frames, per_action)
+    return Accuracy(m1 * 1e3, m2 * 1e3, mb1 * 1e3, mb2 * 1e3, frames, per_action, tuple(e for _, e in e1))
 
 
 def clip_input(lifter: Lifter) -> torch.Tensor:
