@@ -401,3 +401,27 @@ def test_cli_causal_refuses_a_model_not_trained_causally(small_h36m, tmp_path) -
     res = _run("--data-3d", str(small_h36m.data_3d), "--data-2d", str(small_h36m.data_2d), "--subjects", "S9",
                "--model", str(_tiny_dstformer(tmp_path, 0.0)), "--causal", "--out", str(tmp_path / "o"))
     _expect_error(res, "--causal", "causal steps")
+
+
+def test_cli_model_records_size_pruning_and_flops(small_h36m, tmp_path) -> None:
+    from hdt_service.perception.lifter.cards import sha256
+    from hdt_service.perception.lifter.lifter import Lifter, PruneSpec
+
+    full = _tiny_dstformer(tmp_path, 0.0)
+    pruned = tmp_path / "pruned.pt"
+    lf = Lifter.load(full)
+    lf.with_prune(PruneSpec("dadc", 1, keep=3, keep_ratio=None)).save(pruned)
+    info = {}
+    for name, path in (("full", full), ("pruned", pruned)):
+        res = _run("--data-3d", str(small_h36m.data_3d), "--data-2d", str(small_h36m.data_2d), "--cameras", "0",
+                   "--cameras-file", str(small_h36m.cameras), "--model", str(path), "--subjects", "S9",
+                   "--out", str(tmp_path / name))
+        assert res.exit_code == 0, res.output
+        r = json.loads((tmp_path / name / "results.json").read_text())
+        info[name] = r["inputs"]["model_info"]
+        assert r["inputs"]["sha256"]["model_file"] == sha256(path)
+    assert info["full"]["prune"] is None and info["full"]["kept_frames"] == 9
+    assert info["pruned"]["prune"]["pruner"] == "dadc" and info["pruned"]["kept_frames"] == 3
+    assert info["full"]["params"] == info["pruned"]["params"] == lf.num_params()
+    assert 0 < info["pruned"]["gflops_per_clip"] < info["full"]["gflops_per_clip"]
+    assert info["full"]["gflops_attention_per_clip"] > 0

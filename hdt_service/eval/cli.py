@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import typer
 
@@ -101,11 +102,11 @@ def h36m(
     except ValueError as e:  # e.g. the lifter refusing its input (LifterError)
         raise _fail(f"{type(e).__name__}: {e}") from None
     per_action, mean = ev.aggregate(clips)
-    model_path = Path(model) if model is not None and Path(model).is_file() else None
+    model_path, model_info = _model_file_and_info(lifter) if model is not None else (None, None)
     inputs = describe_inputs(
         {"data_3d": data_3d, "data_2d": data_2d, "cameras_file": cameras_file, "predictions": predictions,
          "model_file": model_path},
-        model=model, subjects=subj, cameras=cams if model is not None else None,
+        model=model, model_info=model_info, subjects=subj, cameras=cams if model is not None else None,
         inference=None if model is None else (
             f"causal stream, cached keys/values, K = {chunks} staggered clip(s)" if causal else "offline clips"),
         scored_in=frame, root_joint="pelvis (H36M-17 joint 0)",
@@ -119,6 +120,12 @@ def h36m(
     paths = write_report(result, out, title)
     console = Console()
     console.print(table(result, title))
+    if model_info is not None:
+        prune = model_info["prune"]
+        console.print(f"  {model}: {model_info['kind']}, {model_info['params'] / 1e6:.2f} M parameters, "
+                      f"{model_info['gflops_per_clip']:.3f} GFLOPs per {model_info['clip_frames']}-frame clip, "
+                      + (f"{prune['pruner']} pruning after block {prune['prune_after']} (frames kept: "
+                         f"{model_info['kept_frames'] or 'adaptive'})" if prune else "unpruned"))
     for p in paths:
         console.print(f"  wrote {p}")
 
@@ -130,6 +137,28 @@ def _causal_runner(lifter: Lifter, model: str, chunks: int) -> Callable[[np.ndar
     if lifter.kind != "dstformer" or not lifter.trained_causal:
         raise _fail(f"--causal: {model} is not a DSTformer trained with causal steps (p_causal > 0)")
     return lambda kp: predict_causal(lifter, kp, chunks)
+
+
+def _model_file_and_info(lifter: Any) -> tuple[Path | None, dict[str, Any] | None]:
+    """The weights file (for its sha256) and ``inputs.model_info``: size, pruning and FLOPs of one clip.
+
+    FLOPs are counted (``torch.utils.flop_counter``, attention included) for one offline forward pass on
+    one clip of ``clip_frames`` frames, whatever ``--causal`` says. Not a :class:`Lifter` (a stand-in): none.
+    """
+    from hdt_service.perception.lifter.evaluate import clip_flops
+    from hdt_service.perception.lifter.lifter import Lifter
+    from hdt_service.perception.lifter.registry import checkpoint_path
+
+    if not isinstance(lifter, Lifter):
+        return None, None
+    fl = clip_flops(lifter)
+    info = {"kind": lifter.kind, "params": lifter.num_params(), "clip_frames": lifter.clip_len,
+            "prune": asdict(lifter.prune) if lifter.prune else None,
+            "kept_frames": lifter.pruner.budget(lifter.clip_len) if lifter.pruner else lifter.clip_len,
+            "gflops_per_clip": fl["total"] / 1e9,
+            "gflops_linear_per_clip": fl["linear"] / 1e9, "gflops_attention_per_clip": fl["attention"] / 1e9,
+            "flops_counted": "one offline forward pass on one clip (torch.utils.flop_counter, attention included)"}
+    return checkpoint_path(lifter.name), info
 
 
 def _load_lifter(model: str):  # -> Lifter (imported lazily: torch)
