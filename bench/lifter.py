@@ -36,6 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import DOCS, REPO, machine_info, markdown_table, parse_args, write_outputs
 from hdt_service.metrics.flops import count_flops
+from hdt_service.metrics.stats import paired_block_bootstrap
 from hdt_service.perception.lifter.causal import DEFAULT_CHUNKS, CausalStream, predict_causal
 from hdt_service.perception.lifter.data import Sequence, load_sequences
 from hdt_service.perception.lifter.evaluate import clip_input, evaluate
@@ -54,6 +55,11 @@ PAPER = {"full": 131.09, "dadc": 64.33}
 HOT_MS = {"full": 1598.0, "hot": 662.0}
 LITE_DADC = "Lite DADC n=1, 49/243 kept (20 %, shipped budget)"
 CAUSAL_ROW = "causal cached stream, K={k}"
+# The paper's protocol for its pruner table: one network per pruner, here each fine-tuned from
+# `ac-hpe-full` with only that pruner (hdt_service/perception/lifter/configs/ablation/NAME.toml).
+ABLATION = REPO / "models" / "ablation"
+ABLATION_PRUNERS = ("dadc", "uniform", "kmeans", "motion", "attention")
+ABLATION_ROW = "{p} n=1, own network"
 
 
 def variants() -> list[tuple[str, Lifter]]:
@@ -151,17 +157,37 @@ def _vm(field: str) -> int:
     raise KeyError(field)
 
 
+# Per-frame P1 errors of each (row, set), camera views averaged per take: for the paired intervals.
+ERRORS: dict[tuple[str, str], tuple[list[np.ndarray], list[str]]] = {}
+
+
+def add_accuracy(row: dict[str, Any], lf: Lifter, sets: dict[str, list[Sequence]],
+                 predict: Any = None) -> None:
+    """P1/P2 columns of ``row`` on every set (``predict``: e.g. the causal stream); keeps the frame errors."""
+    for label, seqs in sets.items():
+        acc = evaluate(lf, seqs, predict=predict)
+        row[f"{label}_P1"], row[f"{label}_P2"] = acc.p1_mm, acc.p2_mm
+        if label == "real":
+            row["real_P1_body"] = acc.p1_body_mm
+        takes: dict[tuple[str, str], list[np.ndarray]] = {}
+        for s, e in zip(seqs, acc.frame_errors, strict=True):
+            takes.setdefault((s.subject, s.action), []).append(e)
+        ERRORS[row["model"], label] = ([np.mean(v, axis=0) for v in takes.values()], [a for _, a in takes])
+
+
+def paired(a: str, b: str, label: str) -> str:
+    """``a`` minus ``b`` on set ``label``, mm, with a 95 % paired block-bootstrap interval (27-frame blocks)."""
+    (ea, act), (eb, _) = ERRORS[a, label], ERRORS[b, label]
+    return paired_block_bootstrap(ea, eb, act).describe(scale=1e3)
+
+
 def measure_row(name: str, lf: Lifter, sets: dict[str, list[Sequence]], quick: bool) -> dict[str, Any]:
     torch.set_num_threads(2)
     x = real_clip(lf, sets["real"])
     fl = count_flops(lambda: lf.forward(x), lf.net)
     row: dict[str, Any] = {"model": name, "params_M": lf.num_params() / 1e6, "frames_per_clip": lf.clip_len,
                            "GFLOPs": fl.total / 1e9, "GFLOPs_linear": fl.linear / 1e9}
-    for label, seqs in sets.items():
-        acc = evaluate(lf, seqs)
-        row[f"{label}_P1"], row[f"{label}_P2"] = acc.p1_mm, acc.p2_mm
-        if label == "real":
-            row["real_P1_body"] = acc.p1_body_mm
+    add_accuracy(row, lf, sets)
     reps, frames = (3, 10) if quick else (15, 60)
     with torch.inference_mode():
         for th in (1, 2):
@@ -192,11 +218,7 @@ def causal_row(name: str, lf: Lifter, chunks: int, sets: dict[str, list[Sequence
     """
     torch.set_num_threads(2)
     row: dict[str, Any] = {"model": name, "params_M": lf.num_params() / 1e6}
-    for label, seqs in sets.items():
-        acc = evaluate(lf, seqs, predict=lambda kp: predict_causal(lf, kp, chunks))
-        row[f"{label}_P1"], row[f"{label}_P2"] = acc.p1_mm, acc.p2_mm
-        if label == "real":
-            row["real_P1_body"] = acc.p1_body_mm
+    add_accuracy(row, lf, sets, predict=lambda kp: predict_causal(lf, kp, chunks))
     st = CausalStream(lf, chunks)
     kp = sets["real"][0].inputs
     for t in range(lf.clip_len):
@@ -211,6 +233,33 @@ def causal_row(name: str, lf: Lifter, chunks: int, sets: dict[str, list[Sequence
     return row
 
 
+def ablation_row(name: str, lf: Lifter, sets: dict[str, list[Sequence]]) -> dict[str, Any]:
+    """Accuracy and FLOPs of one pruner-ablation network (its timing equals the shared-weight row's)."""
+    torch.set_num_threads(2)
+    x = real_clip(lf, sets["real"])
+    fl = count_flops(lambda: lf.forward(x), lf.net)
+    budget = lf.pruner.budget(lf.clip_len) if lf.pruner is not None else lf.clip_len
+    row: dict[str, Any] = {"model": name, "params_M": lf.num_params() / 1e6, "kept_frames": float(budget or 0),
+                           "GFLOPs": fl.total / 1e9, "GFLOPs_linear": fl.linear / 1e9}
+    add_accuracy(row, lf, sets)
+    return row
+
+
+def ablation_rows(sets: dict[str, list[Sequence]]) -> dict[str, dict[str, Any]]:
+    """The pruner ablation networks that exist in ``models/ablation`` (all three, or none with a note)."""
+    paths = {p: ABLATION / f"{p}.pt" for p in ABLATION_PRUNERS}
+    missing = [str(v) for v in paths.values() if not v.is_file()]
+    if missing:
+        print(f"pruner ablation skipped: {', '.join(missing)} missing (see models/ablation/README.md)")
+        return {}
+    rows = {}
+    for p, path in paths.items():
+        name = ABLATION_ROW.format(p=p)
+        rows[name] = ablation_row(name, Lifter.load(path, name=name), sets)
+        print(json.dumps({k: (round(v, 2) if isinstance(v, float) else v) for k, v in rows[name].items()}))
+    return rows
+
+
 def adaptive_kept(lf: Lifter, seqs: list[Sequence]) -> float:
     """Mean number of DADC centres per clip over the held-out real windows."""
     counts = []
@@ -220,7 +269,7 @@ def adaptive_kept(lf: Lifter, seqs: list[Sequence]) -> float:
     def hook(_m: Any, _i: Any, out: Any) -> None:
         if len(counts) < 10_000:
             h = out[0]
-            counts.append(int(lf.pruner.select(h).valid.sum(dim=1).float().mean()))  # type: ignore[union-attr]
+            counts.extend(lf.pruner.select(h).valid.sum(dim=1).tolist())  # type: ignore[union-attr]
 
     handle = net.blocks[n - 1].register_forward_hook(hook)
     try:
@@ -272,7 +321,8 @@ def lite_rows(quick: bool) -> list[dict[str, Any]]:
     return rows
 
 
-def targets(rows: dict[str, dict[str, Any]], lite: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+def targets(rows: dict[str, dict[str, Any]], lite: dict[str, dict[str, Any]],
+            ablation: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     full, dadc = rows["full (unpruned)"], rows["DADC n=1"]
     lf, ld = lite["Lite unpruned"], lite[LITE_DADC]
     out = []
@@ -287,11 +337,17 @@ def targets(rows: dict[str, dict[str, Any]], lite: dict[str, dict[str, Any]]) ->
     for s in ("real", "synth"):
         r = dadc[f"{s}_P1"] / full[f"{s}_P1"] - 1
         add(f"DADC P1 within +1 % of unpruned ({s})", f"{dadc[f'{s}_P1']:.1f} vs {full[f'{s}_P1']:.1f} mm "
-            f"({r:+.1%})", r <= 0.01)
-        for other in ("uniform n=1", "kmeans n=1"):
-            o = rows[other][f"{s}_P1"]
-            add(f"DADC at least as accurate as {other.split()[0]} ({s})", f"{dadc[f'{s}_P1']:.1f} vs {o:.1f} mm",
+            f"({r:+.1%}; DADC - full: {paired('DADC n=1', 'full (unpruned)', s)})", r <= 0.01)
+        for other in ("uniform", "kmeans"):
+            o = rows[f"{other} n=1"][f"{s}_P1"]
+            add(f"DADC at least as accurate as {other} ({s}; shared weights)",
+                f"{dadc[f'{s}_P1']:.2f} vs {o:.2f} mm; DADC - {other}: {paired('DADC n=1', f'{other} n=1', s)}",
                 dadc[f"{s}_P1"] <= o)
+            na, nb = (ABLATION_ROW.format(p=p) for p in ("dadc", other))
+            if na in ablation and nb in ablation:
+                d, o = ablation[na][f"{s}_P1"], ablation[nb][f"{s}_P1"]
+                add(f"DADC at least as accurate as {other} ({s}; own networks, the paper's protocol)",
+                    f"{d:.2f} vs {o:.2f} mm; DADC - {other}: {paired(na, nb, s)}", d <= o)
     if "ms_clip_1t" in ld:
         sp = lf["ms_clip_1t"] / ld["ms_clip_1t"]
         add(">= 2.4x faster per clip, Lite F=243, 1 thread", f"{lf['ms_clip_1t']:.0f} -> {ld['ms_clip_1t']:.0f} ms "
@@ -308,12 +364,15 @@ def targets(rows: dict[str, dict[str, Any]], lite: dict[str, dict[str, Any]]) ->
         f"{dadc['p99_frame_la4_1t']:.1f})", la <= 10)
     for b in ("TCN (VideoPose3D, RF 81)", "MLP (Martinez)"):
         add(f"DADC more accurate than {b.split()[0]} on real held-out", f"{dadc['real_P1']:.1f} vs "
-            f"{rows[b]['real_P1']:.1f} mm", dadc["real_P1"] < rows[b]["real_P1"])
+            f"{rows[b]['real_P1']:.1f} mm; DADC - {b.split()[0]}: {paired('DADC n=1', b, 'real')}",
+            dadc["real_P1"] < rows[b]["real_P1"])
     return out
 
 
 LITE_COLS = ["model", "params_M", "GFLOPs", "GFLOPs_linear", "GFLOPs_attention", "ms_clip_1t", "ms_clip_2t",
              "ms_frame_causal_1t", "ms_frame_causal_2t"]
+ABLATION_COLS = ["model", "params_M", "kept_frames", "GFLOPs", "real_P1", "real_P2", "real_P1_body", "synth_P1",
+                 "synth_P2"]
 MAIN_COLS = ["model", "params_M", "kept_frames", "GFLOPs", "GFLOPs_linear", "GFLOPs_frame", "real_P1", "real_P2",
              "real_P1_body", "real_P1_la4", "synth_P1", "synth_P2", "ms_clip_1t", "ms_clip_2t", "ms_frame_causal_1t",
              "ms_frame_causal_2t", "ms_frame_la4_1t", "ms_frame_la4_2t", "peak_MiB"]
@@ -334,17 +393,22 @@ def main() -> None:
                 cname = CAUSAL_ROW.format(k=k)
                 rows[cname] = causal_row(cname, lf, k, sets, args.quick)
                 print(json.dumps({c: (round(v, 2) if isinstance(v, float) else v) for c, v in rows[cname].items()}))
+    ablation = ablation_rows(sets)
     lite = {r["model"]: r for r in lite_rows(args.quick)}
-    tg = targets(rows, lite) if not args.quick else []
+    tg = targets(rows, lite, ablation)
     print(markdown_table(list(rows.values()), [c for c in MAIN_COLS if any(c in r for r in rows.values())]))
+    if ablation:
+        print(markdown_table(list(ablation.values()), ABLATION_COLS))
     print(markdown_table(list(lite.values()), LITE_COLS))
     if tg:
         print(markdown_table(tg))
     frames = {k: sum(len(s.inputs) for s in v) for k, v in sets.items()}
+    frames |= {f"{k}_takes": len({(s.subject, s.action) for s in v}) for k, v in sets.items()}
     if not args.quick:
         plot(rows, DOCS / "lifter.png")
-    body = render(rows, lite, tg, frames)
-    path = write_outputs("lifter", args, {"rows": rows, "lite": lite, "targets": tg, "frames": frames}, body,
+    body = render(rows, lite, tg, frames, ablation)
+    path = write_outputs("lifter", args, {"rows": rows, "lite": lite, "ablation": ablation, "targets": tg,
+                                          "frames": frames}, body,
                          machine_info(("torch", "numpy")))
     if path:
         print(f"wrote {path}")
@@ -376,7 +440,8 @@ def plot(rows: dict[str, dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
-def render(rows: dict[str, Any], lite: dict[str, Any], tg: list[dict[str, Any]], frames: dict[str, int]) -> str:
+def render(rows: dict[str, Any], lite: dict[str, Any], tg: list[dict[str, Any]], frames: dict[str, int],
+           ablation: dict[str, Any]) -> str:
     cols = [c for c in MAIN_COLS if any(c in r for r in rows.values())]
     ld = lite.get(LITE_DADC, {})
     kept = PruneSpec("dadc", 1, None, KEEP).build().budget(81)
@@ -403,6 +468,18 @@ def render(rows: dict[str, Any], lite: dict[str, Any], tg: list[dict[str, Any]],
         "peak RSS (VmHWM) over the RSS before the first forward pass on one clip, in a fresh process (activations plus "
         "one-time kernel set-up).",
         "", markdown_table(list(rows.values()), cols), "", "![P1 against CPU time](lifter.png)", "",
+        "## Pruner ablation, one network per pruner (the paper's protocol)", "",
+        "The rows above compare frame-selection rules on one shared network. The paper instead trains one network "
+        "per pruner. Here each of these starts from the shipped `ac-hpe-full` weights and is fine-tuned with "
+        "every step pruned by its own rule, after block 1 at the shipped budget "
+        f"({kept} of 81 frames). The five runs differ only in the pruner: same seed, batches, augmentation, "
+        "steps and learning rate (`hdt train lifter --config "
+        "hdt_service/perception/lifter/configs/ablation/NAME.toml`; cards in `models/ablation/`). "
+        "The starting weights ran DADC after block 1 in 29 % of their steps and uniform or k-means after block 1 "
+        "in 1.2 and 1.4 % (replaying the training run's draws), a head start for DADC that the fine-tune is "
+        "meant to even out.", "",
+        markdown_table(list(ablation.values()), ABLATION_COLS) if ablation else
+        "(skipped: the ablation weights in `models/ablation/` are missing)", "",
         "## MotionBERT-Lite size (untrained; FLOPs and time need no weights)", "",
         f"Paper (linear layers only): MotionBERT {PAPER['full']} GFLOPs -> AC-HPE DADC {PAPER['dadc']} GFLOPs. "
         f"Measured here, linear only: {lf.get('GFLOPs_linear', float('nan')):.2f} -> "
@@ -410,7 +487,7 @@ def render(rows: dict[str, Any], lite: dict[str, Any], tg: list[dict[str, Any]],
         f"{ld.get('GFLOPs', float('nan')):.2f}. HoT on this machine kind (from the issue): {HOT_MS['full']:.0f} -> "
         f"{HOT_MS['hot']:.0f} ms per 243-frame clip on one core (142.1 -> 66.9 GFLOPs).", "",
         markdown_table(list(lite.values()), LITE_COLS),
-        "## Targets", "", markdown_table(tg) if tg else "(not evaluated in --quick)\n",
+        "## Targets", "", markdown_table(tg),
         "Clip timings are medians of repeated passes; single rows can still be disturbed by other work on the "
         "machine.", "",
         "## Notes on the method", "",
@@ -425,8 +502,12 @@ def render(rows: dict[str, Any], lite: dict[str, Any], tg: list[dict[str, Any]],
         "cost 4.3 GFLOPs.",
         "- One set of weights serves every row: training drew per step causal attention, unpruned (25 %), else "
         "no pruning (30 % of the rest), DADC after block 1 (35 %) or a random pruner after a random block 1-4 "
-        "(35 %). The paper trains one network per row; our rows therefore compare the frame-selection rules on "
-        "the same network, not separately trained ones.",
+        "(35 %). The paper trains one network per row; the main table therefore compares the frame-selection rules "
+        "on the same network, and the pruner ablation table above compares separately trained ones.",
+        "- Intervals (targets table): the difference of two rows' P1 on the same frames, with a 95 % paired "
+        "block bootstrap (camera views averaged per take, 27-frame blocks resampled within each action, "
+        "`hdt_service/metrics/stats.py`). They measure how much the difference moves over these frames, not "
+        f"over new subjects: the real held-out set is {frames['real_takes']} takes ({frames['real']} frames x views).",
         "- Streaming (`StreamingLifter`): bidirectional temporal attention and window-relative position "
         "embedding make every window a full recompute; the head and recovery run for the needed frames only, "
         "and `hop` frames are served per forward pass when the look-ahead allows it (latency between "
