@@ -401,6 +401,8 @@ def main() -> None:
         print(markdown_table(list(ablation.values()), ABLATION_COLS))
     print(markdown_table(list(lite.values()), LITE_COLS))
     if tg:
+        if args.quick:
+            print("(--quick: targets on the subsets only, camera 0 of the real set; not the benchmark's verdict)")
         print(markdown_table(tg))
     frames = {k: sum(len(s.inputs) for s in v) for k, v in sets.items()}
     frames |= {f"{k}_takes": len({(s.subject, s.action) for s in v}) for k, v in sets.items()}
