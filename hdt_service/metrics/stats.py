@@ -41,7 +41,7 @@ class PairedDifference:
     blocks: int
 
     def describe(self, unit: str = "mm", scale: float = 1.0) -> str:
-        """``"+0.40 mm (95 % interval -0.21 to +1.02)"``."""
+        """``"+0.40 mm (95% interval -0.21 to +1.02)"``."""
         return (f"{self.diff * scale:+.2f} {unit} ({self.level:.0%} interval {self.low * scale:+.2f} to "
                 f"{self.high * scale:+.2f})")
 
@@ -83,13 +83,13 @@ def paired_block_bootstrap(
             sums.setdefault(action_group(act), []).append((ea[s:s + block].sum(), eb[s:s + block].sum(),
                                                            ea[s:s + block].size))
     rng = np.random.default_rng(seed)
-    point = np.zeros(1)
+    point = 0.0
     boot = np.zeros(reps)
-    for rows in sums.values():
+    for rows in sums.values():  # per action: its mean difference, on all blocks and on each resample
         sa, sb, n = (np.array(c, np.float64) for c in zip(*rows, strict=True))
         point += (sa.sum() - sb.sum()) / n.sum()
         pick = rng.integers(0, len(n), size=(reps, len(n)))
         boot += (sa[pick].sum(axis=1) - sb[pick].sum(axis=1)) / n[pick].sum(axis=1)
     k = len(sums)
     lo, hi = np.quantile(boot / k, [(1 - level) / 2, (1 + level) / 2])
-    return PairedDifference(float(point[0] / k), float(lo), float(hi), level, sum(len(r) for r in sums.values()))
+    return PairedDifference(point / k, float(lo), float(hi), level, sum(len(r) for r in sums.values()))
