@@ -56,6 +56,15 @@ def test_rerun_resumes_from_the_checkpoint(tmp_path: Path) -> None:
     assert [c["step"] for c in curve] == [2, 4]
 
 
+def test_command_line_overrides_reach_the_saved_config(tmp_path: Path) -> None:
+    cfg = write_config(tmp_path, "mlp", 2)
+    out = tmp_path / "seed3"
+    res = CliRunner().invoke(app, ["train", "lifter", "--config", str(cfg), "--seed", "3", "--out-dir", str(out)])
+    assert res.exit_code == 0, res.output
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["seed"] == 3 and saved["out_dir"] == str(out)
+
+
 def test_invalid_config_names_the_bad_field(tmp_path: Path) -> None:
     path = tmp_path / "bad.json"
     path.write_text(json.dumps({"kind": "dstformer", "data": [], "stepz": 3}))

@@ -15,6 +15,7 @@ def train_lifter_command(
     models_dir: str = typer.Option(None, "--models-dir", help="override where shipped models are written"),
     steps: int = typer.Option(None, "--steps", help="override the number of steps"),
     max_minutes: float = typer.Option(None, "--max-minutes", help="override the wall-time budget"),
+    seed: int = typer.Option(None, "--seed", help="override the seed (batches, augmentation, initialisation)"),
 ) -> None:
     """Train a lifter (AC-HPE DSTformer, TCN or MLP) and ship the models the config names."""
     from rich.console import Console
@@ -31,7 +32,7 @@ def train_lifter_command(
         console.print(f"[red]{e}[/red]")
         raise typer.Exit(2) from None
     changes = {k: v for k, v in {"out_dir": out_dir, "models_dir": models_dir, "steps": steps,
-                                 "max_minutes": max_minutes}.items() if v is not None}
+                                 "max_minutes": max_minutes, "seed": seed}.items() if v is not None}
     cmd = "hdt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     cfg = cfg.model_copy(update={**changes, "command": cmd})
     try:
