@@ -425,3 +425,25 @@ def test_cli_model_records_size_pruning_and_flops(small_h36m, tmp_path) -> None:
     assert info["full"]["params"] == info["pruned"]["params"] == lf.num_params()
     assert 0 < info["pruned"]["gflops_per_clip"] < info["full"]["gflops_per_clip"]
     assert info["full"]["gflops_attention_per_clip"] > 0
+
+
+def test_cli_flip_averages_with_the_mirrored_prediction(small_h36m, tmp_path) -> None:
+    from hdt_service.perception.lifter.lifter import Lifter, flip_averaged
+
+    model = _tiny_dstformer(tmp_path, 0.0)
+    args = ("--data-3d", str(small_h36m.data_3d), "--data-2d", str(small_h36m.data_2d), "--cameras", "0",
+            "--cameras-file", str(small_h36m.cameras), "--model", str(model), "--subjects", "S9")
+    res = _run(*args, "--flip", "--out", str(tmp_path / "flip"))
+    assert res.exit_code == 0, res.output
+    r = json.loads((tmp_path / "flip" / "results.json").read_text())
+    assert r["inputs"]["inference"] == "offline clips, flip-averaged (test-time augmentation)"
+    lf = Lifter.load(model)
+    clips = ev.score_lifter(small_h36m.positions_3d, small_h36m.dataset_2d, small_h36m.rig, ["S9"], [0],
+                            flip_averaged(lf.predict_sequence))
+    assert r["mean"]["p1_mm"] == pytest.approx(ev.aggregate(clips)[1]["p1_mm"], rel=1e-6)
+
+
+def test_flip_without_a_model_exits_2(small_h36m, tmp_path) -> None:
+    res = _run("--data-3d", str(small_h36m.data_3d), "--predictions", str(small_h36m.data_3d), "--flip",
+               "--out", str(tmp_path / "o"))
+    _expect_error(res, "--flip needs --model")

@@ -48,6 +48,8 @@ def h36m(
                                 "(DSTformer trained with causal steps, cached keys/values, no look-ahead)."),
     chunks: int = typer.Option(1, "--chunks", min=1, help="With --causal: staggered causal clips (the stream's "
                                "default: 1)."),
+    flip: bool = typer.Option(False, "--flip", help="With --model: average with the prediction on the left-right "
+                              "mirrored 2D (test-time augmentation, as MotionBERT reports; twice the compute)."),
 ) -> None:
     """Score 3D poses on a Human3.6M-format set: P1 (MPJPE), P2 (P-MPJPE), N-MPJPE, MPJVE per action.
 
@@ -67,6 +69,8 @@ def h36m(
         raise _fail("give exactly one of --model or --predictions")
     if causal and model is None:
         raise _fail("--causal needs --model (it changes how the lifter runs)")
+    if flip and model is None:
+        raise _fail("--flip needs --model (it changes how the lifter runs)")
     subj = [s.strip() for s in subjects.split(",") if s.strip()]
     if not subj:
         raise _fail("--subjects is empty")
@@ -95,6 +99,10 @@ def h36m(
                 raise _fail("--model needs --data-2d (the 2D keypoints the lifter lifts)")
             lifter = _load_lifter(model)
             run = _causal_runner(lifter, model, chunks) if causal else lifter
+            if flip:
+                from hdt_service.perception.lifter.lifter import flip_averaged
+
+                run = flip_averaged(getattr(run, "predict_sequence", run))
             clips = ev.score_lifter(gt, d2, rig, subj, cams, run, str(data_3d), str(data_2d), progress=True)
             frame = "each camera's frame (root-relative)"
     except (H36MFormatError, CameraFileError, ev.EvalError) as e:
@@ -108,7 +116,8 @@ def h36m(
          "model_file": model_path},
         model=model, model_info=model_info, subjects=subj, cameras=cams if model is not None else None,
         inference=None if model is None else (
-            f"causal stream, cached keys/values, K = {chunks} staggered clip(s)" if causal else "offline clips"),
+            (f"causal stream, cached keys/values, K = {chunks} staggered clip(s)" if causal else "offline clips")
+            + (", flip-averaged (test-time augmentation)" if flip else "")),
         scored_in=frame, root_joint="pelvis (H36M-17 joint 0)",
         mpjve_units="mm per frame at the 3D file's frame rate (50 Hz for Human3.6M)",
         aggregation="per action group (name before the first space): mean over all frames of its clips; "

@@ -17,6 +17,7 @@ Missing joints (NaN) are fed as ``(0, 0)`` with confidence 0, as in training.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -87,6 +88,25 @@ def clean_keypoints(keypoints: np.ndarray) -> np.ndarray:
         kp = kp.copy()
         kp[bad] = 0.0
     return kp
+
+
+def flip_averaged(predict: Callable[[np.ndarray], np.ndarray]) -> Callable[[np.ndarray], np.ndarray]:
+    """Test-time flip augmentation: the mean of ``predict(kp)`` and the mirrored ``predict(mirror(kp))``.
+
+    Mirroring negates the normalised screen x (about the image centre) and swaps left and right joints;
+    its 3D counterpart negates camera-frame x, so the second prediction is mirrored back before the mean.
+    MotionBERT and VideoPose3D report their Human3.6M numbers this way. It doubles the compute and uses
+    no other frames, so a causal ``predict`` stays causal.
+    """
+    from hdt_service.perception.lifter.data import flip  # data imports nothing of this module's
+
+    def run(keypoints: np.ndarray) -> np.ndarray:
+        kp = clean_keypoints(keypoints)
+        a = predict(kp)
+        b = flip(torch.from_numpy(np.ascontiguousarray(predict(flip(torch.from_numpy(kp)).numpy())))).numpy()
+        return (a + b) / 2
+
+    return run
 
 
 class Lifter:
