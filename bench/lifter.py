@@ -246,7 +246,7 @@ def ablation_row(name: str, lf: Lifter, sets: dict[str, list[Sequence]]) -> dict
 
 
 def ablation_rows(sets: dict[str, list[Sequence]]) -> dict[str, dict[str, Any]]:
-    """The pruner ablation networks that exist in ``models/ablation`` (all three, or none with a note)."""
+    """The pruner ablation networks in ``models/ablation``: all of them, or none (with a note when one is missing)."""
     paths = {p: ABLATION / f"{p}.pt" for p in ABLATION_PRUNERS}
     missing = [str(v) for v in paths.values() if not v.is_file()]
     if missing:
