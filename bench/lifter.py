@@ -181,13 +181,24 @@ def paired(a: str, b: str, label: str) -> str:
     return paired_block_bootstrap(ea, eb, act).describe(scale=1e3)
 
 
-def measure_row(name: str, lf: Lifter, sets: dict[str, list[Sequence]], quick: bool) -> dict[str, Any]:
+def accuracy_row(name: str, lf: Lifter, sets: dict[str, list[Sequence]]) -> dict[str, Any]:
+    """Size, FLOPs of one real clip, kept frames (DSTformer) and accuracy on every set."""
     torch.set_num_threads(2)
     x = real_clip(lf, sets["real"])
     fl = count_flops(lambda: lf.forward(x), lf.net)
     row: dict[str, Any] = {"model": name, "params_M": lf.num_params() / 1e6, "frames_per_clip": lf.clip_len,
                            "GFLOPs": fl.total / 1e9, "GFLOPs_linear": fl.linear / 1e9}
+    if lf.kind == "dstformer":
+        budget = lf.pruner.budget(lf.clip_len) if lf.pruner is not None else lf.clip_len
+        row["kept_frames"] = float(budget) if budget is not None else adaptive_kept(lf, sets["real"])
     add_accuracy(row, lf, sets)
+    return row
+
+
+def measure_row(name: str, lf: Lifter, sets: dict[str, list[Sequence]], quick: bool) -> dict[str, Any]:
+    """:func:`accuracy_row` plus CPU time per clip and per streamed frame, and peak memory (full run)."""
+    row = accuracy_row(name, lf, sets)
+    x = real_clip(lf, sets["real"])
     reps, frames = (3, 10) if quick else (15, 60)
     with torch.inference_mode():
         for th in (1, 2):
@@ -202,9 +213,6 @@ def measure_row(name: str, lf: Lifter, sets: dict[str, list[Sequence]], quick: b
         # What the live service emits with its look-ahead-4 window stream (real set only: ~1 pass per 5 frames).
         torch.set_num_threads(2)
         row["real_P1_la4"] = evaluate(lf, sets["real"], predict=lambda kp: streamed(lf, kp, 4, 5)).p1_mm
-    if lf.kind == "dstformer":
-        budget = lf.pruner.budget(lf.clip_len) if lf.pruner is not None else lf.clip_len
-        row["kept_frames"] = float(budget) if budget is not None else adaptive_kept(lf, sets["real"])
     if not quick:
         row["peak_MiB"] = peak_memory_mb(name)
     return row
@@ -233,18 +241,6 @@ def causal_row(name: str, lf: Lifter, chunks: int, sets: dict[str, list[Sequence
     return row
 
 
-def ablation_row(name: str, lf: Lifter, sets: dict[str, list[Sequence]]) -> dict[str, Any]:
-    """Accuracy and FLOPs of one pruner-ablation network (its timing equals the shared-weight row's)."""
-    torch.set_num_threads(2)
-    x = real_clip(lf, sets["real"])
-    fl = count_flops(lambda: lf.forward(x), lf.net)
-    budget = lf.pruner.budget(lf.clip_len) if lf.pruner is not None else lf.clip_len
-    row: dict[str, Any] = {"model": name, "params_M": lf.num_params() / 1e6, "kept_frames": float(budget or 0),
-                           "GFLOPs": fl.total / 1e9, "GFLOPs_linear": fl.linear / 1e9}
-    add_accuracy(row, lf, sets)
-    return row
-
-
 def ablation_rows(sets: dict[str, list[Sequence]]) -> dict[str, dict[str, Any]]:
     """The pruner ablation networks in ``models/ablation``: all of them, or none (with a note when one is missing)."""
     paths = {p: ABLATION / f"{p}.pt" for p in ABLATION_PRUNERS}
@@ -255,7 +251,7 @@ def ablation_rows(sets: dict[str, list[Sequence]]) -> dict[str, dict[str, Any]]:
     rows = {}
     for p, path in paths.items():
         name = ABLATION_ROW.format(p=p)
-        rows[name] = ablation_row(name, Lifter.load(path, name=name), sets)
+        rows[name] = accuracy_row(name, Lifter.load(path, name=name), sets)  # timing = the shared row's
         print(json.dumps({k: (round(v, 2) if isinstance(v, float) else v) for k, v in rows[name].items()}))
     return rows
 

@@ -63,6 +63,8 @@ def test_command_line_overrides_reach_the_saved_config(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     saved = json.loads((out / "config.json").read_text())
     assert saved["seed"] == 3 and saved["out_dir"] == str(out)
+    bad = CliRunner().invoke(app, ["train", "lifter", "--config", str(cfg), "--seed", "-1"])
+    assert bad.exit_code == 2 and "--seed" in bad.output
 
 
 def test_invalid_config_names_the_bad_field(tmp_path: Path) -> None:

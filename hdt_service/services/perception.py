@@ -70,7 +70,8 @@ class PerceptionService:
             (its next frame starts afresh).
         torch_threads: torch intra-op threads of this process (``torch.set_num_threads``). 1 by
             default: the per-frame stream is hundreds of small ops, and with 2 threads their OpenMP
-            workers fought the service's own threads (demo, live: p50 latency 258 ms with 2, 11 ms with 1).
+            workers fought the service's own threads (a one-off harness calling ``demo.live_twin``: p50
+            latency 258 ms with 2, 8.5 ms with 1; ``make demo`` prints its own p50).
     """
 
     def __init__(

@@ -27,7 +27,7 @@ def serve_perception(
                                          "per-frame stream)")] = 1,
     status_interval: Annotated[float, typer.Option(help="seconds between status log lines")] = 10.0,
 ) -> None:
-    """Lift 2D keypoints from the bus to 3D world skeletons (streaming, ground-plane placement)."""
+    """Lift 2D keypoints from the bus to 3D world skeletons (streaming; reprojection or ground placement)."""
     import threading
 
     from hdt_service.config import Settings

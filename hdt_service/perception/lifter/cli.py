@@ -15,7 +15,8 @@ def train_lifter_command(
     models_dir: str = typer.Option(None, "--models-dir", help="override where shipped models are written"),
     steps: int = typer.Option(None, "--steps", help="override the number of steps"),
     max_minutes: float = typer.Option(None, "--max-minutes", help="override the wall-time budget"),
-    seed: int = typer.Option(None, "--seed", help="override the seed (batches, augmentation, initialisation)"),
+    seed: int = typer.Option(None, "--seed", min=0, help="override the seed (batches, augmentation, "
+                             "initialisation)"),
 ) -> None:
     """Train a lifter (AC-HPE DSTformer, TCN or MLP) and ship the models the config names."""
     from rich.console import Console
