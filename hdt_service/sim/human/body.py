@@ -1,0 +1,70 @@
+"""The worker's body: H36M-17 joint indices, skeleton validation and the capsule colliders.
+
+Eight capsules (torso, head, and upper arm, forearm and hand per side) hang on
+an H36M-17 skeleton ``(17, 3)`` world metres; :func:`skeleton_capsules` gives
+their segments and :data:`HUMAN_RADII` their radii.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from hdt_service.sim.human.errors import HumanModelError
+from hdt_service.skeleton.layouts import H36M17
+
+J = {name: i for i, name in enumerate(H36M17.joints)}
+
+# (name, from joint, to joint, radius m); a hand capsule extends its forearm by HAND_LENGTH_M
+CAPSULE_SPECS: tuple[tuple[str, int, int, float], ...] = (
+    ("torso", J["pelvis"], J["thorax"], 0.13),
+    ("head", J["neck"], J["head"], 0.10),
+    ("l_upper_arm", J["l_shoulder"], J["l_elbow"], 0.05),
+    ("l_forearm", J["l_elbow"], J["l_wrist"], 0.04),
+    ("l_hand", J["l_wrist"], J["l_wrist"], 0.045),
+    ("r_upper_arm", J["r_shoulder"], J["r_elbow"], 0.05),
+    ("r_forearm", J["r_elbow"], J["r_wrist"], 0.04),
+    ("r_hand", J["r_wrist"], J["r_wrist"], 0.045),
+)
+HAND_LENGTH_M = 0.08
+HUMAN_CAPSULE_NAMES = tuple(c[0] for c in CAPSULE_SPECS)
+HUMAN_RADII = np.array([c[3] for c in CAPSULE_SPECS])
+"""Radius of every human capsule, metres, in :data:`HUMAN_CAPSULE_NAMES` order."""
+_A = np.array([c[1] for c in CAPSULE_SPECS])
+_B = np.array([c[2] for c in CAPSULE_SPECS])
+_HANDS = np.array([4, 7])
+_ELBOW_OF_HAND = np.array([J["l_elbow"], J["r_elbow"]])
+
+
+def check_skeleton(joints: np.ndarray, where: str = "skeleton") -> np.ndarray:
+    """Validate a ``(17, 3)`` finite skeleton (metres) and return it as float64."""
+    a = np.asarray(joints, dtype=np.float64)
+    if a.shape != (17, 3):
+        raise HumanModelError(f"{where}: expected (17, 3) H36M-17 joints, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise HumanModelError(f"{where}: contains NaN or infinity")
+    return a
+
+
+@njit(cache=True)
+def _skeleton_capsules(joints, idx_a, idx_b, hands, elbows, hand_length):  # pragma: no cover - compiled
+    n = idx_a.shape[0]
+    seg = np.empty((n, 2, 3))
+    for k in range(n):
+        seg[k, 0] = joints[idx_a[k]]
+        seg[k, 1] = joints[idx_b[k]]
+    for h in range(hands.shape[0]):
+        k = hands[h]
+        fore = joints[idx_a[k]] - joints[elbows[h]]
+        nrm = max(np.sqrt(np.sum(fore * fore)), 1e-9)
+        seg[k, 1] = seg[k, 1] + fore / nrm * hand_length
+    return seg
+
+
+def skeleton_capsules(joints: np.ndarray) -> np.ndarray:
+    """Capsule segments ``(8, 2, 3)`` world metres for an H36M-17 skeleton ``(17, 3)`` (radii: HUMAN_RADII).
+
+    Hand capsules extend the forearm direction by ``HAND_LENGTH_M`` past the wrist.
+    """
+    return _skeleton_capsules(np.ascontiguousarray(joints, dtype=np.float64), _A, _B, _HANDS, _ELBOW_OF_HAND,
+                              HAND_LENGTH_M)

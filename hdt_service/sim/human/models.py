@@ -1,0 +1,226 @@
+"""Worker models: the :class:`HumanModel` protocol and its sources of skeletons.
+
+Each gives ``(17, 3)`` world metres, z up, H36M-17 order, advanced in simulation time:
+
+* :class:`StaticHuman` - a worker standing still;
+* :class:`LiveHuman` - the latest skeleton from the twin bus (set by the simtwin service);
+* :class:`ClipHuman` - a recorded clip in the Human3.6M format, replayed at its frame rate;
+* :class:`HMMHuman` - hands visiting the states of a :class:`~hdt_service.sim.human.hmm.WorkerHMM`
+  at 10-20 cm/s, with a predictability knob and the paper's stop-and-go worker
+  (:class:`HMMHumanConfig`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from hdt_service.sim.human.body import J, check_skeleton
+from hdt_service.sim.human.errors import HumanModelError
+from hdt_service.sim.human.hmm import WorkerHMM
+from hdt_service.sim.human.placement import FPS_CLIP, heading, standing_skeleton
+from hdt_service.sim.human.reach import two_link_elbow
+
+
+class HumanModel(Protocol):
+    """A source of worker skeletons, advanced in simulation time."""
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        """Start an episode; returns the first skeleton ``(17, 3)`` world metres."""
+        ...
+
+    def step(self, dt: float) -> np.ndarray:
+        """Advance ``dt`` seconds; returns the skeleton ``(17, 3)`` world metres."""
+        ...
+
+
+class StaticHuman:
+    """A worker standing still (by default the neutral pose at the bench)."""
+
+    def __init__(self, skeleton: np.ndarray | None = None) -> None:
+        self.skeleton = check_skeleton(standing_skeleton() if skeleton is None else skeleton)
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        return self.skeleton
+
+    def step(self, dt: float) -> np.ndarray:
+        return self.skeleton
+
+
+class LiveHuman:
+    """The latest skeleton received from the twin (``set``); holds the last one between updates.
+
+    Without any skeleton yet it reports the neutral pose at the bench, flagged by
+    :attr:`known` = False so callers can treat the worker as unknown and close.
+    """
+
+    def __init__(self) -> None:
+        self.skeleton = standing_skeleton()
+        self.known = False
+        self.t_ns = 0
+
+    def set(self, joints: np.ndarray, t_ns: int) -> None:
+        """Accept a new world skeleton ``(17, 3)`` metres stamped ``t_ns``; raises on bad input."""
+        self.skeleton = check_skeleton(joints)
+        self.known, self.t_ns = True, int(t_ns)
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        return self.skeleton
+
+    def step(self, dt: float) -> np.ndarray:
+        return self.skeleton
+
+
+class ClipHuman:
+    """Replays clips ``(T, 17, 3)`` (already placed in the cell, see :func:`place_clip`) at ``fps``.
+
+    Each reset picks a clip and a random start frame; playback loops. Between
+    frames positions are interpolated linearly.
+    """
+
+    def __init__(self, clips: list[np.ndarray], fps: float = FPS_CLIP, random_start: bool = True) -> None:
+        if not clips:
+            raise HumanModelError("ClipHuman needs at least one clip")
+        self.clips = [np.asarray(c, dtype=np.float64) for c in clips]
+        for i, c in enumerate(self.clips):
+            if c.ndim != 3 or c.shape[1:] != (17, 3) or len(c) < 2:
+                raise HumanModelError(f"clip {i}: expected (T >= 2, 17, 3), got shape {c.shape}")
+        self.fps, self.random_start = fps, random_start
+        self._clip, self._t = self.clips[0], 0.0
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        self._clip = self.clips[int(rng.integers(len(self.clips)))]
+        self._t = float(rng.uniform(0, (len(self._clip) - 1) / self.fps)) if self.random_start else 0.0
+        return self._at(self._t)
+
+    def step(self, dt: float) -> np.ndarray:
+        self._t = (self._t + dt) % ((len(self._clip) - 1) / self.fps)
+        return self._at(self._t)
+
+    def _at(self, t: float) -> np.ndarray:
+        f = t * self.fps
+        i = min(int(f), len(self._clip) - 2)
+        w = f - i
+        return (1 - w) * self._clip[i] + w * self._clip[i + 1]
+
+
+@dataclass
+class HMMHumanConfig:
+    """Knobs of :class:`HMMHuman`.
+
+    Attributes:
+        predictability: 1 = habitual (the most likely next state, dwell times as
+            fitted, targets at the state means), 0 = erratic (uniformly random next
+            state, random dwell, targets spread by 2 state std, sudden re-targets).
+        stop_and_go: the paper's stop-and-go worker: random pauses mid-motion.
+        speed_min, speed_max: hand speed range, m/s (paper: 0.10-0.20).
+        pause_rate_hz, pause_s: rate of pauses while moving (1/s) and their duration range (s).
+    """
+
+    predictability: float = 0.7
+    stop_and_go: bool = False
+    speed_min: float = 0.10
+    speed_max: float = 0.20
+    pause_rate_hz: float = 0.5
+    pause_s: tuple[float, float] = (0.5, 2.0)
+
+
+class HMMHuman:
+    """A worker whose hands visit the states of a :class:`WorkerHMM` at 10-20 cm/s.
+
+    The body (torso, head, legs) keeps a standing pose at the bench; each wrist
+    moves in a straight line towards the current state's target at a speed drawn
+    per segment, elbows follow by two-link IK with the bone lengths of the pose.
+    """
+
+    def __init__(self, hmm: WorkerHMM, config: HMMHumanConfig | None = None,
+                 base: np.ndarray | None = None) -> None:
+        self.hmm, self.cfg = hmm, config or HMMHumanConfig()
+        if not 0.0 <= self.cfg.predictability <= 1.0:
+            raise HumanModelError(f"predictability must lie in [0, 1], got {self.cfg.predictability}")
+        self.base = check_skeleton(standing_skeleton() if base is None else base)
+        self.facing = heading(self.base)
+        p = self.cfg.predictability
+        Jc = hmm.jump_chain()
+        sharp = Jc**8
+        sharp /= sharp.sum(axis=1, keepdims=True)
+        K = hmm.n_states
+        uniform = (1 - np.eye(K)) / max(K - 1, 1)
+        self.jump = p * sharp + (1 - p) * uniform
+        self.dwell = hmm.mean_dwell_s()
+        sh, el, wr = (J["l_shoulder"], J["r_shoulder"]), (J["l_elbow"], J["r_elbow"]), (J["l_wrist"], J["r_wrist"])
+        self._arm = [(sh[i], el[i], wr[i], float(np.linalg.norm(self.base[el[i]] - self.base[sh[i]])),
+                      float(np.linalg.norm(self.base[wr[i]] - self.base[el[i]]))) for i in range(2)]
+        front = np.array([self.facing[0], self.facing[1], 0.0])
+        # elbows bend outwards, down and a little back, as people reaching over a bench do
+        self._poles = [-front * 0.2 + (self.base[s] - self.base[J["thorax"]]) * 2.0 + np.array([0.0, 0.0, -1.0])
+                       for s, *_ in self._arm]
+        self._rng = np.random.default_rng(0)
+        self.skeleton = self.base.copy()
+        self._posed: np.ndarray | None = None
+
+    # body frame -> world for wrist targets
+    def _to_world(self, feat6: np.ndarray) -> np.ndarray:
+        c, s = self.facing
+        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return feat6.reshape(2, 3) @ R.T + self.base[J["pelvis"]]
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        self._rng = rng
+        self._posed = None
+        self._state = int(rng.choice(self.hmm.n_states, p=self.hmm.startprob / self.hmm.startprob.sum()))
+        self._wrists = self._target_for(self._state)
+        self._new_segment()
+        self._pause = 0.0
+        return self._pose()
+
+    def _target_for(self, k: int) -> np.ndarray:
+        spread = 2.0 * (1.0 - self.cfg.predictability)
+        feat = self.hmm.means[k] + self._rng.normal(size=6) * np.sqrt(self.hmm.covars[k]) * spread
+        return self._to_world(feat)
+
+    def _new_segment(self) -> None:
+        self._target = self._target_for(self._state)
+        self._speed = float(self._rng.uniform(self.cfg.speed_min, self.cfg.speed_max))
+        mean = self.dwell[self._state]
+        p = self.cfg.predictability
+        self._dwell = mean * (p + (1 - p) * float(self._rng.uniform(0, 2)))
+
+    def step(self, dt: float) -> np.ndarray:
+        rng, cfg = self._rng, self.cfg
+        if self._pause > 0:
+            self._pause -= dt
+            return self._pose()
+        delta = self._target - self._wrists
+        dist = np.sqrt((delta * delta).sum(axis=1))
+        moving = dist.max() > 1e-3
+        if moving:
+            if cfg.stop_and_go and rng.random() < cfg.pause_rate_hz * dt:
+                self._pause = float(rng.uniform(*cfg.pause_s))
+                return self._pose()
+            step = np.minimum(dist, self._speed * dt)
+            self._wrists = self._wrists + delta * (step / np.maximum(dist, 1e-9))[:, None]
+            # erratic workers change their mind mid-motion
+            if rng.random() < (1 - cfg.predictability) * 0.5 * dt:
+                self._advance()
+        else:
+            self._dwell -= dt
+            if self._dwell <= 0:
+                self._advance()
+        return self._pose()
+
+    def _advance(self) -> None:
+        self._state = int(self._rng.choice(self.hmm.n_states, p=self.jump[self._state]))
+        self._new_segment()
+
+    def _pose(self) -> np.ndarray:
+        if self._posed is not None and np.array_equal(self._posed, self._wrists):
+            return self.skeleton  # standing still: same pose as last step
+        sk = self.base.copy()
+        for i, (s, e, w, upper, fore) in enumerate(self._arm):
+            sk[e], sk[w] = two_link_elbow(self.base[s], self._wrists[i], upper, fore, self._poles[i])
+        self.skeleton, self._posed = sk, self._wrists.copy()
+        return sk
+
