@@ -27,6 +27,7 @@ from hdt_service.data.body import Body, pose, sample_body
 from hdt_service.data.detections import detect
 from hdt_service.data.h36m import DEFAULT_METADATA, Dataset2D, Positions3D, save_2d, save_3d
 from hdt_service.data.motion import FPS
+from hdt_service.data.preview import write_preview
 from hdt_service.skeleton.camera import Camera, CameraRig, cameras_for, save_cameras
 
 DEFAULT_SUBJECTS = ("S1", "S5", "S6", "S7", "S8", "S9", "S11")
@@ -82,10 +83,8 @@ class SynthSet:
             paths.append(out / FILE_2D_DET)
             save_2d(paths[-1], self.detections)
         if preview:
-            from hdt_service.data.preview import write_preview
-
             paths.append(out / FILE_PREVIEW)
-            write_preview(self, paths[-1])
+            write_preview(self.positions_3d, self.dataset_2d.positions, self.cameras, paths[-1])
         return paths
 
 
