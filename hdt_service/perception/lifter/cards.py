@@ -8,14 +8,16 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from hdt_service.perception.lifter.config import TrainConfig
+from hdt_service.perception.lifter.config import PruneCfg, TrainConfig
 from hdt_service.perception.lifter.data import Sequence
 from hdt_service.perception.lifter.evaluate import clip_flops, evaluate
+from hdt_service.perception.lifter.lifter import Lifter, PruneSpec
 
 CLIP_OUT = {"dstformer": "one pose per input frame", "tcn": "one output pose", "mlp": "one output pose"}
 CMU_ACK = ("The data used in this project was obtained from mocap.cs.cmu.edu. "
@@ -28,11 +30,15 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def as_lifter(cfg: TrainConfig, net: torch.nn.Module, prune: PruneCfg | None, name: str) -> Lifter:
+    """The network ``net`` trained per ``cfg`` as a :class:`Lifter` named ``name``, pruned per ``prune``."""
+    spec = PruneSpec(**prune.model_dump()) if prune is not None else None
+    return Lifter(cfg.kind, net, asdict(net.cfg), spec, name)  # type: ignore[call-overload]
+
+
 def ship_models(cfg: TrainConfig, net: torch.nn.Module, tests: dict[str, list[Sequence]],
                 state: dict[str, Any]) -> dict[str, Any]:
     """Evaluate and write every ``cfg.ship`` entry to ``cfg.models_dir``; returns their metrics."""
-    from hdt_service.perception.lifter.train import as_lifter
-
     out: dict[str, Any] = {}
     if not cfg.ship:
         return out
@@ -144,9 +150,6 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
 
 def rerender_card(run_dir: str | Path, name: str) -> Path:
     """Write ``NAME.md`` again from a finished run's saved config and measured metrics (no re-evaluation)."""
-    from hdt_service.perception.lifter.config import TrainConfig
-    from hdt_service.perception.lifter.lifter import Lifter
-
     run = Path(run_dir)
     cfg = TrainConfig.model_validate_json((run / "config.json").read_text())
     state = json.loads((run / "metrics.json").read_text())

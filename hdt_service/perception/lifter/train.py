@@ -22,9 +22,10 @@ import torch
 from tqdm import tqdm
 
 from hdt_service.metrics.pose import mpjpe_torch, mpjve_torch
+from hdt_service.perception.lifter.cards import sha256, ship_models
 from hdt_service.perception.lifter.config import PruneCfg, TrainConfig
 from hdt_service.perception.lifter.data import Augment, Sequence, Windows, augment, load_sequences
-from hdt_service.perception.lifter.lifter import Lifter, PruneSpec, build_network
+from hdt_service.perception.lifter.lifter import PruneSpec, build_network
 from hdt_service.perception.lifter.pruners import FramePruner, make_pruner
 
 log = logging.getLogger("hdt.lifter.train")
@@ -238,12 +239,9 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     state = {"steps_done": step, "train_seconds": elapsed, "train_windows": len(split.train),
              "train_frames": int(sum(s.inputs.shape[0] for s in split.train.sequences)), "window": length}
     if cfg.init_from:
-        from hdt_service.perception.lifter.cards import sha256
         from hdt_service.perception.lifter.registry import checkpoint_path
 
         state["init_sha256"] = sha256(checkpoint_path(cfg.init_from))
-    from hdt_service.perception.lifter.cards import ship_models
-
     state["shipped"] = ship_models(cfg, net, split.test, state)
     (out / "metrics.json").write_text(json.dumps(state, indent=1))
     return state
@@ -272,8 +270,3 @@ def save_checkpoint(path: Path, net: torch.nn.Module, opt: torch.optim.Optimizer
     torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "step": step, "curve": curve,
                 "elapsed_s": elapsed, "rng": rng.bit_generator.state, "gen": gen.get_state()}, tmp)
     tmp.replace(path)
-
-
-def as_lifter(cfg: TrainConfig, net: torch.nn.Module, prune: PruneCfg | None, name: str) -> Lifter:
-    spec = PruneSpec(**prune.model_dump()) if prune is not None else None
-    return Lifter(cfg.kind, net, asdict(net.cfg), spec, name)  # type: ignore[call-overload]
