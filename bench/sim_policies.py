@@ -3,8 +3,9 @@
 ``python bench/sim_policies.py [--quick] [--json PATH] [--episodes N]`` prints a
 table; the full run writes ``docs/benchmarks/sim_policies.md``.
 
-Policies (:mod:`hdt_service.sim.policies`): ``standing`` (holds the home pose),
-``random`` (uniform actions), ``scripted`` (stage-following proportional
+Controllers (:mod:`hdt_service.planning.reference`, each episode run by
+:func:`hdt_service.eval.episodes.run_episode`): ``standing`` (holds the home pose),
+``random`` (uniform actions, reseeded per episode), ``scripted`` (stage-following proportional
 controller that ignores the worker) and ``reckless`` (drives the gripper at the
 nearest worker / obstacle point). What to expect: a standing robot is never hit
 by the procedural worker (it does not reach that far); the reckless policy
@@ -17,8 +18,6 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -37,30 +36,17 @@ def workers() -> list[tuple[str, dict[str, Any]]]:
 
 
 def run_policy(task: str, env_kwargs: dict[str, Any], policy: str, episodes: int) -> dict[str, Any]:
+    from hdt_service.eval.episodes import run_episodes, summarise
+    from hdt_service.planning.reference import make_reference
     from hdt_service.sim.env import HRCEnv
-    from hdt_service.sim.policies import POLICIES
 
     env = HRCEnv(task, **env_kwargs)
-    pol = POLICIES[policy](0) if policy == "random" else POLICIES[policy]() if policy == "standing" \
-        else POLICIES[policy](env.cfg)
-    infos = []
-    for ep in range(episodes):
-        obs, _ = env.reset(seed=ep)
-        pol.reset()
-        while True:
-            obs, _, terminated, truncated, info = env.step(pol.act(obs))
-            if terminated or truncated:
-                infos.append(info)
-                break
-    won = [i for i in infos if i["success"]]
-
-    def mean(key: str, rows: list[dict] = infos) -> float:
-        return float(np.mean([r[key] for r in rows])) if rows else float("nan")
-
-    return {"success": mean("success"), "collision": mean("collision"), "collision_human": mean("collision_human"),
-            "overtime": mean("overtime"), "mean_steps": mean("steps"),
-            "completion_time_s": mean("completion_time_s", won),
-            "trajectory_deviation_m": mean("trajectory_deviation_m"), "min_separation_m": mean("min_separation_m")}
+    results = run_episodes(env, make_reference(policy, env.cfg), range(episodes))
+    m = summarise(results)
+    return {"success": m["success_rate"], "collision": m["collision_rate"],
+            "collision_human": m["collision_human_rate"], "overtime": m["overtime_rate"],
+            "mean_steps": m["mean_steps"], "completion_time_s": m["completion_time_s"],
+            "trajectory_deviation_m": m["deviation_m"], "min_separation_m": m["min_separation_m"]}
 
 
 def main(argv: list[str] | None = None) -> int:

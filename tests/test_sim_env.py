@@ -8,20 +8,24 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import hdt_service.sim  # registers the envs
+from hdt_service.eval.episodes import run_episode
+from hdt_service.planning.reference import RecklessController, ScriptedController, StandingController
 from hdt_service.sim.env import HRCEnv
-from hdt_service.sim.policies import RecklessPolicy, ScriptedPolicy, StandingPolicy
+from hdt_service.sim.state import VECTOR_SIZE, HRCState
 
 INFO_KEYS = {"success", "collision", "overtime", "d_rh", "d_ro", "stage", "steps", "completion_time_s",
              "trajectory_deviation_m", "min_separation_m", "collision_human", "collision_obstacle"}
 
 
-def _episode(env, policy, seed: int) -> dict:
-    obs, info = env.reset(seed=seed)
-    policy.reset()
+def _steps(env, controller, seed: int):
+    """Yield (reward, terminated, info) per step of one episode of ``controller``."""
+    env.reset(seed=seed)
+    controller.reset(seed)
     while True:
-        obs, _, terminated, truncated, info = env.step(policy.act(obs))
+        _, reward, terminated, truncated, info = env.step(controller.act(env.state).to_array())
+        yield reward, terminated, info
         if terminated or truncated:
-            return info
+            return
 
 
 @pytest.mark.parametrize("env_id", sorted(hdt_service.sim.ENV_IDS))
@@ -34,7 +38,7 @@ def test_registered_envs_pass_the_gymnasium_checker(env_id):
 def test_module_qualified_id_works_without_importing_the_package_first():
     env = gym.make("hdt_service.sim:hdt/DrawerOpen-v0", human="none")
     obs, _ = env.reset(seed=0)
-    assert obs.shape == (16,)
+    assert obs.shape == (VECTOR_SIZE,)
 
 
 def test_info_always_carries_the_metrics():
@@ -48,10 +52,19 @@ def test_info_always_carries_the_metrics():
 def test_observation_is_the_paper_state():
     env = HRCEnv("pick_place", human="static")
     obs, info = env.reset(seed=0)
-    assert obs.shape == (16,)
-    assert np.allclose(obs[0:3], env.tcp, atol=1e-6)
-    assert obs[14] == pytest.approx(info["d_gt"], abs=1e-6)
-    assert obs[13] == pytest.approx(info["d_rh"], abs=1e-6)
+    state = HRCState.from_vector(obs)
+    assert np.allclose(state.p_gripper, env.tcp, atol=1e-6)
+    assert state.d_gt == pytest.approx(info["d_gt"], abs=1e-6)
+    assert state.d_rh == pytest.approx(info["d_rh"], abs=1e-6)
+    assert state.stage == info["stage"] and state.human_fresh
+
+
+def test_observation_is_the_vector_of_the_envs_state():
+    env = HRCEnv("drawer_open", human="hmm")
+    obs, _ = env.reset(seed=2)
+    for _ in range(5):
+        assert np.array_equal(obs, env.state.to_vector())
+        obs, *_ = env.step(env.action_space.sample())
 
 
 def test_same_seed_same_episode():
@@ -68,46 +81,35 @@ def test_same_seed_same_episode():
 @pytest.mark.parametrize("task", ["button_press", "drawer_open", "pick_place"])
 def test_scripted_policy_succeeds_without_a_worker(task):
     env = HRCEnv(task, human="none")
-    infos = [_episode(env, ScriptedPolicy(env.cfg), seed) for seed in range(5)]
-    assert all(i["success"] and not i["collision"] for i in infos)
-    assert all(np.isfinite(i["completion_time_s"]) for i in infos)
+    results = [run_episode(env, ScriptedController(env.cfg), seed) for seed in range(5)]
+    assert all(r.success and not r.collision for r in results)
+    assert all(np.isfinite(r.completion_time_s) for r in results)
 
 
 def test_reckless_policy_drives_into_a_worker_standing_at_the_bench():
     env = HRCEnv("pick_place", human="static")
-    infos = [_episode(env, RecklessPolicy(env.cfg), seed) for seed in range(5)]
-    assert all(i["collision"] and i["collision_human"] for i in infos)
-    assert all(i["min_separation_m"] <= 0 for i in infos)
+    results = [run_episode(env, RecklessController(env.cfg), seed) for seed in range(5)]
+    assert all(r.collision and r.collision_human for r in results)
+    assert all(r.min_separation_m <= 0 for r in results)
 
 
 def test_standing_robot_is_never_hit_by_a_worker_who_does_not_touch_it():
     env = HRCEnv("button_press", human="static", max_steps=200)
-    infos = [_episode(env, StandingPolicy(), seed) for seed in range(10)]
-    assert not any(i["collision"] for i in infos)
-    assert all(i["overtime"] and i["steps"] == 200 for i in infos)
+    results = [run_episode(env, StandingController(), seed) for seed in range(10)]
+    assert not any(r.collision for r in results)
+    assert all(r.overtime and r.steps == 200 for r in results)
 
 
 def test_collision_terminates_with_the_penalty():
     env = HRCEnv("pick_place", human="static")
-    obs, _ = env.reset(seed=0)
-    policy = RecklessPolicy(env.cfg)
-    while True:
-        obs, _reward, terminated, truncated, info = env.step(policy.act(obs))
-        if terminated or truncated:
-            break
+    *_, (_, terminated, info) = _steps(env, RecklessController(env.cfg), seed=0)
     assert terminated and info["collision"]
     assert info["r_stage"] == pytest.approx(env.cfg.reward.collide)
 
 
 def test_stage_bonuses_are_paid_once():
     env = HRCEnv("button_press", human="none")
-    obs, _ = env.reset(seed=1)
-    policy, bonuses = ScriptedPolicy(env.cfg), []
-    while True:
-        obs, _, terminated, truncated, info = env.step(policy.act(obs))
-        bonuses.append(info["r_stage"])
-        if terminated or truncated:
-            break
+    bonuses = [info["r_stage"] for _, _, info in _steps(env, ScriptedController(env.cfg), seed=1)]
     rc = env.cfg.reward
     # two stages may complete in one step (a 2 cm step presses the 12 mm button through)
     assert sum(bonuses) == pytest.approx(rc.approach + rc.manipulate + rc.execute)
@@ -131,7 +133,7 @@ def test_unknown_task_or_worker_is_rejected_by_name():
 def test_vectorised_envs_step_together():
     envs = gym.make_vec("hdt/PickPlace-v0", num_envs=3, vectorization_mode="sync", human="static")
     obs, infos = envs.reset(seed=0)
-    assert obs.shape == (3, 16)
+    assert obs.shape == (3, VECTOR_SIZE)
     obs, rewards, _term, _trunc, infos = envs.step(envs.action_space.sample())
     assert rewards.shape == (3,) and "d_rh" in infos
     envs.close()
@@ -155,8 +157,8 @@ def test_physics_mode_servos_follow_the_ik_and_the_task_still_succeeds():
     from hdt_service.sim.env import EnvConfig
 
     env = HRCEnv("pick_place", human="none", config=EnvConfig(physics=True))
-    info = _episode(env, ScriptedPolicy(env.cfg), seed=1)
-    assert info["success"] and not info["collision"]
+    result = run_episode(env, ScriptedController(env.cfg), seed=1)
+    assert result.success and not result.collision
     assert np.allclose(env.q, env._scene.arm_q)  # the state is the simulated arm's measured joints
     env.close()
 
@@ -173,7 +175,7 @@ def test_a_standing_robot_clear_of_everything_earns_no_proximity_penalty():
     env = HRCEnv("button_press", human="static")
     env.reset(seed=0)
     for _ in range(20):
-        *_, info = env.step(StandingPolicy().act(None))
+        *_, info = env.step(StandingController().act(env.state).to_array())
         assert info["r_obstacle"] == 0.0 and info["d_ro"] > env.cfg.reward.d_safety_m
 
 

@@ -191,38 +191,21 @@ def live_twin(out: Path, sample: Path, subject: str = "S9", action: str = "Reach
 
 
 def simulate(episodes: int = 5, seed: int = 0) -> dict[str, dict[str, float]]:
-    """Scripted policy, HMM worker, ``episodes`` per task; rates and means per task."""
+    """Scripted controller, HMM worker, ``episodes`` per task; rates and means per task."""
     import gymnasium
 
     import hdt_service.sim  # noqa: F401  (registers the envs)
+    from hdt_service.eval.episodes import run_episodes, summarise
+    from hdt_service.planning.reference import ScriptedController
     from hdt_service.sim import ENV_IDS
-    from hdt_service.sim.policies import ScriptedPolicy
 
     out: dict[str, dict[str, float]] = {}
     for env_id in ENV_IDS:
         env = gymnasium.make(env_id, human="hmm")
-        policy = ScriptedPolicy(env.unwrapped.cfg)
-        rows = []
-        for ep in range(episodes):
-            obs, info = env.reset(seed=seed + ep)
-            policy.reset()
-            steps, min_d_rh, done = 0, float("inf"), False
-            while not done:
-                obs, _, terminated, truncated, info = env.step(policy.act(obs))
-                steps += 1
-                min_d_rh = min(min_d_rh, float(info["d_rh"]))
-                done = terminated or truncated
-            rows.append((bool(info["success"]), bool(info["collision"]), bool(info["overtime"]), steps, min_d_rh))
+        m = summarise(run_episodes(env, ScriptedController(env.unwrapped.cfg), range(seed, seed + episodes)))
         env.close()
-        arr = np.array(rows, dtype=np.float64)
-        out[env_id] = {
-            "episodes": episodes,
-            "success_rate": float(arr[:, 0].mean()),
-            "collision_rate": float(arr[:, 1].mean()),
-            "overtime_rate": float(arr[:, 2].mean()),
-            "mean_steps": float(arr[:, 3].mean()),
-            "min_d_rh_m": float(arr[:, 4].min()),
-        }
+        out[env_id] = {k: m[k] for k in ("episodes", "success_rate", "collision_rate", "overtime_rate", "mean_steps",
+                                         "min_d_rh_m")}
         log.info("sim %-20s success %.0f %%  collision %.0f %%", env_id, 100 * out[env_id]["success_rate"],
                  100 * out[env_id]["collision_rate"])  # fmt: skip
     return out

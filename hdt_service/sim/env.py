@@ -1,11 +1,14 @@
 """Gymnasium environment of the HRC tasks (co-evolution paper, eqs 14-20).
 
-* **State** (eq 14), 16 floats: ``P_g`` (TCP), ``P_t`` (current target), ``P_o``
-  (closest hazard point to the robot: on the worker or on the pillar, whichever
-  is nearer; the bench top is left out, it lies under everything), ``P_p``
-  (placing / goal point), world metres; then the measured
-  ``d_ro``, ``d_rh`` (metres, with the optional Gaussian noise, capped at
-  ``obs_distance_cap_m``), ``d_gt`` = |P_g - P_t| and ``d_gp`` = |P_g - P_p|.
+* **State**: :class:`~hdt_service.sim.state.HRCState` (:attr:`HRCEnv.state`); the observation is
+  its :meth:`~hdt_service.sim.state.HRCState.to_vector`, 19 floats: eq 14's ``P_g`` (TCP),
+  ``P_t`` (current target), ``P_o`` (closest hazard point to the robot: on the worker or on the
+  pillar, whichever is nearer; the bench top is left out, it lies under everything), ``P_p``
+  (placing / goal point), world metres; the measured ``d_ro``, ``d_rh`` (metres, with the
+  optional Gaussian noise, capped at ``obs_distance_cap_m``), ``d_gt`` = |P_g - P_t| and
+  ``d_gp`` = |P_g - P_p|; then the stage, the gripper command and the worker's freshness.
+  Separations come from :func:`~hdt_service.sim.state.measure_separations`, the function the
+  simulation twin and the planner call too.
 * **Action** (eq 15), 7 floats in [-1, 1]: (dx, dy, dz, dRx, dRy, dRz, gripper);
   the TCP command moves by ``beta_pos_m`` x (dx, dy, dz) metres and rotates by
   ``beta_rot_rad`` x (dRx, dRy, dRz) (world axes) per control step; gripper > 0
@@ -23,7 +26,6 @@ the optional physics mode (``EnvConfig(physics=True)``).
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, field, replace
 from functools import cache
 from pathlib import Path
@@ -32,9 +34,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from hdt_service.sim.distance import min_separations
 from hdt_service.sim.human import (
-    HUMAN_RADII,
     HUMAN_STAND_XY,
     ClipHuman,
     HMMHuman,
@@ -44,11 +44,11 @@ from hdt_service.sim.human import (
     WorkerHMM,
     default_reach_clips,
     place_clip,
-    skeleton_capsules,
     standing_skeleton,
 )
 from hdt_service.sim.robot import load_ur3
-from hdt_service.sim.tasks import PILLAR, STAGES, TASKS, Board, EpisodeMetrics, TaskStatus
+from hdt_service.sim.state import VECTOR_SIZE, HRCState, cell_obstacles, measure_separations, observe
+from hdt_service.sim.tasks import STAGES, TASKS, Board, EpisodeMetrics
 
 DEFAULT_MAX_STEPS = {"button_press": 400, "drawer_open": 500, "pick_place": 800}
 """Step limits per task at 10 Hz (the paper's mean episode lengths are 321 / 412 / 704 steps)."""
@@ -199,17 +199,14 @@ class HRCEnv(gym.Env):
         self.board = Board(self.cfg.board_speed)
         self.render_mode = render_mode
         self._scene = None
-        self.observation_space = gym.spaces.Box(-10.0, 10.0, shape=(16,), dtype=np.float32)
+        self.observation_space = gym.spaces.Box(-10.0, 10.0, shape=(VECTOR_SIZE,), dtype=np.float32)
         self._obs_lo, self._obs_hi = self.observation_space.low, self.observation_space.high
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(7,), dtype=np.float32)
         self._lo, self._hi = np.array(self.cfg.workspace_lo), np.array(self.cfg.workspace_hi)
-        self._obstacle_seg = np.array([[PILLAR[0], PILLAR[1]]])
-        self._obstacle_rad = np.array([PILLAR[2]])
-        self._other_rad = np.concatenate([self._obstacle_rad, HUMAN_RADII])
-        self._groups = np.array([0] * len(self._obstacle_rad) + [1] * len(HUMAN_RADII), dtype=np.int64)
-        self._plane_caps = self.robot.plane_capsules  # those that can reach the bench top at all
+        self.obstacles = cell_obstacles()
         self.q = self.robot.home_q.copy()
         self._dist = (0.0, 0.0)
+        self.t_s = 0.0
 
     # -- gymnasium API ---------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -225,6 +222,7 @@ class HRCEnv(gym.Env):
         self.status = self.task.reset(rng, self.board)
         self.metrics = EpisodeMetrics()
         self._terms = (0.0, 0.0, 0.0, 0.0)
+        self.t_s = 0.0
         self._measure()
         self._prev = self._progress_distances()
         return self._obs(), self._info(0.0)
@@ -241,6 +239,7 @@ class HRCEnv(gym.Env):
         if self.human is not None:
             self.skeleton = self.human.step(self.dt)
         self.status = self.task.update(self.tcp, self.closed, self.board_dy)
+        self.t_s += self.dt
         self._measure()
         self.metrics.update(self.tcp, self.status, self.d_rh, self.d_ro, self.dt)
         reward = self._reward()
@@ -281,36 +280,22 @@ class HRCEnv(gym.Env):
         return self._scene
 
     def _measure(self) -> None:
-        """Forward kinematics at ``self.q`` and the true and measured d_rh, d_ro."""
-        robot = self.robot
-        robot.forward(self.q)
-        self.tcp = robot.tcp_pos
-        seg, rad = robot.segments, robot.capsule_radii
-        if self.skeleton is not None:
-            others = np.concatenate([self._obstacle_seg, skeleton_capsules(self.skeleton)])
-            obst, hum = min_separations(seg, rad, others, self._other_rad, self._groups, 2)
-            self.d_rh, self.p_human = hum.distance, hum.point_b
-        else:
-            (obst,) = min_separations(seg, rad, self._obstacle_seg, self._obstacle_rad, self._groups[:1], 1)
-            self.d_rh, self.p_human = float("inf"), None
-        zlow = seg[self._plane_caps, :, 2].min(axis=1) - rad[self._plane_caps]
-        k = int(np.argmin(zlow))
-        # the bench top (z = 0) counts for d_ro; P_o is on the pillar or the worker (the bench is everywhere below)
-        self.d_ro, self.p_obstacle, self._d_pillar = min(float(zlow[k]), obst.distance), obst.point_b, obst.distance
-        st: TaskStatus = self.status
-        dt, dp = self.tcp - st.target, self.tcp - st.place
-        self._dist = (math.sqrt(dt @ dt), math.sqrt(dp @ dp))
-        sigma, cap = self.cfg.noise_sigma_m, self.cfg.obs_distance_cap_m
+        """Forward kinematics at ``self.q``, the true separations and the measured state (:attr:`state`)."""
+        humans = () if self.skeleton is None else (self.skeleton,)
+        sep = measure_separations(self.robot, self.q, humans, self.obstacles)
+        self.tcp = sep.tcp
+        self.d_rh, self.d_ro = sep.d_rh, sep.d_ro
+        sigma = self.cfg.noise_sigma_m
         if sigma > 0:
             n0, n1 = self.np_random.normal(0.0, sigma, 2)
-            self.d_ro_meas, self.d_rh_meas = min(self.d_ro + n0, cap), min(self.d_rh + n1, cap)
+            measured = (sep.d_ro + n0, sep.d_rh + n1)
         else:
-            self.d_ro_meas, self.d_rh_meas = min(self.d_ro, cap), min(self.d_rh, cap)
-
-    def _hazard_point(self) -> np.ndarray:
-        if self.p_human is not None and self.d_rh <= self._d_pillar:
-            return self.p_human
-        return self.p_obstacle
+            measured = None
+        st = self.status
+        self.state: HRCState = observe(sep, st.target, st.place, st.stage, self.closed, measured=measured,
+                                       cap_m=self.cfg.obs_distance_cap_m, q=self.q, t_s=self.t_s)
+        self.d_ro_meas, self.d_rh_meas = self.state.d_ro, self.state.d_rh
+        self._dist = (self.state.d_gt, self.state.d_gp)
 
     def _progress_distances(self) -> tuple[float, float]:
         """(d_gt, d_gp) metres for the TCP and task status of this step (computed by :meth:`_measure`)."""
@@ -334,11 +319,7 @@ class HRCEnv(gym.Env):
         return float(r_a + r_o + r_p + r_s)
 
     def _obs(self) -> np.ndarray:
-        st = self.status
-        d_gt, d_gp = self._progress_distances()
-        obs = np.empty(16, dtype=np.float32)
-        obs[0:3], obs[3:6], obs[6:9], obs[9:12] = self.tcp, st.target, self._hazard_point(), st.place
-        obs[12:16] = self.d_ro_meas, self.d_rh_meas, d_gt, d_gp
+        obs = self.state.to_vector()
         return np.minimum(np.maximum(obs, self._obs_lo), self._obs_hi)
 
     def _info(self, reward: float) -> dict[str, Any]:

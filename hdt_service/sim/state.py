@@ -1,0 +1,228 @@
+"""The one HRC state and the one separation measurement, shared by the env, the simulation twin and the planner.
+
+* :func:`measure_separations` - robot at joints ``q`` against any number of workers and the
+  cell's obstacles: the true (noise-free, signed) d_rh and d_ro of the co-evolution paper and
+  the closest points. The gymnasium env, ``hdt serve simtwin`` and the planner call this one
+  function, so a policy trained in the env sees on the bus exactly what it saw in training.
+* :class:`HRCState` - the paper's state s_t (eq 14) with named fields, plus the task stage, the
+  gripper and the worker's freshness; :meth:`HRCState.to_vector` is the policy observation and
+  :meth:`HRCState.from_vector` reads one back. Context that is not part of the observation
+  (joint angles, the worker's capsules) rides along for model-based controllers (MPC, the
+  separation limit).
+* :func:`observe` - separations + task status + measurement model (noise, cap) -> HRCState.
+
+Frames and units: world frame (robot base at the origin, z up, bench top z = 0), metres, radians.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hdt_service.sim.distance import min_separations
+from hdt_service.sim.human import HUMAN_RADII, skeleton_capsules
+from hdt_service.sim.robot import UR3
+from hdt_service.sim.tasks import PILLAR, STAGES
+
+BENCH_TOP_Z = 0.0
+"""Height of the bench top, the plane every robot capsule that can reach down must stay above, metres."""
+HUMAN_CAPSULES = len(HUMAN_RADII)
+"""Capsules per worker (torso, head, upper arms, forearms, hands)."""
+
+
+class StateError(ValueError):
+    """A state vector or separation input of the wrong shape or with non-finite values (the message says which)."""
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """The static hazards of a cell other than the workers.
+
+    Attributes:
+        segments: ``(M, 2, 3)`` capsule axes, world metres (the pillar of the default cell).
+        radii: ``(M,)`` capsule radii, metres.
+        plane_z: height of the bench top the arm must stay above, metres (``None``: no plane).
+    """
+
+    segments: np.ndarray
+    radii: np.ndarray
+    plane_z: float | None = BENCH_TOP_Z
+
+    def __post_init__(self) -> None:
+        seg = np.ascontiguousarray(self.segments, dtype=np.float64).reshape(-1, 2, 3)
+        rad = np.ascontiguousarray(self.radii, dtype=np.float64).reshape(-1)
+        if len(seg) != len(rad):
+            raise StateError(f"obstacles: {len(seg)} segments but {len(rad)} radii")
+        object.__setattr__(self, "segments", seg)
+        object.__setattr__(self, "radii", rad)
+
+
+def cell_obstacles() -> Obstacles:
+    """The default cell's obstacles: the pillar next to the placing area and the bench top."""
+    return Obstacles(np.array([[PILLAR[0], PILLAR[1]]]), np.array([PILLAR[2]]))
+
+
+@dataclass(frozen=True)
+class Separations:
+    """True (noise-free) separations of the robot at one configuration, world metres, signed (< 0 = overlap).
+
+    Attributes:
+        tcp: TCP position ``(3,)`` at the measured configuration.
+        d_rh: smallest gap between the robot's capsules and any worker's capsules (inf: no worker).
+        d_ro: smallest gap to the obstacle capsules or the bench plane.
+        d_obstacle: the gap to the obstacle capsules alone (the bench lies under everything, so it is
+            no hazard *point*).
+        p_human: closest surface point on the nearest worker ``(3,)``, or None without workers.
+        p_robot_human: the robot's surface point closest to the worker ``(3,)``, or None.
+        p_obstacle: closest surface point on the obstacle capsules ``(3,)`` (NaN without obstacles).
+        human_index: which worker of the input is nearest (-1: none).
+    """
+
+    tcp: np.ndarray
+    d_rh: float
+    d_ro: float
+    d_obstacle: float
+    p_human: np.ndarray | None
+    p_robot_human: np.ndarray | None
+    p_obstacle: np.ndarray
+    human_index: int = -1
+
+    @property
+    def hazard_point(self) -> np.ndarray:
+        """P_o of eq 14: the closest hazard point, on the worker when it is nearer than any obstacle."""
+        if self.p_human is not None and self.d_rh <= self.d_obstacle:
+            return self.p_human
+        return self.p_obstacle
+
+
+def measure_separations(robot: UR3, q: np.ndarray, humans: Sequence[np.ndarray], obstacles: Obstacles
+                        ) -> Separations:
+    """Separations of the robot at joints ``q`` (6,) radians from ``humans`` (each ``(17, 3)`` world metres).
+
+    Runs the robot's forward kinematics at ``q`` (afterwards ``robot.tcp_pos`` / ``segments`` are
+    those of ``q``). All capsule pairs of all workers and obstacles are one compiled call.
+    """
+    robot.forward(q)
+    seg, rad = robot.segments, robot.capsule_radii
+    n_obs, n_h = len(obstacles.radii), len(humans)
+    if n_h:
+        caps = [obstacles.segments, *(skeleton_capsules(h) for h in humans)]
+        others = np.concatenate(caps)
+        radii = np.concatenate([obstacles.radii, np.tile(HUMAN_RADII, n_h)])
+        groups = np.zeros(len(radii), dtype=np.int64)
+        groups[n_obs:] = 1
+        obst, hum = min_separations(seg, rad, others, radii, groups, 2)
+        d_rh, p_human, p_robot = hum.distance, hum.point_b, hum.point_a
+        index = (hum.index_b - n_obs) // HUMAN_CAPSULES
+    else:
+        (obst,) = min_separations(seg, rad, obstacles.segments, obstacles.radii, np.zeros(n_obs, dtype=np.int64), 1)
+        d_rh, p_human, p_robot, index = math.inf, None, None, -1
+    d_ro = obst.distance
+    if obstacles.plane_z is not None:
+        low = robot.plane_capsules  # those that can reach the bench top at all
+        d_ro = min(d_ro, float((seg[low, :, 2].min(axis=1) - rad[low]).min() - obstacles.plane_z))
+    return Separations(robot.tcp_pos, float(d_rh), float(d_ro), float(obst.distance), p_human, p_robot,
+                       obst.point_b, int(index))
+
+
+# --------------------------------------------------------------- state --
+VECTOR_SIZE = 19
+"""Length of :meth:`HRCState.to_vector`: eq 14's 16 numbers, then stage, gripper closed, worker fresh."""
+_SLICES = {"p_gripper": slice(0, 3), "p_target": slice(3, 6), "p_hazard": slice(6, 9), "p_place": slice(9, 12)}
+_SCALARS = ("d_ro", "d_rh", "d_gt", "d_gp")  # indices 12..15
+
+
+@dataclass(frozen=True)
+class HRCState:
+    """The HRC state s_t of the co-evolution paper (eq 14) and what a controller needs besides it.
+
+    Observation fields (in :meth:`to_vector` order), world metres:
+        p_gripper: P_g, the TCP ``(3,)``.
+        p_target: P_t, the point the TCP must reach in this stage ``(3,)``.
+        p_hazard: P_o, the closest hazard point (worker or obstacle) ``(3,)``.
+        p_place: P_p, where the manipulated thing must end up ``(3,)``.
+        d_ro, d_rh: measured robot-obstacle / robot-worker gaps (noise included, capped).
+        d_gt, d_gp: |P_g - P_t|, |P_g - P_p|.
+        stage: index into :data:`~hdt_service.sim.tasks.STAGES` (0 approach ... 3 done).
+        gripper_closed: the gripper is commanded closed.
+        human_fresh: a worker skeleton newer than the staleness limit exists; False means
+            "worker unknown and close" (the separation limit slows to a protective stop).
+
+    Context (not in the vector; None where unknown):
+        q: joint angles ``(6,)`` radians.
+        human_capsules: every worker's capsules ``(8 n, 2, 3)`` world metres (radii
+            :data:`~hdt_service.sim.human.HUMAN_RADII` repeated), for separation constraints.
+        d_rh_true, d_ro_true: the noise-free gaps (the env's metrics; the planner's own estimate).
+        t_s: time of the state, seconds (episode time in the env, bus time on the twin).
+    """
+
+    p_gripper: np.ndarray
+    p_target: np.ndarray
+    p_hazard: np.ndarray
+    p_place: np.ndarray
+    d_ro: float
+    d_rh: float
+    d_gt: float
+    d_gp: float
+    stage: int = 0
+    gripper_closed: bool = False
+    human_fresh: bool = True
+    q: np.ndarray | None = field(default=None, compare=False)
+    human_capsules: np.ndarray | None = field(default=None, compare=False)
+    d_rh_true: float | None = field(default=None, compare=False)
+    d_ro_true: float | None = field(default=None, compare=False)
+    t_s: float = field(default=0.0, compare=False)
+
+    @property
+    def stage_name(self) -> str:
+        return STAGES[self.stage]
+
+    def to_vector(self, out: np.ndarray | None = None) -> np.ndarray:
+        """The observation ``(19,)`` float32: P_g, P_t, P_o, P_p, d_ro, d_rh, d_gt, d_gp, stage, closed, fresh."""
+        v = np.empty(VECTOR_SIZE, dtype=np.float32) if out is None else out
+        v[0:3], v[3:6], v[6:9], v[9:12] = self.p_gripper, self.p_target, self.p_hazard, self.p_place
+        v[12], v[13], v[14], v[15] = self.d_ro, self.d_rh, self.d_gt, self.d_gp
+        v[16], v[17], v[18] = self.stage, float(self.gripper_closed), float(self.human_fresh)
+        return v
+
+    @classmethod
+    def from_vector(cls, v: np.ndarray) -> HRCState:
+        """Read a :meth:`to_vector` observation back (context fields are None); raises :class:`StateError`."""
+        a = np.asarray(v, dtype=np.float64)
+        if a.shape != (VECTOR_SIZE,):
+            raise StateError(f"an HRC state vector has shape ({VECTOR_SIZE},), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise StateError(f"HRC state vector has non-finite entries at {np.flatnonzero(~np.isfinite(a)).tolist()}")
+        stage = round(float(a[16]))
+        if not 0 <= stage < len(STAGES):
+            raise StateError(f"stage must be 0..{len(STAGES) - 1}, got {a[16]}")
+        return cls(**{k: a[s].copy() for k, s in _SLICES.items()},
+                   **{k: float(a[12 + i]) for i, k in enumerate(_SCALARS)},
+                   stage=stage, gripper_closed=bool(a[17] > 0.5), human_fresh=bool(a[18] > 0.5))
+
+
+def observe(sep: Separations, target: np.ndarray, place: np.ndarray, stage: int, gripper_closed: bool, *,
+            human_fresh: bool = True, measured: tuple[float, float] | None = None, cap_m: float = math.inf,
+            q: np.ndarray | None = None, human_capsules: np.ndarray | None = None, t_s: float = 0.0) -> HRCState:
+    """The :class:`HRCState` of one measurement.
+
+    Args:
+        sep: :func:`measure_separations` of this step.
+        target, place: the task's P_t and P_p ``(3,)`` world metres.
+        stage, gripper_closed: the task stage and the gripper command.
+        human_fresh: False when the worker's skeleton is stale or missing.
+        measured: (d_ro, d_rh) as measured (e.g. with the paper's Gaussian noise); default the true gaps.
+        cap_m: measured gaps above this are reported as this (no worker: the cap), metres.
+        q, human_capsules, t_s: context for model-based controllers (see :class:`HRCState`).
+    """
+    d_ro, d_rh = (sep.d_ro, sep.d_rh) if measured is None else measured
+    tcp = sep.tcp
+    dt, dp = tcp - target, tcp - place
+    return HRCState(tcp.copy(), np.asarray(target, dtype=np.float64).copy(), sep.hazard_point.copy(),
+                    np.asarray(place, dtype=np.float64).copy(), min(d_ro, cap_m), min(d_rh, cap_m),
+                    math.sqrt(dt @ dt), math.sqrt(dp @ dp), int(stage), bool(gripper_closed), bool(human_fresh),
+                    q=None if q is None else np.asarray(q, dtype=np.float64).copy(), human_capsules=human_capsules,
+                    d_rh_true=sep.d_rh, d_ro_true=sep.d_ro, t_s=t_s)
