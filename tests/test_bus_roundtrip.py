@@ -10,7 +10,7 @@ import pytest
 
 from hdt_service.twin import samples
 from hdt_service.twin import schema as s
-from hdt_service.twin.bus import Bus, Delivery, DropOldestQueue
+from hdt_service.twin.bus import Bus, Delivery
 from hdt_service.twin.testing import child_env, free_tcp_port, hub_settings, node_settings, spawn, wait_for
 
 T0 = 1_700_000_000_000_000_000
@@ -108,24 +108,6 @@ def test_publishing_an_invalid_message_raises_and_sends_nothing(port: int) -> No
             pub.put(samples.skeleton(T0, track="0"))
         assert e.value.reason == "key_mismatch"
         assert pub.sent == 0
-
-
-def test_drop_oldest_queue_bounds_payload_bytes_too() -> None:
-    q: DropOldestQueue[str] = DropOldestQueue(100, max_bytes=10)
-    assert [q.put(x, weight=4) for x in "abc"] == [0, 0, 1]
-    assert q.put("d", weight=10) == 2  # makes room for itself
-    assert q.get_batch(timeout=0) == ["d"]
-    assert q.put("e", weight=50) == 0  # a single item over the budget still goes in (an empty queue)
-
-
-def test_drop_oldest_queue_keeps_the_newest_items_and_counts_the_rest() -> None:
-    q: DropOldestQueue[int] = DropOldestQueue(3)
-    assert [q.put(i) for i in range(5)] == [0, 0, 0, 1, 1]
-    assert q.get_batch(timeout=0) == [2, 3, 4]
-    assert q.dropped == 2
-    t = time.monotonic()
-    assert q.get_batch(timeout=0.05) == []
-    assert time.monotonic() - t >= 0.04
 
 
 def test_a_mirror_keeps_the_latest_state_of_the_cell(port: int) -> None:

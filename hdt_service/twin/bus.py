@@ -30,6 +30,8 @@ drop-oldest queue (never blocks Zenoh's threads); a worker thread decodes,
 validates (schema, finiteness, joint count, key consistency) and calls the
 handler. Every received sample is counted exactly once: ``received = valid +
 sum(drops)``; drops are logged once per ``log_interval_s`` with their reasons.
+That path is :class:`~hdt_service.twin.dispatch.SampleDispatcher` (no Zenoh), over the queue
+and counters of :mod:`hdt_service.twin.queues`; this module adds the sessions and threads.
 """
 
 from __future__ import annotations
@@ -39,21 +41,22 @@ import json
 import logging
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any, Generic, Literal, TypeVar
+from typing import Any, Literal
 
 import zenoh
 
 from hdt_service.config import DEFAULT_ENDPOINT, Settings
 from hdt_service.twin import schema as s
-from hdt_service.twin.keys import Keys, KeySpaceError, check_message_key, parse_key
+from hdt_service.twin.dispatch import Delivery, Handler, SampleDispatcher
+from hdt_service.twin.keys import Keys, check_message_key, parse_key
+from hdt_service.twin.queues import DropCounters, DropOldestQueue
 from hdt_service.twin.state import TwinState
 
+__all__ = ["AliveWatcher", "Bus", "Delivery", "DropCounters", "DropOldestQueue", "Handler", "Publisher",
+           "QueryServer", "Subscription", "zenoh_config"]  # fmt: skip
+
 log = logging.getLogger("hdt.twin.bus")
-T = TypeVar("T")
-M = TypeVar("M", bound=s.Message)
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 
 
@@ -77,136 +80,7 @@ def zenoh_config(settings: Settings, *, hub: bool = False) -> zenoh.Config:
     return conf
 
 
-# ------------------------------------------------------------------ queues --
-class DropOldestQueue(Generic[T]):
-    """A bounded FIFO whose ``put`` never blocks: when full, the oldest items are dropped and counted.
-
-    Bounded by item count (``maxsize``) and, optionally, by the summed ``weight`` of the
-    items (``max_bytes``: payload bytes), so a flood of large payloads cannot exhaust memory.
-    Written here because :class:`queue.Queue` can only block or refuse the *newest*
-    item; for a live twin the newest sample is the one worth keeping.
-    """
-
-    def __init__(self, maxsize: int, max_bytes: int | None = None) -> None:
-        if maxsize < 1:
-            raise ValueError(f"maxsize must be >= 1, got {maxsize}")
-        self.maxsize = maxsize
-        self.max_bytes = max_bytes
-        self._items: deque[T] = deque()
-        self._weights: deque[int] = deque()
-        self._bytes = 0
-        self._cv = threading.Condition(threading.Lock())
-        self.dropped = 0
-
-    def put(self, item: T, weight: int = 0) -> int:
-        """Append ``item``; return how many of the oldest items were dropped to make room (usually 0)."""
-        with self._cv:
-            dropped = 0
-            while self._items and (
-                len(self._items) >= self.maxsize
-                or (self.max_bytes is not None and self._bytes + weight > self.max_bytes)
-            ):
-                self._items.popleft()
-                self._bytes -= self._weights.popleft()
-                dropped += 1
-            self._items.append(item)
-            self._weights.append(weight)
-            self._bytes += weight
-            self.dropped += dropped
-            self._cv.notify()
-        return dropped
-
-    def get_batch(self, timeout: float) -> list[T]:
-        """Everything queued (oldest first), waiting up to ``timeout`` seconds for at least one item."""
-        with self._cv:
-            if not self._items:
-                self._cv.wait(timeout)
-            items = list(self._items)
-            self._items.clear()
-            self._weights.clear()
-            self._bytes = 0
-            return items
-
-    def wake(self) -> None:
-        with self._cv:
-            self._cv.notify_all()
-
-    def __len__(self) -> int:
-        return len(self._items)
-
-
-# ---------------------------------------------------------------- counters --
-class DropCounters:
-    """Received / valid / dropped-per-reason counts of one subscription (thread-safe).
-
-    Drops are logged at most once per ``log_interval_s`` seconds, as the counts
-    since the last log line plus the latest reason's detail.
-    """
-
-    def __init__(self, name: str, log_interval_s: float = 5.0) -> None:
-        self.name = name
-        self.log_interval_s = log_interval_s
-        self._lock = threading.Lock()
-        self.received = 0
-        self.valid = 0
-        self.drops: dict[str, int] = dict.fromkeys(s.DROP_REASONS, 0)
-        self._pending: dict[str, int] = {}
-        self._last_detail = ""
-        self._last_log = 0.0
-
-    def count_received(self) -> None:
-        with self._lock:
-            self.received += 1
-
-    def count_valid(self) -> None:
-        with self._lock:
-            self.valid += 1
-
-    def count_drop(self, reason: str, detail: str = "", *, may_log: bool = True) -> None:
-        """Count one dropped sample; ``may_log=False`` on Zenoh threads (the worker logs it later)."""
-        with self._lock:
-            self.drops[reason] = self.drops.get(reason, 0) + 1
-            self._pending[reason] = self._pending.get(reason, 0) + 1
-            self._last_detail = f"{reason}: {detail}"[:300]
-        if may_log:
-            self.maybe_log()
-
-    def maybe_log(self, force: bool = False) -> None:
-        now = time.monotonic()
-        with self._lock:
-            if not self._pending or (not force and now - self._last_log < self.log_interval_s):
-                return
-            pending, detail = self._pending, self._last_detail
-            self._pending, self._last_log = {}, now
-        summary = ", ".join(f"{k}={v}" for k, v in sorted(pending.items()))
-        log.warning("%s: dropped %d messages (%s); last %s", self.name, sum(pending.values()), summary, detail)
-
-    def all_accounted_for(self) -> bool:
-        """True when every received sample has been counted as valid or dropped."""
-        with self._lock:
-            return self.received == self.valid + sum(self.drops.values())
-
-    def stats(self) -> dict[str, Any]:
-        """``{"received", "valid", "dropped", "drops": {reason: n}}`` (only reasons seen are listed)."""
-        with self._lock:
-            drops = {k: v for k, v in self.drops.items() if v}
-            return {"received": self.received, "valid": self.valid, "dropped": sum(drops.values()), "drops": drops}
-
-
 # ------------------------------------------------------------- subscribers --
-@dataclass(frozen=True)
-class Delivery(Generic[M]):
-    """One validated message: ``key`` it came on, ``t_recv_ns`` (epoch ns, when Zenoh handed it over), size."""
-
-    key: str
-    message: M
-    t_recv_ns: int
-    size: int
-
-
-Handler = Callable[[Delivery], None]
-
-
 class Subscription:
     """A Zenoh subscriber whose samples are validated and handled on one worker thread.
 
@@ -214,11 +88,8 @@ class Subscription:
         session: an open Zenoh session.
         key_expr: what to subscribe to (a key expression from :class:`~hdt_service.twin.keys.Keys`).
         handler: called with each valid :class:`Delivery`, in arrival order, on the worker thread.
-        expected: if given, any other message type is dropped as ``wrong_schema``.
-        check_keys: require concrete keys of the hdt key space and messages that match them.
-        max_payload_bytes: larger payloads are dropped as ``oversize`` before being copied.
-        queue_size, queue_bytes: bounds of the queue between Zenoh and the worker, in samples and payload
-            bytes (drop-oldest, counted ``queue_full``).
+        expected, check_keys, max_payload_bytes, queue_size, queue_bytes, log_interval_s, name: as in
+            :class:`~hdt_service.twin.dispatch.SampleDispatcher` (``name`` defaults to ``subscriber <key_expr>``).
     """
 
     def __init__(
@@ -236,79 +107,36 @@ class Subscription:
         name: str | None = None,
     ) -> None:
         self.key_expr = key_expr
-        self.handler = handler
-        self.expected = expected
-        self.check_keys = check_keys
-        self.max_payload_bytes = max_payload_bytes
-        self.counters = DropCounters(name or f"subscriber {key_expr}", log_interval_s)
-        self._queue: DropOldestQueue[tuple[str, bytes, int]] = DropOldestQueue(queue_size, queue_bytes)
+        self.dispatcher = SampleDispatcher(
+            handler, expected=expected, check_keys=check_keys, max_payload_bytes=max_payload_bytes,
+            queue_size=queue_size, queue_bytes=queue_bytes, log_interval_s=log_interval_s,
+            name=name or f"subscriber {key_expr}",
+        )
+        self.counters = self.dispatcher.counters
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._run, name=f"hdt-sub {key_expr}", daemon=True)
         # Declared before the worker starts (samples wait in the queue), so a failed declaration leaks no thread.
         self._sub = session.declare_subscriber(key_expr, self._on_sample)
         self._worker.start()
 
-    # Runs on a Zenoh thread: count, copy, enqueue; no logging, no I/O, nothing that waits.
+    # Runs on a Zenoh thread: hand the sample over (count, copy, enqueue), nothing that waits.
     def _on_sample(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
             return  # deletes carry no message; the twin keeps the last value until it goes stale
-        self.counters.count_received()
-        payload = sample.payload
-        if len(payload) > self.max_payload_bytes:
-            detail = f"{len(payload)} bytes > {self.max_payload_bytes} on {sample.key_expr}"
-            self.counters.count_drop("oversize", detail, may_log=False)
-            return
-        data = payload.to_bytes()
-        for _ in range(self._queue.put((str(sample.key_expr), data, time.time_ns()), weight=len(data))):
-            self.counters.count_drop("queue_full", f"queue full ({self._queue.maxsize} samples or "
-                                     f"{self._queue.max_bytes} bytes)", may_log=False)  # fmt: skip
+        self.dispatcher.receive(str(sample.key_expr), sample.payload, time.time_ns())
 
     def _run(self) -> None:
-        while not self._stop.is_set() or len(self._queue):
-            batch = self._queue.get_batch(timeout=0.25)
-            if batch:
-                for key, payload, t_recv in batch:
-                    try:
-                        self._handle(key, payload, t_recv)
-                    except Exception as e:  # a bug in validation must not kill the worker
-                        self.counters.count_drop("internal_error", f"{type(e).__name__}: {e} on {key}")
-                        log.exception("internal error handling a sample on %s", key)
-            self.counters.maybe_log()
+        while not self._stop.is_set() or len(self.dispatcher.queue):
+            self.dispatcher.drain(timeout=0.25)
         self.counters.maybe_log(force=True)
-
-    def _handle(self, key: str, payload: bytes, t_recv_ns: int) -> None:
-        try:
-            stream = parse_key(key) if self.check_keys else None
-        except KeySpaceError as e:
-            self.counters.count_drop("unknown_key", str(e))
-            return
-        try:
-            msg = s.decode(payload, self.expected)
-            if stream is not None:
-                check_message_key(stream, msg)
-        except s.MessageError as e:
-            self.counters.count_drop(e.reason, f"{e.detail} on {key}")
-            return
-        try:
-            self.handler(Delivery(key, msg, t_recv_ns, len(payload)))
-        except Exception as e:  # a handler bug must not kill the subscription
-            self.counters.count_drop("handler_error", f"{type(e).__name__}: {e} on {key}")
-            log.debug("handler error on %s", key, exc_info=True)
-            return
-        self.counters.count_valid()
 
     def stats(self) -> dict[str, Any]:
         """Counters (see :meth:`DropCounters.stats`) plus ``queued``: samples not yet handled."""
-        return {**self.counters.stats(), "queued": len(self._queue)}
+        return self.dispatcher.stats()
 
     def wait_idle(self, timeout: float = 5.0) -> bool:
         """Wait until every sample received so far is handled or dropped (for tests and orderly shutdown)."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.counters.all_accounted_for():
-                return True
-            time.sleep(0.005)
-        return self.counters.all_accounted_for()
+        return self.dispatcher.wait_idle(timeout)
 
     def close(self) -> None:
         """Undeclare the subscriber, handle what is queued, stop the worker."""
@@ -317,7 +145,7 @@ class Subscription:
         with contextlib.suppress(zenoh.ZError):  # the session may already be closed
             self._sub.undeclare()
         self._stop.set()
-        self._queue.wake()
+        self.dispatcher.queue.wake()
         self._worker.join(timeout=5.0)
 
     def __enter__(self) -> Subscription:
