@@ -188,7 +188,7 @@ def accuracy_row(name: str, lf: Lifter, sets: dict[str, list[Sequence]]) -> dict
     fl = count_flops(lambda: lf.forward(x), lf.net)
     row: dict[str, Any] = {"model": name, "params_M": lf.num_params() / 1e6, "frames_per_clip": lf.clip_len,
                            "GFLOPs": fl.total / 1e9, "GFLOPs_linear": fl.linear / 1e9}
-    if lf.kind == "dstformer":
+    if lf.can_prune:
         budget = lf.pruner.budget(lf.clip_len) if lf.pruner is not None else lf.clip_len
         row["kept_frames"] = float(budget) if budget is not None else adaptive_kept(lf, sets["real"])
     add_accuracy(row, lf, sets)
@@ -206,7 +206,7 @@ def measure_row(name: str, lf: Lifter, sets: dict[str, list[Sequence]], quick: b
             row[f"ms_clip_{th}t"] = ms(lambda: lf.forward(x), reps)
             row[f"ms_frame_causal_{th}t"], row[f"p99_frame_causal_{th}t"] = stream_ms(lf, sets["real"][0], 0, 1,
                                                                                       frames)
-            if lf.kind == "dstformer":
+            if lf.supports_window_hop:
                 row[f"ms_frame_la4_{th}t"], row[f"p99_frame_la4_{th}t"] = stream_ms(lf, sets["real"][0], 4, 5,
                                                                                   frames)
     if name in ("full (unpruned)", "DADC n=1") and not quick:

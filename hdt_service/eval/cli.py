@@ -143,7 +143,7 @@ def _causal_runner(lifter: Lifter, model: str, chunks: int) -> Callable[[np.ndar
     """``keypoints -> poses`` as :class:`~hdt_service.perception.lifter.causal.CausalStream` emits them."""
     from hdt_service.perception.lifter.causal import predict_causal
 
-    if lifter.kind != "dstformer" or not lifter.trained_causal:
+    if not lifter.supports_cached_stream or not lifter.trained_causal:
         raise _fail(f"--causal: {model} is not a DSTformer trained with causal steps (p_causal > 0)")
     return lambda kp: predict_causal(lifter, kp, chunks)
 

@@ -97,7 +97,7 @@ class PerceptionService:
         self.lifter = lifter
         self.cameras = cameras
         self.lookahead = lookahead
-        self.hop = lookahead + 1 if lifter.kind == "dstformer" else 1
+        self.hop = lookahead + 1 if lifter.supports_window_hop else 1
         # Built once here so bad settings fail at start, not on the first frame; "cached" or "window".
         self.stream_mode = StreamingLifter(lifter, lookahead=lookahead, hop=self.hop).mode
         self.placement = placement

@@ -17,9 +17,9 @@ import torch
 from hdt_service.perception.lifter.config import PruneCfg, TrainConfig
 from hdt_service.perception.lifter.data import Sequence
 from hdt_service.perception.lifter.evaluate import clip_flops, evaluate
+from hdt_service.perception.lifter.kinds import kind_of
 from hdt_service.perception.lifter.lifter import Lifter, PruneSpec
 
-CLIP_OUT = {"dstformer": "one pose per input frame", "tcn": "one output pose", "mlp": "one output pose"}
 CMU_ACK = ("The data used in this project was obtained from mocap.cs.cmu.edu. "
            "The database was created with funding from NSF EIA-0196217.")
 
@@ -45,7 +45,7 @@ def ship_models(cfg: TrainConfig, net: torch.nn.Module, tests: dict[str, list[Se
     mdir = Path(cfg.models_dir)
     mdir.mkdir(parents=True, exist_ok=True)
     causal: dict[str, Any] | None = None
-    if cfg.kind == "dstformer" and cfg.p_causal > 0:
+    if kind_of(cfg.kind).supports_cached_stream and cfg.p_causal > 0:
         # The causal stream runs the weights unpruned, so one measurement serves every entry.
         from hdt_service.perception.lifter.causal import DEFAULT_CHUNKS, predict_causal
 
@@ -106,8 +106,8 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
         f"- kind: `{cfg.kind}`; size: `{json.dumps(metrics.get('model_cfg', cfg.model))}`",
         f"- pruning at inference: `{json.dumps(prune.__dict__) if prune else 'none'}`",
         f"- parameters: {metrics['params']:,}",
-        f"- FLOPs per forward pass on one clip of {metrics['clip_frames']} input frames ({CLIP_OUT[cfg.kind]}; "
-        "torch.utils.flop_counter, "
+        f"- FLOPs per forward pass on one clip of {metrics['clip_frames']} input frames "
+        f"({kind_of(cfg.kind).clip_output}; torch.utils.flop_counter, "
         f"attention counted): {fl['total'] / 1e9:.3f} GFLOPs; linear layers only: {fl['linear'] / 1e9:.3f}; "
         f"attention matmuls: {fl['attention'] / 1e9:.3f}",
         f"- weights: `{Path(cfg.models_dir) / name}.pt`, sha256 `{metrics['sha256']}`",

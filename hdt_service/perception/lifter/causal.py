@@ -32,6 +32,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from hdt_service.perception.lifter.kinds import kinds_with
 from hdt_service.perception.lifter.lifter import Lifter, LifterError, clean_keypoints
 from hdt_service.perception.lifter.model import AxisBlock, DSTformer, root_relative
 
@@ -62,8 +63,9 @@ def causal_schedule(t: int, num_frames: int, chunks: int) -> tuple[int, int]:
 
 
 def _check(lifter: Lifter, chunks: int) -> DSTformer:
-    if lifter.kind != "dstformer":
-        raise LifterError(f"causal streaming with cached keys/values needs a dstformer, not a {lifter.kind}")
+    if not lifter.supports_cached_stream:
+        raise LifterError(f"causal streaming with cached keys/values needs a "
+                          f"{kinds_with('supports_cached_stream')}, not a {lifter.kind}")
     F = lifter.clip_len
     if not 1 <= chunks <= F:
         raise LifterError(f"chunks must be in 1..{F} (the clip length), got {chunks}")

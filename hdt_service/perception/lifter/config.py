@@ -11,7 +11,9 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from hdt_service.perception.lifter.kinds import kind_of, kinds_with
 
 
 class DataSourceCfg(BaseModel):
@@ -94,7 +96,7 @@ class TrainConfig(BaseModel):
     """
 
     model_config = ConfigDict(extra="forbid")
-    kind: Literal["dstformer", "tcn", "mlp"] = "dstformer"
+    kind: str = Field("dstformer", description="network kind, a name in lifter.kinds.KINDS (dstformer, tcn, mlp)")
     model: dict[str, Any] = Field(default_factory=dict, description="network size fields")
     data: list[DataSourceCfg]
     out_dir: str = Field("runs/lifter", description="checkpoints, curves, metrics")
@@ -125,10 +127,17 @@ class TrainConfig(BaseModel):
     val_windows: int = Field(64, ge=1, description="held-out windows per validation point")
     command: str = Field("", description="the command line, filled in by the CLI for the model card")
 
+    @field_validator("kind")
+    @classmethod
+    def _known_kind(cls, kind: str) -> str:
+        kind_of(kind)  # KindError (a ValueError) names the known kinds
+        return kind
+
     @model_validator(mode="after")
-    def _causal_needs_dstformer(self) -> TrainConfig:
-        if self.p_causal > 0 and self.kind != "dstformer":
-            raise ValueError(f"p_causal is for a dstformer (temporal attention), not a {self.kind}")
+    def _causal_needs_cached_stream(self) -> TrainConfig:
+        if self.p_causal > 0 and not kind_of(self.kind).supports_cached_stream:
+            raise ValueError(f"p_causal is for a {kinds_with('supports_cached_stream')} (causal temporal "
+                             f"attention), not a {self.kind}")
         return self
 
 

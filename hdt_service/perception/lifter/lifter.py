@@ -3,6 +3,8 @@
 ``Lifter.predict_sequence(keypoints (T, 17, 3)) -> (T, 17, 3)``: normalised
 screen x, y + confidence in, root-relative camera-frame metres out.
 
+How a sequence is fed depends on the network's kind (:mod:`.kinds`):
+
 * DSTformer (F frames per clip): T < F is resampled to F frames the way
   MotionBERT does (``floor(linspace(0, T, F))``, i.e. frames repeated), and the
   outputs of repeated slots are averaged back; T > F runs windows of F with
@@ -26,12 +28,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from hdt_service.perception.lifter.baselines import FrameMLP, MLPConfig, TCNConfig, TemporalConvNet
-from hdt_service.perception.lifter.model import DSTConfig, DSTformer
+from hdt_service.perception.lifter.kinds import KindError, LifterKind, kind_of, kinds_with
 from hdt_service.perception.lifter.pruners import FramePruner, make_pruner
 
 CHECKPOINT_FORMAT = "hdt-lifter/1"
-KINDS = ("dstformer", "tcn", "mlp")
 
 
 class LifterError(ValueError):
@@ -61,17 +61,17 @@ class PruneSpec:
         return make_pruner(self.pruner, keep=self.keep, keep_ratio=self.keep_ratio, **kw)
 
 
+def lifter_kind(kind: str) -> LifterKind:
+    """The :class:`~.kinds.LifterKind` called ``kind``; :class:`LifterError` if there is none."""
+    try:
+        return kind_of(kind)
+    except KindError as e:
+        raise LifterError(str(e)) from None
+
+
 def build_network(kind: str, model_cfg: dict[str, Any]) -> nn.Module:
     """The network of ``kind`` from its config dict (as stored in checkpoints)."""
-    if kind == "dstformer":
-        return DSTformer(DSTConfig(**model_cfg))
-    if kind == "tcn":
-        cfg = dict(model_cfg)
-        cfg["filter_widths"] = tuple(cfg.get("filter_widths", (3, 3, 3, 3)))
-        return TemporalConvNet(TCNConfig(**cfg))
-    if kind == "mlp":
-        return FrameMLP(MLPConfig(**model_cfg))
-    raise LifterError(f"unknown lifter kind {kind!r}; known: {list(KINDS)}")
+    return lifter_kind(kind).build(model_cfg)
 
 
 def clean_keypoints(keypoints: np.ndarray) -> np.ndarray:
@@ -113,10 +113,10 @@ class Lifter:
     """A trained lifting network with its inference settings.
 
     Args:
-        kind: ``dstformer``, ``tcn`` or ``mlp``.
+        kind: the kind's name (``dstformer``, ``tcn``, ``mlp``: :data:`~.kinds.KINDS`).
         net: the network (put in eval mode here).
         model_cfg: the network's config dict (saved with it).
-        prune: pruning for a DSTformer; None = unpruned.
+        prune: pruning, for a kind that can prune (a DSTformer); None = unpruned.
         name: display name (registry name or checkpoint path).
         meta: anything stored with the checkpoint (training config, metrics).
     """
@@ -130,11 +130,11 @@ class Lifter:
         name: str = "",
         meta: dict[str, Any] | None = None,
     ) -> None:
-        if kind not in KINDS:
-            raise LifterError(f"unknown lifter kind {kind!r}; known: {list(KINDS)}")
-        if prune is not None and kind != "dstformer":
-            raise LifterError(f"only a dstformer can prune frames, not a {kind}")
+        spec = lifter_kind(kind)
+        if prune is not None and not spec.can_prune:
+            raise LifterError(f"only a {kinds_with('can_prune')} can prune frames, not a {kind}")
         self.kind = kind
+        self.kind_spec = spec
         self.net = net.eval()
         self.model_cfg = dict(model_cfg)
         self.prune = prune
@@ -146,11 +146,26 @@ class Lifter:
     @property
     def clip_len(self) -> int:
         """Frames the network sees at once: F (dstformer), receptive field (tcn), 1 (mlp)."""
-        if self.kind == "dstformer":
-            return int(self.model_cfg.get("num_frames", 81))
-        if self.kind == "tcn":
-            return self.net.cfg.receptive_field  # type: ignore[union-attr]
-        return 1
+        return self.kind_spec.clip_len(self.net)
+
+    @property
+    def can_prune(self) -> bool:
+        """Frame pruning applies to this kind (:attr:`~.kinds.LifterKind.can_prune`)."""
+        return self.kind_spec.can_prune
+
+    @property
+    def supports_window_hop(self) -> bool:
+        """A stream can serve several frames per forward pass (:attr:`~.kinds.LifterKind.supports_window_hop`)."""
+        return self.kind_spec.supports_window_hop
+
+    @property
+    def supports_cached_stream(self) -> bool:
+        """The kind can stream causally with cached keys/values (weights permitting: :attr:`trained_causal`)."""
+        return self.kind_spec.supports_cached_stream
+
+    def history_frames(self, lookahead: int) -> int:
+        """Frames a stream keeps to emit each pose ``lookahead`` frames late."""
+        return self.kind_spec.history_frames(self.clip_len, lookahead)
 
     @property
     def trained_causal(self) -> bool:
@@ -167,45 +182,14 @@ class Lifter:
     # -- inference ----------------------------------------------------
     def forward(self, x: torch.Tensor, out_frames: torch.Tensor | None = None) -> torch.Tensor:
         """Network on a batch: dstformer/mlp ``(B, F, 17, 3)`` -> same shape; tcn ``(B, T+R-1)`` -> ``(B, T)``."""
-        if self.kind == "dstformer":
-            n = self.prune.prune_after if self.prune else 1
-            return self.net(x, pruner=self.pruner, prune_after=n, out_frames=out_frames)
-        y = self.net(x)
-        return y if out_frames is None else y[:, out_frames]
+        n = self.prune.prune_after if self.prune else 1
+        return self.kind_spec.forward(self.net, x, self.pruner, n, out_frames)
 
     @torch.inference_mode()
     def predict_sequence(self, keypoints: np.ndarray, stride: int | None = None, batch: int = 16) -> np.ndarray:
         """Lift a whole sequence: ``(T, 17, 3)`` screen coords -> ``(T, 17, 3)`` root-relative metres."""
         kp = torch.from_numpy(clean_keypoints(keypoints))
-        if self.kind == "mlp":
-            return self.net(kp[None]).squeeze(0).numpy()
-        if self.kind == "tcn":
-            R = self.clip_len
-            pad = (R - 1) // 2
-            x = torch.cat([kp[:1].expand(pad, -1, -1), kp, kp[-1:].expand(R - 1 - pad, -1, -1)])
-            return self.net(x[None]).squeeze(0).numpy()
-        return self._predict_windows(kp, stride or self.clip_len, batch)
-
-    def _predict_windows(self, kp: torch.Tensor, stride: int, batch: int) -> np.ndarray:
-        T, F = kp.shape[0], self.clip_len
-        if T < F:
-            idx = torch.floor(torch.linspace(0, T, F + 1)[:-1]).long().clamp_max(T - 1)
-            y = self.forward(kp[idx][None])[0]
-            out = torch.zeros(T, 17, 3).index_add_(0, idx, y)
-            cnt = torch.zeros(T).index_add_(0, idx, torch.ones(F))
-            return (out / cnt[:, None, None]).numpy()
-        starts = list(range(0, T - F + 1, stride))
-        if starts[-1] != T - F:
-            starts.append(T - F)
-        out = torch.zeros(T, 17, 3)
-        cnt = torch.zeros(T)
-        for i in range(0, len(starts), batch):
-            chunk = starts[i : i + batch]
-            y = self.forward(torch.stack([kp[s : s + F] for s in chunk]))
-            for s, ys in zip(chunk, y, strict=True):
-                out[s : s + F] += ys
-                cnt[s : s + F] += 1
-        return (out / cnt[:, None, None]).numpy()
+        return self.kind_spec.predict_sequence(self, kp, stride, batch)
 
     # -- persistence --------------------------------------------------
     def save(self, path: str | Path, extra: dict[str, Any] | None = None) -> None:

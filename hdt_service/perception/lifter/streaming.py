@@ -35,6 +35,7 @@ import numpy as np
 import torch
 
 from hdt_service.perception.lifter.causal import DEFAULT_CHUNKS, CausalStream
+from hdt_service.perception.lifter.kinds import kinds_with
 from hdt_service.perception.lifter.lifter import Lifter, LifterError, clean_keypoints
 
 MODES = ("auto", "window", "cached")
@@ -59,12 +60,14 @@ class StreamingLifter:
             raise LifterError(f"lookahead must be >= 0 frames, got {lookahead}")
         if not 1 <= hop <= lookahead + 1:
             raise LifterError(f"hop must be in 1..lookahead+1 = 1..{lookahead + 1}, got {hop}")
-        if hop > 1 and lifter.kind != "dstformer":
-            raise LifterError(f"hop > 1 only helps a dstformer, not a {lifter.kind}")
+        if hop > 1 and not lifter.supports_window_hop:
+            raise LifterError(f"hop > 1 only helps a {kinds_with('supports_window_hop')}, "
+                              f"not a {lifter.kind}")
         if mode not in MODES:
             raise LifterError(f"mode must be one of {MODES}, got {mode!r}")
         if mode == "auto":
-            mode = "cached" if lookahead == 0 and lifter.kind == "dstformer" and lifter.trained_causal else "window"
+            mode = ("cached" if lookahead == 0 and lifter.supports_cached_stream and lifter.trained_causal
+                    else "window")
         if mode == "cached" and lookahead != 0:
             raise LifterError(f"mode 'cached' is causal: it needs lookahead 0, got {lookahead}")
         self.mode = mode
@@ -72,8 +75,7 @@ class StreamingLifter:
         self.lifter = lifter
         self.lookahead = lookahead
         self.hop = hop
-        F = lifter.clip_len
-        self.history = F if lifter.kind == "dstformer" else (F - 1) // 2 + lookahead + 1
+        self.history = lifter.history_frames(lookahead)
         self.buffer: deque[np.ndarray] = deque(maxlen=self.history)
         self.t = -1  # index of the newest frame
         self._cache: dict[int, np.ndarray] = {}
@@ -119,22 +121,8 @@ class StreamingLifter:
     def _pose(self, e: int, newest: int) -> np.ndarray:
         if e in self._cache:
             return self._cache.pop(e)
-        lf = self.lifter
-        if lf.kind == "mlp":
-            x = self._window(self.t - e + 1)[:1]
-            return lf.forward(torch.from_numpy(x)[None])[0, 0].numpy()
-        if lf.kind == "tcn":
-            half = (lf.clip_len - 1) // 2
-            win = self._window(half + 1 + (newest - e))[: half * 2 + 1]
-            future = half * 2 + 1 - win.shape[0]
-            if future > 0:
-                win = np.concatenate([win, np.repeat(win[-1:], future, axis=0)])
-            return lf.forward(torch.from_numpy(win)[None])[0, 0].numpy()
-        F = lf.clip_len
-        slot0 = F - 1 - (newest - e)
-        served = torch.arange(slot0, min(F, slot0 + self.hop))
-        y = lf.forward(torch.from_numpy(self._window(F))[None], out_frames=served)[0].numpy()
+        y = self.lifter.kind_spec.stream_poses(self.lifter, self._window, newest - e, self.hop)
         # Frames e+1 .. are emitted on the next pushes from this same window.
-        for i in range(1, len(served)):
+        for i in range(1, len(y)):
             self._cache[e + i] = y[i]
         return y[0]

@@ -25,6 +25,7 @@ from hdt_service.metrics.pose import mpjpe_torch, mpjve_torch
 from hdt_service.perception.lifter.cards import sha256, ship_models
 from hdt_service.perception.lifter.config import PruneCfg, TrainConfig
 from hdt_service.perception.lifter.data import Augment, Sequence, Windows, augment, load_sequences
+from hdt_service.perception.lifter.kinds import kind_of
 from hdt_service.perception.lifter.lifter import PruneSpec, build_network
 from hdt_service.perception.lifter.pruners import FramePruner, make_pruner
 
@@ -40,12 +41,8 @@ class Split:
 
 
 def window_length(cfg: TrainConfig, net: torch.nn.Module) -> int:
-    """Input frames per training window."""
-    if cfg.kind == "dstformer":
-        return int(net.cfg.num_frames)  # type: ignore[union-attr]
-    if cfg.kind == "tcn":
-        return int(net.cfg.receptive_field) + cfg.out_frames - 1  # type: ignore[union-attr]
-    return cfg.out_frames
+    """Input frames per training window (:meth:`~.kinds.LifterKind.train_window`)."""
+    return kind_of(cfg.kind).train_window(net, cfg.out_frames)
 
 
 def load_split(cfg: TrainConfig, length: int) -> Split:
@@ -79,13 +76,8 @@ def draw_pruner(cfg: TrainConfig, rng: np.random.Generator) -> tuple[FramePruner
 
 def forward_train(cfg: TrainConfig, net: torch.nn.Module, x: torch.Tensor, y: torch.Tensor,
                   pruner: FramePruner | None, n: int, causal: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-    """Prediction and matching target for a batch (``causal``: dstformer, unpruned)."""
-    if cfg.kind == "dstformer":
-        return net(x, pruner=None if causal else pruner, prune_after=n, causal=causal), y
-    if cfg.kind == "tcn":
-        pad = (net.cfg.receptive_field - 1) // 2  # type: ignore[union-attr]
-        return net(x), y[:, pad : pad + cfg.out_frames]
-    return net(x), y
+    """Prediction and matching target for a batch (``causal``: unpruned, a kind that supports it)."""
+    return kind_of(cfg.kind).train_forward(net, x, y, pruner, n, causal, cfg.out_frames)
 
 
 def scaled_mpjpe(pred: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
