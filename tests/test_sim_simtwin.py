@@ -12,9 +12,10 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from hdt_service.sim.executor import CommandExecutor, CommandRejectedError, matrix_to_quat, quat_to_matrix
+from hdt_service.sim.executor import CommandExecutor, CommandRejectedError
 from hdt_service.sim.human import standing_skeleton
 from hdt_service.sim.robot import load_ur3
+from hdt_service.skeleton.rotations import matrix_to_quat
 from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus
 from hdt_service.twin.testing import child_env, free_tcp_port, hub_settings, spawn, wait_for
@@ -69,17 +70,11 @@ def test_invalid_commands_are_rejected_and_the_arm_holds(executor):
 def test_ee_pose_command_drives_the_tcp_to_the_pose(executor):
     target = np.array([0.30, -0.10, 0.15])
     down = np.diag([1.0, -1.0, -1.0])
-    executor.accept(_cmd(mode="ee_pose", ee_position=tuple(target), ee_orientation=matrix_to_quat(down)), 0.0)
+    executor.accept(_cmd(mode="ee_pose", ee_position=tuple(target), ee_orientation=tuple(matrix_to_quat(down))), 0.0)
     for i in range(150):
         executor.tick(0.002 * i, 0.02)
     p, R = executor.robot.tcp(executor.q)
     assert np.linalg.norm(p - target) < 1e-3 and np.abs(R - down).max() < 1e-2
-
-
-def test_quaternion_conversions_roundtrip():
-    R = quat_to_matrix((0.7, 0.1, -0.5, 0.3))
-    assert np.allclose(R @ R.T, np.eye(3), atol=1e-12)
-    assert np.allclose(quat_to_matrix(matrix_to_quat(R)), R, atol=1e-12)
 
 
 # ------------------------------------------------------------ the service --

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hdt_service.skeleton.layouts import H36M17
+from hdt_service.skeleton.rotations import rot_x, rot_y, rot_z
 
 # -- joint limits (radians) --------------------------------------------------
 ELBOW_MAX_FLEXION = np.deg2rad(150.0)
@@ -167,27 +168,6 @@ class Controls:
 
 
 # ---------------------------------------------------------------- rotations --
-
-
-def rot_z(a: np.ndarray) -> np.ndarray:
-    """``(T,)`` angles -> ``(T, 3, 3)`` rotations about z."""
-    c, s = np.cos(a), np.sin(a)
-    o, i = np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([c, -s, o], -1), np.stack([s, c, o], -1), np.stack([o, o, i], -1)], -2)
-
-
-def rot_y(a: np.ndarray) -> np.ndarray:
-    """Rotation about y; + tilts the z axis toward +x (forward flexion in the body frame)."""
-    c, s = np.cos(a), np.sin(a)
-    o, i = np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([c, o, s], -1), np.stack([o, i, o], -1), np.stack([-s, o, c], -1)], -2)
-
-
-def rot_x(a: np.ndarray) -> np.ndarray:
-    """Rotation about x; + tilts the z axis toward -y (bending to the right)."""
-    c, s = np.cos(a), np.sin(a)
-    o, i = np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([i, o, o], -1), np.stack([o, c, -s], -1), np.stack([o, s, c], -1)], -2)
 
 
 def _apply(R: np.ndarray, v: np.ndarray) -> np.ndarray:

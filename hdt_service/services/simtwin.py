@@ -213,7 +213,7 @@ class SimTwin:
         self.contacts = [c for c in self.scene.contacts() if _robot_touches_world(c)]
 
     def _publish_state(self) -> None:
-        from hdt_service.sim.executor import matrix_to_quat
+        from hdt_service.skeleton.rotations import matrix_to_quat
 
         p, R = self.robot.tcp(self.executor.q)
         d, m = self.scene.data, self.scene.model
@@ -223,7 +223,7 @@ class SimTwin:
             t_ns=time.time_ns(), seq=self.seq, model="ur3", joint_names=JOINT_NAMES,
             joint_positions=tuple(float(v) for v in self.executor.q),
             joint_velocities=tuple(float(v) for v in self.executor.qd),
-            ee_position=tuple(float(v) for v in p), ee_orientation=matrix_to_quat(R),
+            ee_position=tuple(float(v) for v in p), ee_orientation=tuple(float(v) for v in matrix_to_quat(R)),
             gripper=min(max(self.executor.gripper, 0.0), 1.0), link_names=ARM_LINKS, link_positions=links))
 
     def _publish_safety(self, status, human_stale: bool) -> None:

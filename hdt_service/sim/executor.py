@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hdt_service.sim.robot import UR3
+from hdt_service.skeleton.rotations import quat_to_matrix
 
 
 @dataclass
@@ -45,27 +46,6 @@ class ExecutorStatus:
 
 class CommandRejectedError(ValueError):
     """A command the robot cannot execute; the message says which field is wrong."""
-
-
-def quat_to_matrix(q: tuple[float, float, float, float]) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) -> rotation matrix (3, 3)."""
-    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def matrix_to_quat(R: np.ndarray) -> tuple[float, float, float, float]:
-    """Rotation matrix (3, 3) -> unit quaternion (w, x, y, z), w >= 0."""
-    import pinocchio as pin
-
-    q = pin.Quaternion(np.asarray(R, dtype=np.float64))
-    q.normalize()
-    w, x, y, z = q.w, q.x, q.y, q.z
-    s = -1.0 if w < 0 else 1.0
-    return (s * w, s * x, s * y, s * z)
 
 
 class CommandExecutor:

@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from hdt_service.skeleton.rotations import matrix_to_quat
+
 TCP_OFFSET_M = 0.10
 """Distance from the flange (tool0) to the tool centre point along tool0 z, metres."""
 GRIPPER_STROKE_M = 0.04
@@ -293,14 +295,6 @@ def load_ur3() -> UR3:
 
 # ----------------------------------------------------------------- MuJoCo --
 
-def _quat_wxyz(R: np.ndarray) -> np.ndarray:
-    import mujoco
-
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=np.float64).ravel())
-    return q
-
-
 def add_ur3_to_spec(spec, parent, robot: UR3 | None = None, prefix: str = "") -> dict[str, list[str]]:
     """Add the UR3 with its parallel gripper under MjSpec body ``parent``.
 
@@ -330,7 +324,7 @@ def add_ur3_to_spec(spec, parent, robot: UR3 | None = None, prefix: str = "") ->
                              if f.parentJoint == j and f.type.name == "BODY")].name
         place = m.jointPlacements[j]
         body = bodies[m.parents[j]].add_body(name=f"{prefix}{link}", pos=place.translation,
-                                             quat=_quat_wxyz(place.rotation))
+                                             quat=matrix_to_quat(place.rotation))
         inert = m.inertias[j]
         body.mass = float(inert.mass)
         body.ipos = inert.lever
@@ -353,7 +347,7 @@ def add_ur3_to_spec(spec, parent, robot: UR3 | None = None, prefix: str = "") ->
         actuators.append(act.name)
     tool0 = m.frames[robot.tool0_frame]
     flange = bodies[tool0.parentJoint].add_body(name=f"{prefix}tool0", pos=tool0.placement.translation,
-                                                quat=_quat_wxyz(tool0.placement.rotation))
+                                                quat=matrix_to_quat(tool0.placement.rotation))
     fingers = _add_gripper(spec, flange, prefix)
     actuators += [f"{prefix}act_finger_l", f"{prefix}act_finger_r"]
     return {"arm_joints": joint_names, "finger_joints": fingers, "actuators": actuators, "tcp_site": [f"{prefix}tcp"]}

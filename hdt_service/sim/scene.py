@@ -38,6 +38,7 @@ from hdt_service.sim.tasks import (
     Task,
 )
 from hdt_service.skeleton.camera import Camera
+from hdt_service.skeleton.rotations import matrix_to_quat
 
 SCENE_CONTYPE, SCENE_CONAFFINITY = 2, 3
 """Collision bits of scene geoms: they touch each other and the robot (see robot.ROBOT_CONTYPE)."""
@@ -86,14 +87,6 @@ DEFAULT_CAMERAS = (
 """Cameras of every scene: an oblique overview and a near-top-down view of the bench."""
 
 
-def _quat(R: np.ndarray) -> np.ndarray:
-    import mujoco
-
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=np.float64).ravel())
-    return q
-
-
 def add_camera(spec, cam: Camera) -> None:
     """Add ``cam`` to the MjSpec world; MuJoCo cameras look along their -z with y up, hence the axis flip."""
     if abs(cam.focal_length[0] - cam.focal_length[1]) > 1e-3 * cam.focal_length[0]:
@@ -102,7 +95,7 @@ def add_camera(spec, cam: Camera) -> None:
         raise SceneCameraError(f"camera {cam.id}: principal point {cam.center.tolist()} is not the image centre")
     R_mj = cam.R_world_to_cam.T @ np.diag([1.0, -1.0, -1.0])
     fovy = float(np.degrees(2 * np.arctan(cam.res_h / 2 / cam.focal_length[1])))
-    spec.worldbody.add_camera(name=cam.id, pos=cam.translation, quat=_quat(R_mj), fovy=fovy)
+    spec.worldbody.add_camera(name=cam.id, pos=cam.translation, quat=matrix_to_quat(R_mj), fovy=fovy)
 
 
 def build_scene_spec(robot: UR3 | None = None, cameras: tuple[Camera, ...] = DEFAULT_CAMERAS,

@@ -26,6 +26,7 @@ import numpy as np
 import rerun as rr
 
 from hdt_service.skeleton.layouts import H36M17
+from hdt_service.skeleton.rotations import wxyz_to_xyzw
 from hdt_service.twin import schema as s
 
 BONES = np.asarray(H36M17.bones())  # (16, 2) parent, child
@@ -34,8 +35,8 @@ ALERT_LEVEL = {"clear": "INFO", "warning": "WARN", "slow": "WARN", "stop": "ERRO
 
 
 def _xyzw(q: tuple[float, float, float, float]) -> rr.Quaternion:
-    w, x, y, z = q
-    return rr.Quaternion(xyzw=[x, y, z, w])
+    """A twin quaternion (w, x, y, z) as Rerun's scalar-last quaternion."""
+    return rr.Quaternion(xyzw=wxyz_to_xyzw(q))
 
 
 class TwinLogger:
