@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import subprocess
 import textwrap
 import threading
 import time
@@ -16,8 +17,10 @@ from hdt_service.twin.testing import child_env, free_tcp_port, hub_settings, nod
 T0 = 1_700_000_000_000_000_000
 REPEATS = 3
 
-# The publishing process: every message type, REPEATS times, once a subscriber matches.
+# The publishing process: every message type, REPEATS times, once a subscriber matches; then it keeps its
+# session open until the test closes its stdin (so the last, raw put is not lost by closing at once).
 PUBLISHER = textwrap.dedent(f"""
+    import sys
     from hdt_service.config import Settings
     from hdt_service.twin import samples
     from hdt_service.twin.bus import Bus
@@ -28,7 +31,7 @@ PUBLISHER = textwrap.dedent(f"""
                 assert pub.wait_matched(10.0), "no subscriber"
                 pub.put(msg)
         bus.session.put(bus.keys.skeleton("0"), b"{{not json")
-        import time; time.sleep(0.5)
+        sys.stdin.read()
 """)
 
 
@@ -48,10 +51,11 @@ def test_every_message_type_round_trips_between_processes(port: int) -> None:
     expected = [m for seq in range(REPEATS) for m in samples.every_message(T0 + seq, seq=seq)]
     with Bus(hub_settings(port), service="sub", hub=True) as bus:
         sub = bus.subscribe(bus.keys.everything, on_message)
-        child = spawn(["-c", PUBLISHER], child_env(port, listen=False))
-        _out, err = child.communicate(timeout=60)
+        child = spawn(["-c", PUBLISHER], child_env(port, listen=False), stdin=subprocess.PIPE)
+        arrived = wait_for(lambda: sub.stats()["received"] >= len(expected) + 1 or child.poll() is not None, 60)
+        _out, err = child.communicate(input="", timeout=30)
         assert child.returncode == 0, err
-        assert wait_for(lambda: sub.stats()["received"] >= len(expected) + 1, 10)
+        assert arrived and sub.stats()["received"] == len(expected) + 1, sub.stats()
         sub.wait_idle()
         stats = sub.stats()
     by_type = {}

@@ -18,6 +18,7 @@ from hdt_service.skeleton.camera import cameras_for
 from hdt_service.twin import samples
 from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus, Delivery
+from hdt_service.twin.recording import RecordLine, encode_line
 from hdt_service.twin.testing import child_env, free_tcp_port, hub_settings, node_settings, spawn, wait_for
 
 CLIENTS = Path(__file__).resolve().parents[1] / "clients"
@@ -63,13 +64,12 @@ def test_every_client_has_help() -> None:
         assert "--connect" in out
 
 
-def test_recorder_then_replay_reproduces_the_clip_in_order(hub, clip, tmp_path: Path) -> None:
+def test_the_recorder_writes_every_sample_of_a_replayed_clip_in_order(hub, clip, tmp_path: Path) -> None:
     port, bus = hub
     path, frames = clip
     rec = tmp_path / "run.jsonl"
-    ep = f"tcp/127.0.0.1:{port}"
-    recorder = spawn([str(CLIENTS / "record.py"), "--connect", ep, "--out", str(rec), "--count", str(FRAMES)],
-                     child_env(port, listen=False))  # fmt: skip
+    recorder = spawn([str(CLIENTS / "record.py"), "--connect", f"tcp/127.0.0.1:{port}", "--out", str(rec),
+                      "--count", str(FRAMES)], child_env(port, listen=False))  # fmt: skip
     assert wait_for(lambda: len(bus.session.info.peers_zid()) >= 1, 15)
     player = _hdt(["replay", f"h36m:{path}", "--subject", "S1", "--action", "Walking", "--wait", "15"], port)
     _out, err = player.communicate(timeout=60)
@@ -85,13 +85,21 @@ def test_recorder_then_replay_reproduces_the_clip_in_order(hub, clip, tmp_path: 
     np.testing.assert_allclose(np.stack([m.joints_array() for m in msgs]), frames, atol=1e-6)
     assert all(m.frame == "world" and m.track == "0" for m in msgs)
 
+
+def test_the_replay_client_republishes_a_recording_at_its_recorded_pace(hub, tmp_path: Path) -> None:
+    port, bus = hub
+    t0, period_ns = time.time_ns(), 20_000_000  # a 50 Hz recording
+    msgs = [samples.skeleton(t0 + i * period_ns, seq=i) for i in range(FRAMES)]
+    rec = tmp_path / "run.jsonl"
+    rec.write_bytes(b"".join(encode_line(RecordLine.of(bus.keys.skeleton("0"), m.t_ns, s.encode(m))) for m in msgs))
     got, sub = _collect(bus, bus.keys.skeletons)
-    player = spawn([str(CLIENTS / "replay.py"), str(rec), "--connect", ep], child_env(port, listen=False))
+    player = spawn([str(CLIENTS / "replay.py"), str(rec), "--connect", f"tcp/127.0.0.1:{port}"],
+                   child_env(port, listen=False))  # fmt: skip
     _out, err = player.communicate(timeout=60)
     assert player.returncode == 0, err
     assert wait_for(lambda: sub.stats()["valid"] == FRAMES, 10), sub.stats()
     assert [d.message for d in got] == msgs  # byte-for-byte replay decodes to the same messages
-    span_recorded = (lines[-1]["t_ns"] - lines[0]["t_ns"]) / 1e9
+    span_recorded = (FRAMES - 1) * period_ns / 1e9
     span_replayed = (got[-1].t_recv_ns - got[0].t_recv_ns) / 1e9
     assert span_replayed >= 0.9 * span_recorded  # paced by the recorded times, not sent in a burst
 
@@ -143,11 +151,10 @@ def test_print_skeleton_prints_live_skeletons(hub) -> None:
                  child_env(port, listen=False))  # fmt: skip
     pub = bus.publisher(bus.keys.skeleton("0"))
     assert pub.wait_matched(15)
-    seq = 0
-    while proc.poll() is None and seq < 500:
+    for seq in range(500):  # at 50 Hz until the client has printed its three and exited
         pub.put(samples.skeleton(time.time_ns(), seq=seq))
-        seq += 1
-        time.sleep(0.02)
+        if wait_for(lambda: proc.poll() is not None, timeout=0.02):
+            break
     out, err = proc.communicate(timeout=10)
     assert proc.returncode == 0, err
     lines = out.strip().splitlines()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import socket
 import subprocess
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -16,8 +17,8 @@ import rerun as rr
 from hdt_service.data.h36m import save_3d
 from hdt_service.twin import samples
 from hdt_service.twin.bus import Bus
-from hdt_service.twin.testing import child_env, free_tcp_port, hub_settings, spawn, wait_for
-from hdt_service.viz.live import rerun_binary
+from hdt_service.twin.testing import child_env, free_tcp_port, hub_settings, node_settings, spawn, wait_for
+from hdt_service.viz.live import VizOptions, rerun_binary, run
 from hdt_service.viz.rerun_log import TwinLogger
 
 FRAMES = 25
@@ -72,7 +73,8 @@ def test_viz_saves_a_recording_of_a_replayed_clip(tmp_path: Path, xdg) -> None:
                             "--rate", "100", "--wait", "15"], child_env(port, listen=False))  # fmt: skip
             _out, err = player.communicate(timeout=60)
             assert player.returncode == 0, err
-            time.sleep(0.5)
+            time.sleep(0.5)  # let the last samples land: hdt viz tells what it logged only on exit, so there
+            # is no condition to wait on across the process boundary
         finally:
             viz.send_signal(signal.SIGTERM)
             out, err = viz.communicate(timeout=30)
@@ -92,8 +94,7 @@ def _port_open(port: int) -> bool:
 
 def test_viz_serves_the_web_viewer_on_loopback_and_stops_it(xdg) -> None:
     web, grpc = free_tcp_port(), free_tcp_port()
-    args = ["-m", "hdt_service.cli", "viz", "--serve", "--web-port", str(web), "--grpc-port", str(grpc),
-            "--duration", "4"]  # fmt: skip
+    args = ["-m", "hdt_service.cli", "viz", "--serve", "--web-port", str(web), "--grpc-port", str(grpc)]
     viz = spawn(args, child_env(free_tcp_port(), listen=False, extra=xdg))
     try:
         assert wait_for(lambda: _port_open(web), 20), "web viewer port never opened"
@@ -101,10 +102,19 @@ def test_viz_serves_the_web_viewer_on_loopback_and_stops_it(xdg) -> None:
             assert resp.status == 200
             assert "Rerun" in resp.read().decode("utf-8", "replace")
     finally:
+        viz.send_signal(signal.SIGTERM)
         _out, err = viz.communicate(timeout=30)
     assert viz.returncode == 0, err
     assert f"http://127.0.0.1:{web}/?url=" in err
     assert wait_for(lambda: not _port_open(web), 10), "the web viewer outlived hdt viz"
+
+
+def test_viz_stops_by_itself_after_its_duration(tmp_path: Path, xdg) -> None:
+    opts = VizOptions(save=tmp_path / "short.rrd", duration_s=0.2)
+    t = time.monotonic()
+    assert run(node_settings(free_tcp_port()), opts, threading.Event()) == 0
+    assert time.monotonic() - t < 10.0
+    assert opts.save.exists()
 
 
 def test_an_object_with_a_known_mesh_gets_it_drawn_at_its_pose(tmp_path: Path, xdg) -> None:

@@ -58,8 +58,11 @@ def spawn(args: Sequence[str], env: dict[str, str], **kw: object) -> subprocess.
     )
 
 
-def wait_for(predicate: Callable[[], bool], timeout: float = 10.0, interval: float = 0.02) -> bool:
-    """Poll ``predicate`` until it is true (True) or ``timeout`` seconds pass (False)."""
+def wait_for(predicate: Callable[[], bool], timeout: float = 10.0, interval: float = 0.005) -> bool:
+    """Poll ``predicate`` every ``interval`` seconds until it is true (True) or ``timeout`` seconds pass (False).
+
+    Tests wait on a condition with this, never on a fixed ``time.sleep``.
+    """
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if predicate():
