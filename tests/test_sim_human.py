@@ -85,16 +85,24 @@ def test_clip_human_interpolates_between_frames():
     assert np.allclose(human.step(0.05), 0.5)
 
 
-def test_bad_clips_and_skeletons_are_rejected_with_their_shape():
+def test_a_clip_of_the_wrong_shape_is_rejected_with_its_shape():
     with pytest.raises(HumanModelError, match=r"\(5, 3\)"):
         ClipHuman([np.zeros((5, 3))])
+
+
+def test_a_skeleton_with_nan_is_rejected():
     with pytest.raises(HumanModelError, match="NaN"):
         LiveHuman().set(np.full((17, 3), np.nan), 0)
 
 
-def test_live_human_reports_the_last_skeleton():
+def test_live_human_is_unknown_until_a_skeleton_arrives():
     live = LiveHuman()
     assert not live.known
+    assert np.allclose(live.step(0.1), standing_skeleton())
+
+
+def test_live_human_reports_the_last_skeleton():
+    live = LiveHuman()
     sk = standing_skeleton() + 0.1
     live.set(sk, 123)
     assert live.known and live.t_ns == 123
@@ -107,10 +115,13 @@ def test_static_human_never_moves():
     assert np.array_equal(human.step(1.0), first)
 
 
-def test_hmm_fit_finds_populated_states_and_roundtrips(hmm, tmp_path):
+def test_hmm_fit_keeps_only_populated_states(hmm):
     assert 2 <= hmm.n_states <= 4
     assert np.allclose(hmm.transmat.sum(axis=1), 1.0)
     assert np.all(np.sqrt(hmm.covars) < 0.3)  # no empty state with its meaningless initial spread
+
+
+def test_a_saved_hmm_loads_back_the_same(hmm, tmp_path):
     hmm.save(tmp_path / "w.npz")
     again = WorkerHMM.load(tmp_path / "w.npz")
     assert np.allclose(again.means, hmm.means) and np.allclose(again.transmat, hmm.transmat)
