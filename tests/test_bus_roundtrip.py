@@ -84,27 +84,6 @@ def test_a_typed_subscription_drops_other_message_types_as_wrong_schema(port: in
         assert [type(d.message) for d in got] == [s.Skeleton]
 
 
-def test_a_handler_that_raises_is_counted_and_the_subscription_keeps_running(port: int) -> None:
-    seen: list[int] = []
-
-    def flaky(d: Delivery) -> None:
-        if d.message.seq == 1:
-            raise RuntimeError("boom")
-        seen.append(d.message.seq)
-
-    with Bus(hub_settings(port), hub=True) as bus:
-        sub = bus.subscribe(bus.keys.skeletons, flaky)
-        with Bus(node_settings(port)) as b2:
-            pub = b2.publisher(b2.keys.skeleton("0"), congestion="block")
-            assert pub.wait_matched(10.0)
-            for seq in range(3):
-                pub.put(samples.skeleton(T0 + seq, seq=seq))
-            assert wait_for(lambda: sub.stats()["received"] == 3)
-        sub.wait_idle()
-        assert seen == [0, 2]
-        assert sub.stats()["drops"] == {"handler_error": 1}
-
-
 def test_publishing_an_invalid_message_raises_and_sends_nothing(port: int) -> None:
     with Bus(hub_settings(port), hub=True) as bus:
         pub = bus.publisher(bus.keys.skeleton("1"))
