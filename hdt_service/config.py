@@ -4,6 +4,11 @@ Values come from, in order of precedence: keyword arguments, ``HDT_*``
 environment variables, an optional TOML file (``HDT_CONFIG=path.toml``), defaults.
 Lists (endpoints) are comma-separated in the environment:
 ``HDT_ZENOH_CONNECT=tcp/127.0.0.1:7447,tcp/10.0.0.2:7447``.
+
+A service extends :class:`Settings` with one section of its own (a pydantic model named after
+the service, e.g. ``SimTwinSettings.simtwin``), set from the environment with a double
+underscore (``HDT_SIMTWIN__RATE_HZ=30``) or from a ``[simtwin]`` table of the TOML file; so
+every service has one settings object, printed whole at start.
 """
 
 from __future__ import annotations
@@ -11,7 +16,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import Field, field_validator
 from pydantic_settings import (
@@ -23,6 +28,7 @@ from pydantic_settings import (
 )
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+S = TypeVar("S", bound="Settings")
 
 
 class Settings(BaseSettings):
@@ -46,7 +52,7 @@ class Settings(BaseSettings):
         twin_history: messages kept per key in the twin's history ring buffers.
     """
 
-    model_config = SettingsConfigDict(env_prefix="HDT_", extra="ignore")
+    model_config = SettingsConfigDict(env_prefix="HDT_", extra="ignore", env_nested_delimiter="__")
 
     cell: str = "cell0"
     zenoh_mode: Literal["peer", "client"] = "peer"
@@ -93,5 +99,32 @@ class Settings(BaseSettings):
         return tuple(sources)
 
     def describe(self) -> str:
-        """One line per setting, for the start-up banner of every service."""
-        return "\n".join(f"  {k} = {v!r}" for k, v in self.model_dump().items())
+        """One line per setting (one per field of a service's section), for the start-up banner of every service."""
+        lines = []
+        for k, v in self.model_dump().items():
+            if _is_section(type(self), k):
+                lines += [f"  {k}.{sk} = {sv!r}" for sk, sv in v.items()]
+            else:
+                lines.append(f"  {k} = {v!r}")
+        return "\n".join(lines)
+
+    def extend(self, cls: type[S], **sections: Any) -> S:
+        """These settings as the service settings ``cls`` (a subclass), with ``sections`` given (else from the env)."""
+        return cls(**self.model_dump(), **sections)
+
+
+def _is_section(cls: type[Settings], name: str) -> bool:
+    """A field that is a service's section (a pydantic model), printed field by field."""
+    from pydantic import BaseModel
+
+    ann = cls.__pydantic_fields__[name].annotation
+    return isinstance(ann, type) and issubclass(ann, BaseModel)
+
+
+def validation_message(e: Exception) -> str:
+    """One line from a pydantic ``ValidationError`` (``field: message``), or ``str(e)`` for any other error."""
+    errors = getattr(e, "errors", None)
+    if not callable(errors):
+        return str(e)
+    err = errors()[0]
+    return f"{'.'.join(str(p) for p in err['loc'])}: {err['msg']}"

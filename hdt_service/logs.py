@@ -5,6 +5,26 @@ from __future__ import annotations
 import logging
 import os
 import sys
+from typing import TextIO
+
+
+class _StderrHandler(logging.StreamHandler):
+    """A stream handler that writes to whatever ``sys.stderr`` is now, not to the one it was created with.
+
+    Test runners and embedding code swap ``sys.stderr``; a handler holding the old one would
+    write to a closed file from a service thread that outlives the swap.
+    """
+
+    def __init__(self) -> None:
+        super().__init__(sys.stderr)
+
+    @property  # type: ignore[override]
+    def stream(self) -> TextIO:
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value) -> None:
+        pass
 
 
 def setup_logging(service: str, level: str | None = None) -> logging.Logger:
@@ -12,7 +32,7 @@ def setup_logging(service: str, level: str | None = None) -> logging.Logger:
     lvl = (level or os.environ.get("HDT_LOG_LEVEL", "INFO")).upper()
     root = logging.getLogger()
     if not any(getattr(h, "_hdt", False) for h in root.handlers):
-        h = logging.StreamHandler(sys.stderr)
+        h = _StderrHandler()
         h.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
         h._hdt = True  # type: ignore[attr-defined]
         root.addHandler(h)

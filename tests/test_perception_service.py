@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -11,7 +13,7 @@ import torch
 
 from hdt_service.perception.lifter.baselines import FrameMLP, MLPConfig
 from hdt_service.perception.lifter.lifter import Lifter
-from hdt_service.services.perception import PerceptionService
+from hdt_service.services.perception import PerceptionConfig, PerceptionService, PerceptionSettings
 from hdt_service.skeleton import h36m_cameras
 from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus
@@ -40,18 +42,33 @@ def _keypoints(cam, t_ns: int, seq: int, camera_id: str, pelvis_conf: float = 1.
     )  # fmt: skip
 
 
+@contextmanager
+def _running_service(port: int, cam, **config) -> Iterator[PerceptionService]:
+    """The service on its own injected bus, ``run`` on a thread (as ``hdt serve perception`` runs it)."""
+    settings = node_settings(port).extend(PerceptionSettings, perception=PerceptionConfig(**config))
+    stop = threading.Event()
+    with Bus(settings, service="perception") as bus:
+        svc = PerceptionService(settings, bus, lifter=_untrained_mlp(), cameras={cam.id: cam})
+        runner = threading.Thread(target=svc.run, args=(stop,), daemon=True)
+        runner.start()
+        try:
+            yield svc
+        finally:
+            stop.set()
+            runner.join(timeout=5)
+            svc.close()
+
+
 @pytest.fixture
 def buses():
     port = free_tcp_port()
     cam = h36m_cameras()["S9"][0]
-    with Bus(hub_settings(port), service="test", hub=True) as hub:
-        svc = PerceptionService(node_settings(port), _untrained_mlp(), {cam.id: cam}, lookahead=0,
-                                placement="ground", ankle_height_m=0.0)  # fmt: skip
-        try:
-            assert hub.wait_connected(10)
-            yield hub, svc, cam
-        finally:
-            svc.close()
+    with (
+        Bus(hub_settings(port), service="test", hub=True) as hub,
+        _running_service(port, cam, lookahead=0, placement="ground", ankle_height_m=0.0) as svc,
+    ):
+        assert hub.wait_connected(10)
+        yield hub, svc, cam
 
 
 def test_each_keypoints_frame_becomes_a_world_skeleton_on_the_floor(buses) -> None:
@@ -103,7 +120,7 @@ def test_lookahead_delays_each_pose_by_that_many_frames_and_keeps_its_timestamp(
     cam = h36m_cameras()["S9"][0]
     with (
         Bus(hub_settings(port), service="test", hub=True) as hub,
-        PerceptionService(node_settings(port), _untrained_mlp(), {cam.id: cam}, lookahead=2) as svc,
+        _running_service(port, cam, lookahead=2) as svc,
     ):
         assert hub.wait_connected(10)
         got = []

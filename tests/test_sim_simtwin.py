@@ -106,7 +106,7 @@ def _skeleton(joints: np.ndarray, seq: int) -> s.Skeleton:
 
 def test_simtwin_mirrors_skeleton_executes_command_and_publishes_state(simtwin):
     bus, _ = simtwin
-    states, safety, lock = [], [], threading.Lock()
+    states, scenes, safety, lock = [], [], [], threading.Lock()
 
     def keep(into):
         def handler(d):
@@ -115,6 +115,7 @@ def test_simtwin_mirrors_skeleton_executes_command_and_publishes_state(simtwin):
         return handler
 
     bus.subscribe(bus.keys.robot_state, keep(states), expected=s.RobotState)
+    bus.subscribe(bus.keys.scene, keep(scenes), expected=s.SceneState)
     bus.subscribe(bus.keys.safety, keep(safety), expected=s.SafetyState)
     assert wait_for(lambda: len(states) > 3, 15), "no robot state from the simtwin"
     q0 = np.array(states[-1].joint_positions)
@@ -133,20 +134,35 @@ def test_simtwin_mirrors_skeleton_executes_command_and_publishes_state(simtwin):
     assert status["mode"] == "joint_position" and status["d_rh"] is not None and status["d_rh"] > 0
     assert not status["contacts"]
 
-    # the worker's wrist on the tool: a contact, reported on the safety stream
+    assert not last.protective_stop
+
+    # the worker's wrist on the tool: a contact, reported in the scene
     tcp = np.array(last.ee_position)
     inside = standing_skeleton()
     inside += tcp - inside[16]
     skel.put(_skeleton(inside, 100))
-    assert wait_for(lambda: any(m.collision for m in safety), 5), safety
-    hit = next(m for m in safety if m.collision)
-    assert hit.protective_stop and "human" in hit.reason
+    assert wait_for(lambda: any(any("human" in c for c in m.contacts) for m in scenes), 5), scenes[-1:]
 
-    # the command stream went quiet: the arm holds in a protective stop
-    assert wait_for(lambda: any(m.protective_stop and "stale" in m.reason for m in safety), 5), safety
+    # the command stream went quiet: the robot side reports its protective stop and holds
+    assert wait_for(lambda: states[-1].protective_stop and "stale" in states[-1].stop_reason, 5), states[-1]
     held = np.array(states[-1].joint_positions)
-    time.sleep(0.3)
+    n = len(states)
+    assert wait_for(lambda: len(states) > n + 10, 5)
     assert np.allclose(states[-1].joint_positions, held)
+    assert safety == []  # the planner owns the safety stream, not the simulation twin
+
+
+def test_simtwin_publishes_the_task_scene_a_planner_needs(simtwin):
+    bus, _ = simtwin
+    scenes = []
+    bus.subscribe(bus.keys.scene, lambda d: scenes.append(d.message), expected=s.SceneState)
+    assert wait_for(lambda: len(scenes) > 5, 15), "no scene from the simtwin"
+    first, last = scenes[0], scenes[-1]
+    assert last.task == "pick_place" and last.stage == "approach"
+    assert last.target is not None and last.place is not None and len(last.obstacles) == 1
+    # the board moves (5-10 cm/s) and the cube on it with the board
+    assert last.board_y != first.board_y and 0.05 <= abs(last.board_velocity) <= 0.10
+    assert last.target[1] - first.target[1] == pytest.approx(last.board_y - first.board_y, abs=1e-9)
 
 
 def test_simtwin_renders_on_request(simtwin):

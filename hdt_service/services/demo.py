@@ -20,6 +20,7 @@ was measured.
 from __future__ import annotations
 
 import json
+import logging
 import threading
 import time
 from dataclasses import dataclass, field
@@ -29,9 +30,8 @@ from typing import Any
 import numpy as np
 
 from hdt_service.config import Settings
-from hdt_service.logs import setup_logging
 
-log = setup_logging("demo")
+log = logging.getLogger("hdt.demo")
 REPO = Path(__file__).resolve().parents[2]
 SAMPLE = REPO / "pose_data" / "sample"
 
@@ -78,25 +78,14 @@ def evaluate_lifters(out: Path, sample: Path, subject: str = "S9") -> dict[str, 
 # ------------------------------------------------------------ 2. live twin --
 
 
-def _port_free(port: int) -> bool:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        try:
-            sock.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
 def _hub_settings(port: int | None) -> Settings:
     """The demo hub's settings: ``port``, else ``HDT_ZENOH_LISTEN``, else 7447 (a free port if 7447 is taken)."""
+    from hdt_service.twin.ports import free_tcp_port, port_free
+
     base = Settings()
     if port is None and not base.zenoh_listen:
         port = 7447
-        if not _port_free(port):
-            from hdt_service.twin.testing import free_tcp_port
-
+        if not port_free(port):
             port = free_tcp_port()
             log.warning("tcp/127.0.0.1:7447 is taken (is `hdt serve twin` running?): the demo's hub uses port %d",
                         port)  # fmt: skip
@@ -115,6 +104,7 @@ def live_twin(out: Path, sample: Path, subject: str = "S9", action: str = "Reach
     from hdt_service.services.twin import TwinService
     from hdt_service.skeleton.camera import load_cameras
     from hdt_service.twin import schema as s
+    from hdt_service.twin.bus import Bus
     from hdt_service.viz.live import VizOptions
     from hdt_service.viz.live import run as viz_run
 
@@ -129,7 +119,15 @@ def live_twin(out: Path, sample: Path, subject: str = "S9", action: str = "Reach
     lock = threading.Lock()
     stop_viz = threading.Event()
     rrd = out / "live.rrd"
-    with TwinService(hub) as twin, PerceptionService(node, load_lifter("ac-hpe"), {cam.id: cam}) as perc:
+    stop_services = threading.Event()
+    with Bus(hub, service="twin", hub=True) as hub_bus, Bus(node, service="perception") as perc_bus:
+        twin = TwinService(hub, hub_bus)
+        perc = PerceptionService(node, perc_bus, lifter=load_lifter("ac-hpe"), cameras={cam.id: cam})
+        hub_bus.declare_alive("twin")
+        perc_bus.declare_alive("perception")
+        services = [threading.Thread(target=svc.run, args=(stop_services,), daemon=True) for svc in (twin, perc)]
+        for t in services:
+            t.start()
 
         def on_skeleton(d) -> None:
             with lock:
@@ -161,6 +159,11 @@ def live_twin(out: Path, sample: Path, subject: str = "S9", action: str = "Reach
         snapshot = twin.snapshot()
         stats = perc.stats()
         stream = f"{perc.stream_mode} stream, look-ahead {perc.lookahead} frames"
+        stop_services.set()
+        for t in services:
+            t.join(timeout=5)
+        perc.close()
+        twin.close()
     stop_viz.set()
     viz.join(timeout=10)
 

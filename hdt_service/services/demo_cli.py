@@ -19,8 +19,10 @@ def demo(
     from rich.console import Console
     from rich.markdown import Markdown
 
+    from hdt_service.logs import setup_logging
     from hdt_service.services import demo as d
 
+    setup_logging("demo")
     res = d.run(out, episodes=episodes, port=port)
     Console().print(Markdown(d.summary_markdown(res)))
     typer.echo(f"\nresults in {out}/ (summary.md, summary.json, eval/<model>/, live.rrd, twin_snapshot.json)")

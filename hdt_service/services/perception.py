@@ -23,27 +23,87 @@ leaves and comes back is not mixed with their old frames.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import ClassVar, Literal
 
 import numpy as np
 import torch
+from pydantic import BaseModel, Field
 
 from hdt_service.config import Settings
-from hdt_service.logs import setup_logging
 from hdt_service.perception.lifter.lifter import Lifter
 from hdt_service.perception.lifter.streaming import StreamingLifter
 from hdt_service.perception.placement import PlacementError, place_by_reprojection, place_on_ground
+from hdt_service.services.base import serve
 from hdt_service.skeleton.camera import Camera, normalize_screen
 from hdt_service.skeleton.layouts import H36M17
 from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus, Delivery
 
 SERVICE = "perception"
-log = setup_logging(SERVICE)
+log = logging.getLogger(f"hdt.{SERVICE}")
 PELVIS = H36M17.index("pelvis")
+
+
+class PerceptionConfig(BaseModel):
+    """The perception service's section (``HDT_PERCEPTION__*``, TOML ``[perception]``).
+
+    Attributes:
+        model: lifter name (``ac-hpe``, ``ac-hpe-full``, ``tcn``, ``mlp``) or a ``.pt`` path.
+        cameras_file: cameras JSON (the ``hdt eval h36m --cameras-file`` format) with this cell's rig.
+        subject: which entry of the cameras file is the rig (default: the only one).
+        lookahead: frames of delay of the streaming lifter (0 = causal).
+        placement: ``reprojection`` (default) or ``ground`` (see :mod:`~hdt_service.perception.placement`).
+        floor_z: world height of the floor, metres (``ground``).
+        ankle_height_m: ankle joint height above the floor when standing, metres (``ground``).
+        flush_after_s: a stream silent this long publishes the poses it still owes and ends
+            (its next frame starts afresh).
+        torch_threads: torch intra-op threads of this process (``torch.set_num_threads``). 1 by
+            default: the per-frame stream is hundreds of small ops, and with 2 threads their OpenMP
+            workers fought the service's own threads (a one-off harness calling ``demo.live_twin``: p50
+            latency 258 ms with 2, 8.5 ms with 1; ``make demo`` prints its own p50).
+        status_interval_s: seconds between status log lines.
+    """
+
+    model: str = "ac-hpe"
+    cameras_file: Path | None = None
+    subject: str | None = None
+    lookahead: int = Field(0, ge=0)
+    placement: Literal["reprojection", "ground"] = "reprojection"
+    floor_z: float = 0.0
+    ankle_height_m: float = 0.07
+    flush_after_s: float = Field(0.25, gt=0.0)
+    torch_threads: int = Field(1, ge=1)
+    status_interval_s: float = Field(10.0, gt=0.0)
+
+
+class PerceptionSettings(Settings):
+    """Bus settings plus the perception service's section."""
+
+    perception: PerceptionConfig = Field(default_factory=PerceptionConfig)
+
+
+def load_rig(config: PerceptionConfig) -> dict[str, Camera]:
+    """The calibrated cameras of ``config.cameras_file`` (entry ``config.subject``) by id; raises ValueError."""
+    from hdt_service.skeleton.camera import load_cameras
+
+    if config.cameras_file is None:
+        raise ValueError("perception needs a cameras file (--cameras-file or HDT_PERCEPTION__CAMERAS_FILE)")
+    rig = load_cameras(config.cameras_file)
+    subject = config.subject
+    if subject is None:
+        if len(rig) != 1:
+            raise ValueError(f"{config.cameras_file} has rigs {sorted(rig)}: pass --subject")
+        subject = next(iter(rig))
+    if subject not in rig:
+        raise ValueError(f"{config.cameras_file} has no entry {subject!r} (has {sorted(rig)})")
+    return {c.id: c for c in rig[subject]}
 
 
 @dataclass
@@ -59,67 +119,44 @@ class PerceptionService:
     """Lift every 2D stream of the cell and publish world skeletons.
 
     Args:
-        settings: bus settings.
-        lifter: the lifter (e.g. ``load_lifter("ac-hpe")``).
-        cameras: calibrated cameras by id (the id in ``Keypoints2D.camera``).
-        lookahead: frames of delay of the streaming lifter (0 = causal).
-        placement: ``reprojection`` (default) or ``ground`` (see :mod:`~hdt_service.perception.placement`).
-        floor_z: world height of the floor, metres (``ground``).
-        ankle_height_m: ankle joint height above the floor when standing, metres (``ground``).
-        flush_after_s: a stream silent this long publishes the poses it still owes and ends
-            (its next frame starts afresh).
-        torch_threads: torch intra-op threads of this process (``torch.set_num_threads``). 1 by
-            default: the per-frame stream is hundreds of small ops, and with 2 threads their OpenMP
-            workers fought the service's own threads (a one-off harness calling ``demo.live_twin``: p50
-            latency 258 ms with 2, 8.5 ms with 1; ``make demo`` prints its own p50).
+        settings: bus settings and the ``perception`` section (:class:`PerceptionConfig`).
+        bus: an open bus (injected): the service subscribes to the humans' keys on it.
+        lifter: a ready lifter (tests, the demo); default ``load_lifter(config.model)``.
+        cameras: calibrated cameras by id (the id in ``Keypoints2D.camera``); default the
+            config's cameras file.
     """
 
-    def __init__(
-        self,
-        settings: Settings,
-        lifter: Lifter,
-        cameras: dict[str, Camera],
-        lookahead: int = 0,
-        placement: str = "reprojection",
-        floor_z: float = 0.0,
-        ankle_height_m: float = 0.07,
-        flush_after_s: float = 0.25,
-        torch_threads: int = 1,
-    ) -> None:
+    name: ClassVar[str] = SERVICE
+    hub: ClassVar[bool] = False
+
+    def __init__(self, settings: Settings, bus: Bus, *, lifter: Lifter | None = None,
+                 cameras: dict[str, Camera] | None = None) -> None:
+        cfg = settings.perception if isinstance(settings, PerceptionSettings) else PerceptionConfig()
+        if lifter is None:
+            from hdt_service.perception.lifter.registry import load_lifter
+
+            lifter = load_lifter(cfg.model)
+        cameras = load_rig(cfg) if cameras is None else cameras
         if not cameras:
             raise ValueError("perception needs at least one calibrated camera")
-        if placement not in ("reprojection", "ground"):
-            raise ValueError(f"placement must be 'reprojection' or 'ground', got {placement!r}")
-        if torch_threads < 1:
-            raise ValueError(f"torch_threads must be >= 1, got {torch_threads}")
-        torch.set_num_threads(torch_threads)
-        self.settings = settings
+        torch.set_num_threads(cfg.torch_threads)
+        self.settings, self.config = settings, cfg
         self.lifter = lifter
         self.cameras = cameras
-        self.lookahead = lookahead
-        self.hop = lookahead + 1 if lifter.supports_window_hop else 1
+        self.lookahead = cfg.lookahead
+        self.hop = self.lookahead + 1 if lifter.supports_window_hop else 1
         # Built once here so bad settings fail at start, not on the first frame; "cached" or "window".
-        self.stream_mode = StreamingLifter(lifter, lookahead=lookahead, hop=self.hop).mode
-        self.placement = placement
-        self.floor_z = floor_z
-        self.ankle_height_m = ankle_height_m
-        if flush_after_s <= 0:
-            raise ValueError(f"flush_after_s must be > 0 seconds, got {flush_after_s}")
-        self.flush_after_s = flush_after_s
+        self.stream_mode = StreamingLifter(lifter, lookahead=self.lookahead, hop=self.hop).mode
+        self.placement = cfg.placement
+        self.floor_z = cfg.floor_z
+        self.ankle_height_m = cfg.ankle_height_m
+        self.flush_after_s = cfg.flush_after_s
         self.streams: dict[tuple[str, str], _Stream] = {}
         self.counts: Counter[str] = Counter()
         self._seq = 0
         self._lock = threading.Lock()
-        self.bus = Bus(settings, service=SERVICE)
-        try:
-            self.sub = self.bus.subscribe(self.bus.keys.humans, self._on_message, name=SERVICE)
-            self.bus.declare_alive(SERVICE)
-        except Exception:
-            self.bus.close()
-            raise
-        self._stop = threading.Event()
-        self._flusher = threading.Thread(target=self._flush_loop, name="perception-flush", daemon=True)
-        self._flusher.start()
+        self.bus = bus
+        self.sub = self.bus.subscribe(self.bus.keys.humans, self._on_message, name=SERVICE)
 
     # -- per message ----------------------------------------------------
     def _on_message(self, d: Delivery) -> None:
@@ -167,12 +204,20 @@ class PerceptionService:
                 published += len(poses)
         return published
 
-    def _flush_loop(self) -> None:
-        while not self._stop.wait(self.flush_after_s / 2):
+    def run(self, stop: threading.Event) -> None:
+        """Flush idle streams every ``flush_after_s / 2`` and log a status line every ``status_interval_s``."""
+        log.info("perception: %d camera(s), lifter %s, lookahead %d, hop %d, %s stream, placement %s",
+                 len(self.cameras), self.lifter.name, self.lookahead, self.hop, self.stream_mode,
+                 self.placement)  # fmt: skip
+        next_status = time.monotonic() + self.config.status_interval_s
+        while not stop.wait(self.flush_after_s / 2):
             try:
                 self.flush_idle()
-            except Exception:  # a bad frame must not end the flusher; the message says which
+            except Exception:  # a bad frame must not end the loop; the message says which
                 log.exception("flushing idle streams failed")
+            if time.monotonic() >= next_status:
+                next_status += self.config.status_interval_s
+                log.info("status: %s", self.stats())
 
     def _publish(self, track: str, camera: str, cam: Camera, pose: np.ndarray, t_ns: int, px, conf) -> None:
         try:
@@ -208,23 +253,11 @@ class PerceptionService:
             return dict(self.counts)
 
     def close(self) -> None:
-        self._stop.set()
-        self._flusher.join(timeout=2)
-        self.bus.close()
-
-    def __enter__(self) -> PerceptionService:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+        """Undeclare the subscription (the bus stays open)."""
+        self.sub.close()
 
 
-def run(settings: Settings, service_kwargs: dict, stop: threading.Event, status_interval_s: float = 10.0) -> None:
-    """Run until ``stop`` is set, logging a status line every ``status_interval_s``."""
-    log.info("effective config:\n%s", settings.describe())
-    with PerceptionService(settings, **service_kwargs) as svc:
-        log.info("perception up: %d camera(s), lifter %s, lookahead %d, hop %d, %s stream, placement %s",
-                 len(svc.cameras), svc.lifter.name, svc.lookahead, svc.hop, svc.stream_mode,
-                 svc.placement)  # fmt: skip
-        while not stop.wait(status_interval_s):
-            log.info("status: %s", svc.stats())
+def run(settings: Settings, stop: threading.Event | None = None,
+        on_ready: Callable[[PerceptionService], None] | None = None) -> None:
+    """Run the perception service until ``stop`` is set (SIGINT / SIGTERM set it when ``stop`` is None)."""
+    serve(PerceptionService, settings, name=SERVICE, stop=stop, on_ready=on_ready)

@@ -27,33 +27,29 @@ def serve_perception(
                                          "per-frame stream)")] = 1,
     status_interval: Annotated[float, typer.Option(help="seconds between status log lines")] = 10.0,
 ) -> None:
-    """Lift 2D keypoints from the bus to 3D world skeletons (streaming; reprojection or ground placement)."""
-    import threading
+    """Lift 2D keypoints from the bus to 3D world skeletons (streaming; reprojection or ground placement).
 
-    from hdt_service.config import Settings
+    The options make the ``perception`` section of the service's settings, printed at start;
+    the bus comes from HDT_CELL, HDT_ZENOH_MODE, HDT_ZENOH_CONNECT (default tcp/127.0.0.1:7447).
+    """
+    from hdt_service.config import validation_message
     from hdt_service.perception.lifter.lifter import LifterError
     from hdt_service.perception.lifter.registry import load_lifter
     from hdt_service.services import perception
-    from hdt_service.services.twin import install_stop_signals
-    from hdt_service.skeleton.camera import CameraFileError, load_cameras
+    from hdt_service.skeleton.camera import CameraFileError
 
     try:
-        rig = load_cameras(cameras_file)
-        if subject is None:
-            if len(rig) != 1:
-                raise typer.BadParameter(f"{cameras_file} has rigs {sorted(rig)}: pass --subject")
-            subject = next(iter(rig))
-        if subject not in rig:
-            raise typer.BadParameter(f"{cameras_file} has no entry {subject!r} (has {sorted(rig)})")
-        cameras = {c.id: c for c in rig[subject]}
+        section = perception.PerceptionConfig(
+            model=model, cameras_file=cameras_file, subject=subject, lookahead=lookahead, placement=placement,
+            floor_z=floor_z, flush_after_s=flush_after, torch_threads=threads, status_interval_s=status_interval)
+        settings = perception.PerceptionSettings(perception=section)
+        cameras = perception.load_rig(section)
         lifter = load_lifter(model)
-        settings = Settings()
-    except (CameraFileError, LifterError, ValueError) as e:
-        raise typer.BadParameter(str(e)) from None
-    stop = threading.Event()
-    install_stop_signals(stop)
-    if placement not in ("reprojection", "ground"):
-        raise typer.BadParameter(f"--placement must be reprojection or ground, got {placement!r}")
-    kwargs = {"lifter": lifter, "cameras": cameras, "lookahead": lookahead, "placement": placement,
-              "floor_z": floor_z, "flush_after_s": flush_after, "torch_threads": threads}  # fmt: skip
-    perception.run(settings, kwargs, stop, status_interval_s=status_interval)
+    except (CameraFileError, LifterError, ValueError) as e:  # pydantic's ValidationError is a ValueError
+        raise typer.BadParameter(validation_message(e)) from None
+
+    def build(settings, bus):
+        return perception.PerceptionService(settings, bus, lifter=lifter, cameras=cameras)
+
+    perception.serve(build, settings, name=perception.SERVICE)
+

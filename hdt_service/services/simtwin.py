@@ -5,9 +5,14 @@ poses (``hdt/<cell>/object/*/pose``: ``board`` sets the board on its track,
 ``pick_cube`` the cube) and robot commands (``hdt/<cell>/robot/command``);
 mirrors them in the MuJoCo scene (:class:`hdt_service.sim.scene.Scene`);
 executes the commands on the simulated UR3 (:class:`hdt_service.sim.executor.CommandExecutor`:
-stale or invalid command -> hold, a protective stop); publishes
-``hdt/<cell>/robot/state`` every tick, and ``hdt/<cell>/safety`` when the
-simulated robot touches the worker or an obstacle or enters / leaves a protective stop.
+stale or invalid command -> hold, a protective stop); runs the task fixture (the moving board and
+the task's stage machine, :mod:`hdt_service.sim.tasks`, as the gymnasium env runs them). Every
+tick it publishes ``hdt/<cell>/robot/state`` (with the robot side's protective stop and its
+reason) and ``hdt/<cell>/scene`` (task, stage, P_t, P_p, obstacles, board, simulated contacts):
+so a planner on the bus builds the same :class:`~hdt_service.sim.state.HRCState` as the env.
+It never publishes ``hdt/<cell>/safety``: the planner owns that key.
+Separations (d_rh, d_ro) come from :func:`~hdt_service.sim.state.measure_separations`, the
+function the env and the planner use.
 
 Two queryables (``Keys.sim_render`` / ``Keys.sim_status`` of the bus's key space):
 
@@ -31,13 +36,16 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
+from typing import ClassVar, Literal
 from urllib.parse import parse_qsl
 
 import numpy as np
+from pydantic import BaseModel, Field
 
 from hdt_service.config import Settings
-from hdt_service.logs import setup_logging
+from hdt_service.services.base import serve
 from hdt_service.sim.robot import ARM_LINKS
+from hdt_service.sim.tasks import STAGES
 from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus, Delivery
 from hdt_service.twin.keys import Keys
@@ -53,23 +61,30 @@ def sim_keys(keys: Keys) -> dict[str, str]:
     return {"render": keys.sim_render, "status": keys.sim_status}
 
 
-@dataclass
-class SimTwinConfig:
-    """Knobs of the simtwin service.
+class SimTwinConfig(BaseModel):
+    """The simulation twin's section (``HDT_SIMTWIN__*``, TOML ``[simtwin]``).
 
     Attributes:
-        rate_hz: tick rate: command execution, mirroring, robot-state publishing.
+        rate_hz: tick rate: command execution, mirroring, robot-state and scene publishing.
         command_timeout_s: a command older than this is stale: the arm holds (protective stop).
         task: fixture on the board (``pick_place``, ``button_press``, ``drawer_open``, or ``None``).
         physics: run MuJoCo dynamics (position servos) instead of kinematic mirroring.
         render_timeout_s: how long a render query waits for the tick loop.
+        seed: seed of the task fixture (board start and speed).
     """
 
-    rate_hz: float = 50.0
-    command_timeout_s: float = 0.5
-    task: str | None = "pick_place"
+    rate_hz: float = Field(50.0, gt=0.0, le=1000.0)
+    command_timeout_s: float = Field(0.5, gt=0.0)
+    task: Literal["pick_place", "button_press", "drawer_open"] | None = "pick_place"
     physics: bool = False
-    render_timeout_s: float = 5.0
+    render_timeout_s: float = Field(5.0, gt=0.0)
+    seed: int = Field(0, ge=0)
+
+
+class SimTwinSettings(Settings):
+    """Bus settings plus the simulation twin's section."""
+
+    simtwin: SimTwinConfig = Field(default_factory=SimTwinConfig)
 
 
 @dataclass
@@ -87,39 +102,57 @@ class _Inputs:
 
 
 class SimTwin:
-    """The service's state and tick (see the module docstring); ``close()`` releases everything it declared."""
+    """The service's state and tick (see the module docstring) on an injected bus.
 
-    def __init__(self, bus: Bus, config: SimTwinConfig | None = None) -> None:
+    Args:
+        settings: bus settings and the ``simtwin`` section (:class:`SimTwinConfig`).
+        bus: an open bus; the twin declares its publishers, subscriptions and queryables on it.
+    """
+
+    name: ClassVar[str] = SERVICE
+    hub: ClassVar[bool] = False
+
+    def __init__(self, settings: Settings, bus: Bus) -> None:
         from hdt_service.sim.executor import CommandExecutor
         from hdt_service.sim.robot import load_ur3
         from hdt_service.sim.scene import Scene
-        from hdt_service.sim.tasks import PILLAR
+        from hdt_service.sim.state import cell_obstacles
+        from hdt_service.sim.tasks import TASKS, Board
 
-        self.bus, self.cfg = bus, config or SimTwinConfig()
+        self.settings = settings
+        self.cfg = settings.simtwin if isinstance(settings, SimTwinSettings) else SimTwinConfig()
+        self.bus = bus
         self.robot = load_ur3()
         self.scene = Scene(self.robot, task=self.cfg.task)
         self.executor = CommandExecutor(self.robot, self.cfg.command_timeout_s)
-        self._pillar = (np.array([[PILLAR[0], PILLAR[1]]]), np.array([PILLAR[2]]))
-        self._plane_caps = self.robot.plane_capsules
+        self.obstacles = cell_obstacles()
+        self.board = Board()
+        self.task = TASKS[self.cfg.task]() if self.cfg.task else None
+        rng = np.random.default_rng(self.cfg.seed)
+        self.board.reset(rng)
+        self.status = self.task.reset(rng, self.board) if self.task else None
         self._lock = threading.Lock()
         self._in = _Inputs()
-        self.board_y = 0.0
         self.seq = 0
         self.d_rh: float | None = None
         self.d_ro: float | None = None
         self.contacts: list = []
         self.commands_received = 0
-        self._last_safety: tuple | None = None
+        self._rejections_logged = 0.0
         self._t0 = time.monotonic()
         k = bus.keys
         self._state_pub = bus.publisher(k.robot_state)
-        self._safety_pub = bus.publisher(k.safety)
+        self._scene_pub = bus.publisher(k.scene)
         bus.subscribe(k.skeletons, self._on_skeleton, expected=s.Skeleton, name="simtwin skeletons")
         bus.subscribe(k.objects, self._on_object, expected=s.ObjectPose, name="simtwin objects")
         bus.subscribe(k.robot_command, self._on_command, expected=s.RobotCommand, name="simtwin commands")
         keys = sim_keys(k)
         bus.serve_queryable(keys["render"], self._answer_render)
         bus.serve_queryable(keys["status"], self._answer_status)
+
+    @property
+    def board_y(self) -> float:
+        return self.board.y
 
     # -- bus handlers (subscription worker threads): hand over only ---------
     def _on_skeleton(self, d: Delivery) -> None:
@@ -152,39 +185,53 @@ class SimTwin:
         return time.monotonic() - self._t0
 
     def tick(self, dt: float) -> None:
-        """Execute, mirror, measure and publish one step of ``dt`` seconds."""
+        """Execute, mirror, advance the task, measure and publish one step of ``dt`` seconds."""
         from hdt_service.sim.executor import CommandRejectedError
 
         now = self.now_s()
         with self._lock:
             inp = self._in
             commands, renders, inp.commands, inp.renders = inp.commands, inp.renders, [], []
-            skeleton, skel_t_ns, board_y, cube = inp.skeleton, inp.skeleton_t_ns, inp.board_y, inp.cube
+            skeleton, board_y, cube, inp.board_y = inp.skeleton, inp.board_y, inp.cube, None
         for cmd in commands:
             self.commands_received += 1
             try:
                 self.executor.accept(cmd, now)
             except CommandRejectedError as e:
-                log.warning("command rejected, holding: %s", e)
+                self._log_rejection(e)
         status = self.executor.tick(now, dt)
-        if board_y is not None:
-            self.board_y = board_y
-        stale = skeleton is None or (time.time_ns() - skel_t_ns) / 1e9 > self.bus.settings.skeleton_stale_s
+        board_dy = self._move_board(board_y, dt)
         self._mirror(skeleton, cube, dt)
         self._measure(skeleton)
-        self._publish_state()
-        self._publish_safety(status, stale)
+        if self.task is not None:
+            self.status = self.task.update(self.robot.tcp_pos, self.executor.gripper < 0.5, board_dy)
+        self._publish_state(status)
+        self._publish_scene()
         for params, fut in renders:
             try:
                 fut.set_result(self._render(params))
             except Exception as e:  # reported to the querier by the queryable
                 fut.set_exception(e)
 
+    def _log_rejection(self, e: Exception) -> None:
+        """One warning per second at most: a producer sending bad commands at 50 Hz must not flood the log."""
+        now = time.monotonic()
+        if now - self._rejections_logged >= 1.0:
+            self._rejections_logged = now
+            log.warning("command rejected, holding (%d rejected so far): %s", self.executor.status.rejected, e)
+
+    def _move_board(self, board_y: float | None, dt: float) -> float:
+        """The board's displacement this tick, metres: mirrored from the bus when a pose came, else simulated."""
+        if board_y is None:
+            return self.board.step(dt)
+        dy, self.board.y = board_y - self.board.y, board_y
+        return dy
+
     def _mirror(self, skeleton: np.ndarray | None, cube: np.ndarray | None, dt: float) -> None:
         sc = self.scene
         closed = self.executor.gripper < 0.5
+        sc.set_task(self.board.y, self.task)
         if self.cfg.physics:
-            sc.set_task(self.board_y, None)
             if skeleton is None:
                 sc.hide_human()
             else:
@@ -192,27 +239,22 @@ class SimTwin:
             sc.step_physics(self.executor.q, closed, dt)
             self.executor.q = sc.arm_q  # measured joints are the truth in physics mode
         else:
-            sc.set_task(self.board_y, None)
             if cube is not None:
                 sc.set_cube(cube)
-            sc.sync(self.executor.q, closed, self.board_y, skeleton)
+            sc.sync(self.executor.q, closed, self.board.y, skeleton)
 
     def _measure(self, skeleton: np.ndarray | None) -> None:
-        from hdt_service.sim.distance import min_separation
-        from hdt_service.sim.human import HUMAN_RADII, skeleton_capsules
+        from hdt_service.sim.state import measure_separations
 
-        r = self.robot
-        r.forward(self.executor.q)
-        seg, rad = r.segments, r.capsule_radii
-        pillar = min_separation(seg, rad, *self._pillar).distance
-        low = self._plane_caps  # base and shoulder stand on the bench
-        bench = float((seg[low, :, 2].min(axis=1) - rad[low]).min())
-        self.d_ro = max(min(pillar, bench), 0.0)
-        self.d_rh = None if skeleton is None else \
-            max(min_separation(seg, rad, skeleton_capsules(skeleton), HUMAN_RADII).distance, 0.0)
+        sep = measure_separations(self.robot, self.executor.q, () if skeleton is None else (skeleton,),
+                                  self.obstacles)
+        self.separations = sep
+        # the messages carry non-negative distances; an overlap is a contact, reported as 0
+        self.d_ro = max(sep.d_ro, 0.0)
+        self.d_rh = None if skeleton is None else max(sep.d_rh, 0.0)
         self.contacts = [c for c in self.scene.contacts() if _robot_touches_world(c)]
 
-    def _publish_state(self) -> None:
+    def _publish_state(self, status) -> None:
         from hdt_service.skeleton.rotations import matrix_to_quat
 
         p, R = self.robot.tcp(self.executor.q)
@@ -224,24 +266,22 @@ class SimTwin:
             joint_positions=tuple(float(v) for v in self.executor.q),
             joint_velocities=tuple(float(v) for v in self.executor.qd),
             ee_position=tuple(float(v) for v in p), ee_orientation=tuple(float(v) for v in matrix_to_quat(R)),
-            gripper=min(max(self.executor.gripper, 0.0), 1.0), link_names=ARM_LINKS, link_positions=links))
+            gripper=min(max(self.executor.gripper, 0.0), 1.0), link_names=ARM_LINKS, link_positions=links,
+            protective_stop=status.protective_stop, stop_reason=status.reason[:256]))
 
-    def _publish_safety(self, status, human_stale: bool) -> None:
-        touching = sorted({_contact_name(c) for c in self.contacts})
-        key = (status.protective_stop, status.reason.split(" (")[0], tuple(touching))
-        if key == self._last_safety:
-            return  # published on changes only: the planner owns the periodic safety stream
-        self._last_safety = key
-        collision = bool(touching)
-        parts = [f"contact {', '.join(touching)}"] if collision else []
-        parts.append(status.reason or "executing")
-        reason = "simtwin: " + "; ".join(parts)
-        self._safety_pub.put(s.SafetyState(
-            t_ns=time.time_ns(), seq=self.seq, d_rh=self.d_rh, d_ro=self.d_ro, separation_limit=0.0,
-            alert="stop" if status.protective_stop or collision else "clear",
-            protective_stop=status.protective_stop or collision, human_stale=human_stale, collision=collision,
-            reason=reason[:256]))
-        log.info("%s", reason)
+    def _publish_scene(self) -> None:
+        st, ob = self.status, self.obstacles
+
+        def vec(v) -> tuple[float, float, float] | None:
+            return None if v is None else (float(v[0]), float(v[1]), float(v[2]))
+
+        self._scene_pub.put(s.SceneState(
+            t_ns=time.time_ns(), seq=self.seq, task=self.cfg.task, stage=STAGES[st.stage] if st else "approach",
+            target=vec(st.target) if st else None, place=vec(st.place) if st else None,
+            obstacles=tuple(s.Capsule(a=vec(a), b=vec(b), radius=float(r))
+                            for (a, b), r in zip(ob.segments, ob.radii, strict=True)),
+            plane_z=ob.plane_z, board_y=float(self.board.y), board_velocity=float(self.board.velocity),
+            contacts=tuple(sorted({_contact_name(c) for c in self.contacts}))[:64]))
 
     # -- queries -------------------------------------------------------------
     def _answer_render(self, parameters: str) -> bytes:
@@ -275,9 +315,25 @@ class SimTwin:
             "mode": st.mode, "protective_stop": st.protective_stop, "reason": st.reason, "rejected": st.rejected,
             "commands_received": self.commands_received, "seq": self.seq, "d_rh": self.d_rh, "d_ro": self.d_ro,
             "contacts": [c.__dict__ for c in self.contacts], "q": [float(v) for v in self.executor.q],
+            "task": self.cfg.task, "stage": STAGES[self.status.stage] if self.status else None,
         }).encode()
 
+    def run(self, stop: threading.Event) -> None:
+        """Tick at ``rate_hz`` until ``stop`` is set (a far-behind loop skips ahead rather than catching up)."""
+        log.info("simtwin: robot state on %s, scene on %s, render on %s", self.bus.keys.robot_state,
+                 self.bus.keys.scene, sim_keys(self.bus.keys)["render"])
+        period = 1.0 / self.cfg.rate_hz
+        next_t = time.monotonic()
+        while not stop.is_set():
+            self.tick(period)
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay < -1.0:  # fell far behind (machine busy): do not try to catch up
+                next_t = time.monotonic()
+            stop.wait(max(delay, 0.0))
+
     def close(self) -> None:
+        """Release the MuJoCo scene and its renderer (bus entities close with the bus)."""
         self.scene.close()
 
 
@@ -294,34 +350,7 @@ def _robot_touches_world(c) -> bool:
     return (c.body1 in _ROBOT_BODIES) != (c.body2 in _ROBOT_BODIES)
 
 
-def run(settings: Settings, config: SimTwinConfig | None = None, stop: threading.Event | None = None,
+def run(settings: Settings, stop: threading.Event | None = None,
         on_ready: Callable[[SimTwin], None] | None = None) -> None:
     """Run the simtwin until ``stop`` is set (SIGINT / SIGTERM set it when ``stop`` is None)."""
-    from hdt_service.services.twin import install_stop_signals
-
-    log = setup_logging(SERVICE)
-    config = config or SimTwinConfig()
-    log.info("effective config:\n%s\n  simtwin = %r", settings.describe(), config)
-    if stop is None:
-        stop = threading.Event()
-        install_stop_signals(stop)
-    with Bus(settings, service=SERVICE) as bus:
-        twin = SimTwin(bus, config)
-        bus.declare_alive()
-        log.info("simtwin up: cell %s, robot state on %s, render on %s", settings.cell, bus.keys.robot_state,
-                 sim_keys(bus.keys)["render"])
-        if on_ready:
-            on_ready(twin)
-        period = 1.0 / config.rate_hz
-        next_t = time.monotonic()
-        try:
-            while not stop.is_set():
-                twin.tick(period)
-                next_t += period
-                delay = next_t - time.monotonic()
-                if delay < -1.0:  # fell far behind (machine busy): do not try to catch up
-                    next_t = time.monotonic()
-                stop.wait(max(delay, 0.0))
-        finally:
-            twin.close()
-    log.info("simtwin stopped")
+    serve(SimTwin, settings, name=SERVICE, stop=stop, on_ready=on_ready)

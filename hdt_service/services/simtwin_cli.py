@@ -20,26 +20,22 @@ def serve_simtwin(
     command_timeout: Annotated[float, typer.Option(help="seconds after which a command is stale: hold")] = 0.5,
     physics: Annotated[bool, typer.Option("--physics", help="MuJoCo dynamics instead of kinematic mirroring")] = False,
 ) -> None:
-    """Run the MuJoCo twin: mirror humans, objects and robot commands from the bus, publish robot state.
+    """Run the MuJoCo twin: mirror humans, objects and robot commands from the bus, publish robot state and scene.
 
     Configured by HDT_CELL, HDT_ZENOH_MODE, HDT_ZENOH_CONNECT (default tcp/127.0.0.1:7447) and
     HDT_SKELETON_STALE_S. Renders on the queryable hdt/<cell>/sim/render?camera=overview;depth=0.
     """
-    from hdt_service.config import Settings
+    from hdt_service.config import validation_message
     from hdt_service.services import simtwin
 
-    if task not in ("pick_place", "button_press", "drawer_open", "none"):
-        raise typer.BadParameter(f"--task must be pick_place, button_press, drawer_open or none, got {task!r}")
-    if rate <= 0 or command_timeout <= 0:
-        raise typer.BadParameter("--rate and --command-timeout must be positive")
     try:
-        settings = Settings()
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from None
-    cfg = simtwin.SimTwinConfig(rate_hz=rate, command_timeout_s=command_timeout,
-                                task=None if task == "none" else task, physics=physics)
+        section = simtwin.SimTwinConfig(rate_hz=rate, command_timeout_s=command_timeout,
+                                        task=None if task == "none" else task, physics=physics)
+        settings = simtwin.SimTwinSettings(simtwin=section)
+    except ValueError as e:  # pydantic's ValidationError included
+        raise typer.BadParameter(validation_message(e)) from None
     try:
-        simtwin.run(settings, cfg)
+        simtwin.run(settings)
     except Exception as e:  # zenoh.ZError and the like: say what failed, exit non-zero
         typer.echo(f"hdt serve simtwin: {type(e).__name__}: {e}", err=True)
         raise typer.Exit(1) from None

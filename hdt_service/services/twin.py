@@ -11,35 +11,60 @@ SIGTERM stop it cleanly (token withdrawn, subscriptions drained, session closed)
 
 from __future__ import annotations
 
-import signal
+import logging
 import threading
 import time
 from collections.abc import Callable
+from typing import ClassVar
+
+from pydantic import BaseModel, Field
 
 from hdt_service.config import Settings
-from hdt_service.logs import setup_logging
+from hdt_service.services.base import serve
 from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus
 
 SERVICE = "twin"
+log = logging.getLogger(f"hdt.{SERVICE}")
+
+
+class TwinConfig(BaseModel):
+    """The twin service's section (``HDT_TWIN__*``, TOML ``[twin]``).
+
+    Attributes:
+        status_interval_s: seconds between status log lines.
+    """
+
+    status_interval_s: float = Field(10.0, gt=0.0)
+
+
+class TwinSettings(Settings):
+    """Bus settings plus the twin service's section."""
+
+    twin: TwinConfig = Field(default_factory=TwinConfig)
 
 
 class TwinService:
-    """The twin's bus entities around one :class:`TwinState` (open with ``with``)."""
+    """The twin's bus entities around one :class:`TwinState` on an injected bus (the hub's).
 
-    def __init__(self, settings: Settings) -> None:
+    Args:
+        settings: bus settings and the ``twin`` section.
+        bus: an open bus; the service declares its mirror subscription, liveliness watcher and
+            snapshot queryable on it.
+    """
+
+    name: ClassVar[str] = SERVICE
+    hub: ClassVar[bool] = True
+
+    def __init__(self, settings: Settings, bus: Bus) -> None:
         self.settings = settings
-        self.bus = Bus(settings, service=SERVICE, hub=True)
+        self.config = settings.twin if isinstance(settings, TwinSettings) else TwinConfig()
+        self.bus = bus
         self._snap_seq = 0
         self._snap_lock = threading.Lock()
-        try:
-            self.state, self.sub = self.bus.mirror(name=SERVICE)
-            self.alive = self.bus.watch_alive()
-            self.bus.serve_queryable(self.bus.keys.twin, self._answer)
-            self.bus.declare_alive(SERVICE)
-        except Exception:
-            self.bus.close()
-            raise
+        self.state, self.sub = self.bus.mirror(name=SERVICE)
+        self.alive = self.bus.watch_alive()
+        self.bus.serve_queryable(self.bus.keys.twin, self._answer)
 
     def snapshot(self) -> s.TwinSnapshot:
         """The snapshot now (what the queryable answers)."""
@@ -63,44 +88,18 @@ class TwinService:
             f"drops: {drops}, alive: {', '.join(self.alive.services()) or '-'}"
         )
 
+    def run(self, stop: threading.Event) -> None:
+        """Log a status line every ``status_interval_s`` until ``stop`` is set."""
+        log.info("twin: subscribed to %s, snapshot on %s", self.bus.keys.everything, self.bus.keys.twin)
+        while not stop.wait(self.config.status_interval_s):
+            log.info(self.status_line())
+        log.info("stopping: %s", self.status_line())
+
     def close(self) -> None:
-        self.bus.close()
-
-    def __enter__(self) -> TwinService:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+        """Nothing of its own to release: the subscription and queryable close with the bus."""
 
 
-def install_stop_signals(stop: threading.Event) -> None:
-    """Set ``stop`` on SIGINT / SIGTERM (main thread only)."""
-
-    def handler(signum: int, _frame: object) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
-
-
-def run(
-    settings: Settings,
-    stop: threading.Event | None = None,
-    status_interval_s: float = 10.0,
-    on_ready: Callable[[TwinService], None] | None = None,
-) -> None:
+def run(settings: Settings, stop: threading.Event | None = None,
+        on_ready: Callable[[TwinService], None] | None = None) -> None:
     """Run the twin service until ``stop`` is set (SIGINT / SIGTERM set it when ``stop`` is None)."""
-    log = setup_logging(SERVICE)
-    log.info("effective config:\n%s", settings.describe())
-    if stop is None:
-        stop = threading.Event()
-        install_stop_signals(stop)
-    with TwinService(settings) as svc:
-        log.info("twin up: cell %s, subscribed to %s, snapshot on %s", settings.cell, svc.bus.keys.everything,
-                 svc.bus.keys.twin)  # fmt: skip
-        if on_ready:
-            on_ready(svc)
-        while not stop.wait(status_interval_s):
-            log.info(svc.status_line())
-        log.info("stopping: %s", svc.status_line())
-    log.info("twin stopped")
+    serve(TwinService, settings, name=SERVICE, hub=True, stop=stop, on_ready=on_ready)

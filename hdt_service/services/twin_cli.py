@@ -9,19 +9,22 @@ import typer
 
 
 def serve_twin(
-    status_interval: Annotated[float, typer.Option(help="seconds between status log lines")] = 10.0,
+    status_interval: Annotated[
+        float | None, typer.Option(help="seconds between status log lines (default 10, or HDT_TWIN__STATUS_INTERVAL_S)")
+    ] = None,
 ) -> None:
     """Run the live twin: subscribe to hdt/<cell>/**, answer hdt/<cell>/twin snapshots, declare liveliness.
 
     Configured by HDT_CELL, HDT_ZENOH_MODE, HDT_ZENOH_LISTEN (default tcp/127.0.0.1:7447),
     HDT_ZENOH_CONNECT, HDT_SKELETON_STALE_S, HDT_STALE_S, HDT_STALE_LIMITS, HDT_TWIN_HISTORY.
     """
-    from hdt_service.config import Settings
     from hdt_service.services import twin
 
     try:
-        settings = Settings()
-        twin.run(settings, status_interval_s=status_interval)
+        settings = twin.TwinSettings()
+        if status_interval is not None:
+            settings = settings.model_copy(update={"twin": twin.TwinConfig(status_interval_s=status_interval)})
+        twin.run(settings)
     except (ValueError, OSError) as e:
         raise typer.BadParameter(str(e)) from None
     except Exception as e:  # zenoh.ZError: e.g. the listen port is taken
@@ -48,9 +51,9 @@ def replay(
     import threading
 
     from hdt_service.config import Settings
+    from hdt_service.lifecycle import install_stop_signals
     from hdt_service.logs import setup_logging
     from hdt_service.services import replay as rp
-    from hdt_service.services.twin import install_stop_signals
     from hdt_service.twin.bus import Bus
     from hdt_service.twin.recording import RecordingError
 

@@ -10,6 +10,7 @@
     hdt/<cell>/plan                        Plan
     hdt/<cell>/safety                      SafetyState
     hdt/<cell>/task/<id>                   Task
+    hdt/<cell>/scene                       SceneState        (task targets, stage, obstacles)
     hdt/<cell>/twin                        queryable: TwinSnapshot
     hdt/<cell>/sim/<what>                  queryables of the simulation twin (render, status)
     hdt/<cell>/alive/<service>             liveliness token per running service
@@ -59,6 +60,7 @@ STREAM_TYPES: dict[str, type[s.Message]] = {
     "plan": s.Plan,
     "safety": s.SafetyState,
     "task": s.Task,
+    "scene": s.SceneState,
 }
 """Stream name -> the only message type its keys carry."""
 
@@ -140,6 +142,11 @@ class Keys:
         return f"{self.root}/task/*"
 
     @property
+    def scene(self) -> str:
+        """The task scene: targets, stage and obstacles (the simulation twin publishes it)."""
+        return f"{self.root}/scene"
+
+    @property
     def twin(self) -> str:
         """The snapshot queryable."""
         return f"{self.root}/twin"
@@ -179,6 +186,7 @@ class Keys:
             s.RobotCommand: self.robot_command,
             s.Plan: self.plan,
             s.SafetyState: self.safety,
+            s.SceneState: self.scene,
         }
         if type(msg) not in fixed:
             raise KeySpaceError(f"{type(msg).__name__} is not published on a stream key")
@@ -198,7 +206,7 @@ def parse_key(key: str) -> StreamKey:
             return StreamKey(cell, "object_pose", ident)
         case ["robot", ("state" | "command") as what]:
             return StreamKey(cell, f"robot_{what}")
-        case ["plan"] | ["safety"]:
+        case ["plan"] | ["safety"] | ["scene"]:
             return StreamKey(cell, rest[0])
         case ["task", ident] if _CHUNK.fullmatch(ident):
             return StreamKey(cell, "task", ident)

@@ -107,4 +107,15 @@ def every_message(t_ns: int, seq: int = 0) -> list[s.Message]:
             target=(0.5, 0.2, 0.02),
             description="pick the cup and place it in the tray",
         ),
+        s.SceneState(
+            t_ns=t_ns,
+            seq=seq,
+            task="pick_place",
+            stage="manipulate",
+            target=(0.33, 0.05, 0.04),
+            place=(0.16, -0.30, 0.02),
+            obstacles=(s.Capsule(a=(0.36, -0.27, 0.0), b=(0.36, -0.27, 0.2), radius=0.03),),
+            board_y=0.05,
+            board_velocity=-0.07,
+        ),
     ]

@@ -185,7 +185,8 @@ class RobotState(Message, tag="hdt.robot_state/1", kw_only=True):
     ``joint_names``; ``ee_position``/``ee_orientation`` are the tool frame in
     ``frame``; ``gripper`` is the opening fraction (0 closed, 1 fully open);
     ``link_positions`` (optional) are the world origins of ``link_names``, for
-    drawing and distance checks.
+    drawing and distance checks; ``protective_stop`` says the robot side holds the arm
+    (no fresh command, a ``stop`` command, a rejected command), ``stop_reason`` why.
     """
 
     short: ClassVar[str] = "robot_state"
@@ -198,6 +199,8 @@ class RobotState(Message, tag="hdt.robot_state/1", kw_only=True):
     gripper: Unit = 0.0
     link_names: Annotated[tuple[Name, ...], Meta(max_length=MAX_DOF)] = ()
     link_positions: Annotated[tuple[Vec3, ...], Meta(max_length=MAX_DOF)] = ()
+    protective_stop: bool = False
+    stop_reason: Annotated[str, Meta(max_length=256)] = ""
 
     def __post_init__(self) -> None:
         n = len(self.joint_names)
@@ -321,6 +324,40 @@ class Task(Message, tag="hdt.task/1", kw_only=True):
     description: Text = ""
 
 
+class Capsule(msgspec.Struct, kw_only=True, frozen=True, forbid_unknown_fields=True):
+    """A capsule obstacle: segment ``a``-``b`` (world metres) swept by ``radius`` (metres)."""
+
+    a: Vec3
+    b: Vec3
+    radius: Distance
+
+
+TaskStage = Literal["approach", "manipulate", "execute", "done"]
+
+
+class SceneState(Message, tag="hdt.scene/1", kw_only=True):
+    """The task scene as the simulation twin (or a cell's own driver) runs it: what a planner needs besides humans.
+
+    ``task``: the fixture being worked on (``pick_place``, ``button_press``, ``drawer_open``; None: no task);
+    ``stage``: the task's stage; ``target``: P_t, the point the gripper must reach now; ``place``: P_p,
+    where the manipulated thing must end up; ``obstacles``: static capsule hazards; ``plane_z``: the
+    bench top the arm must stay above (None: none); ``board_y`` / ``board_velocity``: the moving
+    target board on its track (metres, m/s); ``contacts``: simulated contacts of the robot with the
+    worker or the scene now (``robot body-other geom``). World frame, metres.
+    """
+
+    short: ClassVar[str] = "scene"
+    task: Name | None
+    stage: TaskStage = "approach"
+    target: Vec3 | None = None
+    place: Vec3 | None = None
+    obstacles: Annotated[tuple[Capsule, ...], Meta(max_length=64)] = ()
+    plane_z: Real | None = 0.0
+    board_y: Real = 0.0
+    board_velocity: Real = 0.0
+    contacts: Annotated[tuple[Annotated[str, Meta(max_length=128)], ...], Meta(max_length=64)] = ()
+
+
 STREAM_MESSAGES: tuple[type[Message], ...] = (
     Skeleton,
     Keypoints2D,
@@ -330,10 +367,11 @@ STREAM_MESSAGES: tuple[type[Message], ...] = (
     Plan,
     SafetyState,
     Task,
+    SceneState,
 )
 """Every message that travels on a stream key, in key-space order."""
 
-AnyMessage = Skeleton | Keypoints2D | ObjectPose | RobotState | RobotCommand | Plan | SafetyState | Task
+AnyMessage = Skeleton | Keypoints2D | ObjectPose | RobotState | RobotCommand | Plan | SafetyState | Task | SceneState
 
 
 # ---------------------------------------------------------------- snapshot --

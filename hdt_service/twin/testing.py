@@ -7,7 +7,6 @@ tests (and other people's sessions on a shared machine) never meet.
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -15,13 +14,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from hdt_service.config import Settings
+from hdt_service.twin.ports import free_tcp_port
 
-
-def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+__all__ = ["child_env", "endpoint", "free_tcp_port", "hub_settings", "node_settings", "spawn", "wait_for"]
 
 
 def endpoint(port: int) -> str:

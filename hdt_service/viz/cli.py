@@ -25,8 +25,8 @@ def viz(
     import threading
 
     from hdt_service.config import Settings
+    from hdt_service.lifecycle import install_stop_signals
     from hdt_service.logs import setup_logging
-    from hdt_service.services.twin import install_stop_signals
     from hdt_service.viz.live import VizOptions, run
 
     log = setup_logging("viz")
