@@ -106,23 +106,24 @@ def test_concurrent_puts_lose_nothing_uncounted_and_keep_each_producers_order() 
 
 
 # --------------------------------------------------------------- counters --
-def test_received_equals_valid_plus_the_drops_of_every_reason() -> None:
+def three_received_one_valid_one_invalid() -> DropCounters:
     c = DropCounters("sub")
     for _ in range(3):
         c.count_received()
     c.count_valid()
     c.count_drop("invalid", may_log=False)
+    return c
+
+
+def test_received_equals_valid_plus_the_drops_of_every_reason() -> None:
+    c = three_received_one_valid_one_invalid()
     assert not c.all_accounted_for()
     c.count_drop("queue_full", may_log=False)
     assert c.all_accounted_for()
 
 
 def test_stats_list_only_the_reasons_seen() -> None:
-    c = DropCounters("sub")
-    for _ in range(3):
-        c.count_received()
-    c.count_valid()
-    c.count_drop("invalid", may_log=False)
+    c = three_received_one_valid_one_invalid()
     c.count_drop("queue_full", may_log=False)
     assert c.stats() == {"received": 3, "valid": 1, "dropped": 2, "drops": {"invalid": 1, "queue_full": 1}}
 

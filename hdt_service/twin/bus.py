@@ -88,30 +88,16 @@ class Subscription:
         session: an open Zenoh session.
         key_expr: what to subscribe to (a key expression from :class:`~hdt_service.twin.keys.Keys`).
         handler: called with each valid :class:`Delivery`, in arrival order, on the worker thread.
-        expected, check_keys, max_payload_bytes, queue_size, queue_bytes, log_interval_s, name: as in
-            :class:`~hdt_service.twin.dispatch.SampleDispatcher` (``name`` defaults to ``subscriber <key_expr>``).
+        name: the subscription's name in log lines (default ``subscriber <key_expr>``).
+        options: ``expected``, ``check_keys``, ``max_payload_bytes``, ``queue_size``, ``queue_bytes`` and
+            ``log_interval_s``, documented with their defaults in :class:`~hdt_service.twin.dispatch.SampleDispatcher`.
     """
 
     def __init__(
-        self,
-        session: zenoh.Session,
-        key_expr: str,
-        handler: Handler,
-        *,
-        expected: type[s.Message] | None = None,
-        check_keys: bool = True,
-        max_payload_bytes: int = 1 << 20,
-        queue_size: int = 4096,
-        queue_bytes: int = 64 << 20,
-        log_interval_s: float = 5.0,
-        name: str | None = None,
+        self, session: zenoh.Session, key_expr: str, handler: Handler, *, name: str | None = None, **options: Any
     ) -> None:
         self.key_expr = key_expr
-        self.dispatcher = SampleDispatcher(
-            handler, expected=expected, check_keys=check_keys, max_payload_bytes=max_payload_bytes,
-            queue_size=queue_size, queue_bytes=queue_bytes, log_interval_s=log_interval_s,
-            name=name or f"subscriber {key_expr}",
-        )
+        self.dispatcher = SampleDispatcher(handler, name=name or f"subscriber {key_expr}", **options)
         self.counters = self.dispatcher.counters
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._run, name=f"hdt-sub {key_expr}", daemon=True)
