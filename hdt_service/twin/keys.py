@@ -15,6 +15,13 @@
     hdt/<cell>/sim/<what>                  queryables of the simulation twin (render, status)
     hdt/<cell>/alive/<service>             liveliness token per running service
 
+One publisher per key (``docs/conventions.md`` has the table): perception owns ``human/*``
+(``hdt replay`` stands in for it with recorded motion); the object estimator ``object/*``; the
+simulation twin (or a robot driver) ``robot/state`` and ``scene`` (the task's targets, stage and
+obstacles, so a planner on the bus builds the env's state); the planner ``robot/command``,
+``plan``, ``safety`` and task progress; the API the assignment ``task/<id>``. The twin service
+only mirrors and answers snapshots.
+
 Usage::
 
     from hdt_service.twin.keys import Keys, parse_key
