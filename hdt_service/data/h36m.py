@@ -10,14 +10,13 @@
 Every validation error is a :class:`H36MFormatError` whose message names the
 file, the subject, the action (and camera) and what is wrong.
 
-The format stores pickled dicts, so loading runs ``np.load(allow_pickle=True)``:
-read only files you trust, as with VideoPose3D itself.
+The format stores pickled dicts; they are read with :func:`hdt_service.data.npz.open_npz`,
+whose restricted unpickler admits only arrays, dicts, lists, strings and numbers, so a
+crafted file is refused instead of running code.
 """
 
 from __future__ import annotations
 
-import pickle
-import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from hdt_service.data.npz import NpzError, open_npz
 from hdt_service.skeleton.convert import h36m17_to_32, h36m32_to_17
 from hdt_service.skeleton.layouts import H36M17
 
@@ -63,17 +63,13 @@ class Dataset2D:
 
 
 def _load_npz_key(path: Path, key: str) -> Any:
-    if not path.exists():
-        raise H36MFormatError(f"{path}: no such file")
     try:
-        with np.load(path, allow_pickle=True) as z:
+        with open_npz(path) as z:
             if key not in z.files:
                 raise H36MFormatError(f"{path}: missing key {key!r} (has {sorted(z.files)})")
             value = z[key]
-    except H36MFormatError:
-        raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, pickle.UnpicklingError) as e:
-        raise H36MFormatError(f"{path}: not a readable npz file ({e})") from None
+    except NpzError as e:
+        raise H36MFormatError(str(e)) from None
     if value.dtype == object and value.shape == ():
         value = value.item()
     return value

@@ -19,6 +19,8 @@ Missing joints (NaN) are fed as ``(0, 0)`` with confidence 0, as in training.
 
 from __future__ import annotations
 
+import re
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -36,6 +38,24 @@ CHECKPOINT_FORMAT = "hdt-lifter/1"
 
 class LifterError(ValueError):
     """Bad lifter input, checkpoint or name; the message says what and where."""
+
+
+def load_torch_file(path: Path) -> Any:
+    """``torch.load(weights_only=True)``: tensors, dicts, lists, strings and numbers only, so no pickled code runs.
+
+    Any failure (a corrupt file, a pickle naming another global) is a :class:`LifterError` naming the file.
+    """
+    try:
+        with warnings.catch_warnings():  # a bare pickle renamed .pt warns about its protocol before it is refused
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for a corrupt or refused file
+        reason = " ".join(str(e).split())
+        if "weights_only" in reason.lower():
+            found = re.search(r"GLOBAL (\S+)", reason)
+            reason = (f"refused to unpickle {found.group(1) if found else 'a global'}: a checkpoint may hold only "
+                      "tensors, dicts, lists, strings and numbers (the file may be crafted to run code)")
+        raise LifterError(f"{path}: not a readable torch checkpoint ({reason[:300]})") from None
 
 
 @dataclass(frozen=True)
@@ -210,10 +230,7 @@ class Lifter:
         path = Path(path)
         if not path.is_file():
             raise LifterError(f"{path}: no such lifter checkpoint")
-        try:
-            obj = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as e:  # torch raises many types for a corrupt file
-            raise LifterError(f"{path}: not a readable torch checkpoint ({e})") from None
+        obj = load_torch_file(path)
         if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
             raise LifterError(f"{path}: not an hdt lifter checkpoint (expected format {CHECKPOINT_FORMAT!r})")
         net = build_network(obj["kind"], obj["model_cfg"])

@@ -26,7 +26,7 @@ from hdt_service.perception.lifter.cards import sha256, ship_models
 from hdt_service.perception.lifter.config import PruneCfg, TrainConfig
 from hdt_service.perception.lifter.data import Augment, Sequence, Windows, augment, load_sequences
 from hdt_service.perception.lifter.kinds import kind_of
-from hdt_service.perception.lifter.lifter import PruneSpec, build_network
+from hdt_service.perception.lifter.lifter import PruneSpec, build_network, load_torch_file
 from hdt_service.perception.lifter.pruners import FramePruner, make_pruner
 
 log = logging.getLogger("hdt.lifter.train")
@@ -179,7 +179,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     step, curve, elapsed = 0, [], 0.0
     ck = out / "checkpoint.pt"
     if ck.is_file():
-        st = torch.load(ck, map_location="cpu", weights_only=False)
+        st = load_torch_file(ck)
         net.load_state_dict(st["net"])
         opt.load_state_dict(st["opt"])
         step, curve, elapsed = st["step"], st["curve"], st["elapsed_s"]

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hdt_service.data.npz import NpzError, open_npz
 from hdt_service.sim.human.body import J
 from hdt_service.sim.human.errors import HumanModelError
 from hdt_service.sim.human.placement import FPS_CLIP, heading
@@ -104,11 +105,15 @@ class WorkerHMM:
 
     @classmethod
     def load(cls, path: str | Path) -> WorkerHMM:
-        """Read a model written by :meth:`save`; errors name the file and the missing key."""
+        """Read a model written by :meth:`save` (no pickles run); errors name the file and the missing key."""
         try:
-            with np.load(path) as z:
+            with open_npz(path) as z:
                 return cls(z["means"], z["covars"], z["transmat"], z["startprob"], float(z["fps"]))
-        except (OSError, KeyError, ValueError) as e:
+        except NpzError as e:
+            raise HumanModelError(f"not a worker HMM file: {e}") from None
+        except KeyError as e:
+            raise HumanModelError(f"{path}: not a worker HMM file ({e.args[0]})") from None
+        except (OSError, ValueError) as e:
             raise HumanModelError(f"{path}: not a worker HMM file ({e})") from None
 
     def jump_chain(self) -> np.ndarray:
