@@ -50,6 +50,9 @@ class Settings(BaseSettings):
             by stream name (``skeleton``, ``object_pose``, ``robot_state``, ``safety``...),
             e.g. ``HDT_STALE_LIMITS='{"robot_state": 0.2}'``.
         twin_history: messages kept per key in the twin's history ring buffers.
+        twin_max_streams: keys the twin's state keeps at most; a new key evicts the longest-silent
+            stale one, and is refused (counted ``stream_limit``) while every kept stream is fresh.
+        twin_forget_after_s: a stale stream silent this long (seconds) leaves the state and the snapshot.
     """
 
     model_config = SettingsConfigDict(env_prefix="HDT_", extra="ignore", env_nested_delimiter="__")
@@ -64,6 +67,8 @@ class Settings(BaseSettings):
     max_payload_bytes: int = 1 << 20
     stale_limits: dict[str, float] = Field(default_factory=dict)
     twin_history: int = 256
+    twin_max_streams: int = Field(256, ge=1)
+    twin_forget_after_s: float = Field(60.0, gt=0.0)
     data_dir: Path = Path("runs")
 
     @field_validator("zenoh_listen", "zenoh_connect", mode="before")

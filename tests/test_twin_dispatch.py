@@ -17,6 +17,7 @@ from hdt_service.config import Settings
 from hdt_service.twin import samples
 from hdt_service.twin import schema as s
 from hdt_service.twin.dispatch import Delivery, SampleDispatcher
+from hdt_service.twin.keys import Keys
 from hdt_service.twin.state import TwinState
 
 MAX_PAYLOAD = 4096
@@ -64,6 +65,7 @@ payloads = st.one_of(
     st.binary(max_size=256),
     json_values.map(lambda v: json.dumps(v).encode()),
     st.integers(MAX_PAYLOAD + 1, 3 * MAX_PAYLOAD).map(lambda n: b"[" + b"1," * (n // 2) + b"1]"),
+    st.integers(s.MAX_NESTING - 2, 3000).map(lambda n: b"[" * n + b"]" * n),
 )
 keys = st.sampled_from(STREAM_KEYS) | st.sampled_from(ODD_KEYS)
 fuzz = settings(max_examples=400, deadline=None)
@@ -220,3 +222,35 @@ def test_a_queue_overflow_drops_the_oldest_samples_as_queue_full() -> None:
 def test_drain_of_an_empty_queue_handles_nothing() -> None:
     d, _ = dispatcher()
     assert d.drain(timeout=0.0) == 0
+
+
+def test_a_deeply_nested_payload_is_too_deep_and_logs_no_traceback(caplog) -> None:
+    d, got = dispatcher()
+    with caplog.at_level("DEBUG"):
+        for payload in (b"[" * 4000, b'{"a":' * 800, b'{"schema": "hdt.skeleton/1", "x": ' + b"[" * 600 + b"]" * 600):
+            feed(d, SKELETON_KEY, payload)
+    assert drops(d) == {"too_deep": 3} and got == []
+    assert not [r for r in caplog.records if r.exc_info]
+
+
+def test_brackets_inside_json_strings_do_not_count_as_nesting() -> None:
+    assert s.nesting_depth(b'{"a": "' + b"[" * 100 + b'"}') == 1
+    assert s.nesting_depth(b'["\\"' + b"[" * 100 + b'"]') == 1  # an escaped quote does not end the string
+    assert s.nesting_depth(b'["\\\\"' + b"[" * 40 + b"]" * 40 + b"]") == 41  # an escaped backslash does
+
+
+def test_every_message_and_a_snapshot_of_them_nest_within_the_limit() -> None:
+    state = TwinState.from_settings(Settings())
+    for m in samples.every_message(T0):
+        state.record(Keys("cell0").for_message(m), m, T0)
+    snap = s.encode(state.snapshot(T0, cell="cell0"))
+    assert s.nesting_depth(snap) <= s.MAX_NESTING
+    assert s.decode(snap, s.TwinSnapshot).streams
+
+
+def test_a_new_key_past_the_twins_stream_limit_is_a_counted_drop() -> None:
+    state = TwinState.from_settings(Settings(twin_max_streams=2))
+    d, _ = dispatcher(lambda dl: state.record(dl.key, dl.message, dl.t_recv_ns))
+    for track in ("0", "1", "2"):
+        feed(d, f"hdt/cell0/human/{track}/skeleton", s.encode(samples.skeleton(T0, track=track)))
+    assert drops(d) == {"stream_limit": 1} and d.stats()["valid"] == 2

@@ -98,3 +98,33 @@ def test_liveliness_disappears_and_the_process_exits_cleanly_on_sigterm(twin) ->
         _out, err = proc.communicate(timeout=15)
     assert proc.returncode == 0, err
     assert "effective config" in err and "twin stopped" in err
+
+
+def test_a_key_flood_and_a_nested_payload_are_counted_drops_and_the_table_stays_bounded() -> None:
+    port = free_tcp_port()
+    env = child_env(port, listen=True, extra={"HDT_SKELETON_STALE_S": "30", "HDT_TWIN_MAX_STREAMS": "20"})
+    proc = spawn(["-m", "hdt_service.cli", "serve", "twin", "--status-interval", "0.5"], env)
+    try:
+        with Bus(node_settings(port)) as bus:
+            _wait_alive(bus)
+            pub_t = time.time_ns()
+            for i in range(100):
+                bus.session.put(bus.keys.skeleton(f"t{i}"), s.encode(samples.skeleton(pub_t, track=f"t{i}")))
+            bus.session.put(bus.keys.skeleton("deep"), b"[" * 5000)
+            snap = _snapshot_when(bus, lambda sn: sn.valid + sum(sn.drops.values()) == 101)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _out, err = proc.communicate(timeout=15)
+    assert len(snap.streams) == 20
+    assert snap.drops == {"stream_limit": 80, "too_deep": 1}
+    assert "Traceback" not in err and "RecursionError" not in err
+
+
+@pytest.mark.parametrize(("args", "extra"), [(["--status-interval", "0"], {}),
+                                             ([], {"HDT_TWIN__STATUS_INTERVAL_S": "0"})], ids=["flag", "env"])
+def test_a_zero_status_interval_is_one_line_and_exit_2_not_a_busy_loop(args, extra) -> None:
+    env = child_env(free_tcp_port(), listen=True, extra=extra)
+    proc = spawn(["-m", "hdt_service.cli", "serve", "twin", *args], env)
+    _out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 2
+    assert err.strip().count("\n") == 0 and err.startswith("error: ") and "status_interval_s" in err

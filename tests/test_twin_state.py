@@ -7,6 +7,7 @@ import pytest
 from hdt_service.config import Settings
 from hdt_service.twin import samples
 from hdt_service.twin.keys import Keys
+from hdt_service.twin.schema import MessageError
 from hdt_service.twin.state import NS, TwinState, stale_limits_from
 
 K = Keys("cell0")
@@ -76,3 +77,66 @@ def test_the_snapshot_has_every_stream_with_age_staleness_and_the_counters() -> 
     assert (sk.age_s, sk.stale, sk.stale_limit_s, sk.count) == (1.0, True, 0.5, 1)
     assert not snap.streams[K.robot_state].stale
     assert (snap.received, snap.valid, snap.drops, snap.alive) == (10, 8, {"bad_json": 2}, ("twin",))
+
+
+# ------------------------------------------------------------ bounded --
+def _flood(st: TwinState, n: int, t_ns: int, prefix: str = "t") -> None:
+    for i in range(n):
+        st.record(K.skeleton(f"{prefix}{i}"), samples.skeleton(t_ns, track=f"{prefix}{i}"), t_ns)
+
+
+def test_a_new_key_past_the_limit_is_refused_while_every_stream_is_fresh() -> None:
+    st = _state(twin_max_streams=3)
+    _flood(st, 3, T)
+    with pytest.raises(MessageError, match="3 fresh streams kept") as e:
+        st.record(K.skeleton("extra"), samples.skeleton(T, track="extra"), T)
+    assert e.value.reason == "stream_limit"
+    assert st.keys() == sorted(K.skeleton(f"t{i}") for i in range(3))
+
+
+def test_a_kept_key_is_still_updated_when_the_table_is_full() -> None:
+    st = _state(twin_max_streams=2)
+    _flood(st, 2, T)
+    st.record(K.skeleton("t0"), samples.skeleton(T + 1, seq=1, track="t0"), T + 1)
+    assert st.latest(K.skeleton("t0")).seq == 1
+
+
+def test_a_new_key_evicts_the_stale_stream_silent_longest() -> None:
+    st = _state(twin_max_streams=2, skeleton_stale_s=0.5)
+    st.record(K.skeleton("a"), samples.skeleton(T, track="a"), T)
+    st.record(K.skeleton("b"), samples.skeleton(T + 1, track="b"), T + 1)
+    later = T + NS
+    st.record(K.skeleton("c"), samples.skeleton(later, track="c"), later)
+    assert st.keys() == [K.skeleton("b"), K.skeleton("c")]
+    assert st.evicted == 1
+
+
+def test_a_key_flood_keeps_the_table_at_its_limit() -> None:
+    st = _state(twin_max_streams=50, skeleton_stale_s=0.5)
+    refused = 0
+    for burst in range(20):  # 20 bursts of 250 new keys, 1 s apart: older bursts go stale and make room
+        for i in range(250):
+            try:
+                _flood(st, 1, T + burst * NS, prefix=f"b{burst}-{i}-")
+            except MessageError:
+                refused += 1
+        assert len(st.keys()) <= 50
+    assert refused == 20 * 200 and st.evicted == 19 * 50
+    assert len(st.snapshot(T + 20 * NS, cell="cell0").streams) == 50
+
+
+def test_a_stale_stream_silent_past_forget_after_leaves_the_snapshot() -> None:
+    st = _state(twin_forget_after_s=10.0, stale_s=2.0, skeleton_stale_s=0.5)
+    st.record(K.skeleton("0"), samples.skeleton(T), T)
+    st.record(K.robot_state, samples.every_message(T + 9 * NS)[3], T + 9 * NS)
+    assert set(st.snapshot(T + 9 * NS, cell="cell0").streams) == {K.skeleton("0"), K.robot_state}
+    snap = st.snapshot(T + 11 * NS, cell="cell0")
+    assert set(snap.streams) == {K.robot_state} and st.forgotten == 1
+
+
+def test_a_stream_that_keeps_arriving_is_never_forgotten_even_if_its_clock_lags() -> None:
+    st = _state(twin_forget_after_s=10.0)
+    for k in range(30):  # the publisher's clock is an hour behind, so the stream is stale, but it is alive
+        now = T + k * NS
+        st.record(K.skeleton("0"), samples.skeleton(now - 3600 * NS, seq=k), now)
+    assert K.skeleton("0") in st.snapshot(T + 30 * NS, cell="cell0").streams

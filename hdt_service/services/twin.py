@@ -84,7 +84,8 @@ class TwinService:
         stale = sum(e.stale for e in entries.values())
         drops = ", ".join(f"{k}={v}" for k, v in st["drops"].items()) or "none"
         return (
-            f"{len(entries)} streams ({stale} stale), received {st['received']}, valid {st['valid']}, "
+            f"{len(entries)} streams ({stale} stale; {self.state.evicted} evicted, {self.state.forgotten} "
+            f"forgotten), received {st['received']}, valid {st['valid']}, "
             f"drops: {drops}, alive: {', '.join(self.alive.services()) or '-'}"
         )
 

@@ -49,7 +49,8 @@ class SampleDispatcher:
     """Counts, bounds, queues, validates and dispatches the samples of one subscription.
 
     Args:
-        handler: called with each valid :class:`Delivery`, in arrival order, by :meth:`drain`.
+        handler: called with each valid :class:`Delivery`, in arrival order, by :meth:`drain`; it may
+            refuse one by raising :class:`~hdt_service.twin.schema.MessageError` (counted under its reason).
         expected: if given, any other message type is dropped as ``wrong_schema``.
         check_keys: require concrete keys of the hdt key space and messages that match them.
         max_payload_bytes: larger payloads are dropped as ``oversize`` before being copied.
@@ -118,6 +119,9 @@ class SampleDispatcher:
             return
         try:
             self.handler(Delivery(key, msg, t_recv_ns, len(payload)))
+        except s.MessageError as e:  # the handler refused the message (e.g. the twin's stream limit)
+            self.counters.count_drop(e.reason, f"{e.detail} on {key}")
+            return
         except Exception as e:  # a handler bug must not kill the subscription
             self.counters.count_drop("handler_error", f"{type(e).__name__}: {e} on {key}")
             log.debug("handler error on %s", key, exc_info=True)

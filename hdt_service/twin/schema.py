@@ -416,6 +416,8 @@ DROP_REASONS: tuple[str, ...] = (
     "wrong_schema",  # a known message on a key (or subscription) meant for another
     "joint_count",  # a skeleton / keypoints message without exactly 17 joints
     "invalid",  # any other failed check (types, bounds, quaternion norm, enums ...)
+    "too_deep",  # JSON nested deeper than MAX_NESTING (refused before parsing)
+    "stream_limit",  # a new key while the twin keeps Settings.twin_max_streams fresh streams
     "key_mismatch",  # the message's track / object / task id differs from its key's
     "unknown_key",  # a key outside the key space
     "queue_full",  # the subscriber's queue overflowed; the oldest sample was dropped
@@ -436,11 +438,41 @@ def encode(msg: Message) -> bytes:
     return _encoder.encode(msg)
 
 
+MAX_NESTING = 32
+"""Deepest JSON nesting of arrays and objects a payload may have (a snapshot needs 6)."""
+
+
+def nesting_depth(payload: bytes | bytearray | memoryview | str) -> int:
+    """Deepest nesting of ``[``/``{`` outside JSON strings, by a linear scan in numpy (no parsing, no recursion).
+
+    Malformed JSON gets some number; only well-formed payloads get their true depth.
+    """
+    raw = payload.encode("utf-8") if isinstance(payload, str) else bytes(payload)
+    a = np.frombuffer(raw, dtype=np.uint8)
+    idx = np.arange(a.size, dtype=np.int32)
+    # a quote is escaped if an odd number of backslashes runs up to it
+    last_plain = np.maximum.accumulate(np.where(a != ord("\\"), idx, -1))
+    quotes = np.flatnonzero(a == ord('"'))
+    before = np.where(quotes > 0, last_plain[np.maximum(quotes - 1, 0)], 0)
+    run = np.where(quotes > 0, quotes - 1 - before, 0)
+    toggles = np.zeros(a.size, dtype=np.int8)
+    toggles[quotes[run % 2 == 0]] = 1
+    outside = np.bitwise_xor.accumulate(toggles) == 0
+    step = (np.isin(a, (ord("["), ord("{"))).astype(np.int32) - np.isin(a, (ord("]"), ord("}")))) * outside
+    return int(np.cumsum(step).max(initial=0))
+
+
 def decode(payload: bytes | bytearray | memoryview | str, expected: type[M] | None = None) -> M:
     """Decode and validate one message; raise :class:`MessageError` (with a reason) if invalid.
 
-    With ``expected``, any other (valid) message type is a ``wrong_schema`` error.
+    A payload nested deeper than :data:`MAX_NESTING` is refused (``too_deep``) before any parser
+    sees it. With ``expected``, any other (valid) message type is a ``wrong_schema`` error.
     """
+    raw = payload.encode("utf-8") if isinstance(payload, str) else bytes(payload)
+    if raw.count(b"[") + raw.count(b"{") > MAX_NESTING:  # only payloads with that many brackets pay for the scan
+        depth = nesting_depth(raw)
+        if depth > MAX_NESTING:
+            raise MessageError("too_deep", f"JSON nested {depth} levels deep (at most {MAX_NESTING})")
     try:
         msg = _any_decoder.decode(payload)
     except (msgspec.DecodeError, msgspec.ValidationError) as e:
@@ -502,6 +534,8 @@ def msg_schema(msg: Message) -> str:
 def classify(payload: Any, error: Exception) -> str:
     """Name the drop reason of a payload the typed decoder rejected (slow path, bad messages only)."""
     text = str(error)
+    if nesting_depth(payload) > MAX_NESTING:
+        return "too_deep"
     if "Number out of range" in text:
         return "non_finite"
     try:

@@ -11,6 +11,13 @@ is "fresh", never negative). A stream is stale when its age exceeds its limit:
 "human unknown and close"), others ``Settings.stale_s``, each overridable per
 stream with ``Settings.stale_limits``.
 
+The table is bounded: at most ``Settings.twin_max_streams`` keys. A new key past
+the limit first makes room by forgetting the stale stream silent longest; when
+every kept stream is fresh, the new key is refused with a ``stream_limit``
+:class:`~hdt_service.twin.schema.MessageError` (the subscription counts it as a
+drop). A stale stream silent (by receive time) for ``Settings.twin_forget_after_s``
+leaves the table and the snapshot on its own.
+
 Usage::
 
     state = TwinState.from_settings(settings)
@@ -62,30 +69,75 @@ class TwinState:
     Args:
         limits: staleness limit in seconds per stream name (:data:`~hdt_service.twin.keys.STREAM_TYPES`).
         history: messages kept per key (ring buffer, oldest dropped first).
+        max_streams: keys kept at most (see the module docstring).
+        forget_after_s: a stale stream received nothing for this long (seconds) is forgotten.
+
+    Attributes:
+        evicted: stale streams dropped to make room for a new key.
+        forgotten: stale streams dropped after ``forget_after_s`` of silence.
     """
 
-    def __init__(self, limits: Mapping[str, float], history: int = 256) -> None:
+    def __init__(self, limits: Mapping[str, float], history: int = 256, max_streams: int = 256,
+                 forget_after_s: float = 60.0) -> None:
         if history < 1:
             raise ValueError(f"history must be >= 1, got {history}")
+        if max_streams < 1:
+            raise ValueError(f"max_streams must be >= 1, got {max_streams}")
+        if not forget_after_s > 0:
+            raise ValueError(f"forget_after_s must be > 0 seconds, got {forget_after_s}")
         self.limits = dict(limits)
         self.history_len = history
+        self.max_streams = max_streams
+        self.forget_after_ns = int(forget_after_s * NS)
+        self.evicted = 0
+        self.forgotten = 0
         self._streams: dict[str, _Stream] = {}
         self._lock = threading.Lock()
 
     @classmethod
     def from_settings(cls, settings: Settings) -> TwinState:
-        return cls(stale_limits_from(settings), settings.twin_history)
+        return cls(stale_limits_from(settings), settings.twin_history, settings.twin_max_streams,
+                   settings.twin_forget_after_s)
 
     def record(self, key: str, msg: s.Message, t_recv_ns: int) -> None:
-        """Store ``msg`` received on the stream ``key`` at ``t_recv_ns`` (epoch ns)."""
+        """Store ``msg`` received on the stream ``key`` at ``t_recv_ns`` (epoch ns).
+
+        Raises :class:`~hdt_service.twin.schema.MessageError` (``stream_limit``) for a new key
+        when ``max_streams`` fresh streams are kept.
+        """
         with self._lock:
             st = self._streams.get(key)
             if st is None:
                 stream = parse_key(key).stream
+                if len(self._streams) >= self.max_streams:
+                    self._make_room(key, t_recv_ns)
                 st = self._streams[key] = _Stream(msg, t_recv_ns, 0, deque(maxlen=self.history_len), stream)
             st.latest, st.t_recv_ns = msg, t_recv_ns
             st.count += 1
             st.history.append((t_recv_ns, msg))
+
+    def _stale(self, st: _Stream, now_ns: int) -> bool:
+        return now_ns - st.latest.t_ns > self.limits[st.stream] * NS
+
+    def _forget(self, now_ns: int) -> None:
+        """Drop stale streams that received nothing for ``forget_after_s`` (caller holds the lock)."""
+        gone = [k for k, st in self._streams.items()
+                if self._stale(st, now_ns) and now_ns - st.t_recv_ns > self.forget_after_ns]
+        for k in gone:
+            del self._streams[k]
+        self.forgotten += len(gone)
+
+    def _make_room(self, key: str, now_ns: int) -> None:
+        """Forget, else evict the stale stream silent longest, else refuse ``key`` (caller holds the lock)."""
+        self._forget(now_ns)
+        if len(self._streams) < self.max_streams:
+            return
+        stale = [(st.t_recv_ns, k) for k, st in self._streams.items() if self._stale(st, now_ns)]
+        if not stale:
+            raise s.MessageError("stream_limit", f"{self.max_streams} fresh streams kept (twin_max_streams); "
+                                 f"new key {key} refused")  # fmt: skip
+        del self._streams[min(stale)[1]]
+        self.evicted += 1
 
     def keys(self) -> list[str]:
         with self._lock:
@@ -124,8 +176,9 @@ class TwinState:
             ]  # type: ignore[misc]
 
     def entries(self, now_ns: int) -> dict[str, s.StreamEntry]:
-        """:class:`~hdt_service.twin.schema.StreamEntry` of every key at ``now_ns``."""
+        """:class:`~hdt_service.twin.schema.StreamEntry` of every key at ``now_ns`` (long-silent stale ones go)."""
         with self._lock:
+            self._forget(now_ns)
             items = [(k, st.latest, st.t_recv_ns, st.count, st.stream) for k, st in self._streams.items()]
         out = {}
         for key, msg, t_recv, count, stream in sorted(items, key=lambda i: i[0]):
