@@ -7,24 +7,96 @@ the commands, so ``hdt --help`` stays fast.
 
 from __future__ import annotations
 
+import sys
+from typing import Annotated, Any
+
 import typer
+from typer.core import TyperGroup
 
 from hdt_service.data.cli import app as data_app
 from hdt_service.eval.cli import app as eval_app
 
+USAGE_EXIT = 2
+"""Exit status of a usage error (a bad flag or value), as click's ``UsageError``; other failures exit 1."""
+
+
+def error_line(e: typer.TyperException) -> str:
+    """The one line ``hdt`` prints for ``e``: ``error: <what is wrong>`` (plus where the help is, for usage errors)."""
+    if isinstance(e, typer.BadParameter) and e.param is None and e.param_hint is None:
+        text = e.message  # raised by a command body: its message says which option
+    else:
+        text = e.format_message()
+    line = f"error: {' '.join(text.split())}"
+    ctx = getattr(e, "ctx", None)
+    if e.exit_code == USAGE_EXIT and ctx is not None:
+        line += f" (see {ctx.command_path} --help)"
+    return line
+
+
+class HdtGroup(TyperGroup):
+    """The root group: every error of every command is one line on stderr, never a traceback or a box.
+
+    Usage errors (a bad flag, :class:`typer.BadParameter` from a command) exit 2; the other
+    errors (click's ``ClickException``, as typer vendors it: a service that cannot start) exit 1.
+    """
+
+    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+        if not standalone_mode:
+            return super().main(*args, standalone_mode=False, **kwargs)
+        try:
+            rv = super().main(*args, standalone_mode=False, **kwargs)
+        except typer.TyperException as e:  # click's exceptions, as typer vendors them
+            if type(e).__name__ == "NoArgsIsHelpError":  # `hdt serve`: the group's help, as click prints it
+                e.show()  # type: ignore[attr-defined]
+            else:
+                typer.echo(error_line(e), err=True)
+            sys.exit(e.exit_code)
+        except typer.Abort:
+            typer.echo("error: aborted", err=True)
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) and not isinstance(rv, bool) else 0)
+
+
 app = typer.Typer(
     name="hdt",
+    cls=HdtGroup,
     help="hdt: perception-first human digital twin for human-robot collaboration.",
+    epilog="Logging: HDT_LOG_LEVEL (DEBUG, INFO (default), WARNING, ERROR). Settings: HDT_* variables and the "
+    "TOML file named by HDT_CONFIG (docs/conventions.md).",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
+    rich_markup_mode=None,  # plain click help: flags shown as flags (rich help prints `--loop <bool>`)
+    context_settings={"help_option_names": ["-h", "--help"]},
 )
-app.add_typer(data_app, name="data", help="Generate and inspect Human3.6M-format data.")
-app.add_typer(eval_app, name="eval", help="Evaluate lifters and planners.")
 
-train_app = typer.Typer(help="Train models (lifters, policies).", no_args_is_help=True)
+
+def _print_version(value: bool) -> None:
+    if value:
+        from hdt_service import version_line
+
+        typer.echo(version_line())
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool, typer.Option("--version", is_eager=True, callback=_print_version, help="print the version (and the "
+                           "git commit in a checkout) and exit")
+    ] = False,
+) -> None:
+    """hdt: perception-first human digital twin for human-robot collaboration."""
+
+
+app.add_typer(data_app, name="data", help="Generate Human3.6M-format data: synth.")
+app.add_typer(eval_app, name="eval", help="Evaluate 3D poses: h36m (a lifter or predictions on Human3.6M-format "
+              "data).")  # fmt: skip
+
+train_app = typer.Typer(help="Train models: lifter, worker-hmm (the simulated worker's arm motion).",
+                        no_args_is_help=True)  # fmt: skip
 app.add_typer(train_app, name="train")
-serve_app = typer.Typer(help="Run one service of the twin.", no_args_is_help=True)
+serve_app = typer.Typer(help="Run one service of the twin: twin, perception, simtwin.", no_args_is_help=True)
 app.add_typer(serve_app, name="serve")
 
 # -- commands registered by subsystems (one line each) ----------------------

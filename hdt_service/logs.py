@@ -27,6 +27,10 @@ class _StderrHandler(logging.StreamHandler):
         pass
 
 
+LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+"""The values ``HDT_LOG_LEVEL`` takes (any case)."""
+
+
 def setup_logging(service: str, level: str | None = None) -> logging.Logger:
     """Configure the root logger once (``HDT_LOG_LEVEL``, default INFO) and return ``hdt.<service>``."""
     lvl = (level or os.environ.get("HDT_LOG_LEVEL", "INFO")).upper()
@@ -36,5 +40,9 @@ def setup_logging(service: str, level: str | None = None) -> logging.Logger:
         h.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
         h._hdt = True  # type: ignore[attr-defined]
         root.addHandler(h)
-    root.setLevel(lvl)
+    if lvl not in LEVELS:
+        root.setLevel("INFO")
+        logging.getLogger("hdt").warning("HDT_LOG_LEVEL=%r is not one of %s: logging at INFO", lvl, ", ".join(LEVELS))
+    else:
+        root.setLevel(lvl)
     return logging.getLogger(f"hdt.{service}")

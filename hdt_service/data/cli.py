@@ -17,7 +17,7 @@ def _split(value: str | None) -> list[str] | None:
 def synth(
     out: Path = typer.Option(..., "--out", help="Output folder (created if missing)."),
     subjects: str = typer.Option("S1,S5,S6,S7,S8,S9,S11", "--subjects", help="Comma-separated subjects."),
-    seed: int = typer.Option(0, "--seed", help="Random seed (same seed, same data)."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Random seed (same seed, same data)."),
     seconds_per_action: float = typer.Option(10.0, "--seconds-per-action", help="Length of each take, seconds."),
     detections: bool = typer.Option(False, "--detections", help="Also write data_2d_h36m_det.npz (detector noise)."),
     actions: str | None = typer.Option(None, "--actions", help="Comma-separated action groups (default: all)."),
@@ -47,8 +47,7 @@ def synth(
             actions=_split(actions), takes=takes, detections=detections, rig=rig, progress=True,
         )
     except (ValueError, CameraFileError, sy.PlacementError) as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from None
+        raise typer.BadParameter(str(e)) from None
     paths = result.write(out, preview=preview)
     info = describe(result)
     table = Table(title=f"hdt data synth -> {out}")

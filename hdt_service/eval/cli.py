@@ -18,10 +18,9 @@ if TYPE_CHECKING:  # imported lazily at run time: every `hdt` command loads this
 app = typer.Typer(no_args_is_help=True)
 
 
-def _fail(message: str) -> typer.Exit:
-    """Print one line to stderr; the caller raises the returned exit (code 2)."""
-    typer.echo(f"error: {' '.join(str(message).split())}", err=True)
-    return typer.Exit(2)
+def _fail(message: str) -> typer.BadParameter:
+    """The usage error the caller raises: ``hdt`` prints it as one ``error:`` line and exits 2."""
+    return typer.BadParameter(" ".join(str(message).split()))
 
 
 def _ints(value: str, option: str) -> list[int]:

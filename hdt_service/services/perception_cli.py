@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from hdt_service.services.cli_options import Connect, Listen, endpoint_fields
+
 
 def serve_perception(
     cameras_file: Annotated[Path, typer.Option(help="cameras JSON (the `hdt eval h36m --cameras-file` format)")],
@@ -26,11 +28,14 @@ def serve_perception(
     threads: Annotated[int, typer.Option(min=1, help="torch intra-op threads (1 is fastest for the causal "
                                          "per-frame stream)")] = 1,
     status_interval: Annotated[float, typer.Option(help="seconds between status log lines")] = 10.0,
+    listen: Listen = None,
+    connect: Connect = None,
 ) -> None:
     """Lift 2D keypoints from the bus to 3D world skeletons (streaming; reprojection or ground placement).
 
     The options make the ``perception`` section of the service's settings, printed at start;
-    the bus comes from HDT_CELL, HDT_ZENOH_MODE, HDT_ZENOH_CONNECT (default tcp/127.0.0.1:7447).
+    the bus comes from HDT_CELL, HDT_ZENOH_MODE, HDT_ZENOH_CONNECT (default tcp/127.0.0.1:7447; or
+    --connect) and HDT_ZENOH_LISTEN (or --listen).
     """
     from hdt_service.config import validation_message
     from hdt_service.perception.lifter.lifter import LifterError
@@ -42,7 +47,7 @@ def serve_perception(
         section = perception.PerceptionConfig(
             model=model, cameras_file=cameras_file, subject=subject, lookahead=lookahead, placement=placement,
             floor_z=floor_z, flush_after_s=flush_after, torch_threads=threads, status_interval_s=status_interval)
-        settings = perception.PerceptionSettings(perception=section)
+        settings = perception.PerceptionSettings(perception=section, **endpoint_fields(listen, connect))
         cameras = perception.load_rig(section)
         lifter = load_lifter(model)
     except (CameraFileError, LifterError, ValueError) as e:  # pydantic's ValidationError is a ValueError

@@ -11,6 +11,8 @@ from typing import Annotated
 
 import typer
 
+from hdt_service.services.cli_options import Connect, Listen, endpoint_fields
+
 
 def serve_simtwin(
     task: Annotated[str, typer.Option(help="fixture on the board: pick_place, button_press, drawer_open or none")] = (
@@ -19,11 +21,14 @@ def serve_simtwin(
     rate: Annotated[float, typer.Option(help="tick rate, Hz (execution, mirroring, robot state)")] = 50.0,
     command_timeout: Annotated[float, typer.Option(help="seconds after which a command is stale: hold")] = 0.5,
     physics: Annotated[bool, typer.Option("--physics", help="MuJoCo dynamics instead of kinematic mirroring")] = False,
+    listen: Listen = None,
+    connect: Connect = None,
 ) -> None:
     """Run the MuJoCo twin: mirror humans, objects and robot commands from the bus, publish robot state and scene.
 
-    Configured by HDT_CELL, HDT_ZENOH_MODE, HDT_ZENOH_CONNECT (default tcp/127.0.0.1:7447) and
-    HDT_SKELETON_STALE_S. Renders on the queryable hdt/<cell>/sim/render?camera=overview;depth=0.
+    Configured by HDT_CELL, HDT_ZENOH_MODE, HDT_ZENOH_CONNECT (default tcp/127.0.0.1:7447; or --connect),
+    HDT_ZENOH_LISTEN (or --listen) and HDT_SKELETON_STALE_S. Renders on the queryable
+    hdt/<cell>/sim/render?camera=overview;depth=0.
     """
     from hdt_service.config import validation_message
     from hdt_service.services import simtwin
@@ -31,14 +36,13 @@ def serve_simtwin(
     try:
         section = simtwin.SimTwinConfig(rate_hz=rate, command_timeout_s=command_timeout,
                                         task=None if task == "none" else task, physics=physics)
-        settings = simtwin.SimTwinSettings(simtwin=section)
+        settings = simtwin.SimTwinSettings(simtwin=section, **endpoint_fields(listen, connect))
     except ValueError as e:  # pydantic's ValidationError included
         raise typer.BadParameter(validation_message(e)) from None
     try:
         simtwin.run(settings)
     except Exception as e:  # zenoh.ZError and the like: say what failed, exit non-zero
-        typer.echo(f"hdt serve simtwin: {type(e).__name__}: {e}", err=True)
-        raise typer.Exit(1) from None
+        raise typer.TyperException(f"hdt serve simtwin: {type(e).__name__}: {e}") from None
 
 
 def train_worker_hmm(
@@ -50,7 +54,7 @@ def train_worker_hmm(
         str | None, typer.Option(help="comma-separated subjects left out of the fit and scored (log-likelihood)")
     ] = None,
     iterations: Annotated[int, typer.Option(help="EM iterations")] = 50,
-    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="random seed")] = 0,
 ) -> None:
     """Fit the worker-arm HMM (hand positions relative to the pelvis) on recorded clips, for the sim's worker."""
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn

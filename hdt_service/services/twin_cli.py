@@ -7,29 +7,35 @@ from typing import Annotated
 
 import typer
 
+from hdt_service.services.cli_options import Connect, Listen, endpoint_fields
+
 
 def serve_twin(
     status_interval: Annotated[
         float | None, typer.Option(help="seconds between status log lines (default 10, or HDT_TWIN__STATUS_INTERVAL_S)")
     ] = None,
+    listen: Listen = None,
+    connect: Connect = None,
 ) -> None:
     """Run the live twin: subscribe to hdt/<cell>/**, answer hdt/<cell>/twin snapshots, declare liveliness.
 
-    Configured by HDT_CELL, HDT_ZENOH_MODE, HDT_ZENOH_LISTEN (default tcp/127.0.0.1:7447),
-    HDT_ZENOH_CONNECT, HDT_SKELETON_STALE_S, HDT_STALE_S, HDT_STALE_LIMITS, HDT_TWIN_HISTORY.
+    Configured by HDT_CELL, HDT_ZENOH_MODE, HDT_ZENOH_LISTEN (default tcp/127.0.0.1:7447; or --listen),
+    HDT_ZENOH_CONNECT (or --connect), HDT_SKELETON_STALE_S, HDT_STALE_S, HDT_STALE_LIMITS, HDT_TWIN_HISTORY.
     """
+    from hdt_service.config import validation_message
     from hdt_service.services import twin
 
     try:
-        settings = twin.TwinSettings()
-        if status_interval is not None:
-            settings = settings.model_copy(update={"twin": twin.TwinConfig(status_interval_s=status_interval)})
+        settings = twin.TwinSettings(**endpoint_fields(listen, connect))
+        if status_interval is not None:  # over the section's other fields from the env / TOML, validated
+            section = {**settings.twin.model_dump(), "status_interval_s": status_interval}
+            settings = settings.model_copy(update={"twin": twin.TwinConfig.model_validate(section)})
+    except ValueError as e:  # pydantic's ValidationError included
+        raise typer.BadParameter(validation_message(e)) from None
+    try:
         twin.run(settings)
-    except (ValueError, OSError) as e:
-        raise typer.BadParameter(str(e)) from None
     except Exception as e:  # zenoh.ZError: e.g. the listen port is taken
-        typer.echo(f"hdt serve twin: {type(e).__name__}: {e}", err=True)
-        raise typer.Exit(1) from None
+        raise typer.TyperException(f"hdt serve twin: {type(e).__name__}: {e}") from None
 
 
 def replay(

@@ -30,8 +30,7 @@ def train_lifter_command(
     try:
         cfg = load_config(config)
     except ConfigError as e:
-        console.print(f"[red]{e}[/red]")
-        raise typer.Exit(2) from None
+        raise typer.BadParameter(str(e)) from None
     changes = {k: v for k, v in {"out_dir": out_dir, "models_dir": models_dir, "steps": steps,
                                  "max_minutes": max_minutes, "seed": seed}.items() if v is not None}
     cmd = "hdt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
@@ -39,8 +38,7 @@ def train_lifter_command(
     try:
         state = train(cfg)
     except (FileNotFoundError, ValueError) as e:
-        console.print(f"[red]{e}[/red]")
-        raise typer.Exit(1) from None
+        raise typer.TyperException(str(e)) from None
     console.print(f"trained {state['steps_done']} steps in {state['train_seconds'] / 60:.1f} min -> {cfg.out_dir}")
     for name, m in state["shipped"].items():
         acc = ", ".join(f"{k}: P1 {v['p1_mm']:.1f} mm, P2 {v['p2_mm']:.1f} mm" for k, v in m["heldout"].items())
