@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
@@ -100,7 +101,7 @@ class Settings(BaseSettings):
         sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
         toml = os.environ.get("HDT_CONFIG")
         if toml:
-            sources.append(TomlConfigSettingsSource(settings_cls, toml_file=toml))
+            sources.append(TomlConfigSettingsSource(settings_cls, toml_file=config_file(toml)))
         return tuple(sources)
 
     def describe(self) -> str:
@@ -116,6 +117,25 @@ class Settings(BaseSettings):
     def extend(self, cls: type[S], **sections: Any) -> S:
         """These settings as the service settings ``cls`` (a subclass), with ``sections`` given (else from the env)."""
         return cls(**self.model_dump(), **sections)
+
+
+class ConfigFileError(ValueError):
+    """``HDT_CONFIG`` names a file that is missing or not TOML; the message names it."""
+
+
+def config_file(name: str) -> Path:
+    """The TOML file ``HDT_CONFIG`` names, checked: a missing or malformed file is an error, never ignored."""
+    path = Path(name)
+    try:
+        tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigFileError(f"HDT_CONFIG={name}: no such file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigFileError(f"HDT_CONFIG={name}: cannot read it as text ({getattr(e, 'strerror', None) or e})"
+                              ) from None  # fmt: skip
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigFileError(f"HDT_CONFIG={name}: not valid TOML ({e})") from None
+    return path
 
 
 def _is_section(cls: type[Settings], name: str) -> bool:

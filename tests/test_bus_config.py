@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from hdt_service.config import DEFAULT_ENDPOINT, Settings
+from hdt_service.config import DEFAULT_ENDPOINT, ConfigFileError, Settings
 from hdt_service.twin.bus import LOOPBACK_ANY_PORT, zenoh_config
 
 
@@ -49,3 +49,24 @@ def test_client_mode_connects_to_the_router(monkeypatch) -> None:
     monkeypatch.setenv("HDT_ZENOH_CONNECT", "tcp/zenoh:7447")
     c = _conf(Settings(), hub=True)
     assert (c["mode"], c["connect/endpoints"], c["listen/endpoints"]) == ("client", ["tcp/zenoh:7447"], [])
+
+
+def test_a_missing_config_file_is_an_error_naming_it(monkeypatch) -> None:
+    monkeypatch.setenv("HDT_CONFIG", "/nonexistent/hdt.toml")
+    with pytest.raises(ConfigFileError, match=r"HDT_CONFIG=/nonexistent/hdt\.toml: no such file"):
+        Settings()
+
+
+def test_a_config_file_that_is_not_toml_is_an_error_naming_it(monkeypatch, tmp_path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("cell = [\n")
+    monkeypatch.setenv("HDT_CONFIG", str(bad))
+    with pytest.raises(ConfigFileError, match=r"bad\.toml: not valid TOML"):
+        Settings()
+
+
+def test_a_config_file_is_read(monkeypatch, tmp_path) -> None:
+    good = tmp_path / "hdt.toml"
+    good.write_text('cell = "bench7"\n')
+    monkeypatch.setenv("HDT_CONFIG", str(good))
+    assert Settings().cell == "bench7"
