@@ -75,6 +75,7 @@ def test_group_help_promises_only_the_commands_it_has(group: str) -> None:
         (["replay", "video:x.mp4"], ["h36m:FILE or rec:FILE"]),
         (["replay", "--nope"], ["No such option: --nope", "hdt replay --help"]),
         (["nope"], ["No such command 'nope'"]),
+        (["demo", "--port", "70000"], ["'--port'"]),
         (["serve", "twin", "--status-interval", "0"], ["status_interval_s"]),
         (["eval", "h36m", "--data-3d", "x.npz", "--out", "o"], ["--model or --predictions"]),
         (["viz"], ["--save FILE and/or --serve"]),

@@ -2,7 +2,8 @@
 
 1. **Lifters offline**: every shipped lifter (``models/``) is scored with
    ``hdt eval h36m --model`` semantics on the bundled sample's held-out subject
-   (S9, 4 cameras) -> ``<out>/eval/<model>/``.
+   (S9, 4 cameras) -> ``<out>/eval/<model>/`` (per-action plots on one y scale) and
+   ``<out>/eval/models.png`` (the models side by side); a progress bar over the models.
 2. **Live twin**: in one process, the twin service (hub, embedded Zenoh
    default), the perception service (ac-hpe, causal stream with cached
    keys/values, reprojection placement)
@@ -13,17 +14,20 @@
 3. **Simulation**: episodes of the three HRC tasks in the gymnasium env with the
    scripted policy and the HMM worker -> success, collisions, minimum separation.
 
-Everything lands in ``<out>`` (default ``runs/demo``); ``summary.md`` says what
-was measured.
+Before any of it, the hub's port is checked (:func:`hub_settings`). Everything lands in ``<out>``
+(default ``runs/demo``); ``summary.md`` says what was measured, ``summary.json`` also which build
+(version, commit) ran when.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import re
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -38,8 +42,13 @@ SAMPLE = REPO / "pose_data" / "sample"
 
 @dataclass
 class DemoResult:
-    """What the demo measured (mm, ms, counts); written as ``summary.json``."""
+    """What the demo measured (mm, ms, counts); written as ``summary.json``.
 
+    ``run``: which build ran and when (``version``, ``commit``, ``started`` and ``finished`` as
+    ISO 8601 UTC, ``seconds``).
+    """
+
+    run: dict[str, Any] = field(default_factory=dict)
     lifters: dict[str, dict[str, float]] = field(default_factory=dict)
     live: dict[str, Any] = field(default_factory=dict)
     sim: dict[str, dict[str, float]] = field(default_factory=dict)
@@ -48,55 +57,97 @@ class DemoResult:
 # --------------------------------------------------------------- 1. lifters --
 
 
-def evaluate_lifters(out: Path, sample: Path, subject: str = "S9") -> dict[str, dict[str, float]]:
-    """Score every shipped lifter on ``subject`` of ``sample``; ``{model: mean metrics (mm)}``."""
+def evaluate_lifters(out: Path, sample: Path, subject: str = "S9", progress: bool = True
+                     ) -> dict[str, dict[str, float]]:  # fmt: skip
+    """Score every shipped lifter on ``subject`` of ``sample``; ``{model: mean metrics (mm)}``.
+
+    Writes ``<out>/eval/<model>/`` (every ``per_action.png`` on one y scale, so the bars compare across
+    models) and ``<out>/eval/models.png`` (P1 per action, one bar per model). ``progress``: a bar
+    over the models on stderr.
+    """
+    from tqdm import tqdm
+
     from hdt_service.data.h36m import load_2d, load_3d
     from hdt_service.eval import h36m as ev
-    from hdt_service.eval.report import write_report
+    from hdt_service.eval.report import axis_top_mm, plot_models, write_report
     from hdt_service.perception.lifter.registry import KNOWN, load_lifter, models_dir
     from hdt_service.skeleton.camera import load_cameras
 
     gt = load_3d(sample / "data_3d_h36m.npz")
     d2 = load_2d(sample / "data_2d_h36m_gt.npz")
     rig = load_cameras(sample / "cameras.json")
-    results: dict[str, dict[str, float]] = {}
-    for name in KNOWN:
-        if not (models_dir() / f"{name}.pt").is_file():
-            log.warning("lifter %s is not shipped in %s; skipped", name, models_dir())
-            continue
-        lifter = load_lifter(name)
-        clips = ev.score_lifter(gt, d2, rig, [subject], [0, 1, 2, 3], lifter, progress=False)
+    shipped = [name for name in KNOWN if (models_dir() / f"{name}.pt").is_file()]
+    for name in sorted(set(KNOWN) - set(shipped)):
+        log.warning("lifter %s is not shipped in %s; skipped", name, models_dir())
+    evals: dict[str, ev.EvalResult] = {}
+    bar = tqdm(shipped, desc="1/3 lifters", unit="model", disable=not progress)
+    for name in bar:
+        bar.set_postfix_str(name)
+        clips = ev.score_lifter(gt, d2, rig, [subject], [0, 1, 2, 3], load_lifter(name), progress=False)
         per_action, mean = ev.aggregate(clips)
         inputs = {"data_3d": str(sample / "data_3d_h36m.npz"), "model": name, "subjects": [subject],
                   "cameras": [0, 1, 2, 3]}  # fmt: skip
-        write_report(ev.EvalResult(per_action, mean, inputs), out / "eval" / name, f"{name} on {subject}")
-        results[name] = dict(mean)
+        evals[name] = ev.EvalResult(per_action, mean, inputs)
         log.info("lifter %-12s P1 %.1f mm  P2 %.1f mm", name, mean["p1_mm"], mean["p2_mm"])
-    return results
+    top = axis_top_mm(list(evals.values()))
+    for name, result in evals.items():
+        write_report(result, out / "eval" / name, f"{name} on {subject}", ymax=top)
+    if evals:
+        plot_models(evals, out / "eval" / "models.png", title=f"P1 (MPJPE) per action on {subject}, by model")
+    return {name: dict(r.mean) for name, r in evals.items()}
 
 
 # ------------------------------------------------------------ 2. live twin --
 
 
-def _hub_settings(port: int | None) -> Settings:
-    """The demo hub's settings: ``port``, else ``HDT_ZENOH_LISTEN``, else 7447 (a free port if 7447 is taken)."""
+DEFAULT_PORT = 7447
+"""Zenoh's standard port: the demo's hub listens there unless told otherwise or it is taken."""
+
+
+class DemoError(ValueError):
+    """The demo cannot start as asked; the message names the flag or variable to change."""
+
+
+def _tcp_host_port(endpoint: str) -> tuple[str, int] | None:
+    """``(host, port)`` of an IPv4/hostname ``tcp/HOST:PORT`` endpoint, else None (not checked)."""
+    m = re.fullmatch(r"tcp/([^:/\[\]]+):(\d+)", endpoint.strip())
+    return (m[1], int(m[2])) if m else None
+
+
+def hub_settings(port: int | None) -> Settings:
+    """The demo hub's settings, checked before any work is done.
+
+    ``port`` (``--port``), else ``HDT_ZENOH_LISTEN``: the user chose it, so a taken port is a
+    :class:`DemoError` that says which flag to change. Else :data:`DEFAULT_PORT`, or a free port
+    when that one is taken (a warning says which).
+    """
     from hdt_service.twin.ports import free_tcp_port, port_free
 
+    taken = "is taken (is zenohd or `hdt serve twin` running?)"
     base = Settings()
     if port is None and not base.zenoh_listen:
-        port = 7447
+        port = DEFAULT_PORT
         if not port_free(port):
             port = free_tcp_port()
-            log.warning("tcp/127.0.0.1:7447 is taken (is `hdt serve twin` running?): the demo's hub uses port %d",
-                        port)  # fmt: skip
+            log.warning("tcp/127.0.0.1:%d %s: the demo's hub uses port %d", DEFAULT_PORT, taken, port)
+    elif port is not None:
+        if not port_free(port):
+            raise DemoError(f"tcp/127.0.0.1:{port} {taken}: pass a free --port, or leave --port out and the demo "
+                            "picks one")  # fmt: skip
+    elif (hp := _tcp_host_port(base.zenoh_listen[0])) is not None and not port_free(hp[1], hp[0]):
+        raise DemoError(f"HDT_ZENOH_LISTEN={base.zenoh_listen[0]} {taken}: pass a free --port, or unset "
+                        "HDT_ZENOH_LISTEN and the demo picks one")  # fmt: skip
     if port is not None:
         return base.model_copy(update={"zenoh_listen": [f"tcp/127.0.0.1:{port}"], "zenoh_connect": []})
     return base
 
 
 def live_twin(out: Path, sample: Path, subject: str = "S9", action: str = "Reach", camera: int = 0,
-              port: int | None = None) -> dict[str, Any]:  # fmt: skip
-    """Run twin + perception + Rerun recorder on real Zenoh sessions and stream one clip's 2D through them."""
+              hub: Settings | None = None) -> dict[str, Any]:  # fmt: skip
+    """Run twin + perception + Rerun recorder on real Zenoh sessions and stream one clip's 2D through them.
+
+    ``hub``: the hub's settings (:func:`hub_settings`; default: ``hub_settings(None)``).
+    """
     from hdt_service.data.h36m import load_2d, load_3d
     from hdt_service.metrics.pose import mpjpe
     from hdt_service.perception.lifter.registry import load_lifter
@@ -111,7 +162,7 @@ def live_twin(out: Path, sample: Path, subject: str = "S9", action: str = "Reach
     gt = load_3d(sample / "data_3d_h36m.npz")[subject][action].astype(np.float64)
     kp2d = load_2d(sample / "data_2d_h36m_gt.npz").positions[subject][action][camera]
     cam = load_cameras(sample / "cameras.json")[subject][camera]
-    hub = _hub_settings(port)
+    hub = hub if hub is not None else hub_settings(None)
     endpoint = (hub.zenoh_listen or ["tcp/127.0.0.1:7447"])[0]
     node = hub.model_copy(update={"zenoh_listen": [], "zenoh_connect": [endpoint]})
 
@@ -219,10 +270,16 @@ def simulate(episodes: int = 5, seed: int = 0) -> dict[str, dict[str, float]]:
 
 def summary_markdown(res: DemoResult) -> str:
     """The human-readable summary of one demo run."""
-    lines = ["# hdt demo", "", "## 1. Lifters on the bundled sample (S9, 4 cameras, camera frame)", "",
+    run = res.run
+    lines = ["# hdt demo", "", f"hdt {run.get('version')} (commit {run.get('commit') or 'unknown'}), started "
+             f"{run.get('started')}, {run.get('seconds', 0):.0f} s", "",
+             "## 1. Lifters on the bundled sample (S9, 4 cameras, camera frame)", "",
              "| model | P1 mm | P2 mm | N-MPJPE mm | MPJVE mm/frame |", "|---|---|---|---|---|"]  # fmt: skip
     for name, m in res.lifters.items():
         lines.append(f"| {name} | {m['p1_mm']:.1f} | {m['p2_mm']:.1f} | {m['n_mpjpe_mm']:.1f} | {m['mpjve_mm']:.2f} |")
+    if res.lifters:
+        lines += ["", "Per action: `eval/<model>/per_action.png` (one y scale for all models), side by side: "
+                  "`eval/models.png`."]  # fmt: skip
     lv = res.live
     lines += ["", "## 2. Live twin (real Zenoh sessions: keypoints2d -> perception -> skeleton -> twin)", ""]
     if lv:
@@ -247,17 +304,26 @@ def summary_markdown(res: DemoResult) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run(out: Path, episodes: int = 5, port: int | None = None, sample: Path = SAMPLE) -> DemoResult:
-    """All three parts; writes ``summary.json`` and ``summary.md`` into ``out``."""
+def run(out: Path, episodes: int = 5, port: int | None = None, sample: Path = SAMPLE, progress: bool = True
+        ) -> DemoResult:  # fmt: skip
+    """All three parts; writes ``summary.json`` and ``summary.md`` into ``out``.
+
+    The hub's port is checked first (:func:`hub_settings`): a taken port the user chose is a
+    :class:`DemoError` before any work.
+    """
+    from hdt_service import build_info
+
+    hub = hub_settings(port)
     out.mkdir(parents=True, exist_ok=True)
-    res = DemoResult()
+    started, t0 = datetime.now(UTC), time.monotonic()
+    res = DemoResult(run={**build_info(), "started": started.isoformat(timespec="seconds")})
     log.info("1/3 lifters on %s", sample)
-    res.lifters = evaluate_lifters(out, sample)
+    res.lifters = evaluate_lifters(out, sample, progress=progress)
     log.info("2/3 live twin over Zenoh")
-    res.live = live_twin(out, sample, port=port)
+    res.live = live_twin(out, sample, hub=hub)
     log.info("3/3 simulation, %d episodes per task", episodes)
     res.sim = simulate(episodes)
-    (out / "summary.json").write_text(json.dumps({"lifters": res.lifters, "live": res.live, "sim": res.sim},
-                                                 indent=1))  # fmt: skip
+    res.run.update(finished=datetime.now(UTC).isoformat(timespec="seconds"), seconds=round(time.monotonic() - t0, 1))
+    (out / "summary.json").write_text(json.dumps(asdict(res), indent=1))
     (out / "summary.md").write_text(summary_markdown(res))
     return res

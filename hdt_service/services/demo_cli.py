@@ -12,7 +12,8 @@ def demo(
     out: Annotated[Path, typer.Option(help="folder for every result of the run")] = Path("runs/demo"),
     episodes: Annotated[int, typer.Option(min=1, help="simulated episodes per task")] = 5,
     port: Annotated[
-        int | None, typer.Option(help="loopback port of the twin hub (default: HDT_ZENOH_LISTEN or 7447)")
+        int | None, typer.Option(min=1, max=65535, help="loopback port of the twin hub, checked first (default: "
+                                 "HDT_ZENOH_LISTEN, else 7447 or a free port if 7447 is taken)")
     ] = None,
 ) -> None:
     """The whole loop on this machine: lifters on the bundled sample, the live twin over Zenoh, the simulation."""
@@ -23,6 +24,10 @@ def demo(
     from hdt_service.services import demo as d
 
     setup_logging("demo")
-    res = d.run(out, episodes=episodes, port=port)
+    try:
+        res = d.run(out, episodes=episodes, port=port)
+    except d.DemoError as e:
+        raise typer.BadParameter(str(e)) from None
     Console().print(Markdown(d.summary_markdown(res)))
-    typer.echo(f"\nresults in {out}/ (summary.md, summary.json, eval/<model>/, live.rrd, twin_snapshot.json)")
+    typer.echo(f"\nresults in {out}/ (summary.md, summary.json, eval/<model>/, eval/models.png, live.rrd, "
+               "twin_snapshot.json)")
