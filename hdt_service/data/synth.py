@@ -27,6 +27,7 @@ from hdt_service.data.body import Body, pose, sample_body
 from hdt_service.data.detections import detect
 from hdt_service.data.h36m import DEFAULT_METADATA, Dataset2D, Positions3D, save_2d, save_3d
 from hdt_service.data.motion import FPS
+from hdt_service.data.outputs import output_folder
 from hdt_service.data.preview import write_preview
 from hdt_service.skeleton.camera import Camera, CameraRig, cameras_for, save_cameras
 
@@ -67,9 +68,11 @@ class SynthSet:
     fps: float = FPS
 
     def write(self, out_dir: str | Path, preview: bool = True) -> list[Path]:
-        """Write the VideoPose3D files (3D with 32 joints), cameras JSON and ``preview.png``; returns the paths."""
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        """Write the VideoPose3D files (3D with 32 joints), cameras JSON and ``preview.png``; returns the paths.
+
+        ``out_dir`` naming a file is an :class:`~hdt_service.data.outputs.OutputFolderError`.
+        """
+        out = output_folder(out_dir)
         paths = [out / FILE_3D, out / FILE_2D_GT, out / FILE_CAMERAS]
         save_3d(paths[0], self.positions_3d, joints=32)
         save_2d(paths[1], self.dataset_2d)

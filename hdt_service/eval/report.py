@@ -9,6 +9,7 @@ from pathlib import Path
 
 from rich.table import Table
 
+from hdt_service.data.outputs import output_folder
 from hdt_service.eval.h36m import METRICS, EvalResult
 
 _LABELS = {"p1_mm": "P1 MPJPE", "p2_mm": "P2 P-MPJPE", "n_mpjpe_mm": "N-MPJPE", "mpjve_mm": "MPJVE"}
@@ -105,8 +106,7 @@ def plot_models(results: dict[str, EvalResult], path: Path, metric: str = "p1_mm
 
 def write_report(result: EvalResult, out_dir: str | Path, title: str = "", ymax: float | None = None) -> list[Path]:
     """``results.json``, ``results.csv`` and ``per_action.png`` (y axis up to ``ymax`` mm) into ``out_dir``."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(out_dir)  # a file there: OutputFolderError naming it
     paths = [out / "results.json", out / "results.csv", out / "per_action.png"]
     write_json(result, paths[0])
     write_csv(result, paths[1])

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from hdt_service.data.outputs import output_folder
 from hdt_service.metrics.pose import mpjpe_torch, mpjve_torch
 from hdt_service.perception.lifter.cards import sha256, ship_models
 from hdt_service.perception.lifter.config import PruneCfg, TrainConfig
@@ -165,8 +166,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     """Train (or resume) per ``cfg``; returns the final state summary. See the module docstring."""
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    out = Path(cfg.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(cfg.out_dir)  # a file there: OutputFolderError (a ValueError) naming it
     (out / "config.json").write_text(cfg.model_dump_json(indent=1))
     net = build_network(cfg.kind, cfg.model)
     length = window_length(cfg, net)
