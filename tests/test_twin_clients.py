@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from hdt_service.cli import app
 from hdt_service.data.h36m import save_3d
-from hdt_service.skeleton.camera import cameras_for
+from hdt_service.skeleton.camera import cameras_for, load_cameras
 from hdt_service.twin import samples
 from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus, Delivery
@@ -22,6 +22,7 @@ from hdt_service.twin.recording import RecordLine, encode_line
 from hdt_service.twin.testing import child_env, free_tcp_port, hub_settings, node_settings, spawn, wait_for
 
 CLIENTS = Path(__file__).resolve().parents[1] / "clients"
+SAMPLE_CAMERAS = Path(__file__).resolve().parents[1] / "pose_data" / "sample" / "cameras.json"
 FRAMES = 25
 
 
@@ -140,9 +141,55 @@ def test_hdt_replay_with_a_camera_publishes_its_2d_keypoints(hub, clip) -> None:
     cam = cameras_for("S1")[1]
     skeletons = [d.message for d in got if isinstance(d.message, s.Skeleton)]
     keypoints = [d.message for d in got if isinstance(d.message, s.Keypoints2D)]
-    assert all(m.camera == cam.id and m.frame == "world" for m in skeletons)
+    assert all(m.camera == cam.id and m.frame == "world" and m.source == "replay" for m in skeletons)
     assert keypoints[3].frame == f"camera:{cam.id}" and keypoints[3].seq == 3
     np.testing.assert_allclose(np.asarray(keypoints[3].keypoints), cam.project_world(frames[3]), atol=1e-3)
+
+
+def test_hdt_replay_keypoints_only_publishes_the_cameras_2d_and_no_skeleton(hub, clip) -> None:
+    port, bus = hub
+    path, frames = clip
+    got, sub = _collect(bus, bus.keys.humans)
+    player = _hdt(["replay", f"h36m:{path}", "--subject", "S1", "--action", "Walking", "--camera", "1",
+                   "--cameras-file", str(SAMPLE_CAMERAS), "--keypoints-only", "--rate", "200", "--wait", "15"],
+                  port)  # fmt: skip
+    out, err = player.communicate(timeout=60)
+    assert player.returncode == 0, err
+    assert f"published {FRAMES} frames" in out
+    assert wait_for(lambda: sub.stats()["valid"] == FRAMES, 10), sub.stats()
+    time.sleep(0.2)  # nothing else is on its way
+    cam = load_cameras(SAMPLE_CAMERAS)["S1"][1]
+    assert all(isinstance(d.message, s.Keypoints2D) for d in got) and len(got) == FRAMES
+    np.testing.assert_allclose(np.asarray(got[3].message.keypoints), cam.project_world(frames[3]), atol=1e-3)
+
+
+def test_the_live_perception_loop_runs_from_a_keypoints_only_replay(hub, clip) -> None:
+    from hdt_service.perception.lifter.registry import load_lifter
+    from hdt_service.services.perception import PerceptionService, PerceptionSettings
+
+    port, bus = hub
+    path, _ = clip
+    cam = load_cameras(SAMPLE_CAMERAS)["S1"][1]
+    got, sub = _collect(bus, bus.keys.skeletons)
+    settings = node_settings(port).extend(PerceptionSettings)
+    stop = threading.Event()
+    with Bus(settings, service="perception") as perc_bus:
+        perc = PerceptionService(settings, perc_bus, lifter=load_lifter("mlp"), cameras={cam.id: cam})
+        runner = threading.Thread(target=perc.run, args=(stop,), daemon=True)
+        runner.start()
+        try:
+            player = _hdt(["replay", f"h36m:{path}", "--subject", "S1", "--action", "Walking", "--camera", "1",
+                           "--cameras-file", str(SAMPLE_CAMERAS), "--keypoints-only", "--rate", "100", "--wait", "15"],
+                          port)  # fmt: skip
+            _out, err = player.communicate(timeout=60)
+            assert player.returncode == 0, err
+            assert wait_for(lambda: sub.stats()["valid"] >= FRAMES - 2, 10), (sub.stats(), perc.stats())
+        finally:
+            stop.set()
+            runner.join(timeout=5)
+            perc.close()
+    assert {d.message.source for d in got} == {"perception"}  # lifted, not the replayed ground truth
+    assert all(d.message.camera == cam.id for d in got)
 
 
 def test_print_skeleton_prints_live_skeletons(hub) -> None:
@@ -194,6 +241,9 @@ def test_snapshot_client_prints_the_twins_streams(tmp_path: Path) -> None:
         (["h36m:{clip}", "--subject", "S2", "--action", "Walking"], "no subject 'S2'"),
         (["h36m:{clip}", "--subject", "S1", "--action", "Jumping"], "no action 'Jumping'"),
         (["h36m:{clip}", "--subject", "S1"], "need --subject and --action"),
+        (["h36m:{clip}", "--subject", "S1", "--action", "Walking", "--keypoints-only"], "--camera N"),
+        (["h36m:{clip}", "--subject", "S1", "--action", "Walking", "--camera", "0", "--cameras-file", "/no.json"],
+         "no such cameras file"),
     ],
 )
 def test_hdt_replay_names_what_is_wrong_with_its_input(clip, args: list[str], message: str, monkeypatch) -> None:

@@ -234,7 +234,7 @@ class PerceptionService:
             return
         self._seq += 1
         msg = s.Skeleton(
-            t_ns=t_ns, seq=self._seq, frame="world", track=track, camera=camera,
+            t_ns=t_ns, seq=self._seq, frame="world", track=track, camera=camera, source="perception",
             joints=[[float(v) for v in j] for j in world], confidence=[float(c) for c in np.clip(conf, 0, 1)],
         )  # fmt: skip
         self.bus.publish(msg)

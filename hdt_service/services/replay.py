@@ -5,11 +5,15 @@
   into the cell with ``--offset x,y,z``) become ``hdt.skeleton/1`` messages on ``hdt/<cell>/human/<track>/skeleton``
   (track ``0`` by default), one every ``1 / rate`` seconds (Human3.6M is 50 Hz),
   stamped with the wall clock at publication. The skeleton stays in the world
-  frame. With ``--camera N`` (index into the subject's Human3.6M cameras) the
-  skeleton's ``camera`` names that camera as its source and the 2D keypoints
+  frame and says ``source="replay"``: recorded ground truth, never mistaken for a
+  lifted pose (``source="perception"``) on the same key. With ``--camera N`` (index
+  into the subject's cameras: ``--cameras-file``, default the built-in Human3.6M
+  calibration) the skeleton's ``camera`` names that camera and the 2D keypoints
   that camera would see (its calibrated projection) are published alongside on
   ``hdt/<cell>/human/<track>/keypoints2d`` in the ``camera:<id>`` frame, as a
-  perception front-end would.
+  perception front-end would. ``--keypoints-only`` publishes the 2D keypoints and
+  no skeleton: the camera side of the live loop, for ``hdt serve perception`` (with
+  the same cameras file) to lift.
 * ``rec:FILE``: a recording made by ``clients/record.py`` (JSON lines); each
   payload goes back on its key at the recorded receive times. Valid messages
   are re-stamped (their ``t_ns`` shifted by the same offset as the clock) so
@@ -30,7 +34,7 @@ import numpy as np
 import zenoh
 
 from hdt_service.data.h36m import load_3d
-from hdt_service.skeleton.camera import Camera, cameras_for
+from hdt_service.skeleton.camera import Camera, cameras_for, load_cameras
 from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus
 from hdt_service.twin.recording import read_recording
@@ -95,6 +99,16 @@ def keypoints_message(
     )  # fmt: skip
 
 
+def source_camera(subject: str, camera: int | None, cameras_file: Path | None = None) -> Camera | None:
+    """Camera ``camera`` (an index) of ``subject`` in ``cameras_file`` (default: built-in Human3.6M), or None."""
+    if camera is None:
+        return None
+    cams = cameras_for(subject, load_cameras(cameras_file) if cameras_file is not None else None)
+    if not 0 <= camera < len(cams):
+        raise ReplayError(f"--camera must be 0..{len(cams) - 1} for {subject}, got {camera}")
+    return cams[camera]
+
+
 def replay_h36m(
     bus: Bus,
     path: Path,
@@ -106,30 +120,29 @@ def replay_h36m(
     loop: bool = False,
     track: str = "0",
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    keypoints_only: bool = False,
+    cameras_file: Path | None = None,
     stop: threading.Event | None = None,
 ) -> int:
-    """Publish a clip (see the module docstring); return the number of skeletons sent."""
+    """Publish a clip (see the module docstring); return the number of frames sent."""
     if not rate > 0:
         raise ReplayError(f"--rate must be > 0 Hz, got {rate}")
+    if keypoints_only and camera is None:
+        raise ReplayError("--keypoints-only needs --camera N (the camera whose 2D keypoints are published)")
     clip = load_clip(path, subject, action) + np.asarray(offset, dtype=np.float32)
-    cam = None
-    if camera is not None:
-        cams = cameras_for(subject)
-        if not 0 <= camera < len(cams):
-            raise ReplayError(f"--camera must be 0..{len(cams) - 1} for {subject}, got {camera}")
-        cam = cams[camera]
+    cam = source_camera(subject, camera, cameras_file)
     stop = stop or threading.Event()
-    skel_pub = bus.publisher(bus.keys.skeleton(track))
+    skel_pub = None if keypoints_only else bus.publisher(bus.keys.skeleton(track))
     kp_pub = bus.publisher(bus.keys.keypoints2d(track)) if cam is not None else None
-    log.info("replaying %s %s/%s: %d frames at %.1f Hz%s", path, subject, action, len(clip), rate,
-             f", camera {cam.id}" if cam else "")  # fmt: skip
+    log.info("replaying %s %s/%s: %d frames at %.1f Hz%s%s", path, subject, action, len(clip), rate,
+             f", camera {cam.id}" if cam else "", ", 2D keypoints only" if keypoints_only else "")  # fmt: skip
     seq = 0
     while not stop.is_set():
         for k in pace(len(clip), 1.0 / rate, stop):
             t_ns = time.time_ns()
-            skel_pub.put(
-                s.skeleton_from_array(clip[k], track=track, t_ns=t_ns, seq=seq, camera=cam.id if cam else None)
-            )
+            if skel_pub is not None:
+                skel = s.skeleton_from_array(clip[k], track=track, t_ns=t_ns, seq=seq, camera=cam.id if cam else None)
+                skel_pub.put(msgspec.structs.replace(skel, source="replay"))
             if kp_pub is not None and (kp := keypoints_message(cam, clip[k], track=track, t_ns=t_ns, seq=seq)):
                 kp_pub.put(kp)
             seq += 1

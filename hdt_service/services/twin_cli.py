@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -45,6 +46,14 @@ def replay(
     camera: Annotated[
         int | None, typer.Option(help="h36m: index of the source camera; also publishes its 2D keypoints")
     ] = None,
+    keypoints_only: Annotated[
+        bool, typer.Option("--keypoints-only", help="h36m: with --camera, publish only the 2D keypoints (no "
+                           "ground-truth skeleton), for `hdt serve perception` to lift")
+    ] = False,
+    cameras_file: Annotated[
+        Path | None, typer.Option(help="h36m: cameras JSON that --camera indexes (default: built-in Human3.6M); "
+                                  "give perception the same file")
+    ] = None,
     rate: Annotated[float, typer.Option(help="h36m: frame rate of the clip, Hz")] = 50.0,
     loop: Annotated[bool, typer.Option("--loop", help="start again at the end, until Ctrl-C")] = False,
     track: Annotated[str, typer.Option(help="h36m: track id of the published skeleton")] = "0",
@@ -53,7 +62,12 @@ def replay(
     speed: Annotated[float, typer.Option(help="rec: playback speed factor")] = 1.0,
     wait: Annotated[float, typer.Option(help="seconds to wait for a subscriber before starting")] = 5.0,
 ) -> None:
-    """Publish a Human3.6M-format clip (skeleton messages, world frame) or a bus recording, paced by its timestamps."""
+    """Publish a Human3.6M-format clip (skeleton messages, world frame) or a bus recording, paced by its timestamps.
+
+    A replayed clip is ground truth: its skeletons say source "replay", never "perception". With
+    --camera N --keypoints-only only the camera's 2D keypoints go out, and `hdt serve perception`
+    lifts them: the live loop from the command line.
+    """
     import threading
 
     from hdt_service.config import Settings
@@ -71,6 +85,8 @@ def replay(
             raise rp.ReplayError(f"--offset must be x,y,z metres, got {offset!r}")
         if src.kind == "h36m" and (subject is None or action is None):
             raise rp.ReplayError("h36m sources need --subject and --action")
+        if keypoints_only and (src.kind != "h36m" or camera is None):
+            raise rp.ReplayError("--keypoints-only needs an h36m: source and --camera N")
         settings = Settings()
     except (ValueError, rp.ReplayError) as e:
         raise typer.BadParameter(str(e)) from None
@@ -81,17 +97,19 @@ def replay(
         with Bus(settings, service="replay") as bus:
             bus.declare_alive("replay")
             if src.kind == "h36m":
-                if wait > 0 and not bus.publisher(bus.keys.skeleton(track)).wait_matched(wait):
-                    log.warning("no subscriber on %s after %.1f s; publishing anyway", bus.keys.skeleton(track), wait)
+                key = bus.keys.keypoints2d(track) if keypoints_only else bus.keys.skeleton(track)
+                if wait > 0 and not bus.publisher(key).wait_matched(wait):
+                    log.warning("no subscriber on %s after %.1f s; publishing anyway", key, wait)
                 n = rp.replay_h36m(bus, src.path, subject, action, camera=camera, rate=rate, loop=loop, track=track,
-                                   offset=xyz, stop=stop)  # fmt: skip
+                                   offset=xyz, keypoints_only=keypoints_only, cameras_file=cameras_file,
+                                   stop=stop)  # fmt: skip
             else:
                 if wait > 0:
                     if not bus.wait_connected(wait):
                         log.warning("no Zenoh peer or router after %.1f s; publishing anyway", wait)
                     time.sleep(0.5)  # connected: give the subscribers' declarations a moment to arrive
                 n = rp.replay_recording(bus, src.path, loop=loop, raw=raw, speed=speed, stop=stop)
-    except (rp.ReplayError, RecordingError, ValueError) as e:
+    except (rp.ReplayError, RecordingError, ValueError) as e:  # CameraFileError is a ValueError
         raise typer.BadParameter(str(e)) from None
-    log.info("replay done: %d messages", n)
-    typer.echo(f"published {n} messages")
+    log.info("replay done: %d %s", n, "frames" if src.kind == "h36m" else "messages")
+    typer.echo(f"published {n} {'frames' if src.kind == 'h36m' else 'messages'}")

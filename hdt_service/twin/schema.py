@@ -122,8 +122,11 @@ class Skeleton(Message, tag="hdt.skeleton/1", kw_only=True):
     """A tracked human's 3D skeleton (H36M-17 joints) at ``t_ns``.
 
     ``joints``: 17 (x, y, z) metres in ``frame`` (normally ``world``); ``confidence``:
-    per joint in [0, 1]; ``camera``: id of the source camera (None if fused or
-    replayed from motion capture).
+    per joint in [0, 1]; ``camera``: id of the source camera (None if fused; for a
+    replay, the camera whose 2D keypoints went out alongside); ``source``: what made it,
+    ``perception`` (lifted from 2D keypoints), ``replay`` (recorded 3D ground truth played
+    back, ``hdt replay h36m:``) or ``sim`` (a simulated worker), so ground truth and lifted
+    poses on the same key stay apart.
     """
 
     short: ClassVar[str] = "skeleton"
@@ -131,6 +134,7 @@ class Skeleton(Message, tag="hdt.skeleton/1", kw_only=True):
     joints: Joints3D
     confidence: Confidence17
     camera: KeyChunk | None = None
+    source: Literal["perception", "replay", "sim"] = "perception"
     layout: Literal["h36m17"] = "h36m17"
 
     def joints_array(self) -> np.ndarray:
