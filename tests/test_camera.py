@@ -141,3 +141,23 @@ def test_not_json_and_missing_file_are_refused(tmp_path) -> None:
 def test_subject_without_cameras_is_a_clear_error() -> None:
     with pytest.raises(CameraFileError, match=r"T07.*built-in Human3\.6M.*--cameras-file"):
         cameras_for("T07")
+
+
+def test_a_binary_cameras_file_is_an_error_naming_the_file(tmp_path) -> None:
+    path = tmp_path / "cams.json"
+    path.write_bytes(b"\xfe\xff\x00binary")
+    with pytest.raises(CameraFileError, match=r"cams\.json: not a JSON text file"):
+        load_cameras(path)
+
+
+def test_a_folder_given_as_the_cameras_file_is_an_error_naming_it(tmp_path) -> None:
+    with pytest.raises(CameraFileError, match=rf"{tmp_path}: cannot read the cameras file"):
+        load_cameras(tmp_path)
+
+
+def test_a_subject_missing_from_a_cameras_file_names_that_file(tmp_path) -> None:
+    path = tmp_path / "only_s1.json"
+    save_cameras(path, {"S1": cameras_for("S1")})
+    with pytest.raises(CameraFileError, match=r"'S9' has no cameras in .*only_s1\.json \(has: \['S1'\]\); add") as e:
+        cameras_for("S9", load_cameras(path))
+    assert "--cameras-file" not in str(e.value)

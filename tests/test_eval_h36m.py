@@ -356,7 +356,8 @@ def test_cameras_file_without_the_subject_exits_2(small_h36m, tmp_path, monkeypa
     monkeypatch.setattr(registry, "load_lifter", lambda name: _oracle(small_h36m, [0]))
     res = _run("--data-3d", str(small_h36m.data_3d), "--data-2d", str(small_h36m.data_2d), "--cameras", "0",
                "--cameras-file", str(only_s1), "--model", "oracle", "--out", str(tmp_path / "o"))
-    _expect_error(res, "S9", "cameras file")
+    _expect_error(res, "subject 'S9' has no cameras in", "cams.json", "(has: ['S1'])")
+    assert "pass --cameras-file" not in res.output  # it was passed: the file lacks the subject
 
 
 def _tiny_dstformer(tmp_path, p_causal: float):
@@ -447,3 +448,33 @@ def test_flip_without_a_model_exits_2(small_h36m, tmp_path) -> None:
     res = _run("--data-3d", str(small_h36m.data_3d), "--predictions", str(small_h36m.data_3d), "--flip",
                "--out", str(tmp_path / "o"))
     _expect_error(res, "--flip needs --model")
+
+
+def test_predictions_without_the_subject_name_the_subjects_they_have(small_h36m, tmp_path) -> None:
+    pred = {"S1": _copy(small_h36m.positions_3d)["S1"]}
+    res, _ = _eval_pred(small_h36m, tmp_path, _pred_file(tmp_path, pred))
+    _expect_error(res, "pred.npz", "subject S9 missing", "(has ['S1'])")
+
+
+def test_predictions_in_millimetres_are_refused_with_a_units_hint(small_h36m, tmp_path) -> None:
+    pred = _copy(small_h36m.positions_3d, lambda s, a, x: x * 1000)
+    res, out = _eval_pred(small_h36m, tmp_path, _pred_file(tmp_path, pred))
+    _expect_error(res, "pred.npz", "1,000 times the ground truth's size", "millimetres", "metres")
+    assert not out.exists()
+
+
+def test_predictions_a_little_off_in_scale_are_scored(small_h36m) -> None:
+    pred = _copy(small_h36m.positions_3d, lambda s, a, x: x * 1.3)
+    clips = ev.score_predictions(small_h36m.positions_3d, pred, EVAL_SUBJECTS)
+    assert ev.aggregate(clips)[1]["p1_mm"] > 0
+
+
+def test_a_camera_given_twice_is_refused(small_h36m, tmp_path) -> None:
+    res, _ = _eval_pred(small_h36m, tmp_path, small_h36m.data_3d, "--cameras", "0,1,0")
+    _expect_error(res, "camera index 0 given twice", "count twice")
+
+
+def test_the_lifter_scorer_refuses_a_camera_given_twice(small_h36m) -> None:
+    with pytest.raises(ev.EvalError, match="camera index 2 given twice"):
+        ev.score_lifter(small_h36m.positions_3d, small_h36m.dataset_2d, small_h36m.rig, EVAL_SUBJECTS, [2, 2],
+                        _oracle(small_h36m, [2, 2]))

@@ -144,3 +144,9 @@ def test_pairing_check_finds_missing_action_and_short_2d() -> None:
         check_pairing(d3, d2, ["S9"], "d3.npz", "d2.npz")
     with pytest.raises(H36MFormatError, match="subject S11 not found"):
         check_pairing(d3, d2, ["S11"], "d3.npz", "d2.npz")
+
+
+def test_a_selected_subject_the_file_lacks_is_an_error_naming_the_ones_it_has(tmp_path) -> None:
+    save_3d(tmp_path / "d3.npz", {"S1": {"Walking": _clip()}})
+    with pytest.raises(H36MFormatError, match=r"d3\.npz: subject S9 missing \(has \['S1'\]\)"):
+        load_3d(tmp_path / "d3.npz", subjects=["S9"])

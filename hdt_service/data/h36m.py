@@ -106,13 +106,16 @@ def load_3d(path: str | Path, key: str = "positions_3d", subjects: list[str] | N
     """Read a 3D file (or a predictions file) as 17-joint arrays in metres (float32, or float64 if stored so).
 
     With ``subjects``, only those subjects are read and validated (others are
-    skipped, so a predictions file may also hold training subjects); a missing
-    one is not an error here: callers check pairing.
+    skipped, so a predictions file may also hold training subjects); one the file
+    lacks is an error naming the subjects it has.
     """
     path = Path(path)
     obj = _as_nested(_load_npz_key(path, key), path, key)
     if not obj:
         raise H36MFormatError(f"{path}: {key!r} holds no subjects")
+    missing = [s for s in subjects or [] if s not in {str(k) for k in obj}]
+    if missing:
+        raise H36MFormatError(f"{path}: subject {missing[0]} missing (has {sorted(str(k) for k in obj)})")
     out: Positions3D = {}
     for subject, actions in obj.items():
         if subjects is not None and str(subject) not in subjects:

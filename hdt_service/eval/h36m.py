@@ -157,6 +157,29 @@ def _check_pred(pred: np.ndarray, target: np.ndarray, where: str) -> None:
         raise EvalError(f"{where}: NaN or infinity at frame {f}, joint {j}")
 
 
+SCALE_RATIO_LIMIT = 100.0
+"""Predictions whose size differs from the ground truth's by more than this factor are refused (units)."""
+
+
+def _spread_m(poses: np.ndarray) -> float:
+    """Median distance of the joints from the pelvis, ``poses (T, 17, 3)`` (metres if the file is in metres)."""
+    p = np.asarray(poses, dtype=np.float64)
+    return float(np.median(np.linalg.norm(p - p[:, :1], axis=-1)[:, 1:]))
+
+
+def check_units(pred: np.ndarray, target: np.ndarray, where: str) -> None:
+    """Refuse predictions ~1000x (or 1/1000x) the ground truth's size: millimetres scored against metres."""
+    ps, ts = _spread_m(pred), _spread_m(target)
+    if ps == 0 or ts == 0:
+        return  # a degenerate (all-root) pose has no size to compare
+    ratio = ps / ts
+    if ratio > SCALE_RATIO_LIMIT or ratio < 1 / SCALE_RATIO_LIMIT:
+        unit = "millimetres" if ratio > 1 else "kilometres (or the ground truth in millimetres)"
+        factor = f"{ratio:,.0f} times" if ratio > 1 else f"1/{1 / ratio:,.0f} of"
+        raise EvalError(f"{where}: predictions are {factor} the ground truth's size (median joint distance "
+                        f"from the pelvis {ps:.3g} vs {ts:.3g}): in {unit}? Both files must be in metres")
+
+
 # -------------------------------------------------------------- scoring --
 
 
@@ -176,13 +199,12 @@ def score_predictions(
         for a in sorted(gt[s]):
             if a not in pred[s]:
                 raise EvalError(f"{path_pred}: subject {s}: action {a!r} missing (in {path_3d})")
+            where = f"{path_pred}: subject {s}, action {a!r}"
+            _check_pred(pred[s][a], gt[s][a], where)
+            check_units(pred[s][a], gt[s][a], where)
             jobs.append((s, a))
-    out = []
-    for s, a in tqdm(jobs, desc="eval", unit="clip", disable=not progress):
-        where = f"{path_pred}: subject {s}, action {a!r}"
-        _check_pred(pred[s][a], gt[s][a], where)
-        out.append(clip_errors(pred[s][a], gt[s][a], s, a))
-    return out
+    return [clip_errors(pred[s][a], gt[s][a], s, a)
+            for s, a in tqdm(jobs, desc="eval", unit="clip", disable=not progress)]
 
 
 def lifter_input(keypoints: np.ndarray, res_w: int, res_h: int) -> np.ndarray:
@@ -205,6 +227,7 @@ def score_lifter(
     """
     check_subjects(gt, subjects, path_3d)
     check_pairing(gt, data_2d, list(subjects), path_3d, path_2d)
+    check_unique_cameras(cameras)
     predict = lifter.predict_sequence if hasattr(lifter, "predict_sequence") else lifter
     jobs = []
     for s in subjects:
@@ -227,8 +250,16 @@ def score_lifter(
     return out
 
 
+def check_unique_cameras(cameras: Sequence[int]) -> None:
+    """No camera index is given twice (its frames would be counted twice)."""
+    twice = sorted({k for k in cameras if list(cameras).count(k) > 1})
+    if twice:
+        raise EvalError(f"camera index {twice[0]} given twice in {list(cameras)} (its frames would count twice)")
+
+
 def check_camera_indices(cameras: Sequence[int], available: int, source: str) -> None:
-    """Every index in ``cameras`` is in ``[0, available)``."""
+    """Every index in ``cameras`` is in ``[0, available)``, and none is given twice."""
+    check_unique_cameras(cameras)
     for k in cameras:
         if k < 0 or k >= available:
             raise EvalError(f"camera index {k} out of range: {source} has {available} cameras (0..{available - 1})")

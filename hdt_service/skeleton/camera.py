@@ -180,11 +180,18 @@ CameraRig = dict[str, list[Camera]]
 """Cameras per subject, in file order."""
 
 
+class _RigFrom(dict):
+    """A :data:`CameraRig` that remembers where it was read (``source``), for error messages."""
+
+    source: str = "the cameras file"
+
+
 def parse_cameras(obj: Any, source: str = "cameras file") -> CameraRig:
     """Parse the JSON object of a cameras file into ``{subject: [Camera, ...]}``."""
     if not isinstance(obj, dict) or not isinstance(obj.get("subjects"), dict):
         raise CameraFileError(f"{source}: expected a top-level object with a 'subjects' object")
-    rig: CameraRig = {}
+    rig = _RigFrom()
+    rig.source = source
     for subject, entry in obj["subjects"].items():
         cams = entry.get("cameras") if isinstance(entry, dict) else None
         if not isinstance(cams, list) or not cams:
@@ -199,9 +206,13 @@ def load_cameras(path: str | Path) -> CameraRig:
     """Read a cameras file; errors name the file and the field."""
     path = Path(path)
     try:
-        obj = json.loads(path.read_text())
+        obj = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise CameraFileError(f"{path}: no such cameras file") from None
+    except UnicodeDecodeError as e:
+        raise CameraFileError(f"{path}: not a JSON text file (byte {e.start} is not UTF-8)") from None
+    except OSError as e:
+        raise CameraFileError(f"{path}: cannot read the cameras file ({e.strerror or e})") from None
     except json.JSONDecodeError as e:
         raise CameraFileError(f"{path}: not valid JSON ({e})") from None
     return parse_cameras(obj, source=str(path))
@@ -226,11 +237,10 @@ def h36m_cameras() -> CameraRig:
 
 
 def cameras_for(subject: str, rig: CameraRig | None = None) -> list[Camera]:
-    """Cameras of ``subject`` from ``rig`` (default: built-in Human3.6M); clear error if absent."""
+    """Cameras of ``subject`` from ``rig`` (default: built-in Human3.6M); an error naming the rig's file if absent."""
     source = rig if rig is not None else _builtin()
     if subject not in source:
-        where = "the cameras file" if rig is not None else "the built-in Human3.6M calibration"
-        raise CameraFileError(
-            f"subject {subject!r} has no cameras in {where} (has: {sorted(source)}); pass --cameras-file"
-        )
+        where = getattr(source, "source", "the cameras file")
+        hint = "add its calibration to that file" if rig is not None else "pass --cameras-file with its calibration"
+        raise CameraFileError(f"subject {subject!r} has no cameras in {where} (has: {sorted(source)}); {hint}")
     return source[subject]
