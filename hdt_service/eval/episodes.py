@@ -25,12 +25,16 @@ class EpisodeResult:
 
     Attributes:
         task, controller, seed: what ran.
-        success, collision, collision_human, collision_obstacle, overtime: outcome flags.
+        success, collision, collision_human, collision_obstacle, overtime: outcome flags (a collision is a
+            contact with a moving robot).
+        contact_while_stopped: the worker touched the robot while it stood still.
         steps: control steps; completion_time_s: seconds to success (elapsed time otherwise).
         deviation_m: mean distance of the TCP from the stage's straight reference path, metres.
         min_separation_m, min_d_rh_m, min_d_ro_m: smallest true gaps over the episode, metres.
         decision_ms_p50, decision_ms_p99: the controller's ``act`` time per step, milliseconds.
         total_reward: sum of the env's rewards.
+        protective_stop_steps: control steps the separation limit held the robot (0 without a limit).
+        switches: controller hand-overs of a switcher (0 for others).
     """
 
     task: str
@@ -40,6 +44,7 @@ class EpisodeResult:
     collision: bool
     collision_human: bool
     collision_obstacle: bool
+    contact_while_stopped: bool
     overtime: bool
     steps: int
     completion_time_s: float
@@ -50,6 +55,8 @@ class EpisodeResult:
     decision_ms_p50: float
     decision_ms_p99: float
     total_reward: float
+    protective_stop_steps: int = 0
+    switches: int = 0
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -68,11 +75,13 @@ def run_episode(env: gym.Env | HRCEnv, controller: Controller, seed: int) -> Epi
     controller.reset(seed)
     decision_ns: list[int] = []
     total = 0.0
+    stops = 0
     done = False
     while not done:
         t0 = time.perf_counter_ns()
         action = controller.act(base.state)
         decision_ns.append(time.perf_counter_ns() - t0)
+        stops += bool(action.stop)
         _, reward, terminated, truncated, info = env.step(action.to_array())
         total += float(reward)
         done = terminated or truncated
@@ -81,11 +90,23 @@ def run_episode(env: gym.Env | HRCEnv, controller: Controller, seed: int) -> Epi
         task=base.task_name, controller=getattr(controller, "name", type(controller).__name__), seed=int(seed),
         success=bool(info["success"]), collision=bool(info["collision"]),
         collision_human=bool(info["collision_human"]), collision_obstacle=bool(info["collision_obstacle"]),
-        overtime=bool(info["overtime"]), steps=int(info["steps"]), completion_time_s=float(info["completion_time_s"]),
+        contact_while_stopped=bool(info["contact_while_stopped"]), overtime=bool(info["overtime"]),
+        steps=int(info["steps"]), completion_time_s=float(info["completion_time_s"]),
         deviation_m=float(info["trajectory_deviation_m"]), min_separation_m=float(info["min_separation_m"]),
         min_d_rh_m=float(info["min_d_rh"]), min_d_ro_m=float(info["min_d_ro"]),
         decision_ms_p50=float(np.percentile(ms, 50)), decision_ms_p99=float(np.percentile(ms, 99)),
-        total_reward=total)
+        total_reward=total, protective_stop_steps=stops, switches=int(_switches(controller)))
+
+
+def _switches(controller: Controller) -> int:
+    """Hand-overs of a switcher, also through a wrapper (the separation limit) around it."""
+    while True:
+        if hasattr(controller, "switches"):
+            return int(controller.switches)
+        inner = getattr(controller, "controller", None)
+        if inner is None:
+            return 0
+        controller = inner
 
 
 def run_episodes(env: gym.Env | HRCEnv, controller: Controller, seeds: Iterable[int]) -> list[EpisodeResult]:

@@ -9,7 +9,8 @@
   ``d_gp`` = |P_g - P_p|; then the stage, the gripper command and the worker's freshness.
   Separations come from :func:`~hdt_service.sim.state.measure_separations`, the function the
   simulation twin and the planner call too.
-* **Action** (eq 15), 7 floats in [-1, 1]: (dx, dy, dz, dRx, dRy, dRz, gripper);
+* **Action** (eq 15), 7 floats in [-1, 1]: (dx, dy, dz, dRx, dRy, dRz, gripper); an all-zero
+  step holds the arm where it is (a standstill, what a protective stop commands);
   the TCP command moves by ``beta_pos_m`` x (dx, dy, dz) metres and rotates by
   ``beta_rot_rad`` x (dRx, dRy, dRz) (world axes) per control step; gripper > 0
   closes. Joint angles follow by damped-least-squares IK on the TCP Jacobian,
@@ -37,6 +38,7 @@ import numpy as np
 from hdt_service.sim.human import (
     HUMAN_STAND_XY,
     ClipHuman,
+    ErraticHuman,
     HMMHuman,
     HMMHumanConfig,
     HumanModel,
@@ -47,9 +49,12 @@ from hdt_service.sim.human import (
     standing_skeleton,
 )
 from hdt_service.sim.robot import load_ur3
-from hdt_service.sim.state import VECTOR_SIZE, HRCState, cell_obstacles, measure_separations, observe
+from hdt_service.sim.state import VECTOR_SIZE, HRCState, cell_obstacles, joint_speed, measure_separations, observe
 from hdt_service.sim.tasks import STAGES, TASKS, Board, EpisodeMetrics
 
+STANDSTILL_RAD = 1e-6
+"""A step whose joints all move less than this (radians) leaves the robot standing still (contacts then
+count as ``contact_while_stopped``, not as collisions)."""
 DEFAULT_MAX_STEPS = {"button_press": 400, "drawer_open": 500, "pick_place": 800}
 """Step limits per task at 10 Hz (the paper's mean episode lengths are 321 / 412 / 704 steps)."""
 
@@ -135,7 +140,7 @@ def default_worker_hmm() -> WorkerHMM:
 def make_human(kind: str, predictability: float = 0.7, stop_and_go: bool = False,
                hmm_path: str | Path | None = None, clip_path: str | Path | None = None,
                stand_x_m: float | None = None) -> HumanModel | None:
-    """Build a worker model: ``hmm`` (default), ``clip`` (a Human3.6M-format 3D file), ``static`` or ``none``.
+    """A worker model: ``hmm`` (default), ``clip`` (a Human3.6M-format 3D file), ``static``, ``erratic``, ``none``.
 
     ``stand_x_m`` moves the worker's pelvis along the robot-worker axis (default
     ``HUMAN_STAND_XY``, 0.55 m from the robot base): recorded HRC motions reach
@@ -147,6 +152,8 @@ def make_human(kind: str, predictability: float = 0.7, stop_and_go: bool = False
         return None
     if kind == "static":
         return StaticHuman(standing_skeleton(stand_xy=stand))
+    if kind == "erratic":
+        return ErraticHuman()
     if kind == "hmm":
         hmm = WorkerHMM.load(hmm_path) if hmm_path else default_worker_hmm()
         return HMMHuman(hmm, HMMHumanConfig(predictability=predictability, stop_and_go=stop_and_go),
@@ -157,7 +164,7 @@ def make_human(kind: str, predictability: float = 0.7, stop_and_go: bool = False
         from hdt_service.data.h36m import iter_clips, load_3d
 
         return ClipHuman([place_clip(c, stand_xy=stand) for _, _, c in iter_clips(load_3d(clip_path))])
-    raise ValueError(f"human must be one of hmm, clip, static, none; got {kind!r}")
+    raise ValueError(f"human must be one of hmm, clip, static, erratic, none; got {kind!r}")
 
 
 class HRCEnv(gym.Env):
@@ -219,6 +226,7 @@ class HRCEnv(gym.Env):
         self.closed = False
         self.board.reset(rng)
         self.skeleton = self.human.reset(rng) if self.human is not None else None
+        self._prev_skeleton = None
         self.status = self.task.reset(rng, self.board)
         self.metrics = EpisodeMetrics()
         self._terms = (0.0, 0.0, 0.0, 0.0)
@@ -234,14 +242,17 @@ class HRCEnv(gym.Env):
         if not np.isfinite(a).all():
             raise ValueError(f"action must be finite, got {a.tolist()}")
         a = np.clip(a, -1.0, 1.0)
+        q_before = self.q
         self._command(a)
+        moving = bool(np.abs(self.q - q_before).max() > STANDSTILL_RAD)
         self.board_dy = self.board.step(self.dt)
         if self.human is not None:
+            self._prev_skeleton = self.skeleton
             self.skeleton = self.human.step(self.dt)
         self.status = self.task.update(self.tcp, self.closed, self.board_dy)
         self.t_s += self.dt
         self._measure()
-        self.metrics.update(self.tcp, self.status, self.d_rh, self.d_ro, self.dt)
+        self.metrics.update(self.tcp, self.status, self.d_rh, self.d_ro, self.dt, moving=moving)
         reward = self._reward()
         terminated = self.status.success or self.metrics.collision
         truncated = not terminated and self.metrics.steps >= self.max_steps
@@ -253,13 +264,19 @@ class HRCEnv(gym.Env):
         import pinocchio as pin
 
         cfg = self.cfg
-        # relative to the pose reached, not to the last command: no wind-up at the edge of reach
-        self.p_cmd = np.minimum(np.maximum(self.tcp + cfg.beta_pos_m * a[:3], self._lo), self._hi)
-        R_new = pin.exp3(cfg.beta_rot_rad * a[3:6]) @ self.R_cmd
-        if -R_new[2, 2] >= np.cos(cfg.max_tilt_rad):  # tool z stays near straight down
-            self.R_cmd = R_new
         self.closed = bool(a[6] > 0.0)
-        q_target = self.robot.ik_step(self.q, self.p_cmd, self.R_cmd, dt=self.dt)
+        if not a[:6].any():
+            # a zero step is a standstill (a protective stop holds the arm): no IK step that would
+            # keep turning the tool towards the last commanded orientation
+            self.p_cmd = self.tcp.copy()
+            q_target = self.q
+        else:
+            # relative to the pose reached, not to the last command: no wind-up at the edge of reach
+            self.p_cmd = np.minimum(np.maximum(self.tcp + cfg.beta_pos_m * a[:3], self._lo), self._hi)
+            R_new = pin.exp3(cfg.beta_rot_rad * a[3:6]) @ self.R_cmd
+            if -R_new[2, 2] >= np.cos(cfg.max_tilt_rad):  # tool z stays near straight down
+                self.R_cmd = R_new
+            q_target = self.robot.ik_step(self.q, self.p_cmd, self.R_cmd, dt=self.dt)
         if cfg.physics:
             sc = self._mujoco()
             sc.set_task(self.board.y, self.task)
@@ -293,7 +310,8 @@ class HRCEnv(gym.Env):
             measured = None
         st = self.status
         self.state: HRCState = observe(sep, st.target, st.place, st.stage, self.closed, measured=measured,
-                                       cap_m=self.cfg.obs_distance_cap_m, q=self.q, t_s=self.t_s)
+                                       cap_m=self.cfg.obs_distance_cap_m, q=self.q, t_s=self.t_s,
+                                       human_speed_mps=joint_speed(self._prev_skeleton, self.skeleton, self.dt))
         self.d_ro_meas, self.d_rh_meas = self.state.d_ro, self.state.d_rh
         self._dist = (self.state.d_gt, self.state.d_gp)
 

@@ -241,6 +241,25 @@ class UR3:
             out[name] = (M.translation.copy(), M.rotation.copy())
         return out
 
+    def tcp_jacobian(self) -> np.ndarray:
+        """(6, 6) TCP Jacobian (linear; angular) in world-aligned axes at the last :meth:`forward` configuration."""
+        pin = self._pin
+        return pin.getFrameJacobian(self.model, self.data, self.tcp_frame, pin.LOCAL_WORLD_ALIGNED)
+
+    def point_jacobian(self, capsule: int, point: np.ndarray) -> np.ndarray:
+        """(3, 6) Jacobian of world ``point`` (metres) riding on capsule ``capsule``, at the last :meth:`forward`.
+
+        The point moves with the capsule's joint: v = v_joint + omega x (point - joint origin).
+        """
+        pin = self._pin
+        joint = int(self._cap_joint[capsule])
+        if joint == 0:  # the base: does not move
+            return np.zeros((3, 6))
+        Jj = pin.getJointJacobian(self.model, self.data, joint, pin.LOCAL_WORLD_ALIGNED)
+        arm = np.asarray(point, dtype=np.float64) - self.data.oMi[joint].translation
+        skew = np.array([[0.0, -arm[2], arm[1]], [arm[2], 0.0, -arm[0]], [-arm[1], arm[0], 0.0]])
+        return Jj[:3] - skew @ Jj[3:]
+
     def ik_step(self, q: np.ndarray, p_target: np.ndarray, R_target: np.ndarray | None,
                 damping: float = 1e-2, dt: float | None = None) -> np.ndarray:
         """One damped-least-squares step towards the TCP target; returns the new ``q`` (6,) radians.

@@ -79,6 +79,9 @@ class Separations:
         p_robot_human: the robot's surface point closest to the worker ``(3,)``, or None.
         p_obstacle: closest surface point on the obstacle capsules ``(3,)`` (NaN without obstacles).
         human_index: which worker of the input is nearest (-1: none).
+        human_segments: every worker's capsule axes ``(8 n, 2, 3)`` (radii
+            :data:`~hdt_service.sim.human.HUMAN_RADII` repeated), or None without workers.
+        robot_capsule_human: the robot capsule nearest the worker (index into the robot's capsules; -1: none).
     """
 
     tcp: np.ndarray
@@ -89,6 +92,8 @@ class Separations:
     p_robot_human: np.ndarray | None
     p_obstacle: np.ndarray
     human_index: int = -1
+    human_segments: np.ndarray | None = None
+    robot_capsule_human: int = -1
 
     @property
     def hazard_point(self) -> np.ndarray:
@@ -117,15 +122,17 @@ def measure_separations(robot: UR3, q: np.ndarray, humans: Sequence[np.ndarray],
         obst, hum = min_separations(seg, rad, others, radii, groups, 2)
         d_rh, p_human, p_robot = hum.distance, hum.point_b, hum.point_a
         index = (hum.index_b - n_obs) // HUMAN_CAPSULES
+        human_segments = others[n_obs:]
+        robot_capsule = hum.index_a
     else:
         (obst,) = min_separations(seg, rad, obstacles.segments, obstacles.radii, np.zeros(n_obs, dtype=np.int64), 1)
-        d_rh, p_human, p_robot, index = math.inf, None, None, -1
+        d_rh, p_human, p_robot, index, human_segments, robot_capsule = math.inf, None, None, -1, None, -1
     d_ro = obst.distance
     if obstacles.plane_z is not None:
         low = robot.plane_capsules  # those that can reach the bench top at all
         d_ro = min(d_ro, float((seg[low, :, 2].min(axis=1) - rad[low]).min() - obstacles.plane_z))
     return Separations(robot.tcp_pos, float(d_rh), float(d_ro), float(obst.distance), p_human, p_robot,
-                       obst.point_b, int(index))
+                       obst.point_b, int(index), human_segments, int(robot_capsule))
 
 
 # --------------------------------------------------------------- state --
@@ -156,6 +163,10 @@ class HRCState:
         human_capsules: every worker's capsules ``(8 n, 2, 3)`` world metres (radii
             :data:`~hdt_service.sim.human.HUMAN_RADII` repeated), for separation constraints.
         d_rh_true, d_ro_true: the noise-free gaps (the env's metrics; the planner's own estimate).
+        human_speed_mps: the tracked worker's fastest joint speed, m/s (None: not tracked), for the
+            separation limit's v_h.
+        p_human, p_robot_human: the closest points on the worker and on the robot ``(3,)``, and
+            robot_capsule_human the robot capsule carrying the latter (-1: no worker).
         t_s: time of the state, seconds (episode time in the env, bus time on the twin).
     """
 
@@ -174,6 +185,10 @@ class HRCState:
     human_capsules: np.ndarray | None = field(default=None, compare=False)
     d_rh_true: float | None = field(default=None, compare=False)
     d_ro_true: float | None = field(default=None, compare=False)
+    human_speed_mps: float | None = field(default=None, compare=False)
+    p_human: np.ndarray | None = field(default=None, compare=False)
+    p_robot_human: np.ndarray | None = field(default=None, compare=False)
+    robot_capsule_human: int = field(default=-1, compare=False)
     t_s: float = field(default=0.0, compare=False)
 
     @property
@@ -206,7 +221,8 @@ class HRCState:
 
 def observe(sep: Separations, target: np.ndarray, place: np.ndarray, stage: int, gripper_closed: bool, *,
             human_fresh: bool = True, measured: tuple[float, float] | None = None, cap_m: float = math.inf,
-            q: np.ndarray | None = None, human_capsules: np.ndarray | None = None, t_s: float = 0.0) -> HRCState:
+            q: np.ndarray | None = None, human_capsules: np.ndarray | None = None,
+            human_speed_mps: float | None = None, t_s: float = 0.0) -> HRCState:
     """The :class:`HRCState` of one measurement.
 
     Args:
@@ -216,7 +232,8 @@ def observe(sep: Separations, target: np.ndarray, place: np.ndarray, stage: int,
         human_fresh: False when the worker's skeleton is stale or missing.
         measured: (d_ro, d_rh) as measured (e.g. with the paper's Gaussian noise); default the true gaps.
         cap_m: measured gaps above this are reported as this (no worker: the cap), metres.
-        q, human_capsules, t_s: context for model-based controllers (see :class:`HRCState`).
+        q, human_capsules, human_speed_mps, t_s: context for model-based controllers and the
+            separation limit (see :class:`HRCState`).
     """
     d_ro, d_rh = (sep.d_ro, sep.d_rh) if measured is None else measured
     tcp = sep.tcp
@@ -224,5 +241,17 @@ def observe(sep: Separations, target: np.ndarray, place: np.ndarray, stage: int,
     return HRCState(tcp.copy(), np.asarray(target, dtype=np.float64).copy(), sep.hazard_point.copy(),
                     np.asarray(place, dtype=np.float64).copy(), min(d_ro, cap_m), min(d_rh, cap_m),
                     math.sqrt(dt @ dt), math.sqrt(dp @ dp), int(stage), bool(gripper_closed), bool(human_fresh),
-                    q=None if q is None else np.asarray(q, dtype=np.float64).copy(), human_capsules=human_capsules,
-                    d_rh_true=sep.d_rh, d_ro_true=sep.d_ro, t_s=t_s)
+                    q=None if q is None else np.asarray(q, dtype=np.float64).copy(),
+                    human_capsules=sep.human_segments if human_capsules is None else human_capsules,
+                    d_rh_true=sep.d_rh, d_ro_true=sep.d_ro, human_speed_mps=human_speed_mps,
+                    p_human=None if sep.p_human is None else sep.p_human.copy(),
+                    p_robot_human=None if sep.p_robot_human is None else sep.p_robot_human.copy(),
+                    robot_capsule_human=sep.robot_capsule_human, t_s=t_s)
+
+
+def joint_speed(previous: np.ndarray | None, current: np.ndarray | None, dt: float) -> float | None:
+    """The fastest joint's speed between two skeletons ``(17, 3)`` metres ``dt`` seconds apart, m/s (None: unknown)."""
+    if previous is None or current is None or dt <= 0:
+        return None
+    d = current - previous
+    return float(np.sqrt(np.max(np.einsum("ij,ij->i", d, d)))) / dt

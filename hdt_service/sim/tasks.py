@@ -282,8 +282,12 @@ class EpisodeMetrics:
 
     Attributes:
         success: the task reached ``done``.
-        collision: any robot-human or robot-obstacle contact (true, noise-free gap <= 0).
-        collision_human, collision_obstacle: which kind of contact.
+        collision: a robot-human or robot-obstacle contact (true, noise-free gap <= 0) while the robot
+            moves. A contact with a robot that stands still (the worker walked into a held robot)
+            is counted in ``contact_while_stopped`` instead, as ISO/TS 15066's separation
+            monitoring distinguishes them; it does not end the episode.
+        collision_human, collision_obstacle: which kind of collision.
+        contact_while_stopped: the worker touched the robot while it stood still.
         overtime: the episode hit the step limit without success or collision.
         steps: episode length in control steps.
         completion_time_s: steps x control period, seconds: the time to success once it succeeded,
@@ -298,6 +302,7 @@ class EpisodeMetrics:
     collision: bool = False
     collision_human: bool = False
     collision_obstacle: bool = False
+    contact_while_stopped: bool = False
     overtime: bool = False
     steps: int = 0
     completion_time_s: float = 0.0
@@ -309,8 +314,9 @@ class EpisodeMetrics:
     _stage: int = -1
     _stage_start: np.ndarray | None = None
 
-    def update(self, tcp: np.ndarray, status: TaskStatus, d_rh: float, d_ro: float, dt: float) -> None:
-        """Account for one control step (true distances in metres)."""
+    def update(self, tcp: np.ndarray, status: TaskStatus, d_rh: float, d_ro: float, dt: float,
+               moving: bool = True) -> None:
+        """Account for one control step (true distances in metres; ``moving``: the robot moved this step)."""
         self.steps += 1
         if status.stage != self._stage or self._stage_start is None:
             self._stage, self._stage_start = status.stage, tcp.copy()
@@ -318,8 +324,11 @@ class EpisodeMetrics:
         self.trajectory_deviation_m = self._dev_sum / self.steps
         self.min_d_rh, self.min_d_ro = min(self.min_d_rh, d_rh), min(self.min_d_ro, d_ro)
         self.min_separation_m = min(self.min_d_rh, self.min_d_ro)
-        self.collision_human = self.collision_human or d_rh <= 0.0
-        self.collision_obstacle = self.collision_obstacle or d_ro <= 0.0
+        if moving:
+            self.collision_human = self.collision_human or d_rh <= 0.0
+            self.collision_obstacle = self.collision_obstacle or d_ro <= 0.0
+        else:
+            self.contact_while_stopped = self.contact_while_stopped or d_rh <= 0.0
         self.collision = self.collision_human or self.collision_obstacle
         if not self.success:
             self.completion_time_s = self.steps * dt

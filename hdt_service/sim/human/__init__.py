@@ -34,7 +34,16 @@ from hdt_service.sim.human.body import (
 )
 from hdt_service.sim.human.errors import HumanModelError
 from hdt_service.sim.human.hmm import WorkerHMM, body_frame_wrists
-from hdt_service.sim.human.models import ClipHuman, HMMHuman, HMMHumanConfig, HumanModel, LiveHuman, StaticHuman
+from hdt_service.sim.human.models import (
+    ClipHuman,
+    ErraticConfig,
+    ErraticHuman,
+    HMMHuman,
+    HMMHumanConfig,
+    HumanModel,
+    LiveHuman,
+    StaticHuman,
+)
 from hdt_service.sim.human.placement import (
     FLOOR_Z,
     FPS_CLIP,
@@ -57,6 +66,8 @@ __all__ = [
     "HUMAN_RADII",
     "HUMAN_STAND_XY",
     "ClipHuman",
+    "ErraticConfig",
+    "ErraticHuman",
     "HMMHuman",
     "HMMHumanConfig",
     "HumanModel",

@@ -7,7 +7,9 @@ Each gives ``(17, 3)`` world metres, z up, H36M-17 order, advanced in simulation
 * :class:`ClipHuman` - a recorded clip in the Human3.6M format, replayed at its frame rate;
 * :class:`HMMHuman` - hands visiting the states of a :class:`~hdt_service.sim.human.hmm.WorkerHMM`
   at 10-20 cm/s, with a predictability knob and the paper's stop-and-go worker
-  (:class:`HMMHumanConfig`).
+  (:class:`HMMHumanConfig`);
+* :class:`ErraticHuman` - a worker who walks straight into the robot at 1.0-1.6 m/s
+  (:class:`ErraticConfig`).
 """
 
 from __future__ import annotations
@@ -224,3 +226,77 @@ class HMMHuman:
         self.skeleton, self._posed = sk, self._wrists.copy()
         return sk
 
+
+
+@dataclass(frozen=True)
+class ErraticConfig:
+    """The erratic worker who walks straight into the robot.
+
+    Attributes:
+        speed_mps: walking (and then reaching) speed range, m/s (1.0-1.6: a brisk walk, ISO 13855's
+            1.6 m/s at the top).
+        start_x_m: where the pelvis starts along the robot-worker axis, metres from the robot base.
+        stop_x_m: the pelvis stops here (the body against the bench's far edge), metres.
+        lateral_m: the walk's lateral offset is drawn from [-lateral_m, lateral_m], metres.
+        reach_target_m: the hands go for this point (the robot's working area over the board).
+        reach_start_m: the arms come up when the pelvis is this far from ``stop_x_m``, metres.
+    """
+
+    speed_mps: tuple[float, float] = (1.0, 1.6)
+    start_x_m: float = 1.6
+    stop_x_m: float = 0.50
+    lateral_m: float = 0.15
+    reach_target_m: tuple[float, float, float] = (0.20, 0.0, 0.12)
+    reach_start_m: float = 0.4
+
+
+class ErraticHuman:
+    """A worker who walks straight at the robot at 1.0-1.6 m/s and reaches into its workspace at that speed.
+
+    Each reset draws a speed and a lateral offset; the worker walks along -x from
+    ``start_x_m`` to the bench (``stop_x_m``), raising both hands towards the robot's working
+    area from ``reach_start_m`` out, and then keeps pushing the hands in at the same speed until
+    the arms are straight. It never waits for the robot: the test of a separation limit.
+    """
+
+    def __init__(self, config: ErraticConfig | None = None) -> None:
+        self.cfg = config or ErraticConfig()
+        self.base = standing_skeleton(stand_xy=np.array([0.0, 0.0]))
+        sh, el, wr = (J["l_shoulder"], J["r_shoulder"]), (J["l_elbow"], J["r_elbow"]), (J["l_wrist"], J["r_wrist"])
+        self._arm = [(sh[i], el[i], wr[i], float(np.linalg.norm(self.base[el[i]] - self.base[sh[i]])),
+                      float(np.linalg.norm(self.base[wr[i]] - self.base[el[i]]))) for i in range(2)]
+        self._x, self._y, self._speed = self.cfg.start_x_m, 0.0, self.cfg.speed_mps[0]
+        self._wrists = self._body()[[J["l_wrist"], J["r_wrist"]]].copy()
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        cfg = self.cfg
+        self._speed = float(rng.uniform(*cfg.speed_mps))
+        self._x, self._y = cfg.start_x_m, float(rng.uniform(-cfg.lateral_m, cfg.lateral_m))
+        self._wrists = self._body()[[J["l_wrist"], J["r_wrist"]]].copy()
+        return self._pose()
+
+    def _body(self) -> np.ndarray:
+        return self.base + np.array([self._x, self._y, 0.0])
+
+    def step(self, dt: float) -> np.ndarray:
+        cfg = self.cfg
+        self._x = max(self._x - self._speed * dt, cfg.stop_x_m)
+        if self._x - cfg.stop_x_m <= cfg.reach_start_m:
+            target = np.asarray(cfg.reach_target_m) + [0.0, self._y, 0.0]
+            # each hand stays on its own side of the target (0.12 m out), as both hands reach in
+            sides = np.sign(self.base[[J["l_wrist"], J["r_wrist"]], 1])
+            offsets = np.stack([np.zeros(2), 0.12 * sides, np.zeros(2)], axis=1)
+            delta = target + offsets - self._wrists
+            dist = np.linalg.norm(delta, axis=1)
+            step = np.minimum(dist, self._speed * dt)
+            self._wrists = self._wrists + delta * (step / np.maximum(dist, 1e-9))[:, None]
+        else:  # walking: the hands swing along with the body
+            self._wrists = self._body()[[J["l_wrist"], J["r_wrist"]]].copy()
+        return self._pose()
+
+    def _pose(self) -> np.ndarray:
+        sk = self._body()
+        for i, (s, e, w, upper, fore) in enumerate(self._arm):
+            sk[e], sk[w] = two_link_elbow(sk[s], self._wrists[i], upper, fore, sk[s] + [0.0, 0.0, -1.0])
+            self._wrists[i] = sk[w]  # an out-of-reach target pulls the hand in to a straight arm
+        return sk

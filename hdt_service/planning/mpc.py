@@ -1,0 +1,284 @@
+"""Model predictive control: the hybrid paper's QP over a horizon, on Pinocchio kinematics, solved by OSQP.
+
+Decision variables are the joint steps ``dq_0 .. dq_{N-1}`` (radians per control period), held
+constant over blocks of 1, 2, 3, 4 steps (move blocking: 4 x 6 variables for N = 10), and one
+slack per separation constraint. With the TCP linearised at the current joints,
+``x_k = p + J_p (q_k - q)``, ``q_k = q + sum_{j<k} dq_j``, the cost is the paper's
+
+    J = sum_{k=1..N} (x_k - x_ref,k)^T Q (x_k - x_ref,k) + dq_{k-1}^T R dq_{k-1}
+        + w_rot |J_w (q_k - q) - e_rot|^2 + rho |slack|^2 + rho_1 sum slack
+
+where ``x_ref,k`` is the stage's target, moved along at its estimated velocity (the board
+moves), and ``e_rot`` the rotation that keeps the tool pointing down. Constraints, at every step
+of the horizon: joint position limits, joint speed limits (``v_max dt``), joint acceleration
+limits (``a_max dt^2`` between consecutive steps, the first against the last applied step), the
+env's workspace box for the TCP, and linearised separations
+
+    d + n^T J_r (q_k - q) + slack >= d_safe(k)
+
+for the closest robot-capsule points to the worker's capsules (``d_safe`` grows with the
+worker's worst-case travel over the horizon), to the obstacle capsules and to the bench top.
+The first step ``dq_0`` is the decision; it is returned as eq 15's normalised TCP step. The
+gripper follows the task stage as the scripted reference does.
+
+Why OSQP: a sparse convex QP of ~70 variables, warm-started from the shifted last solution,
+solves in well under a millisecond (DEPENDENCIES.md: 0.11 ms median for N = 10).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import pinocchio as pin
+from scipy import sparse
+
+from hdt_service.planning.controller import Action
+from hdt_service.planning.reference import GRASP_FRACTION, REGRASP_FRACTION
+from hdt_service.sim.distance import capsule_distance_matrix
+from hdt_service.sim.env import EnvConfig
+from hdt_service.sim.human import HUMAN_RADII
+from hdt_service.sim.robot import UR3, load_ur3
+from hdt_service.sim.state import HRCState, Obstacles, cell_obstacles
+
+_DOWN = np.diag([1.0, -1.0, -1.0])  # tool z pointing down, tool x along world +x (the env's home orientation)
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Weights, horizon and margins of the MPC.
+
+    Attributes:
+        horizon: N, control periods predicted (N x 0.1 s).
+        q_pos: Q, weight of the TCP position error, per m^2 (isotropic).
+        r_joint: R, weight of a joint step, per rad^2.
+        w_rot: weight of the tool-orientation error, per rad^2.
+        a_max_rad_s2: joint acceleration limit, rad/s^2.
+        human_margin_m: the smallest gap kept to the worker's capsules, metres (beyond the separation
+            limit's protective distance of a standing robot for a tracked, slow worker, ~0.09 m).
+        obstacle_margin_m: the smallest gap kept to the obstacles and the bench, metres.
+        human_speed_mps: worst-case worker speed over the horizon when untracked, m/s (a tracked
+            speed from the state is used when it is larger).
+        influence_m: pairs farther apart than this are not constrained, metres.
+        max_pairs: separation pairs constrained (the closest robot capsules), per kind.
+        slack_weight: rho, quadratic penalty of a violated separation (soft constraints keep the
+            QP feasible when the worker is already too close; the limit then stops the robot).
+        target_speed_cap_mps: the estimated target velocity is capped at this, m/s (the board is
+            at most 10 cm/s; a jump of the target between stages is not a velocity).
+    """
+
+    horizon: int = 10
+    q_pos: float = 100.0
+    r_joint: float = 0.5
+    w_rot: float = 2.0
+    a_max_rad_s2: float = 8.0
+    human_margin_m: float = 0.05
+    obstacle_margin_m: float = 0.01
+    human_speed_mps: float = 0.2
+    influence_m: float = 0.30
+    max_pairs: int = 4
+    slack_weight: float = 1e3
+    target_speed_cap_mps: float = 0.15
+
+
+class MPCController:
+    """The MPC of the module docstring as a :class:`~hdt_service.planning.controller.Controller`.
+
+    Args:
+        env_config: the env's step factors, approach tolerance and workspace box.
+        config: :class:`MPCConfig`.
+        robot: the UR3 model (default the process-wide one).
+        obstacles: the cell's static hazards (default the pillar and the bench).
+        task: the task it runs: only ``pick_place`` releases the gripper at P_p; a button or a drawer
+            completes at P_p with the gripper as it is (releasing early would abort the press).
+    """
+
+    name = "mpc"
+
+    def __init__(self, env_config: EnvConfig | None = None, config: MPCConfig | None = None,
+                 robot: UR3 | None = None, obstacles: Obstacles | None = None, task: str = "pick_place") -> None:
+        self.env = env_config or EnvConfig()
+        self.release_at_place = task == "pick_place"
+        self.cfg = config or MPCConfig()
+        self.robot = robot or load_ur3()
+        self.obstacles = obstacles or cell_obstacles()
+        self.dt = 1.0 / self.env.control_hz
+        self._setup_blocks()
+        self.reset()
+
+    def _setup_blocks(self) -> None:
+        """Move blocking: the horizon's steps share one joint step per block (lengths 1, 2, 3, 4 for N = 10).
+
+        (q_k - q) = S z for the stacked block steps z; constraints are checked at the end of each block.
+        """
+        n = self.cfg.horizon
+        lengths, k = [], 1
+        while sum(lengths) < n:
+            lengths.append(min(k, n - sum(lengths)))
+            k += 1
+        self._blocks = lengths
+        self._block_len = np.array(lengths, dtype=np.float64)
+        self._block_len_rep = np.repeat(self._block_len, 6)
+        ends = np.cumsum(lengths)
+        counts = np.zeros((n, len(lengths)))  # how many steps of block b lie before step k (1-based)
+        start = 0
+        for b, L in enumerate(lengths):
+            for kk in range(1, n + 1):
+                counts[kk - 1, b] = min(max(kk - start, 0), L)
+            start += L
+        self._Sk = np.kron(counts, np.eye(6))
+        self._checks = ends
+        self._Sk_check = np.kron(counts[ends - 1], np.eye(6))
+        nb = len(lengths)
+        self._Db = np.kron(np.eye(nb) - np.eye(nb, k=-1), np.eye(6))
+
+    def reset(self, seed: int | None = None) -> None:
+        self.closed = False
+        self._last_dq = np.zeros(6)
+        self._warm: np.ndarray | None = None
+        self._prev_target: np.ndarray | None = None
+        self._prev_t: float | None = None
+        self.last_solve_status = ""
+
+    # -- gripper and reference -------------------------------------------------
+    def _goal(self, state: HRCState) -> np.ndarray:
+        tol = self.env.approach_tol_m
+        if self.closed and state.d_gt > REGRASP_FRACTION * tol:
+            self.closed = False
+        if not self.closed:
+            if state.d_gt < GRASP_FRACTION * tol:
+                self.closed = True
+            else:
+                return state.p_target
+        if self.release_at_place and state.d_gp < GRASP_FRACTION * tol:
+            self.closed = False
+        return state.p_place if self.closed else state.p_target
+
+    def _target_velocity(self, state: HRCState) -> np.ndarray:
+        v = np.zeros(3)
+        if self._prev_target is not None and self._prev_t is not None and state.t_s > self._prev_t:
+            v = (state.p_target - self._prev_target) / (state.t_s - self._prev_t)
+            speed = float(np.linalg.norm(v))
+            if speed > self.cfg.target_speed_cap_mps:
+                v = np.zeros(3)  # a stage change moved the target: not a motion to extrapolate
+        self._prev_target, self._prev_t = state.p_target.copy(), state.t_s
+        return v
+
+    # -- kinematics ------------------------------------------------------------
+    def _kinematics(self, q: np.ndarray):
+        r = self.robot
+        r.forward(q)  # capsules, TCP and joint Jacobians at q
+        J6 = r.tcp_jacobian()
+        return r.tcp_pos.copy(), r.tcp_rot.copy(), J6[:3].copy(), J6[3:].copy(), r.segments.copy()
+
+    def _separation_rows(self, state: HRCState, segs: np.ndarray) -> list[tuple[np.ndarray, float, float]]:
+        """Linearised separation rows ``(a (6,), gap, growth per step)``: gap + a . (q_k - q) >= margin + k growth."""
+        r, cfg = self.robot, self.cfg
+        rad = r.capsule_radii
+        rows: list[tuple[np.ndarray, float, float]] = []
+        v_h = max(cfg.human_speed_mps, state.human_speed_mps or 0.0)
+        groups = [(self.obstacles.segments, self.obstacles.radii, cfg.obstacle_margin_m, 0.0)]
+        if state.human_fresh and state.human_capsules is not None and len(state.human_capsules):
+            n_h = len(state.human_capsules) // len(HUMAN_RADII)
+            groups.append((state.human_capsules, np.tile(HUMAN_RADII, n_h), cfg.human_margin_m, v_h * self.dt))
+        for other, orad, margin, growth in groups:
+            gaps, s_, t_ = capsule_distance_matrix(segs, rad, other, orad)
+            best = gaps.min(axis=1)
+            for i in np.argsort(best)[: cfg.max_pairs]:
+                j = int(np.argmin(gaps[i]))
+                if gaps[i, j] > cfg.influence_m + growth * cfg.horizon:
+                    continue
+                pa = segs[i, 0] + s_[i, j] * (segs[i, 1] - segs[i, 0])
+                pb = other[j, 0] + t_[i, j] * (other[j, 1] - other[j, 0])
+                n = pa - pb
+                norm = float(np.linalg.norm(n))
+                if norm < 1e-9:
+                    continue
+                n /= norm
+                rows.append((n @ self.robot.point_jacobian(int(i), pa), float(gaps[i, j]) - margin, growth))
+        plane = self.obstacles.plane_z
+        if plane is not None:
+            low = r.plane_capsules
+            zs = segs[low, :, 2] - rad[low, None] - plane
+            for k in np.argsort(zs.min(axis=1))[:2]:
+                i, e = int(low[k]), int(np.argmin(zs[k]))
+                if zs[k, e] > cfg.influence_m:
+                    continue
+                pa = segs[i, e]
+                rows.append((self.robot.point_jacobian(i, pa)[2], float(zs[k, e]) - cfg.obstacle_margin_m, 0.0))
+        return rows
+
+    # -- the QP ------------------------------------------------------------------
+    def act(self, state: HRCState) -> Action:
+        if state.q is None:
+            raise ValueError("the MPC needs the joint angles: HRCState.q is None")
+        n, dt = self.cfg.horizon, self.dt
+        goal = self._goal(state)
+        v_goal = self._target_velocity(state) if not self.closed or state.stage <= 1 else np.zeros(3)
+        q = np.asarray(state.q, dtype=np.float64)
+        p, R, Jp, Jw, segs = self._kinematics(q)
+        e_rot = pin.log3(_DOWN @ R.T)
+        rows = self._separation_rows(state, segs)
+        dq = self._solve(q, p, Jp, Jw, e_rot, goal, v_goal, rows, n, dt)
+        self._last_dq = dq
+        dp, dw = Jp @ dq, Jw @ dq
+        delta = np.concatenate([dp / self.env.beta_pos_m, dw / self.env.beta_rot_rad])
+        return Action(np.clip(delta, -1.0, 1.0), 1.0 if self.closed else -1.0, controller=self.name)
+
+    def _solve(self, q, p, Jp, Jw, e_rot, goal, v_goal, rows, n, dt) -> np.ndarray:
+        cfg, r = self.cfg, self.robot
+        m, nb = len(rows), len(self._blocks)
+        nz = 6 * nb
+        S, Sc = self._Sk, self._Sk_check  # (6N, 6nb) and the rows of the checked steps
+        JpS = np.einsum("ij,kjl->kil", Jp, S.reshape(n, 6, nz)).reshape(3 * n, nz)
+        JwS = np.einsum("ij,kjl->kil", Jw, S.reshape(n, 6, nz)).reshape(3 * n, nz)
+        steps = np.arange(1, n + 1)[:, None]
+        ref = (goal - p + v_goal * steps * dt).ravel()
+        P = np.zeros((nz + m, nz + m))
+        P[:nz, :nz] = 2.0 * (cfg.q_pos * JpS.T @ JpS + cfg.w_rot * JwS.T @ JwS
+                             + cfg.r_joint * np.diag(np.repeat(self._block_len, 6)))
+        P[nz:, nz:] = 2.0 * cfg.slack_weight * np.eye(m)
+        c = np.concatenate([-2.0 * (cfg.q_pos * JpS.T @ ref + cfg.w_rot * JwS.T @ np.tile(e_rot, n)),
+                            np.full(m, cfg.slack_weight)])
+        kc = len(self._checks)
+        Jp_c = np.einsum("ij,kjl->kil", Jp, Sc.reshape(kc, 6, nz)).reshape(3 * kc, nz)
+        a_step = cfg.a_max_rad_s2 * dt * dt
+        first = np.zeros(nz)
+        first[:6] = self._last_dq
+        ws_lo, ws_hi = np.asarray(self.env.workspace_lo), np.asarray(self.env.workspace_hi)
+        A_parts = [Sc, np.eye(nz), self._Db, Jp_c]
+        l_parts = [np.tile(r.q_lower - q, kc), -np.tile(r.v_max * dt, nb), first - a_step * self._block_len_rep,
+                   np.tile(ws_lo - p, kc)]
+        u_parts = [np.tile(r.q_upper - q, kc), np.tile(r.v_max * dt, nb), first + a_step * self._block_len_rep,
+                   np.tile(ws_hi - p, kc)]
+        if m:
+            a_rows = np.array([a for a, _, _ in rows])  # (m, 6)
+            A_sep = np.einsum("ij,kjl->kil", a_rows, Sc.reshape(kc, 6, nz)).reshape(kc * m, nz)
+            need = np.concatenate([[-gap + growth * k for _, gap, growth in rows] for k in self._checks])
+            A = np.zeros((sum(len(x) for x in l_parts) + kc * m + m, nz + m))
+            top = np.vstack(A_parts)
+            A[: len(top), :nz] = top
+            A[len(top): len(top) + kc * m, :nz] = A_sep
+            A[len(top): len(top) + kc * m, nz:] = np.tile(np.eye(m), (kc, 1))
+            A[len(top) + kc * m:, nz:] = np.eye(m)
+            l_parts += [need, np.zeros(m)]
+            u_parts += [np.full(kc * m, np.inf), np.full(m, np.inf)]
+        else:
+            A = np.vstack(A_parts)
+        solver = osqp.OSQP()
+        solver.setup(P=sparse.csc_matrix(np.triu(P)), q=c, A=sparse.csc_matrix(A), l=np.concatenate(l_parts),
+                     u=np.concatenate(u_parts), verbose=False, warm_starting=True, polishing=False,
+                     eps_abs=1e-4, eps_rel=1e-4, max_iter=400)
+        if self._warm is not None and len(self._warm) == nz + m:
+            solver.warm_start(x=self._warm)
+        res = solver.solve(raise_error=False)  # an unsolved QP is handled below (stand still)
+        self.last_solve_status = str(res.info.status)
+        x = res.x
+        if x is None or not np.all(np.isfinite(x)):
+            self._warm = None
+            return np.zeros(6)  # no solution: stand still (the separation limit decides the rest)
+        self._warm = x.copy()
+        # the solver meets its bounds to its tolerance (1e-4): clip the step onto the hard limits
+        step = np.clip(x[:6], -r.v_max * dt, r.v_max * dt)
+        return np.clip(q + step, r.q_lower, r.q_upper) - q

@@ -1,0 +1,93 @@
+"""The MPC (QP on Pinocchio kinematics, OSQP) and the A-IPPO switcher."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hdt_service.eval.episodes import run_episode
+from hdt_service.planning.controller import Action
+from hdt_service.planning.mpc import MPCConfig, MPCController
+from hdt_service.planning.switcher import SwitchConfig, Switcher
+from hdt_service.sim.env import HRCEnv
+from hdt_service.sim.human import StaticHuman, standing_skeleton
+from hdt_service.sim.state import HRCState
+
+
+@pytest.mark.parametrize("task", ["pick_place", "button_press", "drawer_open"])
+def test_mpc_finishes_each_task_on_a_near_straight_path_without_a_worker(task) -> None:
+    env = HRCEnv(task, human="none")
+    r = run_episode(env, MPCController(env.cfg, task=task), seed=3)
+    assert r.success and not r.collision
+    assert r.deviation_m < 0.04
+
+
+def test_mpc_keeps_its_margin_to_a_worker_in_the_way() -> None:
+    worker = standing_skeleton()
+    worker[16] = [0.26, 0.0, 0.10]  # right hand resting on the board's track, in front of the robot
+    worker[15] = [0.40, -0.05, 0.25]
+    env = HRCEnv("button_press", human=StaticHuman(worker), max_steps=150)
+    cfg = MPCConfig(human_margin_m=0.05)
+    r = run_episode(env, MPCController(env.cfg, cfg, task="button_press"), seed=0)
+    assert not r.collision and r.min_d_rh_m > 0.0
+
+
+def test_mpc_steps_stay_within_the_joint_speed_limits() -> None:
+    env = HRCEnv("pick_place", human="none")
+    env.reset(seed=1)
+    mpc = MPCController(env.cfg)
+    for _ in range(20):
+        mpc.act(env.state)
+        assert np.all(np.abs(mpc._last_dq) <= env.robot.v_max * env.dt + 1e-6)
+        env.step(mpc.act(env.state).to_array())
+
+
+def test_mpc_needs_the_joint_angles() -> None:
+    env = HRCEnv("pick_place", human="none")
+    env.reset(seed=0)
+    v = env.state.to_vector()
+    with pytest.raises(ValueError, match="joint angles"):
+        MPCController(env.cfg).act(HRCState.from_vector(v))
+
+
+class _Fixed:
+    def __init__(self, name: str, x: float) -> None:
+        self.name, self.x = name, x
+
+    def reset(self, seed=None) -> None:
+        pass
+
+    def act(self, state):
+        return Action(np.array([self.x, 0, 0, 0, 0, 0]), -1.0, controller=self.name)
+
+
+def _at(gap: float) -> HRCState:
+    z = np.zeros(3)
+    return HRCState(z, z, z, z, d_ro=0.01, d_rh=gap, d_gt=0.0, d_gp=0.0)
+
+
+def test_switcher_hands_over_inside_the_threshold_and_back_only_past_the_hysteresis() -> None:
+    sw = Switcher(_Fixed("mpc", 1.0), _Fixed("ppo", -1.0), SwitchConfig(threshold_m=0.2, hysteresis_m=0.05,
+                                                                          smoothing=1))
+    sides = [sw.act(_at(g)).controller for g in (0.5, 0.19, 0.22, 0.24, 0.26, 0.5)]
+    assert sides == ["switcher:mpc", "switcher:ppo", "switcher:ppo", "switcher:ppo", "switcher:mpc", "switcher:mpc"]
+    assert sw.switches == 2
+
+
+def test_switcher_ignores_the_bench_under_a_grasp_by_default() -> None:
+    sw = Switcher(_Fixed("mpc", 1.0), _Fixed("ppo", -1.0))
+    assert sw.act(_at(1.0)).controller == "switcher:mpc"  # d_ro = 1 cm, d_rh = 1 m
+
+
+def test_switcher_smooths_the_step_across_a_switch() -> None:
+    sw = Switcher(_Fixed("mpc", 1.0), _Fixed("ppo", -1.0), SwitchConfig(smoothing=2))
+    sw.act(_at(1.0))
+    a = sw.act(_at(0.1))
+    assert a.delta[0] == pytest.approx(0.0)  # mean of +1 (mpc) and -1 (ppo)
+
+
+def test_a_lost_worker_counts_as_close_for_the_switcher() -> None:
+    sw = Switcher(_Fixed("mpc", 1.0), _Fixed("ppo", -1.0), SwitchConfig(smoothing=1))
+    z = np.zeros(3)
+    lost = HRCState(z, z, z, z, d_ro=1.0, d_rh=2.0, d_gt=0.0, d_gp=0.0, human_fresh=False)
+    assert sw.act(lost).controller == "switcher:ppo"

@@ -1,0 +1,132 @@
+"""ISO/TS 15066 speed and separation monitoring against hand-computed cases, and against a worker who walks in."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hdt_service.planning.controller import Action
+from hdt_service.planning.ssm import (
+    Limited,
+    SeparationLimit,
+    SSMConfig,
+    human_speed_bound,
+    max_safe_speed,
+    protective_distance,
+)
+from hdt_service.sim.state import HRCState
+
+# T_r = 0.1 s, a_s = 2 m/s^2, C = 0.05, Z_d = 0.02, Z_r = 0.01 (round numbers for hand calculation)
+CFG = SSMConfig(reaction_time_s=0.1, stop_decel_mps2=2.0, intrusion_m=0.05, human_uncertainty_m=0.02,
+                robot_uncertainty_m=0.01, tracked=False)
+
+
+def test_protective_distance_of_a_standing_robot_is_the_persons_reaction_travel_plus_margins() -> None:
+    # S_p(0) = 1.6 * 0.1 + 0 + 0 + 0.05 + 0.02 + 0.01 = 0.24 m
+    assert protective_distance(CFG, 0.0, 1.6) == pytest.approx(0.24)
+
+
+def test_protective_distance_at_speed_matches_iso_ts_15066_eq_1() -> None:
+    # v_r = 0.5 m/s, v_h = 1.6 m/s: T_s = 0.25 s; S_h = 1.6 * 0.35 = 0.56; S_r = 0.05; S_s = 0.0625; + 0.08
+    assert protective_distance(CFG, 0.5, 1.6) == pytest.approx(0.56 + 0.05 + 0.0625 + 0.08)
+
+
+def test_max_safe_speed_is_where_the_protective_distance_meets_the_gap() -> None:
+    gap = protective_distance(CFG, 0.5, 1.6)
+    assert max_safe_speed(CFG, gap, 1.6) == pytest.approx(0.5)
+    assert max_safe_speed(CFG, 0.24, 1.6) == 0.0  # exactly the standing robot's distance
+    assert max_safe_speed(CFG, 0.10, 1.6) == 0.0
+
+
+def test_iso_13855_speeds_apply_to_an_untracked_worker() -> None:
+    assert human_speed_bound(CFG, 0.8, tracked_mps=0.1) == 1.6
+    assert human_speed_bound(CFG, 0.4, tracked_mps=0.1) == 2.0  # within 0.5 m
+    tracked = SSMConfig(tracked=True, speed_margin_mps=0.1)
+    assert human_speed_bound(tracked, 0.4, tracked_mps=0.15) == pytest.approx(0.25)
+    assert human_speed_bound(tracked, 0.4, tracked_mps=None) == 2.0  # no speed measured: ISO's
+
+
+def _state(gap: float, *, fresh: bool = True, speed: float | None = None) -> HRCState:
+    """A TCP at the origin, the worker's nearest point straight ahead along +x at ``gap``."""
+    z = np.zeros(3)
+    return HRCState(z, np.array([1.0, 0.0, 0.0]), np.array([gap, 0.0, 0.0]), z, d_ro=1.0, d_rh=gap, d_gt=1.0,
+                    d_gp=0.0, human_fresh=fresh, d_rh_true=gap, human_speed_mps=speed,
+                    p_human=np.array([gap, 0.0, 0.0]), p_robot_human=z)
+
+
+def _towards(fraction: float = 1.0) -> Action:
+    return Action(np.array([fraction, 0.0, 0.0, 0.0, 0.0, 0.0]), -1.0, controller="test")
+
+
+def test_a_step_towards_the_worker_is_scaled_to_the_safe_speed() -> None:
+    limit = SeparationLimit(CFG, beta_pos_m=0.05, control_dt_s=0.1)  # full step: 0.5 m/s
+    gap = protective_distance(CFG, 0.3, 1.6)  # 0.5325 m: beyond 0.5 m, so ISO 13855's 1.6 m/s applies
+    action, d = limit.limit(_state(gap), _towards())
+    assert d.robot_speed_mps == pytest.approx(0.5) and d.allowed_speed_mps == pytest.approx(0.3)
+    assert d.speed_scale == pytest.approx(0.6) and d.alert == "slow" and not d.protective_stop
+    assert action.delta[0] == pytest.approx(0.6)
+
+
+def test_inside_the_standing_robots_distance_the_robot_is_held() -> None:
+    limit = SeparationLimit(CFG, beta_pos_m=0.05, control_dt_s=0.1)
+    action, d = limit.limit(_state(0.2), _towards())
+    assert action.stop and d.protective_stop and d.alert == "stop"
+    back, d_back = limit.limit(_state(0.2), _towards(-1.0))  # even backing off: the worker may be faster
+    assert back.stop and d_back.protective_stop
+
+
+def test_far_from_the_worker_nothing_changes() -> None:
+    limit = SeparationLimit(CFG, beta_pos_m=0.05, control_dt_s=0.1)
+    action, d = limit.limit(_state(3.0), _towards())
+    assert d.speed_scale == 1.0 and d.alert == "clear" and action.delta[0] == 1.0
+
+
+def test_moving_away_is_not_limited_outside_the_stop_zone() -> None:
+    limit = SeparationLimit(CFG, beta_pos_m=0.05, control_dt_s=0.1)
+    gap = protective_distance(CFG, 0.05, 1.6)  # a forward step would be scaled to 0.05 m/s
+    action, d = limit.limit(_state(gap), _towards(-1.0))
+    assert d.robot_speed_mps == 0.0 and d.speed_scale == 1.0 and action.delta[0] == -1.0
+
+
+def test_a_stale_worker_counts_as_close_and_stops_the_robot() -> None:
+    limit = SeparationLimit(SSMConfig(), beta_pos_m=0.02, control_dt_s=0.1)
+    action, d = limit.limit(_state(3.0, fresh=False), _towards())
+    assert action.stop and d.protective_stop and "unknown" in d.reason and d.gap_m == 0.0
+
+
+def test_a_worker_zone_away_from_the_robot_lets_it_move_slowly_when_the_worker_is_lost() -> None:
+    zone = SSMConfig(worker_zone_lo=(0.6, -1.0, -1.0), worker_zone_hi=(2.0, 1.0, 2.0))
+    limit = SeparationLimit(zone, beta_pos_m=0.02, control_dt_s=0.1)
+    _, d = limit.limit(_state(3.0, fresh=False), _towards())
+    assert d.gap_m == pytest.approx(0.6) and not d.protective_stop
+
+
+def test_a_worker_walking_straight_in_never_touches_a_moving_robot() -> None:
+    """The worker closes at 1.6 m/s along x; each control step the limit decides, then both move."""
+    cfg = SSMConfig(tracked=True)
+    limit = SeparationLimit(cfg, beta_pos_m=0.02, control_dt_s=0.1)
+    human_x, robot_x, dt = 2.0, 0.0, 0.1
+    touched_while_moving = False
+    for _ in range(40):
+        gap = human_x - robot_x
+        action, _ = limit.limit(_state(gap, speed=1.6), _towards())
+        step = 0.0 if action.stop else action.delta[0] * 0.02
+        robot_x += step
+        human_x = max(human_x - 1.6 * dt, robot_x - 0.05)  # walks on into the robot
+        touched_while_moving |= (human_x - robot_x) <= 0.0 and step > 0.0
+    assert not touched_while_moving
+    assert action.stop  # it ends held, with the worker against it
+
+
+def test_limited_runs_the_controller_and_keeps_the_last_decision() -> None:
+    class Ahead:
+        name = "ahead"
+
+        def reset(self, seed=None) -> None:
+            pass
+
+        def act(self, state):
+            return _towards()
+
+    ctrl = Limited(Ahead(), SeparationLimit(CFG, beta_pos_m=0.05, control_dt_s=0.1))
+    assert ctrl.act(_state(0.1)).stop and ctrl.last.protective_stop and ctrl.name == "ahead"
