@@ -1,0 +1,70 @@
+"""Controllers by name: what ``hdt eval planner --controllers`` and ``hdt serve planner --controller`` build.
+
+``mpc``, ``ppo``, ``switcher`` (MPC far, PPO near), ``hybrid`` (PPO residual on the MPC), and the
+reference controllers ``scripted``, ``standing``, ``random``, ``reckless``. The learned ones load a
+policy folder (:class:`~hdt_service.planning.ppo.PolicyController`): ``--policy PATH`` for the
+``ppo`` side, ``--hybrid-policy PATH`` for the hybrid, else the shipped ones in
+``models/policies/<task>/{ppo,hybrid}``. ``limit`` wraps the result in the separation limit,
+which then acts last on every action.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hdt_service.planning.controller import Controller
+from hdt_service.planning.mpc import MPCController
+from hdt_service.planning.reference import REFERENCE, make_reference
+from hdt_service.planning.ssm import Limited, SeparationLimit, SSMConfig
+from hdt_service.planning.switcher import SwitchConfig, Switcher
+from hdt_service.sim.env import EnvConfig
+
+CONTROLLERS = ("mpc", "ppo", "switcher", "hybrid", *REFERENCE)
+"""Every controller name :func:`make_controller` knows."""
+MODELS_DIR = Path(__file__).resolve().parents[2] / "models" / "policies"
+
+
+def shipped_policy(task: str, kind: str) -> Path:
+    """The shipped policy folder of ``kind`` (``ppo`` or ``hybrid``) for ``task``."""
+    return MODELS_DIR / task / kind
+
+
+def _policy(task: str, kind: str, path: str | Path | None, env_config: EnvConfig, name: str):
+    from hdt_service.planning.ppo import PolicyController, PolicyError
+
+    folder = Path(path) if path is not None else shipped_policy(task, kind)
+    if not folder.exists():
+        raise PolicyError(f"no {kind} policy for {task}: {folder} does not exist (train one with "
+                          f"`hdt train policy --task {task.replace('_', '-')} --out DIR` and pass it)")
+    ctrl = PolicyController(folder, env_config, name=name)
+    if ctrl.cfg.task != task:
+        raise PolicyError(f"{folder} was trained for {ctrl.cfg.task}, not {task}")
+    return ctrl
+
+
+def make_controller(name: str, task: str, env_config: EnvConfig | None = None, *, policy: str | Path | None = None,
+                    hybrid_policy: str | Path | None = None, switch: SwitchConfig | None = None,
+                    limit: SSMConfig | None = None, seed: int = 0) -> Controller:
+    """The controller called ``name`` for ``task`` (see the module docstring); ``limit`` adds the separation limit.
+
+    Raises ``ValueError`` (``PolicyError`` for a missing or mismatched policy) with the reason.
+    """
+    env_config = env_config or EnvConfig()
+    if name == "mpc":
+        ctrl: Controller = MPCController(env_config, task=task)
+    elif name == "ppo":
+        ctrl = _policy(task, "ppo", policy, env_config, "ppo")
+    elif name == "hybrid":
+        ctrl = _policy(task, "hybrid", hybrid_policy, env_config, "hybrid")
+    elif name == "switcher":
+        ctrl = Switcher(MPCController(env_config, task=task), _policy(task, "ppo", policy, env_config, "ppo"), switch)
+    elif name in REFERENCE:
+        ctrl = make_reference(name, env_config, seed)
+    else:
+        raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}; got {name!r}")
+    if limit is None:
+        return ctrl
+    from hdt_service.sim.robot import load_ur3
+
+    return Limited(ctrl, SeparationLimit(limit, env_config.beta_pos_m, 1.0 / env_config.control_hz,
+                                         env_config.beta_rot_rad, load_ur3()))
