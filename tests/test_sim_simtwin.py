@@ -77,6 +77,25 @@ def test_ee_pose_command_drives_the_tcp_to_the_pose(executor):
     assert np.linalg.norm(p - target) < 1e-3 and np.abs(R - down).max() < 1e-2
 
 
+def test_an_ee_pose_target_outside_the_reach_is_rejected_and_the_arm_holds(executor):
+    q0 = executor.q.copy()
+    with pytest.raises(CommandRejectedError, match=r"5\.\d\d m from the shoulder, outside the UR3's reach"):
+        executor.accept(_cmd(mode="ee_pose", ee_position=(5.0, 0.0, 0.3), ee_orientation=(1.0, 0.0, 0.0, 0.0)), 0.0)
+    st = executor.tick(0.1, 0.1)
+    assert st.protective_stop and st.rejected == 1 and np.array_equal(executor.q, q0)
+
+
+def test_an_ee_delta_that_leaves_the_reach_is_rejected(executor):
+    with pytest.raises(CommandRejectedError, match=r"ee_delta target .* outside the UR3's reach"):
+        executor.accept(_cmd(mode="ee_delta", ee_delta=(0.0, 3.0, 0.0, 0.0, 0.0, 0.0)), 0.0)
+
+
+def test_the_reach_sphere_holds_every_configuration_of_the_arm(executor):
+    r = executor.robot
+    for q in np.random.default_rng(0).uniform(r.q_lower, r.q_upper, (500, 6)):
+        assert np.linalg.norm(r.tcp(q)[0] - executor.reach_centre) <= executor.reach_m
+
+
 # ------------------------------------------------------------ the service --
 
 @pytest.fixture
@@ -178,3 +197,14 @@ def test_simtwin_renders_on_request(simtwin):
     img = cv2.imdecode(np.frombuffer(base64.b64decode(reply["data_b64"]), np.uint8), cv2.IMREAD_COLOR)
     assert reply["format"] == "png" and img.shape == (reply["height"], reply["width"], 3)
     assert img.std() > 5  # a scene, not a blank frame
+
+
+def test_bad_render_parameters_get_an_error_reply_naming_them_and_no_traceback(simtwin):
+    bus, proc = simtwin
+    for query, named in (("?camera=nope", "camera='nope'"), ("?depth=banana", "depth='banana'"),
+                         ("?zoom=2", "'zoom'")):
+        with pytest.raises(RuntimeError, match=f"refused: .*{named}"):
+            bus.query(bus.keys.sim_render + query, timeout=20)
+    proc.send_signal(signal.SIGTERM)
+    _out, err = proc.communicate(timeout=20)
+    assert "Traceback" not in err and "refused 1 queries on hdt/cell0/sim/render" in err

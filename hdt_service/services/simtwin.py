@@ -18,7 +18,9 @@ Two queryables (``Keys.sim_render`` / ``Keys.sim_status`` of the bus's key space
 
 * ``hdt/<cell>/sim/render?camera=overview;depth=0`` -> JSON ``{"camera", "width",
   "height", "format": "png" | "png16_mm", "data_b64"}`` (RGB PNG, or depth as
-  16-bit PNG in millimetres); an error reply where no OpenGL backend exists;
+  16-bit PNG in millimetres); an error reply where no OpenGL backend exists, and one
+  naming the parameter for an unknown camera, a ``depth`` that is not a boolean or an
+  unknown parameter;
 * ``hdt/<cell>/sim/status`` -> JSON: executor mode, protective stop and reason,
   d_rh / d_ro (metres), current contacts, counters.
 
@@ -47,11 +49,12 @@ from hdt_service.services.base import serve
 from hdt_service.sim.robot import ARM_LINKS
 from hdt_service.sim.tasks import STAGES
 from hdt_service.twin import schema as s
-from hdt_service.twin.bus import Bus, Delivery
+from hdt_service.twin.bus import BadQueryError, Bus, Delivery
 from hdt_service.twin.keys import Keys
 
 SERVICE = "simtwin"
 log = logging.getLogger(f"hdt.{SERVICE}")
+_TRUE, _FALSE = frozenset({"1", "true", "yes", "on"}), frozenset({"0", "false", "no", "off"})
 JOINT_NAMES = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint",
                "wrist_3_joint")
 
@@ -285,17 +288,35 @@ class SimTwin:
 
     # -- queries -------------------------------------------------------------
     def _answer_render(self, parameters: str) -> bytes:
-        params = dict(parse_qsl(parameters.replace(";", "&")))
+        params = self._render_params(parameters)
         fut: Future = Future()
         with self._lock:
             self._in.renders.append((params, fut))
         return fut.result(timeout=self.cfg.render_timeout_s)
 
+    def _render_params(self, parameters: str) -> dict:
+        """``camera`` (a scene camera, default ``overview``) and ``depth`` (a boolean, default off), checked.
+
+        Anything else, an unknown camera or a ``depth`` that is not a boolean is a :class:`BadQueryError`
+        naming the parameter, answered as an error reply.
+        """
+        params = dict(parse_qsl(parameters.replace(";", "&"), keep_blank_values=True))
+        unknown = sorted(set(params) - {"camera", "depth"})
+        if unknown:
+            raise BadQueryError(f"unknown render parameter {unknown[0]!r} (known: camera, depth)")
+        camera = params.get("camera", "overview")
+        if camera not in self.scene.cameras:
+            raise BadQueryError(f"camera={camera!r}: no such camera (cameras: {', '.join(sorted(self.scene.cameras))})")
+        depth = params.get("depth", "0").lower()
+        if depth not in _TRUE | _FALSE:
+            raise BadQueryError(f"depth={params['depth']!r}: not a boolean (1/0, true/false, yes/no)")
+        return {"camera": camera, "depth": depth in _TRUE}
+
     def _render(self, params: dict) -> bytes:
         import cv2
 
-        camera = params.get("camera", "overview")
-        if params.get("depth", "0") in ("1", "true", "yes"):
+        camera = params["camera"]
+        if params["depth"]:
             depth = self.scene.render_depth(camera)
             ok, png = cv2.imencode(".png", np.clip(depth * 1000.0, 0, 65535).astype(np.uint16))
             fmt = "png16_mm"

@@ -13,13 +13,15 @@ within the joint limits and the joint speed limits (scaled by the command's
 
 Fail-safe: a command older than ``command_timeout_s`` (the producer went quiet)
 holds the arm where it is - a protective stop - until a fresh command arrives;
-an invalid command (wrong joint count, targets outside the joint limits, frame
-other than ``world``) is rejected and the arm holds.
+an invalid command (wrong joint count, targets outside the joint limits, an
+``ee_pose`` / ``ee_delta`` target outside the arm's reach (:func:`reach_sphere`),
+frame other than ``world``) is rejected and the arm holds.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 
@@ -48,6 +50,18 @@ class CommandRejectedError(ValueError):
     """A command the robot cannot execute; the message says which field is wrong."""
 
 
+def reach_sphere(robot: UR3) -> tuple[np.ndarray, float]:
+    """A sphere holding every TCP position the arm can reach: ``(centre (3,) world metres, radius m)``.
+
+    The centre is the shoulder-pan joint's origin (it never moves); the radius is the length of the chain of
+    joint origins and the TCP, straightened - an upper bound (0.95 m for the UR3: 0.5 m of arm, its wrist
+    and shoulder offsets and the 0.10 m TCP offset), so no reachable target is refused.
+    """
+    robot.forward(robot.home_q)
+    pts = [robot.data.oMi[j].translation.copy() for j in range(1, robot.model.njoints)] + [robot.tcp_pos.copy()]
+    return pts[0], float(sum(np.linalg.norm(b - a) for a, b in pairwise(pts)))
+
+
 class CommandExecutor:
     """Moves the arm towards the latest accepted command (see the module docstring).
 
@@ -66,6 +80,7 @@ class CommandExecutor:
         self._cmd = None
         self._cmd_t = -np.inf
         self._target: tuple[np.ndarray, np.ndarray] | None = None  # TCP target of ee modes
+        self.reach_centre, self.reach_m = reach_sphere(robot)
 
     def accept(self, cmd, now_s: float) -> None:
         """Take a new command received at ``now_s`` (seconds, monotonic); raises :class:`CommandRejectedError`."""
@@ -102,6 +117,13 @@ class CommandExecutor:
                 raise CommandRejectedError(f"joint_positions outside the joint limits at joints {bad.tolist()}")
         elif cmd.mode == "joint_velocity" and len(cmd.joint_velocities) != 6:
             raise CommandRejectedError(f"joint_velocities needs 6 values for the UR3, got {len(cmd.joint_velocities)}")
+        elif cmd.mode in ("ee_pose", "ee_delta"):
+            p = (np.asarray(cmd.ee_position, dtype=np.float64) if cmd.mode == "ee_pose"
+                 else r.tcp(self.q)[0] + np.asarray(cmd.ee_delta[:3], dtype=np.float64))  # fmt: skip
+            dist = float(np.linalg.norm(p - self.reach_centre))
+            if dist > self.reach_m:
+                raise CommandRejectedError(f"{cmd.mode} target {np.round(p, 3).tolist()} m is {dist:.2f} m from the "
+                                           f"shoulder, outside the UR3's reach ({self.reach_m:.2f} m)")
 
     def tick(self, now_s: float, dt: float) -> ExecutorStatus:
         """Advance ``dt`` seconds at time ``now_s``; updates :attr:`q`, :attr:`qd` and :attr:`status`."""

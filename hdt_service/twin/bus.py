@@ -354,16 +354,24 @@ class Bus:
         self.close()
 
 
+class BadQueryError(ValueError):
+    """Raised by a queryable's ``answer`` for a bad request (a parameter it does not accept); the message says which."""
+
+
 class QueryServer:
     """A queryable whose Zenoh callback only enqueues; a worker thread answers and finalises each query.
 
     ``answer(parameters) -> payload`` builds the reply; if it raises, the querier gets an error reply.
+    A :class:`BadQueryError` is the querier's mistake: counted in ``refused`` and logged as one warning line
+    at most every 5 s, without a traceback; any other exception is a bug, logged with its traceback.
     """
 
     def __init__(self, session: zenoh.Session, key: str, answer: Callable[[str], bytes], queue_size: int = 64) -> None:
         self.key = key
         self.answer = answer
         self.answered = 0
+        self.refused = 0
+        self._refused_logged = -float("inf")
         self._queue: DropOldestQueue[zenoh.Query] = DropOldestQueue(queue_size)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"hdt-queryable {key}", daemon=True)
@@ -376,11 +384,20 @@ class QueryServer:
                 try:
                     query.reply(self.key, self.answer(str(query.parameters)), encoding=zenoh.Encoding.APPLICATION_JSON)
                     self.answered += 1
+                except BadQueryError as e:  # a bad request: the querier hears why
+                    self._refuse(e)
+                    query.reply_err(f"refused: {e}".encode())
                 except Exception as e:  # report to the querier, keep serving
                     log.exception("query on %s failed", self.key)
                     query.reply_err(f"{type(e).__name__}: {e}".encode())
                 finally:
                     query.drop()
+
+    def _refuse(self, e: BadQueryError) -> None:
+        self.refused += 1
+        if time.monotonic() - self._refused_logged >= 5.0:
+            self._refused_logged = time.monotonic()
+            log.warning("refused %d queries on %s so far; last: %s", self.refused, self.key, e)
 
     def close(self) -> None:
         with contextlib.suppress(zenoh.ZError):
