@@ -56,6 +56,25 @@ def test_rerun_resumes_from_the_checkpoint(tmp_path: Path) -> None:
     assert [c["step"] for c in curve] == [2, 4]
 
 
+def test_a_crafted_checkpoint_to_resume_from_is_refused_and_runs_nothing(tmp_path: Path) -> None:
+    import os
+
+    import torch
+
+    marker = tmp_path / "code_ran"
+
+    class RunsShell:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    cfg = write_config(tmp_path, "mlp", 2)
+    (tmp_path / "run").mkdir()
+    torch.save({"net": RunsShell()}, tmp_path / "run" / "checkpoint.pt")
+    res = CliRunner().invoke(app, ["train", "lifter", "--config", str(cfg)])
+    assert res.exit_code == 1 and "checkpoint.pt: not a readable torch checkpoint (refused" in res.output
+    assert not marker.exists()
+
+
 def test_command_line_overrides_reach_the_saved_config(tmp_path: Path) -> None:
     cfg = write_config(tmp_path, "mlp", 2)
     out = tmp_path / "seed3"
