@@ -93,7 +93,7 @@ app.add_typer(data_app, name="data", help="Generate Human3.6M-format data: synth
 app.add_typer(eval_app, name="eval", help="Evaluate 3D poses: h36m (a lifter or predictions on Human3.6M-format "
               "data).")  # fmt: skip
 
-train_app = typer.Typer(help="Train models: lifter, worker-hmm (the simulated worker's arm motion).",
+train_app = typer.Typer(help="Train models: lifter, worker-hmm (the simulated worker's arm motion), policy (PPO).",
                         no_args_is_help=True)  # fmt: skip
 app.add_typer(train_app, name="train")
 serve_app = typer.Typer(help="Run one service of the twin: twin, perception, simtwin.", no_args_is_help=True)
@@ -119,6 +119,10 @@ from hdt_service.services.simtwin_cli import train_worker_hmm as train_worker_hm
 
 serve_app.command("simtwin")(serve_simtwin_command)
 train_app.command("worker-hmm")(train_worker_hmm_command)
+# planning:
+from hdt_service.eval.policy_cli import train_policy_command  # noqa: E402
+
+train_app.command("policy")(train_policy_command)
 # perception:
 from hdt_service.services.perception_cli import serve_perception  # noqa: E402
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from hdt_service.sim.human.body import J
 from hdt_service.sim.human.errors import HumanModelError
+from hdt_service.skeleton.rotations import rot_z
 
 FLOOR_Z = -0.80
 """Floor height in the cell (bench top at z = 0), metres."""
@@ -30,11 +31,6 @@ def heading(joints: np.ndarray) -> np.ndarray:
     return front / np.maximum(np.linalg.norm(front, axis=-1, keepdims=True), 1e-9)
 
 
-def _yaw_matrix(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def place_clip(clip: np.ndarray, stand_xy: np.ndarray = HUMAN_STAND_XY, facing: np.ndarray = HUMAN_FACING,
                floor_z: float = FLOOR_Z) -> np.ndarray:
     """Move a clip ``(T, 17, 3)`` (floor at z = 0) rigidly into the cell.
@@ -49,7 +45,7 @@ def place_clip(clip: np.ndarray, stand_xy: np.ndarray = HUMAN_STAND_XY, facing: 
         raise HumanModelError(f"clip: expected (T, 17, 3), got shape {clip.shape}")
     h = np.median(heading(clip), axis=0)
     yaw = np.arctan2(facing[1], facing[0]) - np.arctan2(h[1], h[0])
-    R = _yaw_matrix(yaw)
+    R = rot_z(yaw)
     pelvis = clip[:, J["pelvis"], :2]
     forward = pelvis @ h
     near = forward >= np.quantile(forward, 0.8)
@@ -82,5 +78,5 @@ def standing_skeleton(stature: float = 1.70, stand_xy: np.ndarray = HUMAN_STAND_
 
 def body_to_world(body: np.ndarray, stand_xy: np.ndarray, facing: np.ndarray, floor_z: float) -> np.ndarray:
     """Body-frame points (x front, y left, z up, origin on the floor under the pelvis) -> world."""
-    R = _yaw_matrix(np.arctan2(facing[1], facing[0]))
+    R = rot_z(np.arctan2(facing[1], facing[0]))
     return body @ R.T + [stand_xy[0], stand_xy[1], floor_z]
