@@ -90,8 +90,8 @@ def _root(
 
 
 app.add_typer(data_app, name="data", help="Generate Human3.6M-format data: synth.")
-app.add_typer(eval_app, name="eval", help="Evaluate 3D poses: h36m (a lifter or predictions on Human3.6M-format "
-              "data).")  # fmt: skip
+app.add_typer(eval_app, name="eval", help="Evaluate: h36m, planner (3D poses: a lifter or predictions on "
+              "Human3.6M-format data; controllers over seeded simulated HRC episodes).")  # fmt: skip
 
 train_app = typer.Typer(help="Train models: lifter, worker-hmm (the simulated worker's arm motion), policy (PPO).",
                         no_args_is_help=True)  # fmt: skip

@@ -138,6 +138,64 @@ def h36m(
         console.print(f"  wrote {p}")
 
 
+@app.command("planner")
+def planner(
+    task: str = typer.Option(..., "--task", help="pick-place, button or drawer."),
+    episodes: int = typer.Option(1000, "--episodes", min=1, help="Episodes per controller."),
+    controllers: str = typer.Option("mpc,ppo,switcher,hybrid", "--controllers",
+                                    help="Comma-separated: mpc, ppo, switcher, hybrid, scripted, standing, random, "
+                                    "reckless."),
+    seed: int = typer.Option(0, "--seed", min=0, help="First episode seed: every controller runs seeds S..S+N-1."),
+    human: str = typer.Option("hmm", "--human", help="Worker: hmm, mocap (recorded HRC motions, or the file in "
+                              "HDT_HRC_MOTIONS), mocap:FILE.npz (a Human3.6M-format 3D file) or erratic."),
+    ssm: str = typer.Option("on", "--ssm", help="on: every controller's output passes the ISO/TS 15066 separation "
+                            "limit last; off: the raw controllers."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Parallel processes running the episodes."),
+    policy: Path | None = typer.Option(None, "--policy", help="PPO policy folder (default: the shipped one)."),
+    hybrid_policy: Path | None = typer.Option(None, "--hybrid-policy", help="Hybrid policy folder (default: "
+                                              "the shipped one)."),
+    out: Path = typer.Option(..., "--out", help="Output folder: results.json, episodes.csv, comparison.png."),
+) -> None:
+    """Evaluate controllers on the same seeded episodes: success, collision, overtime, separation, decision time.
+
+    Rates are fractions of the episodes; a collision is a contact with a moving robot (contacts with a
+    stopped robot are counted apart); protective_stop_rate is the fraction of control steps held by
+    the separation limit; decision times are percentiles over all steps (hdt_service/eval/planner.py).
+    """
+    import time
+
+    from rich.console import Console
+    from tqdm import tqdm
+
+    from hdt_service.data.outputs import OutputFolderError, output_folder
+    from hdt_service.eval import planner as pe
+    from hdt_service.eval.planner_report import table, write_report
+
+    if ssm not in ("on", "off"):
+        raise _fail(f"--ssm must be on or off, got {ssm!r}")
+    try:
+        ev = pe.PlannerEval(pe.parse_task(task), pe.parse_controllers(controllers), episodes, seed,
+                            pe.parse_human(human), ssm == "on", str(policy) if policy else None,
+                            str(hybrid_policy) if hybrid_policy else None)
+        output_folder(out)
+        t0 = time.perf_counter()
+        built = pe.build_all(ev)  # every error before the progress bar
+        with tqdm(total=episodes * len(ev.controllers), desc="episodes", unit="ep") as bar:
+            results = pe.run(ev, workers, progress=bar.update, built=built)
+        wall_s = time.perf_counter() - t0
+    except (pe.PlannerEvalError, OutputFolderError) as e:
+        raise _fail(str(e)) from None
+    except (ValueError, OSError) as e:  # a missing policy (PolicyError), an unreadable worker file
+        raise _fail(f"{type(e).__name__}: {e}") from None
+    summary = pe.results_dict(ev, task, results)
+    paths = write_report(summary, results, out)
+    console = Console()
+    console.print(table(summary))
+    console.print(f"  {episodes * len(ev.controllers)} episodes in {wall_s:.1f} s with {workers} worker(s)")
+    for p in paths:
+        console.print(f"  wrote {p}")
+
+
 def _causal_runner(lifter: Lifter, model: str, chunks: int) -> Callable[[np.ndarray], np.ndarray]:
     """``keypoints -> poses`` as :class:`~hdt_service.perception.lifter.causal.CausalStream` emits them."""
     from hdt_service.perception.lifter.causal import predict_causal

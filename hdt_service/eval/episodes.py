@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import gymnasium as gym
 import numpy as np
@@ -35,6 +35,8 @@ class EpisodeResult:
         total_reward: sum of the env's rewards.
         protective_stop_steps: control steps the separation limit held the robot (0 without a limit).
         switches: controller hand-overs of a switcher (0 for others).
+        decision_ms: ``(steps,)`` float32, every step's ``act`` time, milliseconds (for percentiles pooled
+            over episodes); left out of :meth:`as_dict` and of comparisons.
     """
 
     task: str
@@ -57,9 +59,13 @@ class EpisodeResult:
     total_reward: float
     protective_stop_steps: int = 0
     switches: int = 0
+    decision_ms: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        """The scalar fields (every field but :attr:`decision_ms`)."""
+        out = asdict(self)
+        del out["decision_ms"]
+        return out
 
 
 def run_episode(env: gym.Env | HRCEnv, controller: Controller, seed: int) -> EpisodeResult:
@@ -95,7 +101,8 @@ def run_episode(env: gym.Env | HRCEnv, controller: Controller, seed: int) -> Epi
         deviation_m=float(info["trajectory_deviation_m"]), min_separation_m=float(info["min_separation_m"]),
         min_d_rh_m=float(info["min_d_rh"]), min_d_ro_m=float(info["min_d_ro"]),
         decision_ms_p50=float(np.percentile(ms, 50)), decision_ms_p99=float(np.percentile(ms, 99)),
-        total_reward=total, protective_stop_steps=stops, switches=int(_switches(controller)))
+        total_reward=total, protective_stop_steps=stops, switches=int(_switches(controller)),
+        decision_ms=ms.astype(np.float32))
 
 
 def _switches(controller: Controller) -> int:
