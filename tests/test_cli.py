@@ -62,7 +62,8 @@ def test_boolean_flags_are_shown_as_flags(path: tuple[str, ...]) -> None:
 @pytest.mark.parametrize("group", GROUPS)
 def test_group_help_promises_only_the_commands_it_has(group: str) -> None:
     cmd = ROOT.commands[group]
-    promised = set(re.findall(r"[a-z0-9-]+", cmd.help.split(":", 1)[1].split("(")[0]))
+    listed = re.sub(r"\([^)]*\)", "", cmd.help).split(":", 1)[1]  # "Train models: lifter, policy (PPO)."
+    promised = set(re.findall(r"[a-z0-9-]+", listed))
     assert promised == set(cmd.commands), (cmd.help, sorted(cmd.commands))
 
 
