@@ -6,14 +6,29 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 PYTEST_ARGS ?=
 
+# Build tools at the lock's versions, before anything else: a fresh venv's own setuptools is too old
+# for pyproject's `license = "Apache-2.0"` (needs >= 77), and the editable install builds without isolation.
+BUILD_TOOLS = $(shell grep -E '^(pip|setuptools|wheel)==' requirements.lock)
+
+# torch: the CPU build by default on Linux, where PyPI's default is a multi-GB CUDA build the lock does
+# not pin: torch alone from PyTorch's CPU wheel index (its dependencies are in the lock). A GPU user
+# opts in with another index, whose build comes with its CUDA libraries (on an existing venv: make clean first):
+#   make install TORCH_INDEX=https://download.pytorch.org/whl/cu128
+#   make install TORCH_INDEX=            (PyPI's default build: CUDA on Linux, CPU elsewhere)
+TORCH_CPU_INDEX := https://download.pytorch.org/whl/cpu
+TORCH_INDEX ?= $(if $(filter Linux,$(shell uname -s)),$(TORCH_CPU_INDEX))
+TORCH = $(shell grep -E '^torch==' requirements.lock)
+TORCH_FROM = $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) $(if $(filter $(TORCH_CPU_INDEX),$(TORCH_INDEX)),--no-deps)
+
 .PHONY: demo test lint install clean system-deps
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet $(BUILD_TOOLS)
 
 # Re-install only when the lock or the project metadata changed.
 $(STAMP): requirements.lock pyproject.toml | $(BIN)/python
+	$(BIN)/pip install --quiet $(TORCH_FROM) $(TORCH)
 	$(BIN)/pip install --quiet -r requirements.lock
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
