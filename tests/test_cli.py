@@ -80,6 +80,11 @@ def test_group_help_promises_only_the_commands_it_has(group: str) -> None:
         (["serve", "twin", "--status-interval", "0"], ["status_interval_s"]),
         (["eval", "h36m", "--data-3d", "x.npz", "--out", "o"], ["--model or --predictions"]),
         (["viz"], ["--save FILE and/or --serve"]),
+        (["viz", "--save", "x.rrd", "--duration", "-1"], ["'--duration'"]),
+        (["serve", "twin", "--listen", "garbage"], ["--listen: 'garbage' is not a Zenoh endpoint"]),
+        (["serve", "simtwin", "--connect", "tcp/127.0.0.1:7447,7448"], ["--connect: '7448'"]),
+        (["replay", f"h36m:{SAMPLE / 'data_3d_h36m.npz'}", "--subject", "S9", "--action", "Walk", "--offset",
+          "a,b,c"], ["--offset must be x,y,z metres"]),
     ],
 )
 def test_a_bad_invocation_is_one_error_line_and_exit_2(args: list[str], words: list[str]) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from typing import Annotated
 
 import typer
@@ -18,6 +19,22 @@ Connect = Annotated[
 ]
 
 
+ENDPOINT = re.compile(r"[a-z][a-z0-9+-]*/\S+")
+"""A Zenoh endpoint, ``<protocol>/<address>`` (``tcp/127.0.0.1:7447``); Zenoh checks the rest when it opens."""
+
+
 def endpoint_fields(listen: str | None, connect: str | None) -> dict[str, str]:
-    """The settings fields the flags set: only those given, so the environment and TOML file fill the others."""
-    return {k: v for k, v in (("zenoh_listen", listen), ("zenoh_connect", connect)) if v is not None}
+    """The settings fields the flags set: only those given, so the environment and TOML file fill the others.
+
+    :class:`typer.BadParameter` names the flag when an endpoint is not ``<protocol>/<address>``.
+    """
+    fields = {}
+    for flag, field, value in (("--listen", "zenoh_listen", listen), ("--connect", "zenoh_connect", connect)):
+        if value is None:
+            continue
+        bad = [e for e in (e.strip() for e in value.split(",")) if e and not ENDPOINT.fullmatch(e)]
+        if bad:
+            raise typer.BadParameter(f"{flag}: {bad[0]!r} is not a Zenoh endpoint (<protocol>/<address>, e.g. "
+                                     "tcp/127.0.0.1:7447; several: comma-separated)")  # fmt: skip
+        fields[field] = value
+    return fields

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import Annotated
@@ -80,8 +81,11 @@ def replay(
     log = setup_logging("replay")
     try:
         src = rp.parse_source(source)
-        xyz = tuple(float(v) for v in offset.split(","))
-        if len(xyz) != 3:
+        try:
+            xyz = tuple(float(v) for v in offset.split(","))
+        except ValueError:
+            xyz = ()
+        if len(xyz) != 3 or not all(map(math.isfinite, xyz)):
             raise rp.ReplayError(f"--offset must be x,y,z metres, got {offset!r}")
         if src.kind == "h36m" and (subject is None or action is None):
             raise rp.ReplayError("h36m sources need --subject and --action")

@@ -16,7 +16,7 @@ def viz(
     mesh_dir: Annotated[
         Path | None, typer.Option(help="folder of object meshes named <model>.glb/.obj/.stl, drawn at their poses")
     ] = None,
-    duration: Annotated[float, typer.Option(help="stop after this many seconds (0: until Ctrl-C)")] = 0.0,
+    duration: Annotated[float, typer.Option(min=0.0, help="stop after this many seconds (0: until Ctrl-C)")] = 0.0,
     bind: Annotated[
         str, typer.Option(help="--serve: address the viewer listens on (0.0.0.0 only inside a container)")
     ] = "127.0.0.1",
