@@ -143,6 +143,7 @@ class PlannerEval:
         worker: the :class:`Worker`.
         ssm: wrap every controller in the ISO/TS 15066 separation limit (``SSMConfig()``).
         policy, hybrid_policy: policy folders for the ``ppo`` side and the hybrid (default: shipped).
+        max_steps: the env's step limit (``None``: the task's default, what the command uses).
     """
 
     task: str
@@ -153,6 +154,7 @@ class PlannerEval:
     ssm: bool = True
     policy: str | None = None
     hybrid_policy: str | None = None
+    max_steps: int | None = None
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -167,7 +169,7 @@ class PlannerEval:
 
     def build(self, name: str) -> tuple[HRCEnv, Controller]:
         """A fresh env and the controller ``name`` for it (raises ``ValueError`` subclasses, e.g. ``PolicyError``)."""
-        env = HRCEnv(self.task, **self.worker.env_kwargs())
+        env = HRCEnv(self.task, **self.worker.env_kwargs(), max_steps=self.max_steps)
         ctrl = make_controller(name, self.task, env.cfg, policy=self.policy, hybrid_policy=self.hybrid_policy,
                                limit=SSMConfig() if self.ssm else None, seed=self.seed)
         return env, ctrl
