@@ -35,13 +35,12 @@ from typing import Any
 import numpy as np
 
 from hdt_service.eval.episodes import EpisodeResult, run_episode, summarise
+from hdt_service.eval.policy_cli import TASKS  # the command line's task names -> the env's, as hdt train policy
 from hdt_service.planning.controller import Controller
 from hdt_service.planning.factory import CONTROLLERS, make_controller
 from hdt_service.planning.ssm import SSMConfig
 from hdt_service.sim.env import HRCEnv
 
-TASKS = {"pick-place": "pick_place", "button": "button_press", "drawer": "drawer_open"}
-"""Task names of the command line -> the env's task names."""
 HUMANS = ("hmm", "mocap", "erratic", "mocap:FILE.npz")
 """The worker specs ``--human`` takes."""
 HRC_MOTIONS_ENV = "HDT_HRC_MOTIONS"
