@@ -61,3 +61,10 @@ def test_a_message_on_another_streams_key_is_wrong_schema() -> None:
     with pytest.raises(s.MessageError) as e:
         check_message_key(parse_key(K.plan), samples.skeleton(1))
     assert e.value.reason == "wrong_schema"
+
+
+def test_task_progress_has_its_own_key_under_the_task() -> None:
+    assert K.task_progress("t1") == "hdt/cell0/task/t1/progress"
+    assert K.task_progresses == "hdt/cell0/task/*/progress"
+    assert parse_key("hdt/cell0/task/t1/progress").stream == "task_progress"
+    assert parse_key("hdt/cell0/task/t1").stream == "task"

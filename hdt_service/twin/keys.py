@@ -10,6 +10,7 @@
     hdt/<cell>/plan                        Plan
     hdt/<cell>/safety                      SafetyState
     hdt/<cell>/task/<id>                   Task
+    hdt/<cell>/task/<id>/progress          TaskProgress      (the planner's accepted / stage / succeeded / failed)
     hdt/<cell>/scene                       SceneState        (task targets, stage, obstacles)
     hdt/<cell>/twin                        queryable: TwinSnapshot
     hdt/<cell>/sim/<what>                  queryables of the simulation twin (render, status)
@@ -68,6 +69,7 @@ STREAM_TYPES: dict[str, type[s.Message]] = {
     "safety": s.SafetyState,
     "task": s.Task,
     "scene": s.SceneState,
+    "task_progress": s.TaskProgress,
 }
 """Stream name -> the only message type its keys carry."""
 
@@ -148,6 +150,15 @@ class Keys:
     def tasks(self) -> str:
         return f"{self.root}/task/*"
 
+    def task_progress(self, ident: str) -> str:
+        """The planner's progress events on task ``ident``."""
+        return f"{self.task(ident)}/progress"
+
+    @property
+    def task_progresses(self) -> str:
+        """Every task's progress."""
+        return f"{self.root}/task/*/progress"
+
     @property
     def scene(self) -> str:
         """The task scene: targets, stage and obstacles (the simulation twin publishes it)."""
@@ -188,6 +199,8 @@ class Keys:
             return self.object_pose(msg.id)
         if isinstance(msg, s.Task):
             return self.task(msg.id)
+        if isinstance(msg, s.TaskProgress):
+            return self.task_progress(msg.id)
         fixed = {
             s.RobotState: self.robot_state,
             s.RobotCommand: self.robot_command,
@@ -217,6 +230,8 @@ def parse_key(key: str) -> StreamKey:
             return StreamKey(cell, rest[0])
         case ["task", ident] if _CHUNK.fullmatch(ident):
             return StreamKey(cell, "task", ident)
+        case ["task", ident, "progress"] if _CHUNK.fullmatch(ident):
+            return StreamKey(cell, "task_progress", ident)
     raise KeySpaceError(f"not an hdt stream key: {key!r}")
 
 
@@ -224,7 +239,7 @@ def message_ident(msg: s.Message) -> str | None:
     """The id a message carries that must match its key (track, object or task id), if any."""
     if isinstance(msg, s.Skeleton | s.Keypoints2D):
         return msg.track
-    if isinstance(msg, s.ObjectPose | s.Task):
+    if isinstance(msg, s.ObjectPose | s.Task | s.TaskProgress):
         return msg.id
     return None
 

@@ -118,4 +118,6 @@ def every_message(t_ns: int, seq: int = 0) -> list[s.Message]:
             board_y=0.05,
             board_velocity=-0.07,
         ),
+        s.TaskProgress(t_ns=t_ns, seq=seq, id="pick-1", kind="pick_place", event="stage", stage="execute",
+                       progress=0.5, controller="mpc"),
     ]

@@ -362,6 +362,28 @@ class SceneState(Message, tag="hdt.scene/1", kw_only=True):
     contacts: Annotated[tuple[Annotated[str, Meta(max_length=128)], ...], Meta(max_length=64)] = ()
 
 
+ProgressEvent = Literal["accepted", "stage", "succeeded", "failed"]
+
+
+class TaskProgress(Message, tag="hdt.task_progress/1", kw_only=True):
+    """The planner's progress on one assigned task, one message per event (key ``hdt/<cell>/task/<id>/progress``).
+
+    ``event``: ``accepted`` (the planner took the task), ``stage`` (the task's stage changed),
+    ``succeeded`` (the task is done) or ``failed`` (given up, ``reason`` says why); ``kind``: the
+    task's kind as assigned; ``stage``: the task's stage now (None: unknown); ``progress``: the
+    fraction of the task's stages completed, in [0, 1]; ``controller``: the controller driving the robot.
+    """
+
+    short: ClassVar[str] = "task_progress"
+    id: KeyChunk
+    kind: Name
+    event: ProgressEvent
+    stage: TaskStage | None = None
+    progress: Unit = 0.0
+    reason: Annotated[str, Meta(max_length=256)] = ""
+    controller: Annotated[str, Meta(max_length=64)] = ""
+
+
 STREAM_MESSAGES: tuple[type[Message], ...] = (
     Skeleton,
     Keypoints2D,
@@ -372,10 +394,12 @@ STREAM_MESSAGES: tuple[type[Message], ...] = (
     SafetyState,
     Task,
     SceneState,
+    TaskProgress,
 )
 """Every message that travels on a stream key, in key-space order."""
 
-AnyMessage = Skeleton | Keypoints2D | ObjectPose | RobotState | RobotCommand | Plan | SafetyState | Task | SceneState
+AnyMessage = (Skeleton | Keypoints2D | ObjectPose | RobotState | RobotCommand | Plan | SafetyState | Task | SceneState
+              | TaskProgress)
 
 
 # ---------------------------------------------------------------- snapshot --
