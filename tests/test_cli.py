@@ -80,6 +80,7 @@ def test_group_help_promises_only_the_commands_it_has(group: str) -> None:
         (["serve", "twin", "--status-interval", "0"], ["status_interval_s"]),
         (["eval", "h36m", "--data-3d", "x.npz", "--out", "o"], ["--model or --predictions"]),
         (["viz"], ["--save FILE and/or --serve"]),
+        (["data", "synth", "--out", str(SAMPLE / "cameras.json")], ["cameras.json: is an existing file"]),
         (["viz", "--save", "x.rrd", "--duration", "-1"], ["'--duration'"]),
         (["serve", "twin", "--listen", "garbage"], ["--listen: 'garbage' is not a Zenoh endpoint"]),
         (["serve", "simtwin", "--connect", "tcp/127.0.0.1:7447,7448"], ["--connect: '7448'"]),
@@ -94,6 +95,16 @@ def test_a_bad_invocation_is_one_error_line_and_exit_2(args: list[str], words: l
     assert len(lines) == 1 and lines[0].startswith("error: "), res.output
     for w in words:
         assert w in lines[0], (w, lines[0])
+
+
+def test_eval_with_out_naming_a_file_ends_in_one_error_line_not_a_traceback() -> None:
+    sample_3d = str(SAMPLE / "data_3d_h36m.npz")
+    res = _invoke("eval", "h36m", "--data-3d", sample_3d, "--predictions", sample_3d, "--subjects", "S9", "--out",
+                  sample_3d)  # fmt: skip
+    assert res.exit_code == 2, res.output
+    assert "Traceback" not in res.output
+    last = res.output.strip().splitlines()[-1]  # after the scoring's progress bar
+    assert last.startswith("error: ") and "data_3d_h36m.npz: is an existing file" in last
 
 
 def test_a_service_that_cannot_start_is_one_error_line_and_exit_1(monkeypatch) -> None:

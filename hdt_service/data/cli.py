@@ -36,11 +36,13 @@ def synth(
 
     from hdt_service.data import synth as sy
     from hdt_service.data.actions import ACTIONS
+    from hdt_service.data.outputs import output_folder
     from hdt_service.data.synth import describe, synthesize
     from hdt_service.skeleton.camera import CameraFileError, load_cameras
 
     console = Console()
     try:
+        output_folder(out)  # before the work: an existing file there is one error line now, not after it
         rig = load_cameras(cameras_file) if cameras_file is not None else None
         result = synthesize(
             subjects=_split(subjects) or [], seed=seed, seconds_per_action=seconds_per_action,

@@ -59,6 +59,7 @@ def h36m(
     from rich.console import Console
 
     from hdt_service.data.h36m import H36MFormatError, load_2d, load_3d
+    from hdt_service.data.outputs import OutputFolderError
     from hdt_service.eval import h36m as ev
     from hdt_service.eval.inputs import describe_inputs, load_predictions
     from hdt_service.eval.report import table, write_report
@@ -125,7 +126,10 @@ def h36m(
     )
     result = ev.EvalResult(per_action=per_action, mean=mean, inputs=inputs)
     title = f"hdt eval h36m: {model or predictions.name} on {', '.join(subj)}"  # type: ignore[union-attr]
-    paths = write_report(result, out, title)
+    try:
+        paths = write_report(result, out, title)
+    except OutputFolderError as e:  # --out names a file: one line, no traceback
+        raise _fail(str(e)) from None
     console = Console()
     console.print(table(result, title))
     if model_info is not None:
