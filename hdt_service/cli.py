@@ -96,7 +96,8 @@ app.add_typer(eval_app, name="eval", help="Evaluate: h36m, planner (3D poses: a 
 train_app = typer.Typer(help="Train models: lifter, worker-hmm (the simulated worker's arm motion), policy (PPO).",
                         no_args_is_help=True)  # fmt: skip
 app.add_typer(train_app, name="train")
-serve_app = typer.Typer(help="Run one service of the twin: twin, perception, simtwin, api.", no_args_is_help=True)
+serve_app = typer.Typer(help="Run one service of the twin: twin, perception, simtwin, planner, api.",
+                        no_args_is_help=True)  # fmt: skip
 app.add_typer(serve_app, name="serve")
 
 # -- commands registered by subsystems (one line each) ----------------------
@@ -127,6 +128,9 @@ train_app.command("policy")(train_policy_command)
 from hdt_service.services.perception_cli import serve_perception  # noqa: E402
 
 serve_app.command("perception")(serve_perception)
+from hdt_service.services.planner_cli import serve_planner  # noqa: E402
+
+serve_app.command("planner")(serve_planner)
 # api:
 from hdt_service.services.api_cli import serve_api  # noqa: E402
 

@@ -92,6 +92,9 @@ class MPCController:
         obstacles: the cell's static hazards (default the pillar and the bench).
         task: the task it runs: only ``pick_place`` releases the gripper at P_p; a button or a drawer
             completes at P_p with the gripper as it is (releasing early would abort the press).
+
+    :attr:`predicted_tcp` is the TCP path ``(N, 3)`` (world metres, one point per control period) the
+    last decision predicts, None before the first solve or after a failed one (the live planner's plan).
     """
 
     name = "mpc"
@@ -140,6 +143,7 @@ class MPCController:
         self._prev_target: np.ndarray | None = None
         self._prev_t: float | None = None
         self.last_solve_status = ""
+        self.predicted_tcp: np.ndarray | None = None
 
     # -- gripper and reference -------------------------------------------------
     def _goal(self, state: HRCState) -> np.ndarray:
@@ -222,9 +226,17 @@ class MPCController:
         rows = self._separation_rows(state, segs)
         dq = self._solve(q, p, Jp, Jw, e_rot, goal, v_goal, rows, n, dt)
         self._last_dq = dq
+        self.predicted_tcp = self._predict(p, Jp)
         dp, dw = Jp @ dq, Jw @ dq
         delta = np.concatenate([dp / self.env.beta_pos_m, dw / self.env.beta_rot_rad])
         return Action(np.clip(delta, -1.0, 1.0), 1.0 if self.closed else -1.0, controller=self.name)
+
+    def _predict(self, p: np.ndarray, Jp: np.ndarray) -> np.ndarray | None:
+        """The TCP path ``(N, 3)`` world metres the last solution predicts (linearised at the joints), or None."""
+        if self._warm is None:
+            return None
+        dq_k = (self._Sk @ self._warm[: 6 * len(self._blocks)]).reshape(-1, 6)  # q_k - q, k = 1..N
+        return p + dq_k @ Jp.T
 
     def _solve(self, q, p, Jp, Jw, e_rot, goal, v_goal, rows, n, dt) -> np.ndarray:
         cfg, r = self.cfg, self.robot

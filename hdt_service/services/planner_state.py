@@ -1,0 +1,220 @@
+"""The live planner's view of the bus: the latest messages -> the env's :class:`HRCState`, and why it must stop.
+
+Pure computation (no Zenoh, no threads), so the planner's state and its fail-safe are tested without a bus.
+
+* :class:`WorkerTracks` keeps the newest and the previous skeleton of every track (world frame only):
+  which are fresh (newer than ``stale_after_s``), which were seen lately but went stale, the workers'
+  speed (:func:`~hdt_service.sim.state.joint_speed` of consecutive skeletons) and when the next
+  fresh one goes stale.
+* :func:`scene_obstacles` turns the scene's capsules and bench plane into the env's :class:`Obstacles`.
+* :func:`assess` builds the state a controller sees from robot state, scene and the fresh skeletons
+  through the same :func:`~hdt_service.sim.state.measure_separations` and
+  :func:`~hdt_service.sim.state.observe` the gymnasium env calls, and lists every reason for a
+  protective stop: robot state or scene missing or older than their limit, no fresh worker skeleton
+  (or a tracked worker whose skeleton went stale: "unknown and close"), a watched service whose
+  liveliness token was up and is gone.
+
+Times are integer nanoseconds since the epoch (the messages' ``t_ns``, the planner's wall clock);
+positions world metres.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hdt_service.sim.robot import UR3
+from hdt_service.sim.state import HRCState, Obstacles, joint_speed, measure_separations, observe
+from hdt_service.sim.tasks import STAGES
+from hdt_service.twin import schema as s
+
+NS = 1_000_000_000
+
+
+@dataclass
+class _Track:
+    joints: np.ndarray  # (17, 3) world metres
+    t_ns: int
+    prev_joints: np.ndarray | None = None
+    prev_t_ns: int = 0
+
+
+@dataclass
+class WorkerTracks:
+    """The newest two skeletons of every track, their freshness and the workers' speed.
+
+    Args:
+        stale_after_s: a skeleton older than this is stale (the worker is "unknown and close"), seconds.
+        forget_after_s: a track silent this long has left (its staleness no longer stops the robot), seconds.
+    """
+
+    stale_after_s: float = 0.1
+    forget_after_s: float = 2.0
+    _tracks: dict[str, _Track] = field(default_factory=dict)
+
+    def update(self, msg: s.Skeleton) -> bool:
+        """Take ``msg``; False (ignored) for a skeleton outside the world frame or older than the track's newest."""
+        if msg.frame != "world":
+            return False
+        tr = self._tracks.get(msg.track)
+        if tr is None:
+            self._tracks[msg.track] = _Track(msg.joints_array(), msg.t_ns)
+            return True
+        if msg.t_ns <= tr.t_ns:
+            return False
+        tr.prev_joints, tr.prev_t_ns = tr.joints, tr.t_ns
+        tr.joints, tr.t_ns = msg.joints_array(), msg.t_ns
+        return True
+
+    def _fresh(self, tr: _Track, now_ns: int) -> bool:
+        return now_ns - tr.t_ns <= self.stale_after_s * NS
+
+    def fresh(self, now_ns: int) -> list[np.ndarray]:
+        """The newest ``(17, 3)`` skeleton of every fresh track."""
+        return [tr.joints for tr in self._tracks.values() if self._fresh(tr, now_ns)]
+
+    def stale(self, now_ns: int) -> list[str]:
+        """Tracks seen within ``forget_after_s`` whose newest skeleton is stale (sorted)."""
+        return sorted(k for k, tr in self._tracks.items()
+                      if not self._fresh(tr, now_ns) and now_ns - tr.t_ns <= self.forget_after_s * NS)
+
+    def speed_mps(self, now_ns: int) -> float | None:
+        """The fastest joint of any fresh track between its last two skeletons, m/s.
+
+        None (the separation limit then assumes ISO 13855's speeds) when a fresh track has no
+        previous skeleton within ``2 * stale_after_s`` of its newest: a speed over a gap that long
+        would underestimate the worker.
+        """
+        speeds = []
+        for tr in self._tracks.values():
+            if not self._fresh(tr, now_ns):
+                continue
+            dt = (tr.t_ns - tr.prev_t_ns) / NS
+            if tr.prev_joints is None or dt > 2 * self.stale_after_s:
+                return None
+            speeds.append(joint_speed(tr.prev_joints, tr.joints, dt))
+        return max(speeds) if speeds else None
+
+    def next_stale_ns(self, now_ns: int) -> int | None:
+        """When the first fresh track goes stale (epoch ns), None without a fresh track."""
+        ends = [tr.t_ns + int(self.stale_after_s * NS) for tr in self._tracks.values() if self._fresh(tr, now_ns)]
+        return min(ends) if ends else None
+
+    def newest_t_ns(self) -> int | None:
+        """``t_ns`` of the newest skeleton of any track."""
+        return max((tr.t_ns for tr in self._tracks.values()), default=None)
+
+
+def scene_obstacles(scene: s.SceneState) -> Obstacles:
+    """The scene's capsules ``(M, 2, 3)`` and radii and its bench plane as the env's :class:`Obstacles`."""
+    segs = np.array([[c.a, c.b] for c in scene.obstacles], dtype=np.float64).reshape(-1, 2, 3)
+    radii = np.array([c.radius for c in scene.obstacles], dtype=np.float64)
+    return Obstacles(segs, radii, scene.plane_z)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Staleness limits of the planner's inputs, seconds, and the liveliness tokens it watches.
+
+    Attributes:
+        robot_stale_s: robot state and scene older than this stop the robot.
+        watch: services whose liveliness token, once seen, must stay up (its loss stops the robot).
+    """
+
+    robot_stale_s: float = 0.1
+    watch: tuple[str, ...] = ("simtwin", "perception")
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """What the planner knows at one instant.
+
+    Attributes:
+        state: the controller's state (None when robot state or scene is missing or stale).
+        reasons: why the robot must be in protective stop now (empty: it may move).
+        human_stale: no fresh worker skeleton, or a tracked worker went stale.
+        humans: fresh workers in the state.
+        next_stale_ns: when the next input that is fresh now goes stale (epoch ns; None: nothing fresh).
+    """
+
+    state: HRCState | None
+    reasons: tuple[str, ...]
+    human_stale: bool
+    humans: int
+    next_stale_ns: int | None
+
+
+def _age_s(msg: s.Message | None, now_ns: int) -> float | None:
+    return None if msg is None else (now_ns - msg.t_ns) / NS
+
+
+def assess(robot: UR3, now_ns: int, robot_state: s.RobotState | None, scene: s.SceneState | None,
+           tracks: WorkerTracks, *, limits: Limits, alive: Collection[str], seen: Collection[str],
+           cap_m: float = 2.0, t0_ns: int = 0) -> Assessment:
+    """The controller's state from the latest messages, and every reason to stop (see the module docstring).
+
+    Args:
+        robot: the arm model (forward kinematics, capsules).
+        now_ns: the planner's clock, epoch ns.
+        robot_state, scene: the newest of each (None: never received).
+        tracks: the workers' skeletons.
+        limits: staleness limits and watched services.
+        alive: services whose liveliness token is up now; ``seen``: those seen up since the planner started.
+        cap_m: measured gaps above this are reported as this (the env's ``obs_distance_cap_m``).
+        t0_ns: origin of the state's ``t_s`` (the planner's start).
+    """
+    reasons: list[str] = []
+    deadlines: list[int] = []
+    inputs_ok = True
+    for what, msg in (("robot state", robot_state), ("scene", scene)):
+        age = _age_s(msg, now_ns)
+        if age is None or age > limits.robot_stale_s:
+            inputs_ok = False
+            reasons.append(f"{what} missing" if age is None else
+                           f"{what} stale ({age:.3f} s > {limits.robot_stale_s} s)")
+        else:
+            deadlines.append(msg.t_ns + int(limits.robot_stale_s * NS))
+    lost = sorted(n for n in limits.watch if n in seen and n not in alive)
+    reasons += [f"{n} liveliness lost" for n in lost]
+    humans = tracks.fresh(now_ns)
+    gone = tracks.stale(now_ns)
+    human_stale = not humans or bool(gone)
+    if gone:
+        reasons.append(f"worker skeleton stale (track {', '.join(gone)}: older than {tracks.stale_after_s} s)")
+    elif not humans:
+        reasons.append("no worker skeleton" if tracks.newest_t_ns() is None
+                       else f"worker skeleton stale (older than {tracks.stale_after_s} s)")
+    nxt = tracks.next_stale_ns(now_ns)
+    if nxt is not None:
+        deadlines.append(nxt)
+    state = None
+    if inputs_ok:
+        try:
+            state = bus_state(robot, robot_state, scene, humans, human_fresh=not human_stale,
+                              human_speed_mps=tracks.speed_mps(now_ns), cap_m=cap_m, t_s=(scene.t_ns - t0_ns) / NS)
+        except RobotModelError as e:
+            reasons.append(str(e))
+    return Assessment(state, tuple(reasons), human_stale, len(humans), min(deadlines) if deadlines else None)
+
+
+class RobotModelError(ValueError):
+    """A robot state this planner's arm model cannot take (the message says what)."""
+
+
+def bus_state(robot: UR3, robot_state: s.RobotState, scene: s.SceneState, humans: Sequence[np.ndarray], *,
+              human_fresh: bool, human_speed_mps: float | None, cap_m: float, t_s: float) -> HRCState:
+    """The env's :class:`HRCState` of the robot at ``robot_state``'s joints among ``humans`` ``(17, 3)`` and the scene.
+
+    P_t and P_p are the scene's target and place (the TCP where the scene has none: nothing to reach),
+    the stage the scene's, the gripper closed when the robot reports it under half open.
+    """
+    q = np.asarray(robot_state.joint_positions, dtype=np.float64)
+    if q.shape != (6,):
+        raise RobotModelError(f"robot state of {robot_state.model!r} has {len(q)} joints; the planner's UR3 has 6")
+    sep = measure_separations(robot, q, humans, scene_obstacles(scene))
+    target = sep.tcp if scene.target is None else np.asarray(scene.target, dtype=np.float64)
+    place = target if scene.place is None else np.asarray(scene.place, dtype=np.float64)
+    return observe(sep, target, place, STAGES.index(scene.stage), robot_state.gripper < 0.5, human_fresh=human_fresh,
+                   cap_m=cap_m, q=q, human_speed_mps=human_speed_mps, t_s=t_s)

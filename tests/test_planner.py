@@ -1,0 +1,417 @@
+"""The live planner's logic: its state from bus messages, the fail-safe, task progress, and the service on a bus."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from hdt_service.planning.controller import Action
+from hdt_service.services.planner import Planner, PlannerConfig, PlannerSettings, decision_env, plan_controller
+from hdt_service.services.planner_state import NS, Limits, WorkerTracks, assess, bus_state, scene_obstacles
+from hdt_service.services.planner_task import TaskTracker
+from hdt_service.sim.env import HRCEnv
+from hdt_service.sim.human import standing_skeleton
+from hdt_service.sim.robot import load_ur3
+from hdt_service.sim.tasks import STAGES
+from hdt_service.skeleton.rotations import matrix_to_quat
+from hdt_service.twin import schema as s
+from hdt_service.twin.bus import Bus
+from hdt_service.twin.testing import free_tcp_port, hub_settings, node_settings, wait_for
+
+T0 = 1_700_000_000_000_000_000
+LIMITS = Limits(robot_stale_s=0.1, watch=("simtwin", "perception"))
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_ur3()
+
+
+def robot_state(robot, q: np.ndarray, t_ns: int, gripper: float = 1.0) -> s.RobotState:
+    p, R = robot.tcp(q)
+    return s.RobotState(t_ns=t_ns, model="ur3", joint_names=tuple(f"j{i}" for i in range(6)),
+                        joint_positions=tuple(map(float, q)), joint_velocities=(0.0,) * 6,
+                        ee_position=tuple(map(float, p)), ee_orientation=tuple(map(float, matrix_to_quat(R))),
+                        gripper=gripper)
+
+
+def scene(t_ns: int, target=(0.33, 0.05, 0.04), stage: str = "approach", task: str | None = "pick_place",
+          contacts: tuple[str, ...] = ()) -> s.SceneState:
+    return s.SceneState(t_ns=t_ns, task=task, stage=stage, target=target, place=(0.16, -0.30, 0.02),
+                        obstacles=(s.Capsule(a=(0.36, -0.27, 0.0), b=(0.36, -0.27, 0.2), radius=0.03),),
+                        contacts=contacts)
+
+
+def skeleton(t_ns: int, joints: np.ndarray | None = None, track: str = "0", frame: str = "world") -> s.Skeleton:
+    j = standing_skeleton() if joints is None else joints
+    return s.skeleton_from_array(j, track=track, t_ns=t_ns, seq=0, frame=frame)
+
+
+def tracks_with(*msgs: s.Skeleton, stale_after_s: float = 0.1) -> WorkerTracks:
+    tr = WorkerTracks(stale_after_s=stale_after_s, forget_after_s=2.0)
+    for m in msgs:
+        tr.update(m)
+    return tr
+
+
+# ------------------------------------------------------------ the state --
+
+def test_the_bus_state_is_the_envs_state_for_the_same_robot_worker_and_task(robot) -> None:
+    env = HRCEnv("pick_place", human="static")
+    env.reset(seed=3)
+    for _ in range(5):
+        env.step(np.array([0.5, 0.2, -0.3, 0.0, 0.0, 0.0, -1.0]))
+    st = env.status
+    msg_scene = s.SceneState(t_ns=T0, task="pick_place", stage=STAGES[st.stage], target=tuple(map(float, st.target)),
+                             place=tuple(map(float, st.place)),
+                             obstacles=tuple(s.Capsule(a=tuple(a), b=tuple(b), radius=float(r)) for (a, b), r in
+                                             zip(env.obstacles.segments.tolist(), env.obstacles.radii, strict=True)),
+                             plane_z=env.obstacles.plane_z)
+    live = bus_state(robot, robot_state(robot, env.q, T0), msg_scene, [env.skeleton], human_fresh=True,
+                     human_speed_mps=None, cap_m=env.cfg.obs_distance_cap_m, t_s=0.0)
+    np.testing.assert_allclose(live.to_vector(), env.state.to_vector(), atol=1e-9)
+
+
+def test_scene_capsules_become_the_envs_obstacles() -> None:
+    ob = scene_obstacles(scene(T0))
+    assert ob.segments.shape == (1, 2, 3) and ob.radii.tolist() == [0.03] and ob.plane_z == 0.0
+    empty = scene_obstacles(s.SceneState(t_ns=T0, task=None, obstacles=(), plane_z=None))
+    assert empty.segments.shape == (0, 2, 3) and empty.plane_z is None
+
+
+def test_fresh_inputs_give_a_state_and_no_reason_to_stop(robot) -> None:
+    now = T0 + 50_000_000
+    a = assess(robot, now, robot_state(robot, robot.home_q, T0), scene(T0), tracks_with(skeleton(T0)), limits=LIMITS,
+               alive={"simtwin"}, seen={"simtwin"})
+    assert a.reasons == () and a.state is not None and a.state.human_fresh and a.humans == 1
+    assert a.next_stale_ns == T0 + 100_000_000  # robot state, scene and skeleton all turn stale then
+
+
+@pytest.mark.parametrize(("what", "reason"), [("robot", "robot state missing"), ("scene", "scene missing")])
+def test_a_missing_robot_state_or_scene_stops_the_robot(robot, what, reason) -> None:
+    a = assess(robot, T0, None if what == "robot" else robot_state(robot, robot.home_q, T0),
+               None if what == "scene" else scene(T0), tracks_with(skeleton(T0)), limits=LIMITS, alive=(), seen=())
+    assert reason in a.reasons and a.state is None
+
+
+def test_a_robot_state_older_than_its_limit_stops_the_robot(robot) -> None:
+    now = T0 + 150_000_000
+    a = assess(robot, now, robot_state(robot, robot.home_q, T0), scene(now), tracks_with(skeleton(now)),
+               limits=LIMITS, alive=(), seen=())
+    assert [r for r in a.reasons if r.startswith("robot state stale (0.150 s")] and a.state is None
+
+
+def test_a_stale_skeleton_stops_the_robot_but_keeps_the_state(robot) -> None:
+    now = T0 + 120_000_000
+    a = assess(robot, now, robot_state(robot, robot.home_q, now), scene(now), tracks_with(skeleton(T0)),
+               limits=LIMITS, alive=(), seen=())
+    assert a.human_stale and a.humans == 0 and any("worker skeleton stale" in r for r in a.reasons)
+    assert a.state is not None and not a.state.human_fresh  # the controller sees "worker unknown", as in training
+
+
+def test_no_skeleton_at_all_is_a_worker_unknown(robot) -> None:
+    a = assess(robot, T0, robot_state(robot, robot.home_q, T0), scene(T0), tracks_with(), limits=LIMITS, alive=(),
+               seen=())
+    assert a.reasons == ("no worker skeleton",) and a.human_stale
+
+
+def test_a_tracked_worker_gone_stale_stops_the_robot_even_beside_a_fresh_one(robot) -> None:
+    now = T0 + 300_000_000
+    tr = tracks_with(skeleton(T0, track="a"), skeleton(now, track="b"))
+    a = assess(robot, now, robot_state(robot, robot.home_q, now), scene(now), tr, limits=LIMITS, alive=(), seen=())
+    assert a.human_stale and any("track a" in r for r in a.reasons)
+    later = now + 2_100_000_000  # track a left the cell long ago: forgotten
+    tr.update(skeleton(later, track="b"))
+    a = assess(robot, later, robot_state(robot, robot.home_q, later), scene(later), tr, limits=LIMITS, alive=(),
+               seen=())
+    assert a.reasons == () and not a.human_stale
+
+
+def test_a_lost_liveliness_token_stops_the_robot_one_never_seen_does_not(robot) -> None:
+    args = (robot, T0, robot_state(robot, robot.home_q, T0), scene(T0), tracks_with(skeleton(T0)))
+    assert assess(*args, limits=LIMITS, alive=set(), seen=set()).reasons == ()
+    a = assess(*args, limits=LIMITS, alive={"perception"}, seen={"simtwin", "perception"})
+    assert a.reasons == ("simtwin liveliness lost",)
+
+
+def test_worker_speed_comes_from_consecutive_skeletons() -> None:
+    j = standing_skeleton()
+    moved = j.copy()
+    moved[16] += [0.0, 0.01, 0.0]  # the right wrist, 1 cm in 1/30 s
+    tr = tracks_with(skeleton(T0, j), skeleton(T0 + NS // 30, moved))
+    assert tr.speed_mps(T0 + NS // 30) == pytest.approx(0.3, rel=1e-6)
+    assert tracks_with(skeleton(T0, j)).speed_mps(T0) is None  # one skeleton: no speed, ISO 13855's then
+    gap = tracks_with(skeleton(T0, j), skeleton(T0 + NS, moved))  # a second between them: too long to tell
+    assert gap.speed_mps(T0 + NS) is None
+
+
+def test_skeletons_outside_the_world_frame_or_out_of_order_are_ignored() -> None:
+    tr = tracks_with(skeleton(T0 + 10))
+    assert not tr.update(skeleton(T0 + 20, frame="camera:1"))
+    assert not tr.update(skeleton(T0))
+    assert tr.newest_t_ns() == T0 + 10
+
+
+# --------------------------------------------------------- task progress --
+
+def _task(status="active", kind="pick_place", ident="t1", assignee="robot") -> s.Task:
+    return s.Task(t_ns=T0, id=ident, kind=kind, status=status, assignee=assignee)
+
+
+def test_a_task_is_accepted_follows_the_scene_stages_and_succeeds() -> None:
+    tt = TaskTracker("pick_place")
+    events = tt.offer(_task(kind="pick-place"), scene(T0), T0)
+    assert [(e.event, e.stage) for e in events] == [("accepted", "approach")] and tt.working
+    assert [(e.event, e.stage) for e in tt.update(scene(T0, stage="manipulate"), T0)] == [("stage", "manipulate")]
+    assert tt.update(scene(T0, stage="manipulate"), T0) == []
+    done = tt.update(scene(T0, stage="done"), T0)
+    assert [(e.event, e.stage) for e in done] == [("succeeded", "done")] and not tt.working
+    assert done[0].message(T0, 1, "mpc").progress == 1.0
+    assert tt.offer(_task(), scene(T0, stage="done"), T0) == []  # the same assignment again: already finished
+
+
+@pytest.mark.parametrize(("task", "scene_msg", "reason"), [
+    (_task(kind="drawer_open"), scene(T0), "this planner runs pick_place"),
+    (_task(), scene(T0, stage="done"), "already done in the cell"),
+    (_task(), scene(T0, task="button_press"), "the cell runs button_press"),
+])
+def test_a_task_the_planner_cannot_do_fails_with_the_reason(task, scene_msg, reason) -> None:
+    events = TaskTracker("pick_place").offer(task, scene_msg, T0)
+    assert events[-1].event == "failed" and reason in events[-1].reason
+
+
+def test_a_second_task_while_busy_fails_and_tasks_for_the_human_are_not_taken() -> None:
+    tt = TaskTracker("pick_place")
+    tt.offer(_task(), scene(T0), T0)
+    assert "busy with task t1" in tt.offer(_task(ident="t2"), scene(T0), T0)[0].reason
+    assert tt.offer(_task(ident="t3", assignee="human"), scene(T0), T0) == []
+
+
+def test_pause_holds_cancel_fails_and_the_time_limit_fails() -> None:
+    tt = TaskTracker("pick_place", timeout_s=10.0)
+    tt.offer(_task(), scene(T0), T0)
+    tt.offer(_task(status="paused"), scene(T0), T0)
+    assert not tt.working and tt.active is not None
+    tt.offer(_task(status="active"), scene(T0), T0)
+    assert tt.working
+    assert tt.offer(_task(status="cancelled"), scene(T0), T0)[0].reason == "cancelled by the assigner"
+    tt.offer(_task(ident="t2"), scene(T0), T0)
+    late = tt.update(scene(T0), T0 + 11 * NS)
+    assert late[0].event == "failed" and "not done within 10 s" in late[0].reason
+
+
+def test_a_contact_with_the_worker_fails_the_task() -> None:
+    tt = TaskTracker("pick_place")
+    tt.offer(_task(), scene(T0), T0)
+    ev = tt.update(scene(T0), T0, collision="wrist_3_link-human_r_hand")
+    assert ev[0].event == "failed" and "collision with the worker" in ev[0].reason
+
+
+# ------------------------------------------------------------- rates --
+
+def test_decisions_at_10_hz_keep_the_envs_step_and_ticks_divide_it() -> None:
+    cfg = PlannerConfig(rate_hz=50.0, decision_hz=10.0)
+    env = decision_env(cfg)
+    assert (env.control_hz, env.beta_pos_m, cfg.substeps) == (10.0, 0.02, 5)
+    fast = PlannerConfig(rate_hz=50.0, decision_hz=50.0)
+    assert decision_env(fast).beta_pos_m == pytest.approx(0.004) and fast.substeps == 1
+    with pytest.raises(ValueError, match="must not exceed rate_hz"):
+        PlannerConfig(rate_hz=20.0, decision_hz=50.0)
+
+
+def test_the_plan_names_the_side_in_charge() -> None:
+    assert [plan_controller(n) for n in ("mpc", "switcher:ppo", "switcher:mpc", "hybrid", "scripted")] == \
+        ["mpc", "ppo", "mpc", "hybrid", "geometric"]
+
+
+def test_the_mpc_keeps_the_tcp_path_it_predicts() -> None:
+    from hdt_service.planning.mpc import MPCController
+
+    env = HRCEnv("pick_place", human="static")
+    env.reset(seed=0)
+    mpc = MPCController(env.cfg)
+    assert mpc.predicted_tcp is None
+    mpc.act(env.state)
+    path = mpc.predicted_tcp
+    assert path.shape == (mpc.cfg.horizon, 3)
+    # the path starts at the TCP and heads for the target
+    assert np.linalg.norm(path[0] - env.state.p_gripper) < 0.05
+    assert np.linalg.norm(path[-1] - env.state.p_target) < np.linalg.norm(path[0] - env.state.p_target)
+
+
+# ------------------------------------------------- the service on a bus --
+
+class Constant:
+    """A controller that always steps the TCP along one direction (for the service's plumbing)."""
+
+    name = "mpc"
+
+    def __init__(self, delta) -> None:
+        self.delta = np.asarray(delta, dtype=np.float64)
+        self.acts = 0
+
+    def reset(self, seed=None) -> None:
+        self.acts = 0
+
+    def act(self, state) -> Action:
+        self.acts += 1
+        return Action(self.delta, 1.0, controller="mpc")
+
+
+class FakeCell:
+    """A robot side on the hub's bus: robot state and scene at 50 Hz, a worker at 30 Hz, until told to stop."""
+
+    def __init__(self, bus: Bus, robot) -> None:
+        self.bus, self.robot = bus, robot
+        self.robot_on, self.worker_on, self.stop = threading.Event(), threading.Event(), threading.Event()
+        self.robot_on.set()
+        self.worker_on.set()
+        self.last_skeleton_ns = 0
+        self._threads = [threading.Thread(target=self._robot, daemon=True),
+                         threading.Thread(target=self._worker, daemon=True)]
+        for t in self._threads:
+            t.start()
+
+    def _robot(self) -> None:
+        state_pub, scene_pub = self.bus.publisher(self.bus.keys.robot_state), self.bus.publisher(self.bus.keys.scene)
+        while not self.stop.wait(0.02):
+            if self.robot_on.is_set():
+                now = time.time_ns()
+                state_pub.put(robot_state(self.robot, self.robot.home_q, now, gripper=0.0))
+                scene_pub.put(scene(now))
+
+    def _worker(self) -> None:
+        pub = self.bus.publisher(self.bus.keys.skeleton("0"))
+        while not self.stop.wait(1 / 30):
+            if self.worker_on.is_set():
+                self.last_skeleton_ns = time.time_ns()
+                pub.put(skeleton(self.last_skeleton_ns))
+
+    def close(self) -> None:
+        self.stop.set()
+        for t in self._threads:
+            t.join(2)
+
+
+@pytest.fixture
+def live(robot) -> Iterator[tuple[Bus, FakeCell, Planner, list, int]]:
+    """A hub bus with a fake robot side, and a planner (constant controller) on a bus of its own."""
+    port = free_tcp_port()
+    hub = Bus(hub_settings(port), service="hub", hub=True)
+    cell = FakeCell(hub, robot)
+    settings = node_settings(port).extend(PlannerSettings, planner=PlannerConfig(controller="mpc"))
+    node = Bus(settings, service="planner")
+    planner = Planner(settings, node, controller=Constant([-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    commands: list[tuple[int, s.RobotCommand]] = []
+    hub.subscribe(hub.keys.robot_command, lambda d: commands.append((d.t_recv_ns, d.message)), expected=s.RobotCommand)
+    stop = threading.Event()
+    runner = threading.Thread(target=planner.run, args=(stop,))
+    runner.start()
+    try:
+        yield hub, cell, planner, commands, port
+    finally:
+        stop.set()
+        runner.join(10)
+        cell.close()
+        node.close()
+        hub.close()
+
+
+def _moving(commands) -> bool:
+    return bool(commands) and commands[-1][1].mode != "stop"
+
+
+def test_the_planner_holds_idle_then_moves_the_tcp_by_the_ticks_share_of_the_step(live) -> None:
+    hub, _cell, planner, commands, _port = live
+    assert wait_for(lambda: _moving(commands), 10), commands[-1:]
+    assert commands[-1][1].controller == "idle" and not any(commands[-1][1].ee_delta)
+    hub.publisher(hub.keys.task("t1")).put(_task())
+    assert wait_for(lambda: commands[-1][1].controller == "mpc", 10)
+    cmd = commands[-1][1]
+    assert cmd.mode == "ee_delta" and cmd.ee_delta[0] == pytest.approx(-0.004)  # 2 cm per 10 Hz decision / 5 ticks
+    assert planner.controller.acts >= 1
+
+
+def test_a_stale_skeleton_puts_a_stop_on_the_bus_within_100_ms_and_the_planner_resumes(live) -> None:
+    _hub, cell, _planner, commands, _port = live
+    assert wait_for(lambda: _moving(commands), 10)
+    for _trial in range(3):
+        cell.worker_on.clear()
+        assert wait_for(lambda: commands[-1][1].mode == "stop", 2)
+        stale_ns = cell.last_skeleton_ns + int(0.1 * NS)
+        first = next(t for t, c in commands if c.mode == "stop" and t > cell.last_skeleton_ns)
+        assert (first - stale_ns) / 1e6 <= 100.0
+        assert commands[-1][1].gripper is None  # the stop leaves the gripper as it is
+        cell.worker_on.set()
+        assert wait_for(lambda: _moving(commands), 2)
+
+
+def test_a_missing_robot_state_stops_the_robot_and_fresh_state_resumes_it(live) -> None:
+    _hub, cell, planner, commands, _port = live
+    assert wait_for(lambda: _moving(commands), 10)
+    cell.robot_on.clear()
+    assert wait_for(lambda: commands[-1][1].mode == "stop", 2)
+    assert any(r.startswith("robot state stale") for r in planner.last_assessment.reasons)
+    cell.robot_on.set()
+    assert wait_for(lambda: _moving(commands), 2)
+
+
+def test_a_lost_simtwin_liveliness_token_stops_the_robot(live) -> None:
+    _hub, _cell, planner, commands, port = live
+    assert wait_for(lambda: _moving(commands), 10)
+    with Bus(node_settings(port), service="simtwin") as sim:
+        sim.declare_alive()
+        assert wait_for(lambda: "simtwin" in planner.alive.services(), 5)
+        assert _moving(commands)
+    assert wait_for(lambda: commands[-1][1].mode == "stop", 5)
+    assert "simtwin liveliness lost" in planner.last_assessment.reasons
+
+
+def test_the_planner_publishes_safety_and_plan_every_tick(live) -> None:
+    hub, _cell, _planner, commands, _port = live
+    safety, plans = [], []
+    hub.subscribe(hub.keys.safety, lambda d: safety.append(d.message), expected=s.SafetyState)
+    hub.subscribe(hub.keys.plan, lambda d: plans.append(d.message), expected=s.Plan)
+    assert wait_for(lambda: _moving(commands) and len(plans) > 50, 10)
+    last = safety[-1]
+    assert last.d_rh is not None and last.d_rh > 0 and not last.human_stale and not last.protective_stop
+    assert plans[-1].controller == "idle"
+    hub.publisher(hub.keys.task("t1")).put(_task())
+    assert wait_for(lambda: plans[-1].controller == "mpc" and plans[-1].waypoints, 10)
+    assert plans[-1].task == "t1" and plans[-1].waypoints[0].t_s == pytest.approx(0.02)
+
+
+# --------------------------------------------------------------- CLI --
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--rate", "0"], "rate_hz"),
+    (["--rate", "20", "--decision-rate", "50"], "must not exceed"),
+    (["--task", "welding"], "task"),
+    (["--controller", "ppo", "--policy", "/nonexistent/policy"], "--controller mpc, which needs no policy"),
+])
+def test_serve_planner_refuses_bad_options_in_one_line(args, message) -> None:
+    from hdt_service.cli import app
+
+    res = CliRunner().invoke(app, ["serve", "planner", *args])
+    assert res.exit_code == 2 and message in res.output and "Traceback" not in res.output
+
+
+def test_serve_planner_takes_its_flags_over_the_environment(monkeypatch) -> None:
+    from hdt_service.cli import app
+    from hdt_service.services import planner
+
+    monkeypatch.setenv("HDT_PLANNER__RATE_HZ", "25")
+    monkeypatch.setenv("HDT_PLANNER__STALE_AFTER_S", "0.2")
+    got: list = []
+    monkeypatch.setattr(planner, "serve", lambda build, settings, **kw: got.append(settings))
+    res = CliRunner().invoke(app, ["serve", "planner", "--controller", "mpc", "--rate", "40", "--task", "pick-place",
+                                   "--connect", "tcp/127.0.0.1:17003"])
+    assert res.exit_code == 0, res.output
+    cfg = got[0].planner
+    assert (cfg.controller, cfg.rate_hz, cfg.stale_after_s, cfg.task) == ("mpc", 40.0, 0.2, "pick_place")
+    assert got[0].zenoh_connect == ["tcp/127.0.0.1:17003"]
