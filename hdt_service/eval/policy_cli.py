@@ -26,6 +26,8 @@ def train_policy_command(
     curriculum: Annotated[bool, typer.Option(help="ramp the worker's speed up over the first half")] = True,
     ssm: Annotated[bool, typer.Option(help="the separation limit in the training loop")] = True,
     seed: Annotated[int, typer.Option(min=0, help="training seed")] = 0,
+    gamma_adapt: Annotated[float, typer.Option(min=0.0, help="reward weight of -1 per step held by the separation "
+                                               "limit (the hybrid paper's adaptation term)")] = 0.05,
     checkpoint_every: Annotated[int, typer.Option(min=0, help="steps between checkpoints (0: none)")] = 50_000,
 ) -> None:
     """Train a PPO policy on the HRC env (vectorised, normalised, curriculum, limit in the loop) with a card."""
@@ -44,7 +46,8 @@ def train_policy_command(
     if resume and not (out / "policy.zip").is_file():
         raise typer.BadParameter(f"--resume: no policy.zip in {out}")
     try:
-        cfg = PolicyConfig(task=TASKS[task], residual=residual, human=human, curriculum=curriculum, ssm=ssm, seed=seed)
+        cfg = PolicyConfig(task=TASKS[task], residual=residual, human=human, curriculum=curriculum, ssm=ssm, seed=seed,
+                           gamma_adapt=gamma_adapt)
     except PolicyError as e:
         raise typer.BadParameter(str(e)) from None
     card = finish_card(out, cfg, train_policy(cfg, steps, envs, out, resume=resume, checkpoint_every=checkpoint_every))

@@ -1,10 +1,13 @@
 """Controllers by name: what ``hdt eval planner --controllers`` and ``hdt serve planner --controller`` build.
 
-``mpc``, ``ppo``, ``switcher`` (MPC far, PPO near), ``hybrid`` (PPO residual on the MPC), and the
-reference controllers ``scripted``, ``standing``, ``random``, ``reckless``. The learned ones load a
-policy folder (:class:`~hdt_service.planning.ppo.PolicyController`): ``--policy PATH`` for the
-``ppo`` side, ``--hybrid-policy PATH`` for the hybrid, else the shipped ones in
-``models/policies/<task>/{ppo,hybrid}``. ``limit`` wraps the result in the separation limit,
+``mpc``, ``ppo``, ``switcher`` (MPC far, a PPO policy near), ``hybrid`` (PPO residual on the MPC),
+and the reference controllers ``scripted``, ``standing``, ``random``, ``reckless``. The learned ones
+load a policy folder (:class:`~hdt_service.planning.ppo.PolicyController`): ``--policy PATH`` for
+``ppo``, ``--hybrid-policy PATH`` for the hybrid, else the shipped ones in
+``models/policies/<task>/{ppo,hybrid}``. The switcher's near side is ``--policy`` when given,
+else the shipped residual PPO (the hybrid's policy): the plain PPO we could train here does not
+finish the task (its card says how far it got), and the A-IPPO paper's near-human policy is a PPO
+policy of whichever form learns. ``limit`` wraps the result in the separation limit,
 which then acts last on every action.
 """
 
@@ -57,7 +60,9 @@ def make_controller(name: str, task: str, env_config: EnvConfig | None = None, *
     elif name == "hybrid":
         ctrl = _policy(task, "hybrid", hybrid_policy, env_config, "hybrid")
     elif name == "switcher":
-        ctrl = Switcher(MPCController(env_config, task=task), _policy(task, "ppo", policy, env_config, "ppo"), switch)
+        near = _policy(task, "ppo", policy, env_config, "ppo") if policy is not None else \
+            _policy(task, "hybrid", hybrid_policy, env_config, "ppo")
+        ctrl = Switcher(MPCController(env_config, task=task), near, switch)
     elif name in REFERENCE:
         ctrl = make_reference(name, env_config, seed)
     else:

@@ -3,8 +3,11 @@
 * :class:`PlanningEnv` - the gymnasium env a policy trains on: the HRC env, optionally with a base
   controller whose action the policy corrects (``residual``), the separation limit in the loop,
   and a curriculum over the worker's speed. The observation is the :class:`HRCState` vector, plus
-  the base action for a residual policy; the reward is the env's staged reward (eqs 16-20) plus,
-  for a residual, the hybrid paper's ``alpha * tracking`` term (stay close to the MPC plan).
+  the base action for a residual policy; the reward is the hybrid paper's
+  ``beta * task + alpha * tracking + gamma * adaptation``: the env's staged reward (eqs 16-20,
+  beta = 1), ``-|correction|^2`` (stay close to the MPC plan; residual only) and ``-1`` for every
+  step the separation limit holds the robot (adapt to the worker: keep out of the zone where the
+  robot must stop).
 * :class:`PolicyController` - a trained policy as a :class:`Controller`: observation
   normalisation (statistics stored as plain arrays next to the weights, no pickle), the policy's
   deterministic action, and the base controller for a residual.
@@ -43,6 +46,7 @@ class PolicyConfig:
         residual: ``mpc`` (the hybrid: the policy corrects the MPC's step) or ``none`` (plain PPO).
         residual_scale: the policy's correction is this fraction of a full step (residual only).
         alpha_tracking: weight of the tracking term ``-|correction|^2`` (residual only).
+        gamma_adapt: weight of the adaptation term, ``-1`` per step held by the separation limit.
         ssm: the separation limit runs in the training loop (the policy learns with it, as it is run).
         human: worker model of the training env (``hmm``, ``static``, ``none``, ``erratic``).
         curriculum: worker hand speed ramps from ``curriculum_start`` of the paper's 10-20 cm/s to
@@ -55,6 +59,7 @@ class PolicyConfig:
     residual: str = "mpc"
     residual_scale: float = 0.5
     alpha_tracking: float = 0.05
+    gamma_adapt: float = 0.0
     ssm: bool = True
     human: str = "hmm"
     curriculum: bool = True
@@ -142,6 +147,7 @@ class PlanningEnv(gym.Env):
         if self.limit is not None:
             act, _ = self.limit.limit(self.env.state, act)
         _, reward, terminated, truncated, info = self.env.step(act.to_array())
+        reward -= self.cfg.gamma_adapt * float(act.stop)
         if self.base is not None:
             reward -= self.cfg.alpha_tracking * float(np.sum((self.cfg.residual_scale * a[:6]) ** 2))
         return self._obs(), float(reward), terminated, truncated, info
