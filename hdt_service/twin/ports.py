@@ -6,8 +6,13 @@ import socket
 
 
 def port_free(port: int, host: str = "127.0.0.1") -> bool:
-    """True when nothing is bound to ``host:port`` (TCP) right now."""
+    """True when nothing is bound to ``host:port`` (TCP) right now.
+
+    SO_REUSEADDR: a port whose last user left it in TIME_WAIT is free for a listener that sets it, as
+    Zenoh's does, so it is not reported as taken.
+    """
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             sock.bind((host, port))
         except OSError:
