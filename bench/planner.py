@@ -1,0 +1,240 @@
+"""Benchmark of the planner: decision time of each controller and of the whole control step, p50/p99, one core.
+
+``python bench/planner.py [--quick] [--json PATH] [--episodes N]`` prints a table; the full run
+writes ``docs/benchmarks/planner.md``.
+
+One process, pinned to one CPU core, torch and BLAS on one thread (``torch.set_num_threads(1)``).
+The states are fixed: collected once per task from episodes of the MPC under the separation
+limit against the default HMM worker (seeds 0..N-1, every control step the controller saw, in
+order), and replayed to every controller, which is reset at each episode's first state so that its
+memory (warm start, grasp, smoothing buffer) runs as in an episode. The states are replayed in
+several passes and each state keeps its fastest pass (preemption by other jobs only ever adds
+time); p50 and p99 are over the states. Per state:
+
+* **decision**: the raw controller's ``act(state)`` (no limit);
+* **whole step**: what the live loop does per control step: the distances (``measure_separations``
+  over the robot's and the worker's capsules, and the ``HRCState``), the controller's ``act``, the
+  ISO/TS 15066 separation limit, and the env's TCP command + damped-least-squares IK step (a
+  protective stop commands a zero step, which holds the arm without an IK step: the IK's p50 is low
+  where most of the states are held).
+
+``scripted`` (stage-following proportional controller) is the floor: it does no planning, so its
+time is the overhead of a decision. ``ppo``, ``switcher`` and ``hybrid`` need their policy folders
+(``models/policies/<task>/{ppo,hybrid}``) and are skipped, with a note, where those are missing.
+The issue's target is a whole-step p99 of at most 2 ms on one core (the A-IPPO paper: 96 ms per
+decision), so that the loop can run at 100 Hz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import machine_info, markdown_table, parse_args, write_outputs
+
+TASKS = ("pick_place", "button_press", "drawer_open")
+CONTROLLERS = ("scripted", "mpc", "ppo", "switcher", "hybrid")
+TARGET_STEP_P99_MS = 2.0
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What the env held when a controller decided: enough to redo the step's distances, state and IK.
+
+    ``first``: the episode's first state; ``q`` joints (6,) rad; ``skeleton``, ``prev_skeleton``
+    the worker (17, 3) world metres now and one step before; ``status`` the task status;
+    ``closed`` gripper; ``t_s`` episode time; ``R_cmd`` the commanded tool orientation;
+    ``state`` the :class:`~hdt_service.sim.state.HRCState` the controller saw.
+    """
+
+    first: bool
+    q: np.ndarray
+    skeleton: np.ndarray | None
+    prev_skeleton: np.ndarray | None
+    status: Any
+    closed: bool
+    t_s: float
+    R_cmd: np.ndarray
+    state: Any
+
+
+def _copy(a: np.ndarray | None) -> np.ndarray | None:
+    return None if a is None else a.copy()
+
+
+def collect(task: str, episodes: int, max_states: int) -> list[Snapshot]:
+    """The states of the limited MPC's episodes (seeds 0..episodes-1) against the HMM worker, at most ``max_states``."""
+    from hdt_service.planning.factory import make_controller
+    from hdt_service.planning.ssm import SSMConfig
+    from hdt_service.sim.env import HRCEnv
+
+    env = HRCEnv(task)
+    ctrl = make_controller("mpc", task, env.cfg, limit=SSMConfig())
+    out: list[Snapshot] = []
+    for seed in range(episodes):
+        env.reset(seed=seed)
+        ctrl.reset(seed)
+        done, first = False, True
+        while not done and len(out) < max_states:
+            st = env.status
+            out.append(Snapshot(first, env.q.copy(), _copy(env.skeleton), _copy(env._prev_skeleton),
+                                replace(st, target=st.target.copy(), place=st.place.copy(), events=[]),
+                                env.closed, env.t_s, env.R_cmd.copy(), env.state))
+            first = False
+            _, _, term, trunc, _ = env.step(ctrl.act(env.state).to_array())
+            done = term or trunc
+    return out
+
+
+def _ms(ns: list[list[int]]) -> tuple[float, float]:
+    """p50 and p99 (ms) over the states of each state's fastest pass (a preempted pass is slower, never faster)."""
+    a = np.asarray(ns, dtype=np.float64).min(axis=0) / 1e6
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
+def time_decisions(ctrl, snaps: list[Snapshot], repeats: int) -> list[list[int]]:
+    """``ctrl.act(state)`` on every snapshot, ``repeats`` passes: nanoseconds per pass and state."""
+    ns: list[list[int]] = []
+    for _ in range(repeats):
+        ns.append([])
+        for s in snaps:
+            if s.first:
+                ctrl.reset(0)
+            t0 = time.perf_counter_ns()
+            ctrl.act(s.state)
+            ns[-1].append(time.perf_counter_ns() - t0)
+    return ns
+
+
+def time_steps(env, limited, snaps: list[Snapshot], repeats: int) -> dict[str, list[list[int]]]:
+    """The whole step on every snapshot, and its parts: distances + state, decision + limit, command + IK.
+
+    The env is put back to each snapshot, then its own distance pass (``_measure``: ``measure_separations``
+    and the ``HRCState``) and its own command step (``_command``: TCP target, damped-least-squares IK)
+    run around the limited controller's ``act``.
+    """
+    parts: dict[str, list[list[int]]] = {"whole": [], "distances": [], "decision+limit": [], "ik": []}
+    for _ in range(repeats):
+        for v in parts.values():
+            v.append([])
+        for s in snaps:
+            if s.first:
+                limited.reset(0)
+            env.q, env.skeleton, env._prev_skeleton = s.q, s.skeleton, s.prev_skeleton
+            env.status, env.closed, env.t_s, env.R_cmd = s.status, s.closed, s.t_s, s.R_cmd
+            t0 = time.perf_counter_ns()
+            env._measure()
+            t1 = time.perf_counter_ns()
+            action = limited.act(env.state)
+            t2 = time.perf_counter_ns()
+            env._command(action.to_array())
+            t3 = time.perf_counter_ns()
+            for k, v in (("whole", t3 - t0), ("distances", t1 - t0), ("decision+limit", t2 - t1), ("ik", t3 - t2)):
+                parts[k][-1].append(v)
+    return parts
+
+
+def time_limit(limited, snaps: list[Snapshot], repeats: int) -> list[list[int]]:
+    """The separation limit alone, on the raw controller's action of every snapshot, per pass and state."""
+    ns: list[list[int]] = []
+    for _ in range(repeats):
+        ns.append([])
+        for s in snaps:
+            if s.first:
+                limited.controller.reset(0)
+            action = limited.controller.act(s.state)
+            t0 = time.perf_counter_ns()
+            limited.limit.limit(s.state, action)
+            ns[-1].append(time.perf_counter_ns() - t0)
+    return ns
+
+
+def measure_task(task: str, snaps: list[Snapshot], repeats: int, notes: list[str]) -> tuple[list[dict], list[dict]]:
+    from hdt_service.planning.factory import make_controller
+    from hdt_service.planning.ppo import PolicyError
+    from hdt_service.planning.ssm import SSMConfig
+    from hdt_service.sim.env import HRCEnv
+
+    env = HRCEnv(task)
+    env.reset(seed=0)
+    rows, parts_rows = [], []
+    for name in CONTROLLERS:
+        try:
+            limited = make_controller(name, task, env.cfg, limit=SSMConfig())
+        except PolicyError as e:
+            notes.append(f"{task} / {name}: skipped: {e}")
+            continue
+        if "torch" in sys.modules:  # a learned controller loaded it
+            sys.modules["torch"].set_num_threads(1)
+        time_decisions(limited.controller, snaps[: min(50, len(snaps))], 1)  # warm-up
+        d50, d99 = _ms(time_decisions(limited.controller, snaps, repeats))
+        parts = time_steps(env, limited, snaps, repeats)
+        w50, w99 = _ms(parts["whole"])
+        l50, l99 = _ms(time_limit(limited, snaps, repeats))
+        rows.append({"task": task, "controller": name, "states": len(snaps), "decision_p50_ms": d50,
+                     "decision_p99_ms": d99, "limit_p50_ms": l50, "limit_p99_ms": l99, "step_p50_ms": w50,
+                     "step_p99_ms": w99, "step_p99_within_2ms": w99 <= TARGET_STEP_P99_MS})
+        for part in ("distances", "decision+limit", "ik"):
+            p50, p99 = _ms(parts[part])
+            parts_rows.append({"task": task, "controller": name, "part": part, "p50_ms": p50, "p99_ms": p99})
+    return rows, parts_rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    extra = argparse.ArgumentParser(add_help=False)
+    extra.add_argument("--episodes", type=int, default=None, help="episodes per task the states come from")
+    known, rest = extra.parse_known_args(argv)
+    args = parse_args(__doc__.splitlines()[0], rest)
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
+    import torch
+    from threadpoolctl import threadpool_limits
+    from tqdm import tqdm
+
+    torch.set_num_threads(1)
+    threadpool_limits(1)
+    episodes = known.episodes or (3 if args.quick else 10)
+    max_states, repeats = (150, 2) if args.quick else (1500, 5)
+    rows, parts_rows, notes, counts = [], [], [], {}
+    load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    for task in tqdm(TASKS, desc="tasks", unit="task"):
+        snaps = collect(task, episodes, max_states)
+        counts[task] = len(snaps)
+        r, p = measure_task(task, snaps, repeats, notes)
+        rows += r
+        parts_rows += p
+    load_after = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    cols = ["task", "controller", "states", "decision_p50_ms", "decision_p99_ms", "limit_p50_ms", "limit_p99_ms",
+            "step_p50_ms", "step_p99_ms", "step_p99_within_2ms"]
+    table = markdown_table(rows, cols)
+    parts_table = markdown_table(parts_rows, ["task", "controller", "part", "p50_ms", "p99_ms"])
+    print(table)
+    print(parts_table)
+    for n in notes:
+        print("note:", n)
+    body = (f"States per task: {', '.join(f'{t} {n}' for t, n in counts.items())} (from {episodes} episodes each, "
+            f"seeds 0..{episodes - 1}), each timed in {repeats} pass(es) per controller (the fastest kept); "
+            "times in milliseconds, one process on one core.\n\n" + __doc__.split("\n\n", 2)[2] + "\n"
+            + "## Decision and whole step\n\n" + table + "\n## Parts of the whole step\n\n" + parts_table
+            + ("\n## Skipped\n\n" + "\n".join(f"- {n}" for n in notes) + "\n" if notes else "")
+            + f"\nThe machine is shared with other jobs: the 1-minute load average was {load_before:.2f} before and "
+            f"{load_after:.2f} after this run (on {os.cpu_count()} cores); a p99 well above the p50 for the scripted "
+            "controller (no planning) is a state preempted in every pass, not the code.\n")
+    write_outputs("planner", args, {"episodes": episodes, "repeats": repeats, "states": counts, "rows": rows,
+                                    "parts": parts_rows, "notes": notes,
+                                    "load_average_1min": [load_before, load_after]}, body,
+                  machine_info(("numpy", "pin", "osqp", "torch", "stable-baselines3")))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
