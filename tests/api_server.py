@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+from pydantic import SecretStr
 
 from hdt_service.api.config import ApiConfig, ApiSettings
 from hdt_service.services.api import ApiService
@@ -54,7 +55,7 @@ def running_api(db: Path, token: str | None = TOKEN, **config: Any) -> Iterator[
     with Bus(hub_settings(port), service="test-hub", hub=True) as hub:
         settings = node_settings(port).extend(ApiSettings, api=ApiConfig(db=db, port=0, **config))
         if token is not None:
-            settings = settings.model_copy(update={"api_token": token})
+            settings = settings.model_copy(update={"api_token": SecretStr(token)})
         runner = threading.Thread(target=serve, args=(ApiService, settings), daemon=True,
                                   kwargs={"name": "api", "stop": stop,
                                           "on_ready": lambda svc: (got.append(svc), ready.set())})  # fmt: skip

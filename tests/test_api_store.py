@@ -52,7 +52,7 @@ def test_a_file_from_a_newer_hdt_is_refused(tmp_path) -> None:
 def test_a_file_that_is_not_sqlite_is_refused_naming_it(tmp_path) -> None:
     path = tmp_path / "notes.db"
     path.write_bytes(b"just some text, not a database" * 100)
-    with pytest.raises(StoreError, match="notes.db"):
+    with pytest.raises(StoreError, match=r"notes\.db"):
         Store(path)
 
 

@@ -138,7 +138,8 @@ def test_a_body_over_one_mib_is_413(api, http) -> None:
 
 
 def test_cors_is_off_by_default(api, http) -> None:
-    r = http.options("/api/v1/tasks", headers={"Origin": "http://evil.example", "Access-Control-Request-Method": "POST"})
+    preflight = {"Origin": "http://evil.example", "Access-Control-Request-Method": "POST"}
+    r = http.options("/api/v1/tasks", headers=preflight)
     assert "access-control-allow-origin" not in r.headers
     r = http.get("/api/v1/tasks", headers={"Origin": "http://evil.example"})
     assert "access-control-allow-origin" not in r.headers

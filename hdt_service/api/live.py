@@ -32,8 +32,8 @@ class IncidentTracker:
     """Safety states -> incidents in the store, and whether a state is an alert worth pushing.
 
     An incident opens with the first state above ``clear`` (or with a protective stop), keeps its
-    worst level and closest distance, and closes with the next ``clear`` state without a stop.
-    Only changes are written (opening, a worse level, closing), not every 50 Hz state.
+    worst level and closest robot-human distance, and closes with the next ``clear`` state without a
+    stop. Only changes are written (opening, a worse level, closing), not every 50 Hz state.
     """
 
     def __init__(self, store: Store) -> None:
@@ -41,6 +41,7 @@ class IncidentTracker:
         self.open_id: int | None = None
         self._worst = 0
         self._stop = False
+        self._min_d: float | None = None
         self._last: tuple | None = None
         store.close_open_incidents(time.time_ns())
 
@@ -51,17 +52,19 @@ class IncidentTracker:
         self._last = signature
         active = msg.alert != "clear" or msg.protective_stop
         level = ALERT_ORDER[msg.alert]
+        if active and msg.d_rh is not None:
+            self._min_d = msg.d_rh if self._min_d is None else min(self._min_d, msg.d_rh)
         if active and self.open_id is None:
             self.open_id = self.store.open_incident(msg.t_ns, msg.alert, msg.protective_stop, msg.d_rh, msg.reason)
             self._worst, self._stop = level, msg.protective_stop
         elif active and self.open_id is not None and (level > self._worst or (msg.protective_stop and not self._stop)):
             self.store.update_incident(self.open_id, alert=msg.alert, protective_stop=msg.protective_stop,
-                                       d_rh=msg.d_rh)  # fmt: skip
+                                       d_rh=self._min_d)  # fmt: skip
             self._worst, self._stop = max(level, self._worst), self._stop or msg.protective_stop
         elif not active and self.open_id is not None:
-            self.store.update_incident(self.open_id, alert=msg.alert, protective_stop=False, d_rh=msg.d_rh,
+            self.store.update_incident(self.open_id, alert=msg.alert, protective_stop=False, d_rh=self._min_d,
                                        t_end_ns=msg.t_ns)  # fmt: skip
-            self.open_id = None
+            self.open_id, self._min_d = None, None
         return changed
 
 

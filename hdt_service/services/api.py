@@ -30,6 +30,7 @@ def bind(host: str, port: int) -> socket.socket:
     family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # inherited by accepted connections
     try:
         sock.bind((host.strip("[]"), port))
         sock.listen(1024)
@@ -69,8 +70,11 @@ class ApiService:
             def capture_signals(self):  # the service's stop event owns the signals
                 return contextlib.nullcontext()
 
+        # No per-message deflate: the same frame goes to every client, compressing it once per client costs more
+        # CPU than loopback or a LAN saves.
         config = uvicorn.Config(self.app, log_config=None, access_log=False, lifespan="on", ws_max_size=1 << 16,
-                                timeout_graceful_shutdown=2, server_header=False)  # fmt: skip
+                                ws_per_message_deflate=False, timeout_graceful_shutdown=2,
+                                server_header=False)  # fmt: skip
         server = self.server = _Server(config)
         watcher = threading.Thread(target=lambda: (stop.wait(), setattr(server, "should_exit", True)),
                                    name="hdt-api-stop", daemon=True)  # fmt: skip
