@@ -15,6 +15,7 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from hdt_service.api.context import ws_context
 from hdt_service.api.fanout import ClientQueue
 from hdt_service.api.streams import LiveStreams, RateError, parse_rate
+from hdt_service.twin import schema as s
 
 router = APIRouter()
 POLICY_VIOLATION, TRY_AGAIN_LATER, UNAVAILABLE = 1008, 1013, 1011
@@ -78,13 +79,17 @@ async def ws_twin(ws: WebSocket) -> None:
 
 @router.websocket("/ws/alerts")
 async def ws_alerts(ws: WebSocket) -> None:
-    """Safety alerts (``hdt.safety/1`` JSON text frames): every change of alert level, protective stop,
-    stale worker or collision, the moment the API receives it."""
+    """Safety alerts (``hdt.safety/1`` JSON text frames): the latest safety state at once, then every change of
+    alert level, protective stop, stale worker or collision, the moment the API receives it."""
     await ws.accept()
     streams = await _admit(ws)
     if streams is None:
         return
     q = streams.alerts.join()
+    live = ws_context(ws).live
+    current = None if live is None else live.latest(live.bus.keys.safety)[0]
+    if current is not None:  # where things stand, then every change
+        q.put(s.encode(current).decode())
     try:
         await _serve(ws, q)
     finally:
