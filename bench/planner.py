@@ -31,6 +31,7 @@ import argparse
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -95,67 +96,76 @@ def collect(task: str, episodes: int, max_states: int) -> list[Snapshot]:
     return out
 
 
-def _ms(ns: list[list[int]]) -> tuple[float, float]:
-    """p50 and p99 (ms) over the states of each state's fastest pass (a preempted pass is slower, never faster)."""
+PARTS = ("whole", "distances", "decision+limit", "ik")
+"""The whole step and its parts, as :func:`time_steps` times them."""
+
+
+def _ms(ns: np.ndarray) -> tuple[float, float]:
+    """p50 and p99 (ms) over the states of each state's fastest pass (a preempted pass is slower, never faster).
+
+    ``ns``: ``(passes, states)`` nanoseconds.
+    """
     a = np.asarray(ns, dtype=np.float64).min(axis=0) / 1e6
     return float(np.percentile(a, 50)), float(np.percentile(a, 99))
 
 
-def time_decisions(ctrl, snaps: list[Snapshot], repeats: int) -> list[list[int]]:
-    """``ctrl.act(state)`` on every snapshot, ``repeats`` passes: nanoseconds per pass and state."""
-    ns: list[list[int]] = []
+def passes(snaps: list[Snapshot], repeats: int, reset: Callable[[], None],
+           timed: Callable[[Snapshot], Any]) -> np.ndarray:
+    """``timed(snapshot)`` (nanoseconds, or a tuple of them) on every snapshot in order, ``repeats`` passes;
+    ``reset()`` at each episode's first state. Returns ``(repeats, states, ...)``."""
+    out = []
     for _ in range(repeats):
-        ns.append([])
+        row = []
         for s in snaps:
             if s.first:
-                ctrl.reset(0)
-            t0 = time.perf_counter_ns()
-            ctrl.act(s.state)
-            ns[-1].append(time.perf_counter_ns() - t0)
-    return ns
+                reset()
+            row.append(timed(s))
+        out.append(row)
+    return np.asarray(out, dtype=np.int64)
 
 
-def time_steps(env, limited, snaps: list[Snapshot], repeats: int) -> dict[str, list[list[int]]]:
-    """The whole step on every snapshot, and its parts: distances + state, decision + limit, command + IK.
+def time_decisions(ctrl, snaps: list[Snapshot], repeats: int) -> np.ndarray:
+    """``ctrl.act(state)`` on every snapshot: ``(repeats, states)`` nanoseconds."""
+    def timed(s: Snapshot) -> int:
+        t0 = time.perf_counter_ns()
+        ctrl.act(s.state)
+        return time.perf_counter_ns() - t0
+
+    return passes(snaps, repeats, lambda: ctrl.reset(0), timed)
+
+
+def time_limit(limited, snaps: list[Snapshot], repeats: int) -> np.ndarray:
+    """The separation limit alone, on the raw controller's action of every snapshot: ``(repeats, states)`` ns."""
+    def timed(s: Snapshot) -> int:
+        action = limited.controller.act(s.state)
+        t0 = time.perf_counter_ns()
+        limited.limit.limit(s.state, action)
+        return time.perf_counter_ns() - t0
+
+    return passes(snaps, repeats, lambda: limited.controller.reset(0), timed)
+
+
+def time_steps(env, limited, snaps: list[Snapshot], repeats: int) -> dict[str, np.ndarray]:
+    """The whole step on every snapshot, and its parts (:data:`PARTS`), each ``(repeats, states)`` ns.
 
     The env is put back to each snapshot, then its own distance pass (``_measure``: ``measure_separations``
     and the ``HRCState``) and its own command step (``_command``: TCP target, damped-least-squares IK)
-    run around the limited controller's ``act``.
+    run around the limited controller's ``act`` (decision + separation limit).
     """
-    parts: dict[str, list[list[int]]] = {"whole": [], "distances": [], "decision+limit": [], "ik": []}
-    for _ in range(repeats):
-        for v in parts.values():
-            v.append([])
-        for s in snaps:
-            if s.first:
-                limited.reset(0)
-            env.q, env.skeleton, env._prev_skeleton = s.q, s.skeleton, s.prev_skeleton
-            env.status, env.closed, env.t_s, env.R_cmd = s.status, s.closed, s.t_s, s.R_cmd
-            t0 = time.perf_counter_ns()
-            env._measure()
-            t1 = time.perf_counter_ns()
-            action = limited.act(env.state)
-            t2 = time.perf_counter_ns()
-            env._command(action.to_array())
-            t3 = time.perf_counter_ns()
-            for k, v in (("whole", t3 - t0), ("distances", t1 - t0), ("decision+limit", t2 - t1), ("ik", t3 - t2)):
-                parts[k][-1].append(v)
-    return parts
+    def timed(s: Snapshot) -> tuple[int, int, int, int]:
+        env.q, env.skeleton, env._prev_skeleton = s.q, s.skeleton, s.prev_skeleton
+        env.status, env.closed, env.t_s, env.R_cmd = s.status, s.closed, s.t_s, s.R_cmd
+        t0 = time.perf_counter_ns()
+        env._measure()
+        t1 = time.perf_counter_ns()
+        action = limited.act(env.state)
+        t2 = time.perf_counter_ns()
+        env._command(action.to_array())
+        t3 = time.perf_counter_ns()
+        return t3 - t0, t1 - t0, t2 - t1, t3 - t2
 
-
-def time_limit(limited, snaps: list[Snapshot], repeats: int) -> list[list[int]]:
-    """The separation limit alone, on the raw controller's action of every snapshot, per pass and state."""
-    ns: list[list[int]] = []
-    for _ in range(repeats):
-        ns.append([])
-        for s in snaps:
-            if s.first:
-                limited.controller.reset(0)
-            action = limited.controller.act(s.state)
-            t0 = time.perf_counter_ns()
-            limited.limit.limit(s.state, action)
-            ns[-1].append(time.perf_counter_ns() - t0)
-    return ns
+    ns = passes(snaps, repeats, lambda: limited.reset(0), timed)
+    return {part: ns[..., k] for k, part in enumerate(PARTS)}
 
 
 def measure_task(task: str, snaps: list[Snapshot], repeats: int, notes: list[str]) -> tuple[list[dict], list[dict]]:
@@ -183,7 +193,7 @@ def measure_task(task: str, snaps: list[Snapshot], repeats: int, notes: list[str
         rows.append({"task": task, "controller": name, "states": len(snaps), "decision_p50_ms": d50,
                      "decision_p99_ms": d99, "limit_p50_ms": l50, "limit_p99_ms": l99, "step_p50_ms": w50,
                      "step_p99_ms": w99, "step_p99_within_2ms": w99 <= TARGET_STEP_P99_MS})
-        for part in ("distances", "decision+limit", "ik"):
+        for part in PARTS[1:]:
             p50, p99 = _ms(parts[part])
             parts_rows.append({"task": task, "controller": name, "part": part, "p50_ms": p50, "p99_ms": p99})
     return rows, parts_rows
