@@ -299,14 +299,15 @@ class FakeCell:
 
 
 @pytest.fixture
-def live(robot) -> Iterator[tuple[Bus, FakeCell, Planner, list, int]]:
-    """A hub bus with a fake robot side, and a planner (constant controller) on a bus of its own."""
+def live(robot, request) -> Iterator[tuple[Bus, FakeCell, Planner, list, int]]:
+    """A hub bus with a fake robot side, and a planner (constant controller, or the param) on a bus of its own."""
     port = free_tcp_port()
     hub = Bus(hub_settings(port), service="hub", hub=True)
     cell = FakeCell(hub, robot)
     settings = node_settings(port).extend(PlannerSettings, planner=PlannerConfig(controller="mpc"))
     node = Bus(settings, service="planner")
-    planner = Planner(settings, node, controller=Constant([-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    controller = getattr(request, "param", None) or Constant([-1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    planner = Planner(settings, node, controller=controller)
     commands: list[tuple[int, s.RobotCommand]] = []
     hub.subscribe(hub.keys.robot_command, lambda d: commands.append((d.t_recv_ns, d.message)), expected=s.RobotCommand)
     stop = threading.Event()
@@ -367,9 +368,37 @@ def test_a_lost_simtwin_liveliness_token_stops_the_robot(live) -> None:
     with Bus(node_settings(port), service="simtwin") as sim:
         sim.declare_alive()
         assert wait_for(lambda: "simtwin" in planner.alive.services(), 5)
+        n = len(commands)
+        assert wait_for(lambda: len(commands) > n + 3, 5)  # a few ticks saw the token up
         assert _moving(commands)
     assert wait_for(lambda: commands[-1][1].mode == "stop", 5)
     assert "simtwin liveliness lost" in planner.last_assessment.reasons
+
+
+class Failing(Constant):
+    """A controller whose decisions raise (a bug), until told otherwise."""
+
+    def __init__(self) -> None:
+        super().__init__([-1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        self.failing = True
+
+    def act(self, state) -> Action:
+        if self.failing:
+            raise RuntimeError("solver exploded")
+        return super().act(state)
+
+
+@pytest.mark.parametrize("live", [Failing()], indirect=True)
+def test_a_failing_controller_is_a_protective_stop_not_the_end_of_the_loop(live) -> None:
+    hub, _cell, planner, commands, _port = live
+    safety = []
+    hub.subscribe(hub.keys.safety, lambda d: safety.append(d.message), expected=s.SafetyState)
+    assert wait_for(lambda: _moving(commands), 10)  # idle: no decisions yet
+    hub.publisher(hub.keys.task("t1")).put(_task())
+    assert wait_for(lambda: safety and "solver exploded" in safety[-1].reason, 10)
+    assert commands[-1][1].mode == "stop"
+    planner.controller.failing = False
+    assert wait_for(lambda: commands[-1][1].controller == "mpc" and _moving(commands), 5)
 
 
 def test_the_planner_publishes_safety_and_plan_every_tick(live) -> None:

@@ -198,9 +198,14 @@ class Planner:
         self._substep = 0
         self._stopped = True
         self._deadline_ns: int | None = None
+        self._fault = ""  # why the last decision failed ('' if it did not): a stop until the next one
+        self._fault_logged = -float("inf")
         self._seq = {"command": 0, "plan": 0, "safety": 0, "progress": 0}
         self.ticks = self.reactions = self.stops = 0
         self.decision_ms: deque[float] = deque(maxlen=1000)
+        self.reaction_ms: deque[float] = deque(maxlen=1000)  # skeleton received (Zenoh) -> its command sent
+        self._skeleton_recv_ns = 0
+        self._reacted_to = 0
         self.last_assessment: Assessment | None = None
         k = bus.keys
         self._cmd_pub = bus.publisher(k.robot_command, congestion="block")
@@ -217,6 +222,8 @@ class Planner:
     def _on_skeleton(self, d: Delivery) -> None:
         with self._lock:
             fresh = self.tracks.update(d.message)
+            if fresh:
+                self._skeleton_recv_ns = d.t_recv_ns
         if fresh and self.cfg.react_to_skeletons:
             self._wake.set()
 
@@ -262,6 +269,10 @@ class Planner:
                 self._decide(a)
         cmd, decision, reason = self._command(a, now_ns)
         self._cmd_pub.put(cmd)
+        recv = self._skeleton_recv_ns
+        if not tick and recv > self._reacted_to:
+            self._reacted_to = recv
+            self.reaction_ms.append((time.time_ns() - recv) / 1e6)
         self._stopped = cmd.mode == "stop"
         self.stops += self._stopped
         self._publish_safety(a, cmd, decision, reason, contact, now_ns)
@@ -292,10 +303,16 @@ class Planner:
     def _decide(self, a: Assessment) -> None:
         self._substep = 0
         if not self.tracker.working or a.state is None:
-            self._action = None
+            self._action, self._fault = None, ""
             return
         t = time.perf_counter()
-        self._action = self.controller.act(a.state)
+        try:
+            self._action, self._fault = self.controller.act(a.state), ""
+        except Exception as e:  # a controller bug must not end the safety loop: stop, say why, try again next time
+            self._action, self._fault = None, f"controller {self.controller.name} failed: {type(e).__name__}: {e}"
+            if time.monotonic() - self._fault_logged >= 5.0:
+                self._fault_logged = time.monotonic()
+                log.exception("decision failed; protective stop until a decision succeeds")
         self.decision_ms.append((time.perf_counter() - t) * 1e3)
         self._decision_t_ns = time.time_ns()
 
@@ -310,8 +327,9 @@ class Planner:
             limited, decision = self.limit.limit(a.state, action or Action(np.zeros(6), controller="idle"))
         seq = self._seq["command"] = self._seq["command"] + 1
         name = action.controller if action is not None else self.cfg.controller
-        if a.reasons or limited is None or limited.stop:
-            reason = "; ".join(a.reasons) if a.reasons else (decision.reason if decision else "no state")
+        reasons = (*a.reasons, self._fault) if self._fault else a.reasons
+        if reasons or limited is None or limited.stop:
+            reason = "; ".join(reasons) if reasons else (decision.reason if decision else "no state")
             # a protective stop holds the arm and leaves the gripper as it is (a held object stays held)
             return s.RobotCommand(t_ns=now_ns, seq=seq, mode="stop", speed_scale=0.0, controller=name[:64]), \
                 decision, reason
@@ -402,10 +420,10 @@ class Planner:
         log.info("stopping: %s", self.status_line())
 
     def status_line(self) -> str:
-        ms = np.asarray(self.decision_ms)
         a = self.last_assessment
-        dec = f"decision p50 {np.percentile(ms, 50):.1f} ms, p99 {np.percentile(ms, 99):.1f} ms" if len(ms) else \
-            "no decisions"
+        dec = ", ".join(f"{what} p50 {np.percentile(ms, 50):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms"
+                        for what, ms in (("decision", self.decision_ms), ("reaction", self.reaction_ms)) if len(ms))
+        dec = dec or "no decisions"
         task = self.tracker.active.id if self.tracker.active is not None else "none"
         why = "; ".join(a.reasons) if a is not None and a.reasons else "-"
         return (f"{self.ticks} ticks, {self.reactions} reactions, {self.stops} stop commands; {dec}; task {task}; "
