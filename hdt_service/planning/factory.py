@@ -37,8 +37,9 @@ def _policy(task: str, kind: str, path: str | Path | None, env_config: EnvConfig
 
     folder = Path(path) if path is not None else shipped_policy(task, kind)
     if not folder.exists():
+        cli_task = {"pick_place": "pick-place", "button_press": "button", "drawer_open": "drawer"}.get(task, task)
         raise PolicyError(f"no {kind} policy for {task}: {folder} does not exist (train one with "
-                          f"`hdt train policy --task {task.replace('_', '-')} --out DIR` and pass it)")
+                          f"`hdt train policy --task {cli_task} --out DIR` and pass it)")
     ctrl = PolicyController(folder, env_config, name=name)
     if ctrl.cfg.task != task:
         raise PolicyError(f"{folder} was trained for {ctrl.cfg.task}, not {task}")

@@ -40,9 +40,12 @@ from hdt_service.sim.distance import capsule_distance_matrix
 from hdt_service.sim.env import EnvConfig
 from hdt_service.sim.human import HUMAN_RADII
 from hdt_service.sim.robot import UR3, load_ur3
-from hdt_service.sim.state import HRCState, Obstacles, cell_obstacles
+from hdt_service.sim.state import HRCState, Obstacles, cell_obstacles, measure_separations
 
 _DOWN = np.diag([1.0, -1.0, -1.0])  # tool z pointing down, tool x along world +x (the env's home orientation)
+KEEP_CLEAR_M = 0.003
+"""Gap to the obstacles and the bench that an executed step must keep (the grasp brings the fingers
+within a centimetre of the board), metres."""
 
 
 @dataclass(frozen=True)
@@ -203,14 +206,16 @@ class MPCController:
                 rows.append((n @ self.robot.point_jacobian(int(i), pa), float(gaps[i, j]) - margin, growth))
         plane = self.obstacles.plane_z
         if plane is not None:
+            # both ends of every low capsule: a capsule turning about its middle lowers one end
             low = r.plane_capsules
             zs = segs[low, :, 2] - rad[low, None] - plane
-            for k in np.argsort(zs.min(axis=1))[:2]:
-                i, e = int(low[k]), int(np.argmin(zs[k]))
-                if zs[k, e] > cfg.influence_m:
-                    continue
-                pa = segs[i, e]
-                rows.append((self.robot.point_jacobian(i, pa)[2], float(zs[k, e]) - cfg.obstacle_margin_m, 0.0))
+            for k in np.argsort(zs.min(axis=1))[: cfg.max_pairs]:
+                i = int(low[k])
+                for e in range(2):
+                    if zs[k, e] > cfg.influence_m:
+                        continue
+                    rows.append((self.robot.point_jacobian(i, segs[i, e])[2], float(zs[k, e]) - cfg.obstacle_margin_m,
+                                 0.0))
         return rows
 
     # -- the QP ------------------------------------------------------------------
@@ -228,8 +233,26 @@ class MPCController:
         self._last_dq = dq
         self.predicted_tcp = self._predict(p, Jp)
         dp, dw = Jp @ dq, Jw @ dq
-        delta = np.concatenate([dp / self.env.beta_pos_m, dw / self.env.beta_rot_rad])
-        return Action(np.clip(delta, -1.0, 1.0), 1.0 if self.closed else -1.0, controller=self.name)
+        delta = np.clip(np.concatenate([dp / self.env.beta_pos_m, dw / self.env.beta_rot_rad]), -1.0, 1.0)
+        delta = self._keep_clear(q, p, R, delta)
+        return Action(delta, 1.0 if self.closed else -1.0, controller=self.name)
+
+    def _keep_clear(self, q: np.ndarray, p: np.ndarray, R: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        """``delta``, shortened until the robot's own IK step along it keeps clear of the obstacles and the bench.
+
+        The QP plans joint steps, but the step is executed as a TCP step through the robot's damped
+        IK, which bends differently near a singularity (a folded wrist near the base): one predicted
+        IK step catches a step that would put a link on the bench (the QP's linearisation cannot).
+        """
+        r, env = self.robot, self.env
+        now = measure_separations(r, q, (), self.obstacles).d_ro
+        need = min(now, KEEP_CLEAR_M)  # never closer than this, and never closer than now once inside it
+        for scale in (1.0, 0.5, 0.25):
+            d = delta * scale
+            q_next = r.ik_step(q, p + env.beta_pos_m * d[:3], pin.exp3(env.beta_rot_rad * d[3:]) @ R, dt=self.dt)
+            if measure_separations(r, q_next, (), self.obstacles).d_ro >= need:
+                return d
+        return np.zeros(6)
 
     def _predict(self, p: np.ndarray, Jp: np.ndarray) -> np.ndarray | None:
         """The TCP path ``(N, 3)`` world metres the last solution predicts (linearised at the joints), or None."""
