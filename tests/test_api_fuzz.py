@@ -9,7 +9,7 @@ from urllib.parse import quote
 import pytest
 import websockets
 from api_server import running_api
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 
@@ -90,6 +90,7 @@ def test_authorization_headers_never_cause_a_500(api, http, header) -> None:
 
 
 @fuzz(15)
+@example(rate="é" * 40)  # a refusal's reason must fit a close frame (123 bytes of UTF-8)
 @given(rate=query_values | st.floats(allow_nan=True, allow_infinity=True).map(str))
 def test_websocket_rates_are_streamed_or_refused_with_1008(api, rate) -> None:
     async def one() -> None:

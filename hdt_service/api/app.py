@@ -63,7 +63,7 @@ def create_app(settings: Settings, bus: Bus | None = None, *, adaptation_runner:
 
     cfg = _section(settings)
     token, generated = resolve_token(cfg, getattr(settings, "api_token", None))
-    store = Store(cfg.db)
+    store = Store(cfg.db, cfg.synchronous)
     registry = Registry()
     ws_dropped = registry.counter("hdt_api_ws_dropped_total", "websocket frames dropped for slow clients "
                                   "(drop-oldest), by stream", ("stream",))  # fmt: skip

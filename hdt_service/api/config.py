@@ -9,6 +9,7 @@ from __future__ import annotations
 import ipaddress
 import secrets
 from pathlib import Path
+from typing import Literal
 
 from pydantic import BaseModel, Field, SecretStr
 
@@ -24,6 +25,8 @@ class ApiConfig(BaseModel):
         host: address the HTTP server binds (loopback by default; any other needs a token).
         port: TCP port of the HTTP server (0: the OS picks one, for tests and benchmarks).
         db: the SQLite task store (created with its folder on first use; WAL mode).
+        synchronous: ``normal``: an acknowledged write survives the server being killed (``kill -9``);
+            ``full``: it survives an operating-system crash or power cut too (an fsync per write).
         cors_origins: origins allowed to call the API from a browser; empty (the default): CORS off.
         max_body_bytes: larger request bodies are refused with 413.
         ws_queue: frames a ``/ws/twin`` client may have waiting; a slower client loses its oldest ones.
@@ -36,6 +39,7 @@ class ApiConfig(BaseModel):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
     db: Path = Path("runs/api/hdt.db")
+    synchronous: Literal["normal", "full"] = "normal"
     cors_origins: list[str] = Field(default_factory=list)
     max_body_bytes: int = Field(MIB, ge=1024, le=64 * MIB)
     ws_queue: int = Field(4, ge=1, le=1024)

@@ -48,7 +48,7 @@ class ApiContext:
         return self.live
 
 
-def context(request: Request) -> ApiContext:
+async def context(request: Request) -> ApiContext:
     return request.app.state.ctx
 
 

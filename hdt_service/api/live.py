@@ -1,11 +1,13 @@
 """What the API hears on the bus: the cell's latest state, who is alive, safety alerts, task progress.
 
 One subscription to ``hdt/<cell>/**`` feeds a :class:`~hdt_service.twin.state.TwinState` (the same
-store and snapshot as ``hdt serve twin``), counts messages and their bus latency per stream for
-``/metrics``, turns safety states into incidents (:class:`IncidentTracker`) and alerts, and hands
-the planner's task progress (``hdt.task_progress/1`` on ``hdt/<cell>/task/<id>/progress``) to the
-task manager: without a planner, a task stays ``queued``. Handlers run on the subscription's worker
-thread; alert listeners must only hand the alert over (the app posts it to the event loop).
+store and snapshot as ``hdt serve twin``; task assignments and progress go to a second one with its
+own bound, so a flood of tasks never crowds a worker's skeleton out of the API's view), counts
+messages and their bus latency per stream for ``/metrics``, turns safety states into incidents
+(:class:`IncidentTracker`) and alerts, and hands the planner's task progress (``hdt.task_progress/1``
+on ``hdt/<cell>/task/<id>/progress``) to the task manager: without a planner, a task stays
+``queued``. Handlers run on the subscription's worker thread; alert listeners must only hand the
+alert over (the app posts it to the event loop).
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+
+import msgspec
 
 from hdt_service.api.prometheus import Registry
 from hdt_service.api.store import Store
@@ -83,6 +87,7 @@ class LiveTwin:
         self.bus = bus
         self.tasks = tasks
         self.state = TwinState.from_settings(settings)
+        self.task_state = TwinState.from_settings(settings)
         self.incidents = IncidentTracker(tasks.store)
         self.alert_listeners: list[Callable[[s.SafetyState, bytes], None]] = []
         self._messages = registry.counter("hdt_api_bus_messages_total", "valid bus messages received, by stream",
@@ -101,7 +106,7 @@ class LiveTwin:
 
     def _on_message(self, d: Delivery) -> None:
         msg = d.message
-        self.state.record(d.key, msg, d.t_recv_ns)
+        (self.task_state if isinstance(msg, s.Task | s.TaskProgress) else self.state).record(d.key, msg, d.t_recv_ns)
         stream = type(msg).short
         self._messages.inc(stream=stream)
         self._latency.observe(max(0.0, (d.t_recv_ns - msg.t_ns) / NS), stream=stream)
@@ -129,8 +134,13 @@ class LiveTwin:
         """The cell as the API holds it now (the message ``hdt/<cell>/twin`` answers)."""
         with self._snap_lock:
             seq, self._snap_seq = self._snap_seq, self._snap_seq + 1
-        return self.state.snapshot(time.time_ns(), cell=self.settings.cell, counters=self.sub.stats(),
+        now = time.time_ns()
+        snap = self.state.snapshot(now, cell=self.settings.cell, counters=self.sub.stats(),
                                    alive=self.alive.services(), seq=seq)  # fmt: skip
+        tasks = self.task_state.entries(now)
+        if not tasks:
+            return snap
+        return msgspec.structs.replace(snap, streams=dict(sorted({**snap.streams, **tasks}.items())))
 
     def latest(self, key: str) -> tuple[s.Message | None, float | None, bool]:
         """The key's latest message, its age (seconds) and whether it is stale (or never came)."""

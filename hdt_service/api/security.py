@@ -24,7 +24,7 @@ bearer = HTTPBearer(auto_error=False, description="the API token: hdt serve api 
                     "one it generated and printed at start")  # fmt: skip
 
 
-def require_token(request: Request, credentials: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
+async def require_token(request: Request, credentials: HTTPAuthorizationCredentials | None = Depends(bearer)) -> None:
     """401 without a bearer token, 403 with a wrong one."""
     if credentials is None:
         raise HTTPException(401, "this endpoint needs 'Authorization: Bearer TOKEN' (the API token)",

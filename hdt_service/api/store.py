@@ -6,14 +6,18 @@ protective stop, from its start to its end), ``recordings`` (an index of bus rec
 interval: data about files, never opened here) and ``adaptations`` (requests to adapt the policy
 on a recorded interval).
 
-Durability: every write is one transaction committed before the method returns, with
-``synchronous=FULL``: the WAL is fsynced at each commit, so a write the API acknowledged survives
-``kill -9`` of the server (and a power cut). ``PRAGMA user_version`` holds the schema version;
+Durability: every write is one transaction committed to the WAL before the method returns, so a write
+the API acknowledged survives ``kill -9`` of the server (the bytes are in the operating system's
+hands). ``synchronous="normal"`` (the default) leaves the fsync to the checkpoints: an operating system
+crash or power cut may then lose the last commits, never the file's consistency. ``"full"`` fsyncs the
+WAL at every commit and survives those too, at the price of the disk's fsync latency on every write
+(measured in ``docs/benchmarks/api.md``). ``PRAGMA user_version`` holds the schema version;
 :data:`MIGRATIONS` bring an older file up to date in order, each in its own transaction, and a
 file from a newer hdt (a higher version) is refused with :class:`StoreError` rather than guessed at.
 
-One connection, guarded by a lock (SQLite serialises writers anyway); methods are safe to call
-from FastAPI's worker threads.
+One write connection with group commit (writes that arrive during a commit go together into the
+next one: one fsync for all of them), and one read connection per thread (WAL lets readers run
+beside the writer, so a read never waits for a commit); methods are safe to call from any thread.
 """
 
 from __future__ import annotations
@@ -22,11 +26,11 @@ import json
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, TypeVar
 
 MIGRATIONS: tuple[str, ...] = (
     # 1: tasks and their events
@@ -93,6 +97,7 @@ MIGRATIONS: tuple[str, ...] = (
 """Schema version ``n`` is reached by running ``MIGRATIONS[n - 1]`` on a file at version ``n - 1``."""
 
 SCHEMA_VERSION = len(MIGRATIONS)
+T = TypeVar("T")
 
 
 class StoreError(RuntimeError):
@@ -162,26 +167,45 @@ _TASK_COLUMNS = ("id, kind, target, priority, assignee, state, created_ns, updat
                  "reason, progress, stage")  # fmt: skip
 
 
+_ORDERS = {"newest": "created_ns DESC, id", "oldest": "created_ns, id", "priority": "priority DESC, created_ns, id"}
+
+
 def _task(row: Sequence[Any]) -> TaskRow:
     values = list(row)
     values[2] = json.loads(values[2])
     return TaskRow(*values)
 
 
-class Store:
-    """The SQLite file at ``path`` (created, with its folder, when missing), migrated to :data:`SCHEMA_VERSION`."""
+Synchronous = Literal["normal", "full"]
 
-    def __init__(self, path: Path | str) -> None:
+
+class Store:
+    """The SQLite file at ``path`` (created, with its folder, when missing), migrated to :data:`SCHEMA_VERSION`.
+
+    ``synchronous``: ``normal`` (acknowledged writes survive the process being killed) or ``full`` (they
+    survive a power cut too); see the module docstring.
+    """
+
+    def __init__(self, path: Path | str, synchronous: Synchronous = "normal") -> None:
         self.path = Path(path)
+        if synchronous not in ("normal", "full"):
+            raise ValueError(f"synchronous must be 'normal' or 'full', got {synchronous!r}")
+        self.synchronous = synchronous
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=10.0)
         except (OSError, sqlite3.Error) as e:
             raise StoreError(f"cannot open the task store {self.path}: {e}") from None
         self._lock = threading.Lock()
+        self._local = threading.local()
+        self._readers: list[sqlite3.Connection] = []
+        self._readers_lock = threading.Lock()
+        self._pending: list[tuple[Callable[[sqlite3.Connection], Any], Future]] = []
+        self._pending_lock = threading.Lock()
+        self._committing = False
         try:
             mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
-            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.execute(f"PRAGMA synchronous={synchronous.upper()}")
             self._db.execute("PRAGMA foreign_keys=ON")
             self.migrate()
         except sqlite3.DatabaseError as e:
@@ -219,27 +243,66 @@ class Store:
                     raise
             return have
 
-    @contextmanager
-    def _write(self) -> Iterator[sqlite3.Connection]:
-        """One write transaction, committed (fsynced) before the caller goes on."""
-        with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                yield self._db
-            except BaseException:
-                self._db.execute("ROLLBACK")
-                raise
-            self._db.execute("COMMIT")
+    def _write(self, work: Callable[[sqlite3.Connection], T]) -> T:
+        """Run ``work(db)`` in a write transaction; return its result once the transaction is committed.
+
+        Group commit: writes that arrive while a commit is under way are committed together in the next
+        transaction (each in its own savepoint, so one failing write leaves the others), one fsync for
+        all of them under ``synchronous=full``. The first waiting caller commits the batch; the others
+        wait for it.
+        """
+        done: Future[T] = Future()
+        with self._pending_lock:
+            self._pending.append((work, done))
+            lead, self._committing = not self._committing, True
+        if lead:
+            self._commit_batches()
+        return done.result()
+
+    def _commit_batches(self) -> None:
+        while True:
+            with self._pending_lock:
+                batch, self._pending = self._pending, []
+                if not batch:
+                    self._committing = False
+                    return
+            outcomes: list[tuple[Future, Any, BaseException | None]] = []
+            with self._lock:
+                try:
+                    self._db.execute("BEGIN IMMEDIATE")
+                    for work, done in batch:
+                        self._db.execute("SAVEPOINT w")
+                        try:
+                            outcomes.append((done, work(self._db), None))
+                        except Exception as e:
+                            self._db.execute("ROLLBACK TO w")
+                            outcomes.append((done, None, e))
+                        self._db.execute("RELEASE w")
+                    self._db.execute("COMMIT")
+                except BaseException as e:  # the transaction itself failed: nothing of it was written
+                    if self._db.in_transaction:
+                        self._db.execute("ROLLBACK")
+                    outcomes = [(done, None, e) for _, done in batch]
+            for done, result, error in outcomes:
+                if error is None:
+                    done.set_result(result)
+                else:
+                    done.set_exception(error)
 
     def _read(self, sql: str, params: Sequence[Any] = ()) -> list[tuple]:
-        with self._lock:
-            return self._db.execute(sql, params).fetchall()
+        """A query on this thread's read connection (opened on first use, read-only)."""
+        db = getattr(self._local, "db", None)
+        if db is None:
+            db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, check_same_thread=False, timeout=10.0)
+            self._local.db = db
+            with self._readers_lock:
+                self._readers.append(db)
+        return db.execute(sql, params).fetchall()
 
     def writable(self) -> bool:
         """True when a write transaction can be taken now (``/readyz``)."""
         try:
-            with self._write() as db:
-                db.execute("SELECT 1")
+            self._write(lambda db: db.execute("SELECT 1"))
         except sqlite3.Error:
             return False
         return True
@@ -247,14 +310,17 @@ class Store:
     # tasks ----------------------------------------------------------------
     def create_task(self, row: TaskRow, event: str = "assigned", detail: str = "") -> TaskRow:
         """Insert a new task and its first event in one transaction."""
-        with self._write() as db:
+
+        def work(db: sqlite3.Connection) -> TaskRow:
             db.execute(f"INSERT INTO tasks ({_TASK_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                        (row.id, row.kind, json.dumps(row.target), row.priority, row.assignee, row.state,
                         row.created_ns, row.updated_ns, row.started_ns, row.finished_ns, row.reason, row.progress,
                         row.stage))  # fmt: skip
             db.execute("INSERT INTO task_events (task_id, t_ns, event, state, detail) VALUES (?, ?, ?, ?, ?)",
                        (row.id, row.created_ns, event, row.state, detail))  # fmt: skip
-        return row
+            return row
+
+        return self._write(work)
 
     def update_task(self, task_id: str, *, event: str, detail: str = "", t_ns: int | None = None,
                     **changes: Any) -> TaskRow | None:  # fmt: skip
@@ -263,7 +329,8 @@ class Store:
         allowed = {"state", "started_ns", "finished_ns", "reason", "progress", "stage"}
         if set(changes) - allowed:
             raise ValueError(f"cannot change {sorted(set(changes) - allowed)} of a task")
-        with self._write() as db:
+
+        def work(db: sqlite3.Connection) -> TaskRow | None:
             cur = db.execute("SELECT state FROM tasks WHERE id = ?", (task_id,)).fetchone()
             if cur is None:
                 return None
@@ -272,17 +339,21 @@ class Store:
                        (t_ns, *changes.values(), task_id))  # fmt: skip
             db.execute("INSERT INTO task_events (task_id, t_ns, event, state, detail) VALUES (?, ?, ?, ?, ?)",
                        (task_id, t_ns, event, changes.get("state", cur[0]), detail))  # fmt: skip
-            out = db.execute(f"SELECT {_TASK_COLUMNS} FROM tasks WHERE id = ?", (task_id,)).fetchone()
-        return _task(out)
+            return _task(db.execute(f"SELECT {_TASK_COLUMNS} FROM tasks WHERE id = ?", (task_id,)).fetchone())
+
+        return self._write(work)
 
     def task(self, task_id: str) -> TaskRow | None:
         rows = self._read(f"SELECT {_TASK_COLUMNS} FROM tasks WHERE id = ?", (task_id,))
         return _task(rows[0]) if rows else None
 
     def tasks(self, *, states: Sequence[str] = (), kind: str | None = None, assignee: str | None = None,
-              since_ns: int | None = None, until_ns: int | None = None, limit: int = 100,
-              offset: int = 0) -> list[TaskRow]:  # fmt: skip
-        """Tasks newest first, filtered by state, kind, assignee and creation time ``[since_ns, until_ns)``."""
+              since_ns: int | None = None, until_ns: int | None = None, limit: int = 100, offset: int = 0,
+              order: str = "newest") -> list[TaskRow]:  # fmt: skip
+        """Tasks filtered by state, kind, assignee and creation time ``[since_ns, until_ns)``.
+
+        ``order``: ``newest`` first (the default), ``oldest`` first, or ``priority`` (highest, then oldest).
+        """
         where, params = _interval("created_ns", since_ns, until_ns)
         if states:
             where.append(f"state IN ({', '.join('?' * len(states))})")
@@ -291,7 +362,7 @@ class Store:
             if value is not None:
                 where.append(f"{col} = ?")
                 params.append(value)
-        sql = f"SELECT {_TASK_COLUMNS} FROM tasks{_where(where)} ORDER BY created_ns DESC, id LIMIT ? OFFSET ?"
+        sql = f"SELECT {_TASK_COLUMNS} FROM tasks{_where(where)} ORDER BY {_ORDERS[order]} LIMIT ? OFFSET ?"
         return [_task(r) for r in self._read(sql, (*params, limit, offset))]
 
     def count_by_state(self) -> dict[str, int]:
@@ -304,22 +375,22 @@ class Store:
 
     # safety ---------------------------------------------------------------
     def open_incident(self, t_ns: int, alert: str, protective_stop: bool, d_rh: float | None, reason: str) -> int:
-        with self._write() as db:
-            cur = db.execute("INSERT INTO safety_incidents (t_start_ns, alert, protective_stop, min_d_rh, reason) "
-                             "VALUES (?, ?, ?, ?, ?)", (t_ns, alert, int(protective_stop), d_rh, reason))  # fmt: skip
-            return int(cur.lastrowid)
+        return self._write(lambda db: int(db.execute(
+            "INSERT INTO safety_incidents (t_start_ns, alert, protective_stop, min_d_rh, reason) "
+            "VALUES (?, ?, ?, ?, ?)",
+            (t_ns, alert, int(protective_stop), d_rh, reason)).lastrowid))  # fmt: skip
 
     def update_incident(self, incident_id: int, *, alert: str, protective_stop: bool, d_rh: float | None,
                         t_end_ns: int | None = None) -> None:  # fmt: skip
         """Raise the incident's worst level and stop flag, lower its min distance; close it with ``t_end_ns``."""
         order = "CASE alert WHEN 'stop' THEN 3 WHEN 'slow' THEN 2 WHEN 'warning' THEN 1 ELSE 0 END"
         new = {"stop": 3, "slow": 2, "warning": 1}.get(alert, 0)
-        with self._write() as db:
-            db.execute(f"UPDATE safety_incidents SET alert = CASE WHEN {order} < ? THEN ? ELSE alert END, "
-                       "protective_stop = MAX(protective_stop, ?), "
-                       "min_d_rh = CASE WHEN ? IS NULL THEN min_d_rh WHEN min_d_rh IS NULL THEN ? "
-                       "ELSE MIN(min_d_rh, ?) END, t_end_ns = COALESCE(?, t_end_ns) WHERE id = ?",
-                       (new, alert, int(protective_stop), d_rh, d_rh, d_rh, t_end_ns, incident_id))  # fmt: skip
+        self._write(lambda db: db.execute(
+            f"UPDATE safety_incidents SET alert = CASE WHEN {order} < ? THEN ? ELSE alert END, "
+            "protective_stop = MAX(protective_stop, ?), "
+            "min_d_rh = CASE WHEN ? IS NULL THEN min_d_rh WHEN min_d_rh IS NULL THEN ? "
+            "ELSE MIN(min_d_rh, ?) END, t_end_ns = COALESCE(?, t_end_ns) WHERE id = ?",
+            (new, alert, int(protective_stop), d_rh, d_rh, d_rh, t_end_ns, incident_id)))  # fmt: skip
 
     def incidents(self, *, since_ns: int | None = None, until_ns: int | None = None, limit: int = 100
                   ) -> list[IncidentRow]:  # fmt: skip
@@ -331,15 +402,14 @@ class Store:
 
     def close_open_incidents(self, t_ns: int) -> None:
         """Close incidents a previous run left open (it stopped without seeing them end)."""
-        with self._write() as db:
-            db.execute("UPDATE safety_incidents SET t_end_ns = ? WHERE t_end_ns IS NULL", (t_ns,))
+        self._write(lambda db: db.execute("UPDATE safety_incidents SET t_end_ns = ? WHERE t_end_ns IS NULL", (t_ns,)))
 
     # recordings -----------------------------------------------------------
     def add_recording(self, path: str, t_start_ns: int, t_end_ns: int, note: str = "") -> RecordingRow:
-        with self._write() as db:
-            cur = db.execute("INSERT INTO recordings (path, t_start_ns, t_end_ns, note) VALUES (?, ?, ?, ?)",
-                             (path, t_start_ns, t_end_ns, note))  # fmt: skip
-            return RecordingRow(int(cur.lastrowid), path, t_start_ns, t_end_ns, note)
+        ident = self._write(lambda db: int(db.execute(
+            "INSERT INTO recordings (path, t_start_ns, t_end_ns, note) VALUES (?, ?, ?, ?)",
+            (path, t_start_ns, t_end_ns, note)).lastrowid))  # fmt: skip
+        return RecordingRow(ident, path, t_start_ns, t_end_ns, note)
 
     def recordings(self, *, since_ns: int | None = None, until_ns: int | None = None, limit: int = 100
                    ) -> list[RecordingRow]:  # fmt: skip
@@ -351,15 +421,14 @@ class Store:
     # adaptations ----------------------------------------------------------
     def add_adaptation(self, request: dict[str, Any], state: str, detail: str) -> AdaptationRow:
         t_ns = time.time_ns()
-        with self._write() as db:
-            cur = db.execute("INSERT INTO adaptations (t_ns, request, state, detail) VALUES (?, ?, ?, ?)",
-                             (t_ns, json.dumps(request), state, detail))  # fmt: skip
-            return AdaptationRow(int(cur.lastrowid), t_ns, request, state, detail, None)
+        ident = self._write(lambda db: int(db.execute(
+            "INSERT INTO adaptations (t_ns, request, state, detail) VALUES (?, ?, ?, ?)",
+            (t_ns, json.dumps(request), state, detail)).lastrowid))  # fmt: skip
+        return AdaptationRow(ident, t_ns, request, state, detail, None)
 
     def update_adaptation(self, ident: int, state: str, detail: str, result: dict[str, Any] | None = None) -> None:
-        with self._write() as db:
-            db.execute("UPDATE adaptations SET state = ?, detail = ?, result = ? WHERE id = ?",
-                       (state, detail, None if result is None else json.dumps(result), ident))  # fmt: skip
+        self._write(lambda db: db.execute("UPDATE adaptations SET state = ?, detail = ?, result = ? WHERE id = ?",
+                                          (state, detail, None if result is None else json.dumps(result), ident)))
 
     def adaptations(self, limit: int = 100) -> list[AdaptationRow]:
         rows = self._read("SELECT id, t_ns, request, state, detail, result FROM adaptations ORDER BY id DESC "
@@ -371,6 +440,10 @@ class Store:
         return _adaptation(rows[0]) if rows else None
 
     def close(self) -> None:
+        with self._readers_lock:
+            for db in self._readers:
+                db.close()
+            self._readers.clear()
         with self._lock:
             self._db.close()
 

@@ -32,10 +32,10 @@ def parse_rate(text: str | None, default: float = 10.0) -> float:
     try:
         rate = float(text)
     except ValueError:
-        raise RateError(f"rate must be a number of Hz from {MIN_RATE_HZ:g} to {MAX_RATE_HZ:g}, got {text[:32]!r}"
+        raise RateError(f"rate must be a number of Hz from {MIN_RATE_HZ:g} to {MAX_RATE_HZ:g}, got {text[:24]!a}"
                         ) from None  # fmt: skip
     if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:  # NaN fails this too
-        raise RateError(f"rate must be from {MIN_RATE_HZ:g} to {MAX_RATE_HZ:g} Hz, got {text[:32]}")
+        raise RateError(f"rate must be from {MIN_RATE_HZ:g} to {MAX_RATE_HZ:g} Hz, got {text[:24]!a}")
     return round(rate, 1)
 
 

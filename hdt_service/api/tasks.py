@@ -3,7 +3,8 @@
 The API is the one publisher of ``hdt/<cell>/task/<id>`` (``hdt.task/1``). Every change of a task
 (assigned, accepted, a stage, succeeded, failed, cancelled) is written to the store first, then
 published with the bus status of :data:`~hdt_service.api.models.TO_BUS`; tasks that are not finished
-are published again every ``task_republish_s`` seconds, so a planner that starts later hears them.
+are published again every ``task_republish_s`` seconds (the running ones and the head of the queue), so
+a planner that starts later hears them.
 
 Progress comes from the planner on ``hdt/<cell>/task/<id>/progress``. :func:`next_state` is the
 state machine: ``accepted`` and ``stage`` move a task to ``running``; ``succeeded``, ``failed`` and
@@ -29,6 +30,8 @@ NS = 1_000_000_000
 PROGRESS_STATES: dict[str, str] = {"accepted": "running", "stage": "running", "running": "running",
                                    "succeeded": "succeeded", "failed": "failed", "cancelled": "cancelled"}  # fmt: skip
 """Planner progress event -> the API state it moves a task to."""
+REPUBLISH_QUEUED = 32
+"""Queued tasks published again each ``task_republish_s``: the next in line (priority, then age)."""
 
 
 class TaskConflictError(Exception):
@@ -151,16 +154,21 @@ class TaskManager:
             log.exception("publishing task %s failed", row.id)
 
     def republish_open(self) -> int:
-        """Publish every task that is not finished again; return how many."""
-        rows = self.store.tasks(states=("queued", "running"), limit=1000)
+        """Publish the running tasks and the next :data:`REPUBLISH_QUEUED` queued ones again; return how many.
+
+        Only the head of the queue: a planner takes one task at a time, and a long queue must not turn
+        every republishing tick into a burst of messages.
+        """
+        rows = self.store.tasks(states=("running",), limit=REPUBLISH_QUEUED)
+        rows += self.store.tasks(states=("queued",), limit=REPUBLISH_QUEUED, order="priority")
         for row in rows:
             self.publish(row)
         return len(rows)
 
     def current(self) -> TaskRow | None:
         """The running task (the oldest), else the queued task of highest priority (then the oldest)."""
-        running = self.store.tasks(states=("running",), limit=1000)
+        running = self.store.tasks(states=("running",), limit=1, order="oldest")
         if running:
-            return min(running, key=lambda r: r.created_ns)
-        queued = self.store.tasks(states=("queued",), limit=1000)
-        return min(queued, key=lambda r: (-r.priority, r.created_ns)) if queued else None
+            return running[0]
+        queued = self.store.tasks(states=("queued",), limit=1, order="priority")
+        return queued[0] if queued else None

@@ -48,7 +48,7 @@ def start(req: m.AdaptationCreate, ctx: ApiContext = Depends(context)) -> m.Adap
 
 
 @router.get("", response_model=list[m.AdaptationView], summary="Adaptation requests, newest first")
-def list_adaptations(ctx: ApiContext = Depends(context),
+async def list_adaptations(ctx: ApiContext = Depends(context),
                      limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[m.AdaptationView]:  # fmt: skip
     return [adaptation_view(r) for r in ctx.store.adaptations(limit)]
 
@@ -56,7 +56,7 @@ def list_adaptations(ctx: ApiContext = Depends(context),
 @router.get("/{ident}", response_model=m.AdaptationView,
             responses={404: {"model": m.ErrorBody, "description": "no such request"}},
             summary="One adaptation request and its result")  # fmt: skip
-def get_adaptation(ident: Annotated[int, Path(ge=1, le=2**62)], ctx: ApiContext = Depends(context)
+async def get_adaptation(ident: Annotated[int, Path(ge=1, le=2**62)], ctx: ApiContext = Depends(context)
                    ) -> m.AdaptationView:  # fmt: skip
     row = ctx.store.adaptation(ident)
     if row is None:

@@ -12,7 +12,7 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/healthz", response_model=m.Health, summary="Liveness: the server answers")
-def healthz() -> m.Health:
+async def healthz() -> m.Health:
     return m.Health(ok=True)
 
 
@@ -29,7 +29,7 @@ def readyz(ctx: ApiContext = Depends(context)) -> JSONResponse:
 
 
 @router.get("/metrics", response_class=PlainTextResponse, summary="Prometheus metrics")
-def metrics(ctx: ApiContext = Depends(context)) -> PlainTextResponse:
+async def metrics(ctx: ApiContext = Depends(context)) -> PlainTextResponse:
     """Requests and their durations, bus message counts, latencies and drops, websocket clients and
     dropped frames, tasks by state."""
     return PlainTextResponse(ctx.registry.render(), media_type="text/plain; version=0.0.4; charset=utf-8")

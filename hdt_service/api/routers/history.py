@@ -17,7 +17,7 @@ router = APIRouter(prefix="/api/v1/history", tags=["history"])
 
 
 @router.get("", response_model=m.HistoryView, summary="Past tasks and safety interactions")
-def history(ctx: ApiContext = Depends(context), since_ns: TimeQuery = None, until_ns: TimeQuery = None,
+async def history(ctx: ApiContext = Depends(context), since_ns: TimeQuery = None, until_ns: TimeQuery = None,
             limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> m.HistoryView:  # fmt: skip
     """Finished tasks (by creation time) and safety incidents (by start) in ``[since_ns, until_ns)``, newest
     first, each with its start, end and duration."""
@@ -40,7 +40,7 @@ def history(ctx: ApiContext = Depends(context), since_ns: TimeQuery = None, unti
 
 
 @router.get("/recordings", response_model=list[m.RecordingView], summary="The recording index")
-def recordings(ctx: ApiContext = Depends(context), since_ns: TimeQuery = None, until_ns: TimeQuery = None,
+async def recordings(ctx: ApiContext = Depends(context), since_ns: TimeQuery = None, until_ns: TimeQuery = None,
                limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[m.RecordingView]:  # fmt: skip
     return [m.RecordingView(**r.__dict__) for r in ctx.store.recordings(since_ns=since_ns, until_ns=until_ns,
                                                                          limit=limit)]  # fmt: skip

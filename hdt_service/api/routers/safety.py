@@ -22,7 +22,7 @@ def incident_view(r: IncidentRow) -> m.IncidentView:
 
 
 @router.get("", response_model=m.SafetyView, summary="Safety now and recent incidents")
-def safety(ctx: ApiContext = Depends(context), limit: Annotated[int, Query(ge=1, le=1000)] = 20) -> m.SafetyView:
+async def safety(ctx: ApiContext = Depends(context), limit: Annotated[int, Query(ge=1, le=1000)] = 20) -> m.SafetyView:
     """The planner's latest ``hdt/<cell>/safety`` (d_rh, d_ro, separation limit, alert, speed scaling,
     protective stop) and the ``limit`` most recent incidents."""
     live = ctx.require_live()
@@ -33,7 +33,7 @@ def safety(ctx: ApiContext = Depends(context), limit: Annotated[int, Query(ge=1,
 
 
 @router.get("/incidents", response_model=list[m.IncidentView], summary="Safety incidents, newest first")
-def incidents(ctx: ApiContext = Depends(context), since_ns: TimeQuery = None, until_ns: TimeQuery = None,
+async def incidents(ctx: ApiContext = Depends(context), since_ns: TimeQuery = None, until_ns: TimeQuery = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100) -> list[m.IncidentView]:  # fmt: skip
     """Intervals with an alert above ``clear`` or a protective stop that started in ``[since_ns, until_ns)``."""
     return [incident_view(r) for r in ctx.store.incidents(since_ns=since_ns, until_ns=until_ns, limit=limit)]

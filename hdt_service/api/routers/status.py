@@ -21,7 +21,7 @@ def builtins(msg: s.Message | None) -> dict | None:
 
 
 @router.get("", response_model=m.StatusView, summary="Robot, worker, services and current task")
-def status(ctx: ApiContext = Depends(context)) -> m.StatusView:
+async def status(ctx: ApiContext = Depends(context)) -> m.StatusView:
     """The robot (joints, end effector, gripper, controller in use, speed scaling), the worker's tracks and
     when each was last seen, which services are alive, and the task being worked on."""
     live = ctx.require_live()
@@ -46,5 +46,5 @@ def status(ctx: ApiContext = Depends(context)) -> m.StatusView:
         humans=humans,
         services=m.ServiceStatus(alive=alive, **{n: n in alive for n in ("planner", "twin", "perception", "simtwin")}),
         current_task=None if current is None else view(current, now),
-        queued=len(ctx.tasks.store.tasks(states=("queued",), limit=1000)),
+        queued=ctx.tasks.store.count_by_state().get("queued", 0),
     )  # fmt: skip

@@ -26,7 +26,7 @@ def create_task(req: m.TaskCreate, ctx: ApiContext = Depends(context)) -> m.Task
 
 
 @router.get("", response_model=m.TaskList, summary="List tasks, newest first")
-def list_tasks(
+async def list_tasks(
     ctx: ApiContext = Depends(context),
     state: Annotated[list[m.TaskState] | None, Query(description="one or more states")] = None,
     kind: m.TaskKind | None = None,
@@ -43,7 +43,7 @@ def list_tasks(
 
 
 @router.get("/{task_id}", response_model=m.TaskView, responses=NOT_FOUND, summary="One task")
-def get_task(task_id: str, ctx: ApiContext = Depends(context)) -> m.TaskView:
+async def get_task(task_id: str, ctx: ApiContext = Depends(context)) -> m.TaskView:
     row = ctx.tasks.store.task(task_id)
     if row is None:
         raise HTTPException(404, f"no task {task_id[:80]!r}")
@@ -52,7 +52,7 @@ def get_task(task_id: str, ctx: ApiContext = Depends(context)) -> m.TaskView:
 
 @router.get("/{task_id}/events", response_model=list[m.TaskEventView], responses=NOT_FOUND,
             summary="The task's event history")  # fmt: skip
-def task_events(task_id: str, ctx: ApiContext = Depends(context)) -> list[m.TaskEventView]:
+async def task_events(task_id: str, ctx: ApiContext = Depends(context)) -> list[m.TaskEventView]:
     if ctx.tasks.store.task(task_id) is None:
         raise HTTPException(404, f"no task {task_id[:80]!r}")
     return [m.TaskEventView(id=e.id, t_ns=e.t_ns, event=e.event, state=e.state, detail=e.detail)

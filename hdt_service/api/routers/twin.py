@@ -13,14 +13,14 @@ router = APIRouter(tags=["twin"])
 
 
 @router.get("/api/v1/twin", response_model=m.TwinSnapshotModel, summary="The twin's latest snapshot")
-def twin(ctx: ApiContext = Depends(context)) -> Response:
+async def twin(ctx: ApiContext = Depends(context)) -> Response:
     """Every stream's latest message with its age and staleness, the drop counters and the live services:
     the ``hdt.twin_snapshot/1`` message that ``hdt/<cell>/twin`` answers, as the API holds it."""
     return Response(s.encode(ctx.require_live().snapshot()), media_type="application/json")
 
 
 @router.get("/api/v1/plan", response_model=m.PlanView, tags=["plan"], summary="The current planned path")
-def plan(ctx: ApiContext = Depends(context)) -> m.PlanView:
+async def plan(ctx: ApiContext = Depends(context)) -> m.PlanView:
     """The planner's latest ``hdt/<cell>/plan`` (end-effector waypoints, controller, horizon); ``plan`` is
     None until a planner publishes one."""
     live = ctx.require_live()

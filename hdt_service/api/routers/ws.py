@@ -21,6 +21,11 @@ router = APIRouter()
 POLICY_VIOLATION, TRY_AGAIN_LATER, UNAVAILABLE = 1008, 1013, 1011
 
 
+def close_reason(text: str) -> str:
+    """``text`` cut to the 123 bytes of UTF-8 a close frame's reason may hold."""
+    return text.encode("utf-8")[:123].decode("utf-8", "ignore")
+
+
 async def _pump(ws: WebSocket, q: ClientQueue) -> None:
     while True:
         await ws.send_text(await q.get())
@@ -65,7 +70,7 @@ async def ws_twin(ws: WebSocket) -> None:
     try:
         rate = parse_rate(ws.query_params.get("rate"))
     except RateError as e:
-        await ws.close(code=POLICY_VIOLATION, reason=str(e)[:120])
+        await ws.close(code=POLICY_VIOLATION, reason=close_reason(str(e)))
         return
     streams = await _admit(ws)
     if streams is None:
