@@ -82,3 +82,25 @@ def test_an_incident_keeps_its_worst_level_and_closest_distance(tmp_path) -> Non
     store.close_open_incidents(50)
     assert all(i.t_end_ns is not None for i in store.incidents())
     store.close()
+
+
+def test_concurrent_writes_are_committed_together_and_a_failing_one_leaves_the_others(tmp_path) -> None:
+    import threading
+
+    store = Store(tmp_path / "g.db", "full")
+    errors: list[Exception] = []
+
+    def write(i: int) -> None:
+        try:
+            store.create_task(_row(i % 40))  # ids repeat: every second insert of an id fails (primary key)
+        except sqlite3.IntegrityError as e:
+            errors.append(e)
+
+    threads = [threading.Thread(target=write, args=(i,)) for i in range(80)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert len(store.tasks(limit=1000)) == 40 and len(errors) == 40
+    assert all(len(store.events(f"t{i}")) == 1 for i in range(40))  # a failed insert left no event behind
+    store.close()
