@@ -59,3 +59,14 @@ def test_env_replays_a_clip_file_at_the_bench(clips_file):
     env.reset(seed=1)
     pelvis = env.skeleton[0]
     assert abs(pelvis[0] - 0.55) < 0.05 and abs(pelvis[1]) < 0.05  # placed at the worker's spot, not at +2 m
+
+
+def test_serve_simtwin_seeds_its_task_fixture(monkeypatch):
+    from hdt_service.services import simtwin
+
+    got = []
+    monkeypatch.setattr(simtwin, "run", lambda settings, **kw: got.append(settings))
+    assert CliRunner().invoke(app, ["serve", "simtwin", "--seed", "7"]).exit_code == 0
+    assert got[0].simtwin.seed == 7
+    res = CliRunner().invoke(app, ["serve", "simtwin", "--seed", "-1"])
+    assert res.exit_code == 2 and "'--seed'" in res.output

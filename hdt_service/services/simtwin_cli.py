@@ -21,6 +21,7 @@ def serve_simtwin(
     rate: Annotated[float, typer.Option(help="tick rate, Hz (execution, mirroring, robot state)")] = 50.0,
     command_timeout: Annotated[float, typer.Option(help="seconds after which a command is stale: hold")] = 0.5,
     physics: Annotated[bool, typer.Option("--physics", help="MuJoCo dynamics instead of kinematic mirroring")] = False,
+    seed: Annotated[int, typer.Option(min=0, help="seed of the task fixture (board start and speed)")] = 0,
     listen: Listen = None,
     connect: Connect = None,
 ) -> None:
@@ -35,7 +36,7 @@ def serve_simtwin(
 
     try:
         section = simtwin.SimTwinConfig(rate_hz=rate, command_timeout_s=command_timeout,
-                                        task=None if task == "none" else task, physics=physics)
+                                        task=None if task == "none" else task, physics=physics, seed=seed)
         settings = simtwin.SimTwinSettings(simtwin=section, **endpoint_fields(listen, connect))
     except ValueError as e:  # pydantic's ValidationError included
         raise typer.BadParameter(validation_message(e)) from None
