@@ -63,7 +63,9 @@ def make_controller(name: str, task: str, env_config: EnvConfig | None = None, *
     elif name == "switcher":
         near = _policy(task, "ppo", policy, env_config, "ppo") if policy is not None else \
             _policy(task, "hybrid", hybrid_policy, env_config, "ppo")
-        ctrl = Switcher(MPCController(env_config, task=task), near, switch)
+        # a residual policy's own MPC is the far side: one QP per decision, not two
+        far = near.base if near.base is not None else MPCController(env_config, task=task)
+        ctrl = Switcher(far, near, switch)
     elif name in REFERENCE:
         ctrl = make_reference(name, env_config, seed)
     else:

@@ -83,7 +83,7 @@ def base_controller(cfg: PolicyConfig, env_config: EnvConfig) -> Controller | No
         return None
     from hdt_service.planning.mpc import MPCController
 
-    return MPCController(env_config)
+    return MPCController(env_config, task=cfg.task)
 
 
 def compose(base: Action | None, correction: np.ndarray, cfg: PolicyConfig, name: str) -> Action:
@@ -182,13 +182,14 @@ class PolicyController:
         self.base = base_controller(self.cfg, env_config or EnvConfig())
         self.name = name or ("hybrid" if self.cfg.residual != "none" else "ppo")
         self.folder = folder
+        self.last_base: Action | None = None  # the base controller's action of the last decision
 
     def reset(self, seed: int | None = None) -> None:
         if self.base is not None:
             self.base.reset(seed)
 
     def act(self, state: HRCState) -> Action:
-        base = self.base.act(state) if self.base is not None else None
+        base = self.last_base = self.base.act(state) if self.base is not None else None
         obs = np.clip(observation(state, base), -10.0, 10.0)
         obs = np.clip((obs - self._mean) / np.sqrt(self._var + 1e-8), -self._clip, self._clip)
         a, _ = self.model.predict(obs.astype(np.float32), deterministic=True)

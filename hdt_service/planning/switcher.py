@@ -66,7 +66,8 @@ class Switcher:
 
     def reset(self, seed: int | None = None) -> None:
         self.far.reset(seed)
-        self.near.reset(seed)
+        if self.near is not self.far:
+            self.near.reset(seed)
         self.active = "far"
         self.switches = 0
         self._buffer: deque[np.ndarray] = deque(maxlen=self.cfg.smoothing)
@@ -86,9 +87,11 @@ class Switcher:
         if side != self.active:
             self.active = side
             self.switches += 1
-        # both sides see every state, so the one not in charge keeps its memory (grasp, warm start) current
-        a_far = self.far.act(state)
+        # both sides see every state, so the one not in charge keeps its memory (grasp, warm start) current;
+        # a residual policy on the far controller has already asked it: its answer is reused, not recomputed
         a_near = self.near.act(state)
+        shared = self.far is getattr(self.near, "base", None)
+        a_far = self.near.last_base if shared and self.near.last_base is not None else self.far.act(state)
         chosen = a_near if side == "near" else a_far
         if chosen.stop:
             self._buffer.clear()
