@@ -14,8 +14,10 @@ process (this script with ``--role ws`` / ``--role tasks``) is the clients.
   without and with one more client that connects and never reads (a stalled client); the second run
   must not raise the others' age. Targets: no client starved, p99 age <= 100 ms.
 * task API: requests at a fixed rate (200/s; 50 % assignments, 30 % reads of one task, 10 % lists,
-  10 % cancellations), sent on schedule whether or not earlier ones came back (open loop); latency is
-  from the scheduled send to the response. Target: p99 <= 20 ms.
+  10 % cancellations), sent on schedule whether or not earlier ones came back (open loop) by a minimal
+  keep-alive HTTP/1.1 client (httpx costs the load process more CPU than the server spends); latency is
+  from the scheduled send to the response. Once with ``synchronous=normal`` (the default), once with
+  ``full`` (an fsync per commit), each on a fresh server and store. Target: p99 <= 20 ms.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import random
 import re
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -86,42 +89,82 @@ async def ws_load(base: str, clients: int, rate: float, seconds: float, stall: b
     return {"ages_ms": ages, "counts": counts}
 
 
-async def task_load(base: str, rps: float, seconds: float, seed: int = 0) -> dict[str, Any]:
-    import httpx
+class _Http:
+    """A minimal HTTP/1.1 keep-alive client (asyncio streams, pre-built requests): a load generator cheap
+    enough that, on a shared 2-core machine, it measures the server rather than itself (httpx costs about
+    a millisecond of CPU per request, more than the server spends)."""
 
+    def __init__(self, host: str, port: int, size: int) -> None:
+        self.host, self.port, self.size = host, port, size
+        self.pool: asyncio.Queue = asyncio.Queue()
+
+    async def open(self) -> None:
+        for _ in range(self.size):
+            reader, writer = await asyncio.open_connection(self.host, self.port)
+            writer.get_extra_info("socket").setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.pool.put_nowait((reader, writer))
+
+    async def request(self, method: str, path: str, body: bytes = b"", token: str | None = None) -> tuple[int, bytes]:
+        reader, writer = await self.pool.get()
+        try:
+            head = f"{method} {path} HTTP/1.1\r\nHost: {self.host}\r\nContent-Length: {len(body)}\r\n"
+            if body:
+                head += "Content-Type: application/json\r\n"
+            if token:
+                head += f"Authorization: Bearer {token}\r\n"
+            writer.write(head.encode() + b"\r\n" + body)
+            status = int((await reader.readline()).split()[1])
+            length = 0
+            while (line := await reader.readline()) not in (b"\r\n", b""):
+                if line[:15].lower() == b"content-length:":
+                    length = int(line[15:])
+            return status, await reader.readexactly(length)
+        finally:
+            self.pool.put_nowait((reader, writer))
+
+    async def close(self) -> None:
+        while not self.pool.empty():
+            _, writer = self.pool.get_nowait()
+            writer.close()
+
+
+async def task_load(base: str, rps: float, seconds: float, seed: int = 0) -> dict[str, Any]:
     rng = random.Random(seed)
-    auth = {"Authorization": f"Bearer {TOKEN}"}
+    host, port = base.removeprefix("http://").rsplit(":", 1)
+    http = _Http(host, int(port), 64)
+    await http.open()
     ids: list[str] = []
     lat: dict[str, list[float]] = {"assign": [], "get": [], "list": [], "cancel": []}
     late: list[float] = []
     errors: dict[str, int] = {}
-    limits = httpx.Limits(max_connections=64, max_keepalive_connections=64)
-    async with httpx.AsyncClient(base_url=base, timeout=10.0, limits=limits) as http:
-        for _ in range(20):  # warm-up, and tasks to read
-            ids.append((await http.post("/api/v1/tasks", json={"kind": "pick_place"}, headers=auth)).json()["id"])
+    new_id = re.compile(rb'"id":"(t[0-9a-f]+)"')
+    for _ in range(20):  # warm-up, and tasks to read
+        ids.append(new_id.search((await http.request("POST", "/api/v1/tasks", b'{"kind":"pick_place"}', TOKEN))[1])
+                   .group(1).decode())  # fmt: skip
 
-        async def one(op: str, due: float) -> None:
-            await asyncio.sleep(max(0.0, due - time.perf_counter()))
-            late.append((time.perf_counter() - due) * 1e3)
-            if op == "assign":
-                r = await http.post("/api/v1/tasks", json={"kind": rng.choice(["pick_place", "drawer_open"]),
-                                                           "priority": rng.randrange(10)}, headers=auth)  # fmt: skip
-                if r.status_code == 201:
-                    ids.append(r.json()["id"])
-            elif op == "get":
-                r = await http.get(f"/api/v1/tasks/{rng.choice(ids)}")
-            elif op == "list":
-                r = await http.get("/api/v1/tasks", params={"limit": 20, "state": "queued"})
-            else:
-                r = await http.post(f"/api/v1/tasks/{rng.choice(ids)}/cancel", headers=auth)
-            lat[op].append((time.perf_counter() - due) * 1e3)
-            if r.status_code >= 400 and not (op == "cancel" and r.status_code == 409):
-                errors[f"{op} {r.status_code}"] = errors.get(f"{op} {r.status_code}", 0) + 1
+    async def one(op: str, due: float) -> None:
+        await asyncio.sleep(max(0.0, due - time.perf_counter()))
+        late.append((time.perf_counter() - due) * 1e3)
+        if op == "assign":
+            body = json.dumps({"kind": rng.choice(["pick_place", "drawer_open"]), "priority": rng.randrange(10)})
+            status, data = await http.request("POST", "/api/v1/tasks", body.encode(), TOKEN)
+            if status == 201:
+                ids.append(new_id.search(data).group(1).decode())
+        elif op == "get":
+            status, _ = await http.request("GET", f"/api/v1/tasks/{rng.choice(ids)}")
+        elif op == "list":
+            status, _ = await http.request("GET", "/api/v1/tasks?limit=20&state=queued")
+        else:
+            status, _ = await http.request("POST", f"/api/v1/tasks/{rng.choice(ids)}/cancel", token=TOKEN)
+        lat[op].append((time.perf_counter() - due) * 1e3)
+        if status >= 400 and not (op == "cancel" and status == 409):
+            errors[f"{op} {status}"] = errors.get(f"{op} {status}", 0) + 1
 
-        t0 = time.perf_counter() + 0.2
-        n = int(rps * seconds)
-        ops = rng.choices(["assign", "get", "list", "cancel"], weights=[50, 30, 10, 10], k=n)
-        await asyncio.gather(*(one(op, t0 + i / rps) for i, op in enumerate(ops)))
+    t0 = time.perf_counter() + 0.2
+    n = int(rps * seconds)
+    ops = rng.choices(["assign", "get", "list", "cancel"], weights=[50, 30, 10, 10], k=n)
+    await asyncio.gather(*(one(op, t0 + i / rps) for i, op in enumerate(ops)))
+    await http.close()
     return {"latency_ms": lat, "late_ms": late, "errors": errors, "requests": n}
 
 
@@ -343,7 +386,8 @@ def report(r: dict[str, Any]) -> str:
         f"- Task API at 200 requests/s, store on disk, `synchronous=normal` (the default: acknowledged writes "
         f"survive kill -9): p99 {tn['p99_ms']:.1f} ms (target <= {TARGET_TASK_P99_MS:.0f} ms: "
         f"{met(tn['p99_ms'] <= TARGET_TASK_P99_MS)}), errors: {tn['errors'] or 'none'}. With `synchronous=full` "
-        f"(they survive a power cut too: an fsync per write; this disk's fsync: p50 {fs['p50']:.1f} ms, p99 "
+        f"(they survive a power cut too: an fsync per commit, the writes in flight sharing one; this disk's "
+        f"fsync: p50 {fs['p50']:.1f} ms, p99 "
         f"{fs['p99']:.1f} ms, max {fs['max']:.1f} ms): p99 {tf['p99_ms']:.1f} ms "
         f"({met(tf['p99_ms'] <= TARGET_TASK_P99_MS)}), errors: {tf['errors'] or 'none'}. The load process "
         f"started requests up to {tn['late_p99_ms']:.1f} / {tf['late_p99_ms']:.1f} ms late (p99), counted in "
@@ -358,7 +402,10 @@ def report(r: dict[str, Any]) -> str:
         "connects and never reads; once the socket buffers between it and the server are full, its own queue "
         "drops its oldest frames.\n\n"
         f"## Task API at 200 requests/s for {r['task_seconds']:.0f} s (open loop)\n\n" + markdown_table(task_rows)
-        + "\nLatency from the scheduled send to the response; one fresh server and store per `synchronous` mode.\n\n"
+        + "\nLatency from the scheduled send to the response; one fresh server and store per `synchronous` mode. "
+        "The load process sends with a minimal keep-alive HTTP/1.1 client over 64 connections: httpx spends more "
+        "CPU per request than the server does, and on this shared machine an httpx load generator measured its "
+        "own backlog (seconds), not the server.\n\n"
         "## Targets\n\n" + verdict + "\n"
         + f"Load average (1 min) before / after: {r['loadavg_before'][0]:.2f} / {r['loadavg_after'][0]:.2f}"
         + (" on 2 cores - the machine was shared with other work (a PPO training among it) during this run."
