@@ -272,6 +272,7 @@ class FakeCell:
         self.robot_on.set()
         self.worker_on.set()
         self.last_skeleton_ns = 0
+        self.joints = standing_skeleton()
         self._threads = [threading.Thread(target=self._robot, daemon=True),
                          threading.Thread(target=self._worker, daemon=True)]
         for t in self._threads:
@@ -290,7 +291,7 @@ class FakeCell:
         while not self.stop.wait(1 / 30):
             if self.worker_on.is_set():
                 self.last_skeleton_ns = time.time_ns()
-                pub.put(skeleton(self.last_skeleton_ns))
+                pub.put(skeleton(self.last_skeleton_ns, self.joints))
 
     def close(self) -> None:
         self.stop.set()
@@ -373,6 +374,21 @@ def test_a_lost_simtwin_liveliness_token_stops_the_robot(live) -> None:
         assert _moving(commands)
     assert wait_for(lambda: commands[-1][1].mode == "stop", 5)
     assert "simtwin liveliness lost" in planner.last_assessment.reasons
+
+
+def test_while_the_separation_limit_holds_the_robot_the_controller_keeps_its_rate(live, robot) -> None:
+    hub, cell, planner, commands, _port = live
+    assert wait_for(lambda: _moving(commands), 10)
+    hub.publisher(hub.keys.task("t1")).put(_task())
+    assert wait_for(lambda: commands[-1][1].controller == "mpc", 10)
+    tcp = robot.tcp(robot.home_q)[0]
+    cell.joints = standing_skeleton() + (tcp - standing_skeleton()[16])  # the worker's hand on the tool
+    assert wait_for(lambda: commands[-1][1].mode == "stop", 2)
+    assert not planner.last_assessment.reasons  # the limit's stop, not the fail-safe's
+    acts, t0 = planner.controller.acts, time.monotonic()
+    time.sleep(1.0)
+    rate = (planner.controller.acts - acts) / (time.monotonic() - t0)
+    assert commands[-1][1].mode == "stop" and rate < 15  # 10 Hz decisions, not one per tick
 
 
 class Failing(Constant):

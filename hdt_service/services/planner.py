@@ -197,6 +197,7 @@ class Planner:
         self._decision_t_ns = 0
         self._substep = 0
         self._stopped = True
+        self._failsafe = True
         self._deadline_ns: int | None = None
         self._fault = ""  # why the last decision failed ('' if it did not): a stop until the next one
         self._fault_logged = -float("inf")
@@ -264,7 +265,7 @@ class Planner:
         contact = human_contact(scene) if a.state is not None and scene is not None else ""
         if tick:
             self._follow_tasks(tasks, scene, now_ns, contact)
-            resumed = self._stopped and not a.reasons
+            resumed = self._failsafe and not a.reasons  # fresh data again: decide on it, not on the old state
             if self._substep == 0 or resumed:
                 self._decide(a)
         cmd, decision, reason = self._command(a, now_ns)
@@ -274,6 +275,7 @@ class Planner:
             self._reacted_to = recv
             self.reaction_ms.append((time.time_ns() - recv) / 1e6)
         self._stopped = cmd.mode == "stop"
+        self._failsafe = bool(a.reasons)
         self.stops += self._stopped
         self._publish_safety(a, cmd, decision, reason, contact, now_ns)
         if tick:
