@@ -1,18 +1,21 @@
 """A real API server for tests: ``hdt serve api``'s service in a thread, on a free port, on a temporary store.
 
 The test process holds the hub bus (``hub``) and publishes the cell's messages on it, as the
-perception, simulation twin and planner would; the API connects to it like any service.
+perception, simulation twin and planner would; the API connects to it like any service. A test
+module that says ``pytest_plugins = ("api_fixtures",)`` gets the fixtures ``api`` (one server per
+module) and ``http`` (an httpx client of it).
 """
 
 from __future__ import annotations
 
+import asyncio
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import httpx
 from pydantic import SecretStr
@@ -24,6 +27,7 @@ from hdt_service.twin.bus import Bus
 from hdt_service.twin.testing import free_tcp_port, hub_settings, node_settings, wait_for
 
 TOKEN = "test-token-0123456789"
+T = TypeVar("T")
 
 
 @dataclass
@@ -79,9 +83,22 @@ def running_api(db: Path, token: str | None = TOKEN, **config: Any) -> Iterator[
     assert not runner.is_alive(), "the API did not stop"
 
 
+def in_process(app, requests: Callable[[httpx.AsyncClient], Awaitable[T]]) -> T:
+    """Run ``requests(client)`` against ``app`` in this process (its lifespan included), without a server."""
+
+    async def run() -> T:
+        async with app.router.lifespan_context(app):
+            transport = httpx.ASGITransport(app=app)
+            async with httpx.AsyncClient(transport=transport, base_url="http://api") as client:
+                return await requests(client)
+
+    return asyncio.run(run())
+
+
 def wait_until(predicate, timeout: float = 10.0) -> bool:
     return wait_for(predicate, timeout, 0.02)
 
 
 def now_ns() -> int:
     return time.time_ns()
+

@@ -6,11 +6,11 @@ import asyncio
 import json
 from urllib.parse import quote
 
-import pytest
 import websockets
-from api_server import running_api
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
+
+pytest_plugins = ("api_fixtures",)  # the fixtures api (a running server) and http
 
 
 def fuzz(n: int):
@@ -39,17 +39,6 @@ GETS = ["/api/v1/tasks", "/api/v1/tasks/{id}", "/api/v1/tasks/{id}/events", "/ap
         "/api/v1/plan", "/api/v1/safety", "/api/v1/safety/incidents", "/api/v1/history", "/api/v1/history/recordings",
         "/api/v1/adaptation", "/api/v1/adaptation/{id}", "/healthz", "/readyz", "/metrics"]  # fmt: skip
 
-
-@pytest.fixture(scope="module")
-def api(tmp_path_factory):
-    with running_api(tmp_path_factory.mktemp("api") / "fuzz.db") as running:
-        yield running
-
-
-@pytest.fixture(scope="module")
-def http(api):
-    with api.client(follow_redirects=False) as c:
-        yield c
 
 
 def _check(r) -> None:

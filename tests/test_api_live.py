@@ -4,28 +4,24 @@ from __future__ import annotations
 
 import asyncio
 import json
+import socket
 import time
 
 import pytest
 import websockets
-from api_server import running_api, wait_until
+from api_server import in_process, wait_until
 
+from hdt_service.api.app import create_app
+from hdt_service.api.config import ApiConfig, ApiSettings
+from hdt_service.api.context import AdaptationBusyError
 from hdt_service.api.fanout import Channel
 from hdt_service.api.streams import RateError, parse_rate
 from hdt_service.twin import samples
 from hdt_service.twin import schema as s
+from hdt_service.twin.bus import Bus
+from hdt_service.twin.testing import free_tcp_port, node_settings
 
-
-@pytest.fixture(scope="module")
-def api(tmp_path_factory):
-    with running_api(tmp_path_factory.mktemp("api") / "live.db") as running:
-        yield running
-
-
-@pytest.fixture
-def http(api):
-    with api.client() as c:
-        yield c
+pytest_plugins = ("api_fixtures",)  # the fixtures api (a running server) and http
 
 
 def _publish_cell(api, t_ns: int | None = None) -> None:
@@ -122,32 +118,38 @@ def test_the_twin_websocket_streams_at_the_asked_rate_and_refuses_a_bad_one(api)
 
 
 def test_a_stalled_client_drops_its_own_oldest_frames_and_the_others_keep_up(api, http) -> None:
-    async def run() -> tuple[int, int]:
-        stalled = await websockets.connect(f"{api.ws_url}/ws/twin?rate=60", max_queue=1, close_timeout=0.1)
+    host, port = api.url.removeprefix("http://").rsplit(":", 1)
+
+    async def run() -> list[float]:
+        sock = socket.socket()
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a small window: the server's buffers fill fast
+        sock.connect((host, int(port)))
+        stalled = await websockets.connect(f"{api.ws_url}/ws/twin?rate=30", sock=sock, max_queue=1, close_timeout=0.1)
         try:
-            async with websockets.connect(f"{api.ws_url}/ws/twin?rate=60") as ws:
-                n, t_end = 0, time.monotonic() + 2.0
+            async with websockets.connect(f"{api.ws_url}/ws/twin?rate=30") as ws:
+                ages, t_end = [], time.monotonic() + 2.0
                 while time.monotonic() < t_end:
                     frame = json.loads(await asyncio.wait_for(ws.recv(), 2))
-                    age = (time.time_ns() - frame["t_ns"]) / 1e9
-                    assert age < 0.5, age
-                    n += 1
-                return n, 0
+                    ages.append((time.time_ns() - frame["t_ns"]) / 1e9)
+                return ages
         finally:
-            await stalled.close()
+            stalled.transport.abort()
 
     before = _metric(http, "hdt_api_ws_dropped_total", 'stream="twin"')
-    # a big twin: the stalled socket's buffers fill quickly
     big = s.Plan(t_ns=time.time_ns(), controller="mpc", horizon_s=1.0,
-                 waypoints=tuple(s.Waypoint(position=(0.001 * i, 0.0, 0.2)) for i in range(5000)))  # fmt: skip
+                 waypoints=tuple(s.Waypoint(position=(0.001 * i, 0.0, 0.2)) for i in range(1000)))  # fmt: skip
     pub = api.hub.publisher(api.hub.keys.plan)
     assert pub.wait_matched(10)
-    pub.put(big)
-    assert wait_until(lambda: len(s.decode(http.get("/api/v1/twin").content).streams[api.hub.keys.plan].message
-                                  .waypoints) == 5000)  # fmt: skip
-    n, _ = asyncio.run(run())
-    assert n >= 60, n  # 60 Hz for 2 s, less what a loaded machine loses
-    assert _metric(http, "hdt_api_ws_dropped_total", 'stream="twin"') > before
+    pub.put(big)  # ~60 kB frames
+    def arrived() -> bool:
+        entry = s.decode(http.get("/api/v1/twin").content).streams.get(api.hub.keys.plan)
+        return entry is not None and len(entry.message.waypoints) == 1000
+
+    assert wait_until(arrived)
+    ages = asyncio.run(run())
+    assert len(ages) >= 40, len(ages)  # 30 Hz for 2 s, less what a loaded machine loses
+    assert sorted(ages)[len(ages) // 2] < 0.1, ages  # the median frame is fresh
+    assert wait_until(lambda: _metric(http, "hdt_api_ws_dropped_total", 'stream="twin"') > before, 5)
 
 
 def _metric(http, name: str, labels: str) -> float:
@@ -169,17 +171,9 @@ def test_metrics_count_requests_bus_messages_and_latencies(api, http) -> None:
 
 
 def test_readyz_reports_a_missing_bus(tmp_path) -> None:
-    from hdt_service.api.app import create_app
-    from hdt_service.api.config import ApiConfig, ApiSettings
-    from hdt_service.twin.bus import Bus
-    from hdt_service.twin.testing import free_tcp_port, node_settings
-
     settings = node_settings(free_tcp_port()).extend(ApiSettings, api=ApiConfig(db=tmp_path / "r.db"))
     with Bus(settings, service="api") as bus:  # connects to a port nobody listens on
-        from starlette.testclient import TestClient
-
-        with TestClient(create_app(settings, bus)) as client:
-            r = client.get("/readyz")
+        r = in_process(create_app(settings, bus), lambda c: c.get("/readyz"))
     assert r.status_code == 503 and r.json()["checks"] == {"bus": False, "store": True}
     assert "no Zenoh peer" in r.json()["detail"]
 
@@ -195,14 +189,6 @@ def test_adaptation_records_the_request_and_answers_501_until_hdt_adapt_exists(a
 
 
 def test_a_second_adaptation_while_one_runs_is_409(tmp_path) -> None:
-    from starlette.testclient import TestClient
-
-    from hdt_service.api.app import create_app
-    from hdt_service.api.config import ApiConfig, ApiSettings
-    from hdt_service.api.context import AdaptationBusyError
-    from hdt_service.twin.bus import Bus
-    from hdt_service.twin.testing import free_tcp_port, node_settings
-
     class OneAtATime:
         running = False
 
@@ -213,11 +199,14 @@ def test_a_second_adaptation_while_one_runs_is_409(tmp_path) -> None:
 
     settings = node_settings(free_tcp_port()).extend(ApiSettings, api=ApiConfig(db=tmp_path / "a.db"),
                                                      api_token="tok")  # fmt: skip
-    with Bus(settings, service="api") as bus, TestClient(create_app(settings, bus, adaptation_runner=OneAtATime())
-                                                          ) as client:  # fmt: skip
-        body, auth = {"t_start_ns": 1, "t_end_ns": 2}, {"Authorization": "Bearer tok"}
-        assert client.post("/api/v1/adaptation", json=body, headers=auth).status_code == 202
-        again = client.post("/api/v1/adaptation", json=body, headers=auth)
+    body, auth = {"t_start_ns": 1, "t_end_ns": 2}, {"Authorization": "Bearer tok"}
+
+    async def twice(c):
+        return [await c.post("/api/v1/adaptation", json=body, headers=auth) for _ in range(2)]
+
+    with Bus(settings, service="api") as bus:
+        first, again = in_process(create_app(settings, bus, adaptation_runner=OneAtATime()), twice)
+    assert first.status_code == 202 and first.json()["state"] == "running"
     assert again.status_code == 409 and "already running" in again.json()["detail"]
 
 

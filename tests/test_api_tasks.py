@@ -6,22 +6,12 @@ import threading
 import time
 
 import pytest
-from api_server import running_api, wait_until
+from api_server import wait_until
 
 from hdt_service.api.tasks import TaskManager, next_state
 from hdt_service.twin import schema as s
 
-
-@pytest.fixture(scope="module")
-def api(tmp_path_factory):
-    with running_api(tmp_path_factory.mktemp("api") / "tasks.db") as running:
-        yield running
-
-
-@pytest.fixture
-def http(api):
-    with api.client() as c:
-        yield c
+pytest_plugins = ("api_fixtures",)  # the fixtures api (a running server) and http
 
 
 def _create(http, api, **body):
