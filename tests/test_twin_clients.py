@@ -62,7 +62,7 @@ def test_every_client_has_help() -> None:
         proc = spawn([str(script), "--help"], child_env(0, listen=False))
         out, err = proc.communicate(timeout=30)
         assert proc.returncode == 0, err
-        assert "--connect" in out
+        assert ("--url" if script.name.startswith("api_") else "--connect") in out  # the API's clients speak HTTP
 
 
 def test_the_recorder_writes_every_sample_of_a_replayed_clip_in_order(hub, clip, tmp_path: Path) -> None:
