@@ -248,9 +248,10 @@ class Planner:
             self._tasks_in.append(d.message)
 
     # -- one pass of the loop (its thread) ---------------------------------
-    def step(self, *, tick: bool = True) -> Assessment:
+    def step(self, *, tick: bool = True, skeleton: bool = False) -> Assessment:
         """One pass: assess the inputs; on a tick also the tasks, a decision when due and the plan; always command
-        and safety. ``tick=False`` is a reaction between ticks (a fresh skeleton, an input going stale)."""
+        and safety. ``tick=False`` is a reaction between ticks: to a fresh skeleton (``skeleton``, timed in
+        :attr:`reaction_ms`) or to an input going stale."""
         now_ns = time.time_ns()
         alive = set(self.alive.services())
         self._seen |= alive
@@ -271,7 +272,7 @@ class Planner:
         cmd, decision, reason = self._command(a, now_ns)
         self._cmd_pub.put(cmd)
         recv = self._skeleton_recv_ns
-        if not tick and recv > self._reacted_to:
+        if skeleton and recv > self._reacted_to:
             self._reacted_to = recv
             self.reaction_ms.append((time.time_ns() - recv) / 1e6)
         self._stopped = cmd.mode == "stop"
@@ -411,7 +412,7 @@ class Planner:
                 break
             stale_now = deadline is not None and time.time_ns() > deadline
             if (woke or stale_now) and time.monotonic() < next_tick:
-                self.step(tick=False)
+                self.step(tick=False, skeleton=woke)
         self._final_stop()
 
     def _final_stop(self) -> None:
