@@ -26,9 +26,10 @@ def serve_planner(
                                                         "the policies were trained]")] = None,
     robot_stale_after: Annotated[float | None, typer.Option(help="seconds after which robot state or scene is "
                                                             "stale: protective stop [default: 0.1]")] = None,
-    policy: Annotated[Path | None, typer.Option(help="PPO policy folder (ppo, switcher) [default: the shipped "
-                                                "models/policies/<task>/ppo]")] = None,
-    hybrid_policy: Annotated[Path | None, typer.Option(help="hybrid policy folder [default: the shipped "
+    policy: Annotated[Path | None, typer.Option(help="PPO policy folder for ppo, and the switcher's near side "
+                                                "when given [default: the shipped models/policies/<task>/ppo]")] = None,
+    hybrid_policy: Annotated[Path | None, typer.Option(help="hybrid policy folder, also the switcher's near side "
+                                                       "by default [default: the shipped "
                                                        "models/policies/<task>/hybrid]")] = None,
     listen: Listen = None,
     connect: Connect = None,
