@@ -25,11 +25,12 @@ a worker skeleton older than ``stale_after_s``, no worker skeleton, robot state 
 ``robot_stale_s`` (or never seen), or a watched service (``watch``: the simulation twin, perception)
 whose liveliness token was up and is gone, make the command a protective stop (``mode="stop"``; the
 gripper is left as it is). The loop wakes at the instant the next input goes stale, so the stop is on
-the bus within a millisecond or two of the data going stale, not at the next tick; it resumes by itself
-on the first tick with fresh data. With ``react_to_skeletons`` a fresh skeleton wakes the loop at once:
-the limit re-runs on the current step with it and the command goes out (the controller's own decisions
-keep their rate). If the planner itself dies, the robot side stops on the missing command stream (the
-simulation twin's command watchdog); a planner that stops cleanly sends a last stop command.
+the bus a few milliseconds after the data goes stale (``docs/benchmarks/live_planner.md``), not at the
+next tick; it resumes by itself on the first pass with fresh data. With ``react_to_skeletons`` a fresh
+skeleton wakes the loop at once: the limit re-runs on the current step with it and the command goes out
+(the controller's own decisions keep their rate). If the planner itself dies, the robot side stops on
+the missing command stream (the simulation twin's command watchdog); a planner that stops cleanly sends
+a last stop command.
 
 Without an accepted task the robot holds where it is (``ee_delta`` of zero, controller ``idle``),
 still under the limit and the fail-safe. Object poses are kept (latest per id) but P_t comes from the
