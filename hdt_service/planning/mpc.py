@@ -43,9 +43,13 @@ from hdt_service.sim.robot import UR3, load_ur3
 from hdt_service.sim.state import HRCState, Obstacles, cell_obstacles, measure_separations
 
 _DOWN = np.diag([1.0, -1.0, -1.0])  # tool z pointing down, tool x along world +x (the env's home orientation)
-KEEP_CLEAR_M = 0.003
-"""Gap to the obstacles and the bench that an executed step must keep (the grasp brings the fingers
-within a centimetre of the board), metres."""
+KEEP_CLEAR_M = 0.006
+"""Gap to the obstacles and the bench that an executed step must keep, metres. The grasp of the cube
+brings the lowest capsule to 6-7 mm above the bench; the robot's IK realises a step up to ~4 mm
+lower than one predicted IK step (it tracks its own commanded orientation), hence not less."""
+PLACE_LIFT_M = 0.01
+"""The carried object is brought this much above P_p before release (the place tolerance is 3 cm):
+the straight path to P_p otherwise runs the fingers along the bench."""
 
 
 @dataclass(frozen=True)
@@ -74,7 +78,7 @@ class MPCConfig:
     horizon: int = 10
     q_pos: float = 100.0
     r_joint: float = 0.5
-    w_rot: float = 2.0
+    w_rot: float = 10.0
     a_max_rad_s2: float = 8.0
     human_margin_m: float = 0.05
     obstacle_margin_m: float = 0.01
@@ -141,6 +145,7 @@ class MPCController:
 
     def reset(self, seed: int | None = None) -> None:
         self.closed = False
+        self._R_cmd: np.ndarray | None = None  # the orientation the robot is commanded to (see _keep_clear)
         self._last_dq = np.zeros(6)
         self._warm: np.ndarray | None = None
         self._prev_target: np.ndarray | None = None
@@ -158,8 +163,10 @@ class MPCController:
                 self.closed = True
             else:
                 return state.p_target
-        if self.release_at_place and state.d_gp < GRASP_FRACTION * tol:
+        if self.release_at_place and state.d_gp < GRASP_FRACTION * tol + PLACE_LIFT_M:
             self.closed = False
+        if self.closed and self.release_at_place:
+            return state.p_place + np.array([0.0, 0.0, PLACE_LIFT_M])
         return state.p_place if self.closed else state.p_target
 
     def _target_velocity(self, state: HRCState) -> np.ndarray:
@@ -243,14 +250,23 @@ class MPCController:
         The QP plans joint steps, but the step is executed as a TCP step through the robot's damped
         IK, which bends differently near a singularity (a folded wrist near the base): one predicted
         IK step catches a step that would put a link on the bench (the QP's linearisation cannot).
+        The prediction steers the orientation the way the env's command does: towards the
+        commanded orientation, which the rotation steps turn (within the env's tilt limit).
         """
         r, env = self.robot, self.env
+        if self._R_cmd is None:
+            self._R_cmd = R.copy()  # the env starts its commanded orientation at the pose reached
         now = measure_separations(r, q, (), self.obstacles).d_ro
         need = min(now, KEEP_CLEAR_M)  # never closer than this, and never closer than now once inside it
-        for scale in (1.0, 0.5, 0.25):
+        for scale in (1.0, 0.5, 0.25, 0.0):
             d = delta * scale
-            q_next = r.ik_step(q, p + env.beta_pos_m * d[:3], pin.exp3(env.beta_rot_rad * d[3:]) @ R, dt=self.dt)
+            R_new = pin.exp3(env.beta_rot_rad * d[3:]) @ self._R_cmd
+            R_next = R_new if -R_new[2, 2] >= np.cos(env.max_tilt_rad) else self._R_cmd
+            if not d.any():
+                return d  # a standstill: the env holds the arm, no IK step
+            q_next = r.ik_step(q, p + env.beta_pos_m * d[:3], R_next, dt=self.dt)
             if measure_separations(r, q_next, (), self.obstacles).d_ro >= need:
+                self._R_cmd = R_next
                 return d
         return np.zeros(6)
 

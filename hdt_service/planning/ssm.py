@@ -227,8 +227,7 @@ class SeparationLimit:
             return Action.hold(action.controller, closed=action.closes), d
         if d.speed_scale >= 1.0:
             return action, d
-        delta = action.delta.copy()
-        delta[:3] *= d.speed_scale
+        delta = action.delta * d.speed_scale  # the whole step: a turning wrist moves the links too
         return replace(action, delta=delta, speed_scale=action.speed_scale * d.speed_scale), d
 
 
