@@ -60,6 +60,8 @@ RATE_HZ = 50.0
 TARGET_P99_MS = 5.0
 TARGET_STALE_MS = 100.0
 TASK_TIMEOUT_S = 40.0
+QUICK_TASK_TIMEOUT_S = 15.0
+"""--quick: a task not done by then is taken back (the run stays within a minute)."""
 SAMPLE = REPO / "pose_data" / "sample"
 
 
@@ -339,7 +341,7 @@ def planner_summary(log: str) -> str:
 
 # ------------------------------------------------------------------ run --
 def run_config(svc: Services, watcher, obs: Observer, worker: Worker, *, name: str, planner_args: list[str],
-               extra: dict[str, str], phases: dict[str, int]) -> dict[str, Any]:
+               extra: dict[str, str], phases: dict[str, float]) -> dict[str, Any]:
     """A fresh planner, then the phases (each task on a fresh simtwin); the planner's own summary from its log."""
     svc.start("planner", ["serve", "planner", "--controller", "mpc", "--rate", str(RATE_HZ), "--stale-after",
                           str(STALE_AFTER_S), *planner_args], extra=extra)
@@ -349,13 +351,13 @@ def run_config(svc: Services, watcher, obs: Observer, worker: Worker, *, name: s
     try:
         out: dict[str, Any] = {"config": name}
         if "task" in phases:
-            out["task"] = task_phase(svc, watcher, obs, range(phases["task"]), TASK_TIMEOUT_S)
+            out["task"] = task_phase(svc, watcher, obs, range(int(phases["task"])), phases["task_timeout_s"])
         else:
             start_simtwin(svc, watcher, obs, 0)
         if "latency" in phases:
-            out["latency"] = latency_phase(worker, obs, phases["latency"])
+            out["latency"] = latency_phase(worker, obs, int(phases["latency"]))
         if "staleness" in phases:
-            out["staleness"] = staleness_phase(worker, obs, phases["staleness"])
+            out["staleness"] = staleness_phase(worker, obs, int(phases["staleness"]))
     finally:
         out_log = svc.stop("planner")
         svc.stop("simtwin")
@@ -376,11 +378,12 @@ def start_perception_load(svc: Services) -> None:
 def main() -> int:
     args = parse_args(__doc__.splitlines()[0])
     n = 20 if args.quick else 100
-    tasks = 1 if args.quick else 5
-    configs = [("react", [], {}, {"task": tasks, "latency": n, "staleness": n})]
+    tasks = {"task": 1, "task_timeout_s": QUICK_TASK_TIMEOUT_S} if args.quick else \
+        {"task": 5, "task_timeout_s": TASK_TIMEOUT_S}
+    configs = [("react", [], {}, {**tasks, "latency": n, "staleness": n})]
     if not args.quick:
         configs += [("ticks only", [], {"HDT_PLANNER__REACT_TO_SKELETONS": "false"}, {"latency": n}),
-                    ("decisions 50 Hz", ["--decision-rate", "50"], {}, {"task": tasks})]
+                    ("decisions 50 Hz", ["--decision-rate", "50"], {}, tasks)]
     load_before = os.getloadavg()[0]
     port = free_tcp_port()
     results: list[dict[str, Any]] = []
