@@ -204,8 +204,7 @@ class SeparationLimit:
             gap = _zone_gap(cfg, state.p_gripper)
             why = "worker unknown (skeleton stale or missing): assumed at the closest point of the worker zone"
         v_h = human_speed_bound(cfg, gap, state.human_speed_mps if state.human_fresh else None)
-        allowed = 0.0 if not math.isfinite(gap) and gap < 0 else (math.inf if gap == math.inf
-                                                                  else max_safe_speed(cfg, gap, v_h))
+        allowed = math.inf if gap == math.inf else max_safe_speed(cfg, gap, v_h)  # no worker: no limit
         s_p = protective_distance(cfg, v_cmd, v_h)
         if allowed < cfg.stop_speed_mps:
             return SafetyDecision(gap, v_h, v_cmd, allowed, s_p, 0.0, True, "stop",
