@@ -256,6 +256,7 @@ class MPCController:
         r, env = self.robot, self.env
         if self._R_cmd is None:
             self._R_cmd = R.copy()  # the env starts its commanded orientation at the pose reached
+        self._R_before = self._R_cmd
         now = measure_separations(r, q, (), self.obstacles).d_ro
         need = min(now, KEEP_CLEAR_M)  # never closer than this, and never closer than now once inside it
         for scale in (1.0, 0.5, 0.25, 0.0):
@@ -269,6 +270,18 @@ class MPCController:
                 self._R_cmd = R_next
                 return d
         return np.zeros(6)
+
+    def reclear(self, state: HRCState, delta: np.ndarray) -> np.ndarray:
+        """The obstacle check of :meth:`_keep_clear` for a step that replaces this decision's (a residual's).
+
+        The last decision's commanded-orientation update is undone first, so the step that is
+        finally executed is the one the controller tracks.
+        """
+        if state.q is None:
+            raise ValueError("the MPC needs the joint angles: HRCState.q is None")
+        self._R_cmd = getattr(self, "_R_before", self._R_cmd)
+        p, R = self.robot.tcp(np.asarray(state.q, dtype=np.float64))
+        return self._keep_clear(np.asarray(state.q, dtype=np.float64), p, R, np.asarray(delta, dtype=np.float64))
 
     def _predict(self, p: np.ndarray, Jp: np.ndarray) -> np.ndarray | None:
         """The TCP path ``(N, 3)`` world metres the last solution predicts (linearised at the joints), or None."""

@@ -193,7 +193,11 @@ class PolicyController:
         obs = np.clip(observation(state, base), -10.0, 10.0)
         obs = np.clip((obs - self._mean) / np.sqrt(self._var + 1e-8), -self._clip, self._clip)
         a, _ = self.model.predict(obs.astype(np.float32), deterministic=True)
-        return compose(base, np.asarray(a, dtype=np.float64), self.cfg, self.name)
+        action = compose(base, np.asarray(a, dtype=np.float64), self.cfg, self.name)
+        if base is not None and hasattr(self.base, "reclear"):
+            # the correction is not the step the MPC checked against the obstacles: check what is executed
+            action = Action(self.base.reclear(state, action.delta), action.gripper, controller=self.name)
+        return action
 
 
 def save_obs_norm(path: Path, mean: np.ndarray, var: np.ndarray, clip: float) -> None:
