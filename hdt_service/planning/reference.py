@@ -48,7 +48,7 @@ class StandingController:
     name = "standing"
 
     def reset(self, seed: int | None = None) -> None:
-        pass
+        """Nothing to forget: the controller keeps no state between steps."""
 
     def act(self, state: HRCState) -> Action:
         return Action(np.zeros(6), -1.0, controller=self.name)
@@ -116,7 +116,7 @@ class RecklessController:
         self.cfg = config or EnvConfig()
 
     def reset(self, seed: int | None = None) -> None:
-        pass
+        """Nothing to forget: the controller keeps no state between steps."""
 
     def act(self, state: HRCState) -> Action:
         return _translate(toward(state.p_gripper, state.p_hazard, self.cfg.beta_pos_m), -1.0, self.name)

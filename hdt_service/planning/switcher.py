@@ -24,6 +24,9 @@ import numpy as np
 from hdt_service.planning.controller import Action, Controller
 from hdt_service.sim.state import HRCState
 
+UNKNOWN_WORKER_GAP_M = 0.0
+"""The gap assumed when the worker's skeleton is stale or missing: the worker is unknown and close (DESIGN.md)."""
+
 
 @dataclass(frozen=True)
 class SwitchConfig:
@@ -73,8 +76,9 @@ class Switcher:
         self._buffer: deque[np.ndarray] = deque(maxlen=self.cfg.smoothing)
 
     def _gap(self, state: HRCState) -> float:
+        """The gap the switch looks at, metres; a stale or missing worker counts as touching (the near side acts)."""
         if not state.human_fresh:
-            return 0.0  # worker unknown: treat as close
+            return UNKNOWN_WORKER_GAP_M
         return min(state.d_rh, state.d_ro) if self.cfg.use_d_ro else state.d_rh
 
     def act(self, state: HRCState) -> Action:

@@ -116,8 +116,8 @@ def run(
             if on_ready:
                 on_ready(bus)
             deadline = time.monotonic() + opts.duration_s if opts.duration_s > 0 else float("inf")
-            while not stop.wait(min(0.5, max(0.0, deadline - time.monotonic()))) and time.monotonic() < deadline:
-                pass
+            while time.monotonic() < deadline and not stop.wait(min(0.5, max(0.0, deadline - time.monotonic()))):
+                continue  # the subscription logs; this thread only waits for the stop or the deadline
             sub.close()
             log.info("viz: logged %d messages; bus %s", logger.logged, sub.stats())
     finally:
