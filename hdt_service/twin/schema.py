@@ -85,6 +85,14 @@ Joints2D = Annotated[
 Confidence17 = Annotated[
     tuple[Unit, ...], Meta(min_length=NUM_JOINTS, max_length=NUM_JOINTS, description="per-joint confidence in [0, 1]")
 ]
+Missing17 = Annotated[
+    tuple[bool, ...],
+    Meta(min_length=NUM_JOINTS, max_length=NUM_JOINTS, description="per joint: True = not observed in 2D"),
+]
+FrameIndex = Annotated[int, Meta(ge=0, le=2**63 - 1, description="index of the source frame (file order), from 0")]
+Latency = Annotated[
+    float, Meta(ge=0.0, le=1e6, description="seconds from t_ns (the source frame's time) to publication")
+]
 MAX_DOF = 64
 JointVector = Annotated[tuple[Real, ...], Meta(max_length=MAX_DOF, description="one value per joint (rad or m)")]
 
@@ -127,6 +135,12 @@ class Skeleton(Message, tag="hdt.skeleton/1", kw_only=True):
     ``perception`` (lifted from 2D keypoints), ``replay`` (recorded 3D ground truth played
     back, ``hdt replay h36m:``) or ``sim`` (a simulated worker), so ground truth and lifted
     poses on the same key stay apart.
+
+    Optional (absent from older publishers): ``missing``, 17 flags, True where the 2D joint was
+    not observed (undetected beyond the perception service's fill limit: its 3D position is the
+    lifter's guess and its ``confidence`` is 0); ``frame_index``, the index of the source frame
+    (file order of an OpenPose folder, sorted image ids of a COCO file, the clip's frame);
+    ``latency_s``, seconds from ``t_ns`` (the source frame's time) to this message's publication.
     """
 
     short: ClassVar[str] = "skeleton"
@@ -136,6 +150,9 @@ class Skeleton(Message, tag="hdt.skeleton/1", kw_only=True):
     camera: KeyChunk | None = None
     source: Literal["perception", "replay", "sim"] = "perception"
     layout: Literal["h36m17"] = "h36m17"
+    missing: Missing17 | None = None
+    frame_index: FrameIndex | None = None
+    latency_s: Latency | None = None
 
     def joints_array(self) -> np.ndarray:
         """``(17, 3)`` float64 metres in ``frame``."""
@@ -146,7 +163,9 @@ class Keypoints2D(Message, tag="hdt.keypoints2d/1", kw_only=True):
     """A tracked human's 2D keypoints in one camera image (``frame`` must be ``camera:<camera>``).
 
     ``keypoints``: 17 (u, v) pixels, H36M-17 order; ``confidence`` per joint in
-    [0, 1] (0 = not detected); ``res_w``/``res_h``: image size in pixels.
+    [0, 1] (0 = not detected); ``res_w``/``res_h``: image size in pixels. Optional:
+    ``frame_index`` (the source frame's index) and ``latency_s`` (seconds from ``t_ns`` to
+    publication), as in :class:`Skeleton`.
     """
 
     short: ClassVar[str] = "keypoints2d"
@@ -158,6 +177,8 @@ class Keypoints2D(Message, tag="hdt.keypoints2d/1", kw_only=True):
     res_w: Annotated[int, Meta(ge=1, le=100_000)]
     res_h: Annotated[int, Meta(ge=1, le=100_000)]
     layout: Literal["h36m17"] = "h36m17"
+    frame_index: FrameIndex | None = None
+    latency_s: Latency | None = None
 
     def __post_init__(self) -> None:
         if self.frame != f"camera:{self.camera}":
