@@ -109,3 +109,71 @@ def detect(pixels: np.ndarray, rng: np.random.Generator, noise: DetectorNoise | 
     out[drop] = 0.0
     conf[drop] = 0.0
     return np.concatenate([out, conf[..., None]], axis=-1).astype(np.float32)
+
+
+def drop_and_jitter(detections: np.ndarray, rng: np.random.Generator, drop: float = 0.2,
+                    jitter_px: float = 3.0) -> np.ndarray:
+    """Independent per-joint corruption: ``(..., 17, 3)`` pixels + confidence -> a corrupted copy.
+
+    Each joint is dropped (``(0, 0)``, confidence 0: the OpenPose/COCO convention) with probability
+    ``drop`` and otherwise moved by Gaussian noise of ``jitter_px`` pixels per axis. This is the
+    stress test of issue 14's target ("20 % of the joints dropped at random and 3 px of jitter"),
+    simpler than :func:`detect`: no bursts, no swaps, no correlation.
+    """
+    out = np.array(detections, dtype=np.float64, copy=True)
+    out[..., :2] += rng.normal(0.0, jitter_px, out[..., :2].shape)
+    gone = rng.random(out.shape[:-1]) < drop
+    out[gone] = 0.0
+    return out.astype(np.float32)
+
+
+@dataclass(frozen=True)
+class FalseDetections:
+    """Spurious people a detector reports (clutter, reflections, a coat on a hook).
+
+    Attributes:
+        rate_hz: new ghosts per second.
+        mean_frames: mean lifetime of a ghost in frames (geometric).
+        conf_range: its joints' confidence, uniform in this range (ghosts are weak).
+        drop: fraction of its joints missing.
+        scale_range: its size as a fraction of the image height.
+    """
+
+    rate_hz: float = 0.5
+    mean_frames: float = 3.0
+    conf_range: tuple[float, float] = (0.1, 0.5)
+    drop: float = 0.4
+    scale_range: tuple[float, float] = (0.15, 0.5)
+
+
+# A standing H36M-17 figure in a unit box (x right, y down; height 1), the shape of a ghost.
+_GHOST = np.array([
+    [0.0, 0.5], [-0.07, 0.5], [-0.07, 0.75], [-0.07, 1.0], [0.07, 0.5], [0.07, 0.75], [0.07, 1.0],
+    [0.0, 0.37], [0.0, 0.22], [0.0, 0.12], [0.0, 0.03], [0.12, 0.22], [0.16, 0.37], [0.18, 0.5],
+    [-0.12, 0.22], [-0.16, 0.37], [-0.18, 0.5],
+])
+
+
+def add_false_detections(frames: list[np.ndarray], rng: np.random.Generator, cfg: FalseDetections,
+                         res: tuple[int, int], fps: float = 50.0) -> list[np.ndarray]:
+    """Append ghost people to per-frame detections ``[(P, 17, 3), ...]`` (pixels + confidence).
+
+    A ghost is born at a random place in the ``res = (width, height)`` image at ``cfg.rate_hz``,
+    lives a geometric number of frames while drifting a little, and has weak, partly missing joints.
+    Returns new arrays; the real people keep their rows at the front.
+    """
+    w, h = res
+    out = [np.asarray(f, dtype=np.float64).reshape(-1, 17, 3) for f in frames]
+    starts = np.flatnonzero(rng.random(len(out)) < cfg.rate_hz / fps)
+    for f0 in starts:
+        life = int(rng.geometric(1.0 / max(cfg.mean_frames, 1.0)))
+        size = rng.uniform(*cfg.scale_range) * h
+        centre = rng.uniform([0.1 * w, 0.1 * h], [0.9 * w, 0.9 * h])
+        drift = rng.normal(0.0, 0.01 * size, 2)
+        for f in range(f0, min(f0 + life, len(out))):
+            g = np.zeros((17, 3))
+            g[:, :2] = centre + drift * (f - f0) + (_GHOST - [0.0, 0.5]) * size + rng.normal(0, 0.02 * size, (17, 2))
+            g[:, 2] = rng.uniform(*cfg.conf_range, 17)
+            g[rng.random(17) < cfg.drop] = 0.0
+            out[f] = np.concatenate([out[f], g[None]], axis=0)
+    return out

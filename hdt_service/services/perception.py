@@ -1,24 +1,37 @@
-"""``hdt serve perception``: 2D keypoints on the bus -> lifted 3D world skeletons on the bus.
+"""``hdt serve perception``: 2D keypoints (from the bus, detector files or a simulated camera) -> 3D world skeletons.
 
-Subscribes to ``hdt/<cell>/human/*/keypoints2d``. Each (track, camera) stream
-gets its own :class:`~hdt_service.perception.lifter.streaming.StreamingLifter`
-(one 3D pose out per 2D frame in, ``lookahead`` frames late). The default,
-``lookahead = 0``, is causal: the shipped DSTformer runs with cached
-keys/values, one frame's work per frame (~4 ms on one core), no look-ahead
-latency. With ``lookahead > 0`` a DSTformer recomputes its window and serves
-``lookahead + 1`` frames per forward pass (see ``docs/benchmarks/lifter.md``). The
-root-relative camera-frame pose is placed in the world with that camera's
-calibration (:mod:`hdt_service.perception.placement`: reprojection by default,
-or the ground plane) and published as ``hdt/<cell>/human/<track>/skeleton``
-with the source frame's ``t_ns`` and the 2D confidences.
+Sources (``--source``, :mod:`hdt_service.perception.sources`):
 
-What it refuses, counted per reason (``stats()``) and logged, never raised:
-keypoints from a camera it has no calibration for, frames whose pelvis is
-undetected (no placement without it), and placements the floor constraint
-cannot satisfy. A stream silent for ``flush_after_s`` gets the poses it still
-owes (the last ``lookahead`` frames, lifted with the newest frame repeated as
-their future) and ends; its next frame starts a fresh stream, so a person who
-leaves and comes back is not mixed with their old frames.
+* ``bus`` (default): ``hdt/<cell>/human/*/keypoints2d`` from a detector or camera driver. Each
+  (track, camera) stream is taken as tracked by its publisher (``hdt-detect``, ``hdt replay``);
+  its skeleton goes out on the same track id.
+* ``openpose:DIR``, ``coco:FILE``, ``h36m2d:FILE:SUBJECT:ACTION:CAMERA``: detector output on disk,
+  paced at ``--fps`` like a camera (frame k stamped ``t0 + k / fps``); the service ends when the
+  file is done. ``sim``: the simulation twin's worker seen by one camera of the cameras file
+  through the detector-noise model, endless.
+
+For a file or simulated source every frame goes through the multi-person :class:`~hdt_service.
+perception.tracking.Tracker` (stable track ids, birth after ``birth_frames``, death after
+``lost_after_s``), and each confirmed track publishes its ``keypoints2d`` (the tracked, filled
+2D) and its ``skeleton``. Every published message carries the source frame's ``t_ns``, its
+``frame_index`` and ``latency_s`` (frame time -> publication).
+
+Per track: missing joints (the :mod:`~hdt_service.perception.lifter.masking` convention) are held
+for up to ``fill_limit_s`` (:class:`~hdt_service.perception.tracking.JointFiller`), beyond that
+masked for the lifter and reported missing (``missing`` flags, confidence 0); one
+:class:`~hdt_service.perception.lifter.streaming.StreamingLifter` per track (``lookahead`` frames
+late; 0 = causal, the shipped DSTformer with cached keys/values). The root-relative pose is placed
+in the world with the camera's calibration: from the depth image at the torso (``--depth DIR``,
+:mod:`hdt_service.perception.depth`), else by reprojection (default) or the ground plane
+(:mod:`hdt_service.perception.placement`).
+
+What it refuses, counted per reason (``stats()``) and logged once per reason, never raised:
+keypoints from a camera it has no calibration for, frames out of order or with a timestamp it
+has already seen (per camera, or per bus stream), frames whose pelvis is undetected under ground
+placement, placements the geometry cannot satisfy; the source's own skipped frames are counted as
+``skipped_<reason>``. A bus stream silent for ``flush_after_s`` publishes the poses it still owes
+and ends; a tracked person who leaves for longer than ``lost_after_s`` ends the same way and comes
+back as a new track.
 """
 
 from __future__ import annotations
@@ -38,8 +51,11 @@ from pydantic import BaseModel, Field
 
 from hdt_service.config import Settings
 from hdt_service.perception.lifter.lifter import Lifter
+from hdt_service.perception.lifter.masking import mask_missing
 from hdt_service.perception.lifter.streaming import StreamingLifter
 from hdt_service.perception.placement import PlacementError, place_by_reprojection, place_on_ground
+from hdt_service.perception.sources import FrameSource, SourceError, SourceFrame, paced
+from hdt_service.perception.tracking import JointFiller, Tracker, TrackerConfig
 from hdt_service.services.base import serve
 from hdt_service.skeleton.camera import Camera, normalize_screen
 from hdt_service.skeleton.layouts import H36M17
@@ -49,21 +65,38 @@ from hdt_service.twin.bus import Bus, Delivery
 SERVICE = "perception"
 log = logging.getLogger(f"hdt.{SERVICE}")
 PELVIS = H36M17.index("pelvis")
+NS = 1_000_000_000
+SOURCE_KINDS = ("bus", "openpose", "coco", "h36m2d", "sim")
 
 
 class PerceptionConfig(BaseModel):
     """The perception service's section (``HDT_PERCEPTION__*``, TOML ``[perception]``).
 
     Attributes:
+        source: ``bus``, ``openpose:DIR``, ``coco:FILE``, ``h36m2d:FILE:SUBJECT:ACTION:CAMERA`` or ``sim``.
         model: lifter name (``ac-hpe``, ``ac-hpe-full``, ``tcn``, ``mlp``) or a ``.pt`` path.
-        cameras_file: cameras JSON (the ``hdt eval h36m --cameras-file`` format) with this cell's rig.
-        subject: which entry of the cameras file is the rig (default: the only one).
+        cameras_file: cameras JSON (the ``hdt eval h36m --cameras-file`` format) with this cell's rig
+            (``h36m2d`` without one: the built-in Human3.6M calibration).
+        subject: which entry of the cameras file is the rig (default: the only one; ``h36m2d``: its SUBJECT).
+        camera: the camera a file or ``sim`` source sees through: an id or an index into the rig
+            (default: the rig's only camera; ``h36m2d``: its CAMERA).
+        fps: frame rate at which file sources are paced, and of the simulated camera, Hz.
+        depth_dir: folder of depth images aligned with the colour camera (16-bit PNG millimetres or
+            float ``.npy`` metres), matched to the frames by name stem, else by sorted order.
         lookahead: frames of delay of the streaming lifter (0 = causal).
         placement: ``reprojection`` (default) or ``ground`` (see :mod:`~hdt_service.perception.placement`).
         floor_z: world height of the floor, metres (``ground``).
         ankle_height_m: ankle joint height above the floor when standing, metres (``ground``).
-        flush_after_s: a stream silent this long publishes the poses it still owes and ends
-            (its next frame starts afresh).
+        fill_limit_s: a missing joint is held at its last observed position (confidence halved) for
+            up to this many seconds, then reported missing (0 = never held).
+        gate: largest tracking cost (mean joint distance / person image size).
+        birth_frames: consecutive detected frames before a new person gets a track and is published.
+        lost_after_s: a track unmatched this long (source time) ends; the person comes back as a new track.
+        min_joints: detections with fewer detected joints are ignored (ghosts, fragments).
+        min_score: COCO results with a lower ``score`` are left out.
+        sim_noise: the ``sim`` source passes its projections through the detector-noise model.
+        sim_seed: random seed of the ``sim`` source (worker motion and detector noise).
+        flush_after_s: a bus stream silent this long publishes the poses it still owes and ends.
         torch_threads: torch intra-op threads of this process (``torch.set_num_threads``). 1 by
             default: the per-frame stream is hundreds of small ops, and with 2 threads their OpenMP
             workers fought the service's own threads (a one-off harness calling ``demo.live_twin``: p50
@@ -71,16 +104,40 @@ class PerceptionConfig(BaseModel):
         status_interval_s: seconds between status log lines.
     """
 
+    source: str = "bus"
     model: str = "ac-hpe"
     cameras_file: Path | None = None
     subject: str | None = None
+    camera: str | None = None
+    fps: float = Field(50.0, gt=0.0, le=1000.0)
+    depth_dir: Path | None = None
     lookahead: int = Field(0, ge=0)
     placement: Literal["reprojection", "ground"] = "reprojection"
     floor_z: float = 0.0
     ankle_height_m: float = 0.07
+    fill_limit_s: float = Field(0.1, ge=0.0)
+    gate: float = Field(0.5, gt=0.0)
+    birth_frames: int = Field(3, ge=1)
+    lost_after_s: float = Field(1.0, gt=0.0)
+    min_joints: int = Field(6, ge=1, le=17)
+    min_score: float = Field(0.0, ge=0.0)
+    sim_noise: bool = True
+    sim_seed: int = 0
     flush_after_s: float = Field(0.25, gt=0.0)
     torch_threads: int = Field(1, ge=1)
     status_interval_s: float = Field(10.0, gt=0.0)
+
+    def source_kind(self) -> str:
+        """``bus``, ``openpose``, ``coco``, ``h36m2d`` or ``sim``; ValueError for anything else."""
+        kind, sep, rest = self.source.partition(":")
+        if kind not in SOURCE_KINDS or (kind in ("bus", "sim")) == bool(sep) or (sep and not rest):
+            raise ValueError(f"--source must be bus, openpose:DIR, coco:FILE, h36m2d:FILE:SUBJECT:ACTION:CAMERA "
+                             f"or sim; got {self.source!r}")  # fmt: skip
+        return kind
+
+    def tracker(self) -> TrackerConfig:
+        return TrackerConfig(gate=self.gate, birth_frames=self.birth_frames, lost_after_s=self.lost_after_s,
+                             min_joints=self.min_joints)  # fmt: skip
 
 
 class PerceptionSettings(Settings):
@@ -89,10 +146,21 @@ class PerceptionSettings(Settings):
     perception: PerceptionConfig = Field(default_factory=PerceptionConfig)
 
 
+# ------------------------------------------------------------ construction --
 def load_rig(config: PerceptionConfig) -> dict[str, Camera]:
-    """The calibrated cameras of ``config.cameras_file`` (entry ``config.subject``) by id; raises ValueError."""
-    from hdt_service.skeleton.camera import load_cameras
+    """The calibrated cameras of the config by id (an ``h36m2d`` source: its subject's); raises ValueError."""
+    from hdt_service.skeleton.camera import cameras_for, load_cameras
 
+    if config.source_kind() == "h36m2d":
+        from hdt_service.perception.sources import H36M2DSpec
+
+        spec = H36M2DSpec.parse(config.source.partition(":")[2])
+        rig = load_cameras(config.cameras_file) if config.cameras_file is not None else None
+        try:
+            cams = cameras_for(config.subject or spec.subject, rig)
+        except (KeyError, ValueError) as e:
+            raise ValueError(f"no calibration for subject {config.subject or spec.subject}: {e}") from None
+        return {c.id: c for c in cams}
     if config.cameras_file is None:
         raise ValueError("perception needs a cameras file (--cameras-file or HDT_PERCEPTION__CAMERAS_FILE)")
     rig = load_cameras(config.cameras_file)
@@ -106,13 +174,103 @@ def load_rig(config: PerceptionConfig) -> dict[str, Camera]:
     return {c.id: c for c in rig[subject]}
 
 
+def pick_camera(cameras: dict[str, Camera], which: str | None) -> Camera:
+    """The camera named by id or index ``which`` (default: the only one); ValueError lists the choices."""
+    ids = list(cameras)
+    if which is None:
+        if len(ids) != 1:
+            raise ValueError(f"the rig has cameras {ids}: pass --camera (an id or an index 0..{len(ids) - 1})")
+        return cameras[ids[0]]
+    if which in cameras:
+        return cameras[which]
+    if which.isdigit() and int(which) < len(ids):
+        return cameras[ids[int(which)]]
+    raise ValueError(f"--camera {which!r} is neither an id nor an index of the rig's cameras {ids}")
+
+
+def build_source(config: PerceptionConfig, cameras: dict[str, Camera]) -> FrameSource | None:
+    """The configured 2D source (None for ``bus``); :class:`SourceError` / ValueError say what is wrong."""
+    from hdt_service.perception import sources as src
+
+    kind = config.source_kind()
+    arg = config.source.partition(":")[2]
+    if kind == "bus":
+        return None
+    if kind == "h36m2d":
+        spec = src.H36M2DSpec.parse(arg)
+        ids = list(cameras)
+        if not 0 <= spec.camera < len(ids):
+            raise SourceError(f"h36m2d source: camera must be 0..{len(ids) - 1} for {spec.subject}, got {spec.camera}")
+        return src.H36M2DClip(spec, ids[spec.camera])
+    cam = pick_camera(cameras, config.camera)
+    if kind == "openpose":
+        return src.OpenPoseFolder(arg, cam.id)
+    if kind == "coco":
+        return src.CocoResults(arg, cam.id, min_score=config.min_score)
+    return _sim_source(config, cam)
+
+
+def _sim_source(config: PerceptionConfig, cam: Camera) -> FrameSource:
+    """The simulation twin's worker (the env's HMM worker) seen by ``cam`` through the detector model."""
+    from hdt_service.data.detections import DetectorNoise, FalseDetections
+    from hdt_service.perception.sources import ProjectedSource
+    from hdt_service.sim.env import make_human
+
+    shipped = Path(__file__).resolve().parents[2] / "models" / "worker_hmm" / "hrc_worker_hmm.npz"
+    human = make_human("hmm", hmm_path=shipped if shipped.is_file() else None)
+    rng = np.random.default_rng(config.sim_seed)
+    first = [human.reset(rng)]
+    dt = 1.0 / config.fps
+
+    def step() -> np.ndarray:
+        return first.pop() if first else human.step(dt)
+
+    noise, false = (DetectorNoise(), FalseDetections()) if config.sim_noise else (None, None)
+    return ProjectedSource(step, cam, fps=config.fps, noise=noise, false=false, seed=config.sim_seed)
+
+
+class DepthFrames:
+    """Depth images of a folder matched to source frames: by name stem, else by sorted order."""
+
+    def __init__(self, folder: str | Path) -> None:
+        from hdt_service.perception import depth
+
+        self._depth = depth
+        self.files = depth.depth_files(folder)
+        self.by_stem = {p.stem: p for p in self.files}
+
+    def path_for(self, frame: SourceFrame) -> Path | None:
+        stem = Path(frame.name).name.removesuffix(".json").removesuffix("_keypoints")
+        if stem in self.by_stem:
+            return self.by_stem[stem]
+        return self.files[frame.index] if frame.index < len(self.files) else None
+
+    def load(self, frame: SourceFrame) -> np.ndarray | None:
+        path = self.path_for(frame)
+        return None if path is None else self._depth.load_depth(path)
+
+
+# ------------------------------------------------------------------ streams --
+@dataclass
+class _Pending:
+    """A frame pushed into a track's lifter, waiting for its pose."""
+
+    t_ns: int
+    keypoints: np.ndarray  # (17, 3) filled pixels + confidence
+    missing: np.ndarray  # (17,) bool
+    frame_index: int | None
+    depth: np.ndarray | None
+
+
 @dataclass
 class _Stream:
-    """One (track, camera) stream: its lifter state and the frames still owed a pose."""
+    """One (track, camera) stream: its lifter state, joint filler and the frames still owed a pose."""
 
     lifter: StreamingLifter
-    pending: deque = field(default_factory=deque)  # (t_ns, pixels (17, 2), confidence (17,)) per pushed frame
+    filler: JointFiller
+    pending: deque[_Pending] = field(default_factory=deque)
     last_seen: float = 0.0
+    last_t_ns: int = -1
 
 
 class PerceptionService:
@@ -120,17 +278,17 @@ class PerceptionService:
 
     Args:
         settings: bus settings and the ``perception`` section (:class:`PerceptionConfig`).
-        bus: an open bus (injected): the service subscribes to the humans' keys on it.
+        bus: an open bus (injected).
         lifter: a ready lifter (tests, the demo); default ``load_lifter(config.model)``.
-        cameras: calibrated cameras by id (the id in ``Keypoints2D.camera``); default the
-            config's cameras file.
+        cameras: calibrated cameras by id (the id in ``Keypoints2D.camera``); default the config's.
+        source: a ready 2D source; default :func:`build_source` of the config (None = the bus).
     """
 
     name: ClassVar[str] = SERVICE
     hub: ClassVar[bool] = False
 
     def __init__(self, settings: Settings, bus: Bus, *, lifter: Lifter | None = None,
-                 cameras: dict[str, Camera] | None = None) -> None:
+                 cameras: dict[str, Camera] | None = None, source: FrameSource | None = None) -> None:
         cfg = settings.perception if isinstance(settings, PerceptionSettings) else PerceptionConfig()
         if lifter is None:
             from hdt_service.perception.lifter.registry import load_lifter
@@ -139,10 +297,16 @@ class PerceptionService:
         cameras = load_rig(cfg) if cameras is None else cameras
         if not cameras:
             raise ValueError("perception needs at least one calibrated camera")
+        if source is None and cfg.source_kind() != "bus":
+            source = build_source(cfg, cameras)
+        if cfg.depth_dir is not None and source is None:
+            raise ValueError("--depth needs a file or sim source (the bus carries no frame index to match)")
         torch.set_num_threads(cfg.torch_threads)
         self.settings, self.config = settings, cfg
         self.lifter = lifter
         self.cameras = cameras
+        self.source = source
+        self.depth = DepthFrames(cfg.depth_dir) if cfg.depth_dir is not None else None
         self.lookahead = cfg.lookahead
         self.hop = self.lookahead + 1 if lifter.supports_window_hop else 1
         # Built once here so bad settings fail at start, not on the first frame; "cached" or "window".
@@ -152,13 +316,18 @@ class PerceptionService:
         self.ankle_height_m = cfg.ankle_height_m
         self.flush_after_s = cfg.flush_after_s
         self.streams: dict[tuple[str, str], _Stream] = {}
+        self.trackers: dict[str, Tracker] = {}
+        self.last_frame_t: dict[str, int] = {}
         self.counts: Counter[str] = Counter()
+        self.latencies: deque[float] = deque(maxlen=1000)
         self._seq = 0
         self._lock = threading.Lock()
         self.bus = bus
-        self.sub = self.bus.subscribe(self.bus.keys.humans, self._on_message, name=SERVICE)
+        self.sub = None
+        if source is None:
+            self.sub = self.bus.subscribe(self.bus.keys.humans, self._on_message, name=SERVICE)
 
-    # -- per message ----------------------------------------------------
+    # -- bus source -----------------------------------------------------
     def _on_message(self, d: Delivery) -> None:
         msg = d.message
         if not isinstance(msg, s.Keypoints2D):
@@ -173,42 +342,188 @@ class PerceptionService:
                 self._refuse("resolution_mismatch", f"camera {msg.camera}: {msg.res_w}x{msg.res_h} != calibration")
                 return
             stream = self._stream(msg.track, msg.camera)
-            kp = np.asarray(msg.keypoints, dtype=np.float64)
-            conf = np.asarray(msg.confidence, dtype=np.float64)
-            frame = normalize_screen(np.concatenate([kp, conf[:, None]], axis=1), cam.res_w, cam.res_h)
-            stream.pending.append((msg.t_ns, kp, conf))
-            pose = stream.lifter.push(frame)
-            if pose is not None:
-                self._publish(msg.track, msg.camera, cam, pose, *stream.pending.popleft())
+            if not self._in_order(stream.last_t_ns, msg.t_ns, f"track {msg.track} camera {msg.camera}"):
+                return
+            stream.last_t_ns = msg.t_ns
+            kp = np.concatenate([np.asarray(msg.keypoints, dtype=np.float64),
+                                 np.asarray(msg.confidence, dtype=np.float64)[:, None]], axis=1)  # fmt: skip
+            self._push(msg.track, cam, stream, msg.t_ns, kp, msg.frame_index, None)
+
+    def _in_order(self, last_t_ns: int, t_ns: int, where: str) -> bool:
+        """False (refused and counted) for a frame not newer than the stream's newest."""
+        if t_ns > last_t_ns:
+            return True
+        reason = "duplicate_t" if t_ns == last_t_ns else "out_of_order"
+        self._refuse(reason, f"{where}: frame t_ns {t_ns} {'repeats' if t_ns == last_t_ns else 'is older than'} "
+                             f"{last_t_ns}")  # fmt: skip
+        return False
 
     def _stream(self, track: str, camera: str) -> _Stream:
         key = (track, camera)
         st = self.streams.get(key)
         if st is None:
-            st = self.streams[key] = _Stream(StreamingLifter(self.lifter, lookahead=self.lookahead, hop=self.hop))
+            st = self.streams[key] = _Stream(StreamingLifter(self.lifter, lookahead=self.lookahead, hop=self.hop),
+                                             JointFiller(self.config.fill_limit_s))  # fmt: skip
         st.last_seen = time.monotonic()
         return st
 
     def flush_idle(self, now: float | None = None) -> int:
         """End every stream silent for ``flush_after_s``, publishing the poses it owes; returns how many."""
         now = time.monotonic() if now is None else now
-        published = 0
         with self._lock:
-            for key in [k for k, st in self.streams.items() if now - st.last_seen > self.flush_after_s]:
-                st = self.streams.pop(key)
-                cam = self.cameras[key[1]]
-                poses = st.lifter.flush()
-                for pose in poses:
-                    self._publish(key[0], key[1], cam, pose, *st.pending.popleft())
-                self.counts["flushed"] += len(poses)
-                published += len(poses)
-        return published
+            return sum(self._end(k) for k, st in list(self.streams.items()) if now - st.last_seen > self.flush_after_s)
 
+    def _end(self, key: tuple[str, str]) -> int:
+        """End one stream: publish the poses it still owes (lock held); returns how many."""
+        st = self.streams.pop(key)
+        cam = self.cameras[key[1]]
+        poses = st.lifter.flush()
+        for pose in poses:
+            self._publish(key[0], cam, pose, st.pending.popleft())
+        self.counts["flushed"] += len(poses)
+        return len(poses)
+
+    # -- file and simulated sources -------------------------------------
+    def process_frame(self, t_ns: int, frame: SourceFrame) -> None:
+        """Track, lift and publish one source frame stamped ``t_ns`` (file / sim sources)."""
+        with self._lock:
+            self.counts["frames"] += 1
+            cam = self.cameras.get(frame.camera)
+            if cam is None:
+                self._refuse("unknown_camera", f"no calibration for camera {frame.camera!r}")
+                return
+            if not self._in_order(self.last_frame_t.get(frame.camera, -1), t_ns, f"camera {frame.camera}"):
+                return
+            self.last_frame_t[frame.camera] = t_ns
+            tracker = self.trackers.setdefault(frame.camera, Tracker(self.config.tracker()))
+            upd = tracker.update(t_ns, frame.people)
+            self.counts["detections"] += len(frame.people)
+            self.counts["ignored_detections"] += upd.ignored
+            self.counts["tracks_born"] += len(upd.born)
+            for tr in upd.ended:
+                self.counts["tracks_ended"] += 1
+                if (tr.id, frame.camera) in self.streams:
+                    self._end((tr.id, frame.camera))
+            depth = None
+            if self.depth is not None and upd.matched:
+                depth = self._load_depth(frame)
+            for tr, det in upd.matched:
+                self._push(tr.id, cam, self._stream(tr.id, frame.camera), t_ns, det, frame.index, depth,
+                           publish_2d=True)  # fmt: skip
+
+    def _load_depth(self, frame: SourceFrame) -> np.ndarray | None:
+        try:
+            d = self.depth.load(frame)
+        except ValueError as e:  # DepthError is a ValueError: a bad depth file loses only its depth
+            self._refuse("bad_depth", str(e))
+            return None
+        if d is None:
+            self.counts["no_depth"] += 1
+        return d
+
+    def finish(self) -> None:
+        """End every stream (the source is done), publishing the poses still owed."""
+        with self._lock:
+            for key in list(self.streams):
+                self._end(key)
+
+    # -- per track --------------------------------------------------------
+    def _push(self, track: str, cam: Camera, stream: _Stream, t_ns: int, keypoints: np.ndarray,
+              frame_index: int | None, depth: np.ndarray | None, publish_2d: bool = False) -> None:
+        """Fill, mask and lift one frame of a track (lock held); publish what comes out."""
+        filled = stream.filler.fill(t_ns, keypoints)
+        self.counts["joints_held"] += int(filled.held.sum())
+        self.counts["joints_missing"] += int(filled.missing.sum())
+        frame = mask_missing(normalize_screen(filled.keypoints, cam.res_w, cam.res_h), filled.missing)
+        entry = _Pending(t_ns, filled.keypoints, filled.missing, frame_index, depth)
+        if publish_2d:
+            self._publish_2d(track, cam, entry)
+        stream.pending.append(entry)
+        pose = stream.lifter.push(frame)
+        if pose is not None:
+            self._publish(track, cam, pose, stream.pending.popleft())
+
+    def _place(self, track: str, cam: Camera, pose: np.ndarray, e: _Pending) -> np.ndarray | None:
+        """World joints ``(17, 3)`` of a lifted root-relative camera-frame ``pose``; None if refused."""
+        px, conf = e.keypoints[:, :2], np.where(e.missing, 0.0, e.keypoints[:, 2])
+        if e.depth is not None:
+            from hdt_service.perception.depth import root_from_depth
+
+            root = root_from_depth(np.concatenate([px, conf[:, None]], axis=1), e.depth, cam, pose)
+            if root is not None:
+                self.counts["placed_by_depth"] += 1
+                return cam.camera_to_world(np.asarray(root)[None, :] + pose)
+            self.counts["depth_fallback"] += 1
+        try:
+            if self.placement == "ground":
+                if conf[PELVIS] <= 0:
+                    self._refuse("pelvis_missing", f"track {track}: pelvis not detected, frame not placed")
+                    return None
+                return place_on_ground(pose[None], px[None, PELVIS], cam, floor_z=self.floor_z,
+                                       ankle_height_m=self.ankle_height_m)[0]  # fmt: skip
+            return place_by_reprojection(pose[None], px[None], cam, confidence=conf[None])[0]
+        except PlacementError as err:
+            self._refuse("placement", f"track {track}: {err}")
+            return None
+
+    def _publish(self, track: str, cam: Camera, pose: np.ndarray, e: _Pending) -> None:
+        world = self._place(track, cam, pose, e)
+        if world is None:
+            return
+        self._seq += 1
+        latency = max(0.0, (time.time_ns() - e.t_ns) / NS)
+        msg = s.Skeleton(
+            t_ns=e.t_ns, seq=self._seq, frame="world", track=track, camera=cam.id, source="perception",
+            joints=tuple(tuple(j) for j in world.tolist()),
+            confidence=tuple(np.where(e.missing, 0.0, np.clip(e.keypoints[:, 2], 0, 1)).tolist()),
+            missing=tuple(bool(m) for m in e.missing), frame_index=e.frame_index, latency_s=latency,
+        )  # fmt: skip
+        self.bus.publish(msg)
+        self.latencies.append(latency)
+        self.counts["skeletons"] += 1
+
+    def _publish_2d(self, track: str, cam: Camera, e: _Pending) -> None:
+        self._seq += 1
+        msg = s.Keypoints2D(
+            t_ns=e.t_ns, seq=self._seq, frame=f"camera:{cam.id}", track=track, camera=cam.id,
+            keypoints=tuple(tuple(p) for p in e.keypoints[:, :2].tolist()),
+            confidence=tuple(np.clip(e.keypoints[:, 2], 0, 1).tolist()), res_w=int(cam.res_w),
+            res_h=int(cam.res_h), frame_index=e.frame_index, latency_s=max(0.0, (time.time_ns() - e.t_ns) / NS),
+        )  # fmt: skip
+        self.bus.publish(msg)
+        self.counts["keypoints2d_out"] += 1
+
+    def _refuse(self, reason: str, detail: str) -> None:
+        first = self.counts[reason] == 0
+        self.counts[reason] += 1
+        if first:  # once per reason; stats() has the running counts
+            log.warning("dropping frames (%s): %s", reason, detail)
+
+    # -- lifecycle ------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
-        """Flush idle streams every ``flush_after_s / 2`` and log a status line every ``status_interval_s``."""
-        log.info("perception: %d camera(s), lifter %s, lookahead %d, hop %d, %s stream, placement %s",
-                 len(self.cameras), self.lifter.name, self.lookahead, self.hop, self.stream_mode,
-                 self.placement)  # fmt: skip
+        """Bus: flush idle streams until ``stop``. File / sim: pace the source at ``fps``, then end."""
+        log.info("perception: source %s, %d camera(s), lifter %s, lookahead %d, hop %d, %s stream, placement %s%s",
+                 self.source.describe() if self.source else "bus", len(self.cameras), self.lifter.name,
+                 self.lookahead, self.hop, self.stream_mode, self.placement,
+                 ", depth " + str(self.config.depth_dir) if self.depth else "")  # fmt: skip
+        if self.source is None:
+            self._run_bus(stop)
+            return
+        next_status = time.monotonic() + self.config.status_interval_s
+        for t_ns, frame in paced(self.source, self.config.fps, stop):
+            try:
+                self.process_frame(t_ns, frame)
+            except Exception:  # a bad frame must not end the stream; the message says which
+                self.counts["frame_errors"] += 1
+                log.exception("frame %d (%s) failed", frame.index, frame.name)
+            if time.monotonic() >= next_status:
+                next_status += self.config.status_interval_s
+                log.info("status: %s", self.stats())
+        self.finish()
+        log.info("source %s: %s; final: %s", "stopped" if stop.is_set() else "exhausted",
+                 self.source.describe(), self.stats())  # fmt: skip
+
+    def _run_bus(self, stop: threading.Event) -> None:
         next_status = time.monotonic() + self.config.status_interval_s
         while not stop.wait(self.flush_after_s / 2):
             try:
@@ -219,45 +534,31 @@ class PerceptionService:
                 next_status += self.config.status_interval_s
                 log.info("status: %s", self.stats())
 
-    def _publish(self, track: str, camera: str, cam: Camera, pose: np.ndarray, t_ns: int, px, conf) -> None:
-        try:
-            if self.placement == "ground":
-                if conf[PELVIS] <= 0:
-                    self._refuse("pelvis_missing", f"track {track}: pelvis not detected, frame not placed")
-                    return
-                world = place_on_ground(pose[None], px[None, PELVIS], cam, floor_z=self.floor_z,
-                                        ankle_height_m=self.ankle_height_m)[0]  # fmt: skip
-            else:
-                world = place_by_reprojection(pose[None], px[None], cam, confidence=conf[None])[0]
-        except PlacementError as e:
-            self._refuse("placement", f"track {track}: {e}")
-            return
-        self._seq += 1
-        msg = s.Skeleton(
-            t_ns=t_ns, seq=self._seq, frame="world", track=track, camera=camera, source="perception",
-            joints=[[float(v) for v in j] for j in world], confidence=[float(c) for c in np.clip(conf, 0, 1)],
-        )  # fmt: skip
-        self.bus.publish(msg)
-        self.counts["skeletons"] += 1
-
-    def _refuse(self, reason: str, detail: str) -> None:
-        first = self.counts[reason] == 0
-        self.counts[reason] += 1
-        if first:  # once per reason; stats() has the running counts
-            log.warning("dropping frames (%s): %s", reason, detail)
-
-    # -- lifecycle ------------------------------------------------------
-    def stats(self) -> dict[str, int]:
-        """Counts: keypoints received, skeletons published, and each refusal reason."""
+    def stats(self) -> dict[str, int | float]:
+        """Counts (keypoints / frames in, skeletons out, tracks, each refusal reason, the source's
+        skipped frames as ``skipped_<reason>``) and ``latency_p50_ms`` / ``latency_p99_ms`` of the last
+        1000 skeletons (frame time -> publication)."""
         with self._lock:
-            return dict(self.counts)
+            out: dict[str, int | float] = dict(self.counts)
+            if self.source is not None:
+                out.update({f"skipped_{k}": v for k, v in self.source.skipped.items()})
+            if self.latencies:
+                lat = np.asarray(self.latencies) * 1e3
+                out["latency_p50_ms"] = round(float(np.percentile(lat, 50)), 2)
+                out["latency_p99_ms"] = round(float(np.percentile(lat, 99)), 2)
+            return out
 
     def close(self) -> None:
-        """Undeclare the subscription (the bus stays open)."""
-        self.sub.close()
+        """Undeclare the subscription, if any (the bus stays open)."""
+        if self.sub is not None:
+            self.sub.close()
 
 
 def run(settings: Settings, stop: threading.Event | None = None,
         on_ready: Callable[[PerceptionService], None] | None = None) -> None:
-    """Run the perception service until ``stop`` is set (SIGINT / SIGTERM set it when ``stop`` is None)."""
+    """Run the perception service until ``stop`` is set (or its file source is done)."""
     serve(PerceptionService, settings, name=SERVICE, stop=stop, on_ready=on_ready)
+
+
+__all__ = ["SOURCE_KINDS", "PerceptionConfig", "PerceptionService", "PerceptionSettings", "build_source",
+           "load_rig", "pick_camera", "run"]  # fmt: skip
