@@ -1,21 +1,51 @@
-# One image for every hdt service; compose picks the command.
-FROM python:3.11-slim-bookworm
+# One image for every hdt service; compose picks the command (docker/compose.yaml).
+#   docker build -f docker/Dockerfile -t hdt:latest .
+# Two stages: the builder has the compilers and pip's caches, the final image only the virtual
+# environment, the package, the shipped models and the bundled sample data, and runs as a user.
 
-ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 MUJOCO_GL=osmesa \
-    HDT_ZENOH_MODE=client HDT_ZENOH_CONNECT=tcp/zenoh:7447
+# ---------------------------------------------------------------- builder --
+FROM python:3.11-slim-bookworm AS builder
+ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 RUN apt-get update \
- && apt-get install -y --no-install-recommends libosmesa6 libgl1 libglib2.0-0 \
+ && apt-get install -y --no-install-recommends build-essential \
  && rm -rf /var/lib/apt/lists/*
-
 WORKDIR /opt/hdt
 COPY requirements.lock pyproject.toml README.md ./
-# torch's CPU wheel comes from PyTorch's CPU index; PyPI's default build is the multi-GB CUDA one.
-RUN pip install --extra-index-url https://download.pytorch.org/whl/cpu -r requirements.lock
+# As the Makefile installs: the build tools at the lock's versions, then torch alone from PyTorch's CPU
+# index (--no-deps: its dependencies are in the lock; PyPI's default Linux build is the multi-GB CUDA
+# one), then the lock, then the project itself.
+RUN python -m venv /opt/venv \
+ && /opt/venv/bin/pip install $(grep -E '^(pip|setuptools|wheel)==' requirements.lock) \
+ && /opt/venv/bin/pip install --no-deps --index-url https://download.pytorch.org/whl/cpu \
+        $(grep -E '^torch==' requirements.lock) \
+ && /opt/venv/bin/pip install -r requirements.lock
 COPY hdt_service ./hdt_service
 COPY models ./models
 COPY pose_data ./pose_data
-RUN pip install --no-deps --no-build-isolation -e .
+RUN /opt/venv/bin/pip install --no-deps --no-build-isolation -e . \
+ && find /opt/venv /opt/hdt -name __pycache__ -prune -exec rm -rf {} +
 
-ENV HDT_MODELS_DIR=/opt/hdt/models
+# ------------------------------------------------------------------ final --
+FROM python:3.11-slim-bookworm
+# Runtime libraries only: OSMesa for MuJoCo's offscreen rendering, GL and GLib for OpenCV.
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends libosmesa6 libgl1 libglib2.0-0 \
+ && rm -rf /var/lib/apt/lists/* \
+ && useradd --system --uid 10001 --create-home --home-dir /home/hdt hdt \
+ && mkdir -p /data \
+ && chown hdt:hdt /data
+COPY --from=builder /opt/venv /opt/venv
+COPY --from=builder /opt/hdt /opt/hdt
+WORKDIR /opt/hdt
+ENV PATH=/opt/venv/bin:$PATH PYTHONUNBUFFERED=1 MUJOCO_GL=osmesa \
+    HDT_MODELS_DIR=/opt/hdt/models HDT_DATA_DIR=/data HDT_API__DB=/data/api/hdt.db \
+    HDT_ZENOH_MODE=client HDT_ZENOH_CONNECT=tcp/zenoh:7447 \
+    HDT_SERVICE=twin
+USER hdt
+VOLUME ["/data"]
+# Healthy while the service's liveliness token hdt/<cell>/alive/<HDT_SERVICE> is on the bus (the API: its
+# /readyz answers 200). Compose sets HDT_SERVICE per container.
+HEALTHCHECK --interval=10s --timeout=8s --start-period=60s --retries=3 \
+    CMD hdt health "$HDT_SERVICE"
 ENTRYPOINT ["hdt"]
 CMD ["--help"]
