@@ -96,7 +96,7 @@ app.add_typer(eval_app, name="eval", help="Evaluate: h36m, planner (3D poses: a 
 train_app = typer.Typer(help="Train models: lifter, worker-hmm (the simulated worker's arm motion), policy (PPO).",
                         no_args_is_help=True)  # fmt: skip
 app.add_typer(train_app, name="train")
-serve_app = typer.Typer(help="Run one service of the twin: twin, perception, simtwin, planner, api.",
+serve_app = typer.Typer(help="Run one service of the twin: twin, perception, simtwin, planner, api, router.",
                         no_args_is_help=True)  # fmt: skip
 app.add_typer(serve_app, name="serve")
 
@@ -139,6 +139,14 @@ serve_app.command("api")(serve_api)
 from hdt_service.services.demo_cli import demo as demo_command  # noqa: E402
 
 app.command("demo")(demo_command)
+# up, router, health:
+from hdt_service.services.up_cli import health as health_command  # noqa: E402
+from hdt_service.services.up_cli import serve_router  # noqa: E402
+from hdt_service.services.up_cli import up as up_command  # noqa: E402
+
+app.command("up")(up_command)
+serve_app.command("router")(serve_router)
+app.command("health")(health_command)
 
 
 def main() -> None:
