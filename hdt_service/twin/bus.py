@@ -58,6 +58,8 @@ __all__ = ["AliveWatcher", "Bus", "Delivery", "DropCounters", "DropOldestQueue",
 
 log = logging.getLogger("hdt.twin.bus")
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+RECONNECT = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}
+"""Zenoh's ``connect/retry``: how fast a session retries a connect endpoint it lost (or never reached)."""
 
 
 # ---------------------------------------------------------------- sessions --
@@ -77,6 +79,9 @@ def zenoh_config(settings: Settings, *, hub: bool = False) -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(settings.zenoh_multicast_scouting)))
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps(connect))
+    # A lost router or hub is retried every 0.1 s growing to 0.5 s (Zenoh's default grows from 1 s to 4 s): a
+    # restarted router has every service back within 2 s (tests/test_faults.py measures it).
+    conf.insert_json5("connect/retry", json.dumps(RECONNECT))
     return conf
 
 
