@@ -250,6 +250,13 @@ class DepthFrames:
         return None if path is None else self._depth.load_depth(path)
 
 
+def _latency(t_ns: int) -> float | None:
+    """Seconds from ``t_ns`` to now (wall clock), at least 0; None when ``t_ns`` is not a recent time
+    (a recording's own old stamps: beyond the schema's 1e6 s, a latency says nothing)."""
+    lat = (time.time_ns() - t_ns) / NS
+    return max(0.0, lat) if lat < 1e6 else None
+
+
 # ------------------------------------------------------------------ streams --
 @dataclass
 class _Pending:
@@ -471,7 +478,7 @@ class PerceptionService:
         if world is None:
             return
         self._seq += 1
-        latency = max(0.0, (time.time_ns() - e.t_ns) / NS)
+        latency = _latency(e.t_ns)
         msg = s.Skeleton(
             t_ns=e.t_ns, seq=self._seq, frame="world", track=track, camera=cam.id, source="perception",
             joints=tuple(tuple(j) for j in world.tolist()),
@@ -479,7 +486,8 @@ class PerceptionService:
             missing=tuple(bool(m) for m in e.missing), frame_index=e.frame_index, latency_s=latency,
         )  # fmt: skip
         self.bus.publish(msg)
-        self.latencies.append(latency)
+        if latency is not None:
+            self.latencies.append(latency)
         self.counts["skeletons"] += 1
 
     def _publish_2d(self, track: str, cam: Camera, e: _Pending) -> None:
@@ -488,7 +496,7 @@ class PerceptionService:
             t_ns=e.t_ns, seq=self._seq, frame=f"camera:{cam.id}", track=track, camera=cam.id,
             keypoints=tuple(tuple(p) for p in e.keypoints[:, :2].tolist()),
             confidence=tuple(np.clip(e.keypoints[:, 2], 0, 1).tolist()), res_w=int(cam.res_w),
-            res_h=int(cam.res_h), frame_index=e.frame_index, latency_s=max(0.0, (time.time_ns() - e.t_ns) / NS),
+            res_h=int(cam.res_h), frame_index=e.frame_index, latency_s=_latency(e.t_ns),
         )  # fmt: skip
         self.bus.publish(msg)
         self.counts["keypoints2d_out"] += 1
