@@ -1,0 +1,90 @@
+"""Object regions in a depth image without a mask: remove the dominant plane (the bench), cluster the rest.
+
+The plane is fitted by RANSAC to a subsample of the back-projected pixels; pixels more than
+``PLANE_CLEARANCE_M`` in front of it (towards the camera) are candidates. Depth edges split touching
+regions; 8-connected components of the rest, with enough pixels and a 3D extent that an object of
+the given diameter could have, are the regions, largest first.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hdt_service.perception.objects.geometry import backproject
+
+PLANE_TOL_M = 0.006
+PLANE_CLEARANCE_M = 0.008
+EDGE_STEP_M = 0.02
+
+
+def fit_plane(points: np.ndarray, rng: np.random.Generator, iterations: int = 150,
+              tol: float = PLANE_TOL_M) -> tuple[np.ndarray, float, float] | None:
+    """RANSAC plane ``n . x + d = 0`` (unit ``n`` towards the camera) with its inlier fraction; None if degenerate."""
+    if len(points) < 50:
+        return None
+    best = (0, None, None)
+    for _ in range(iterations):
+        a, b, c = points[rng.choice(len(points), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        norm = np.linalg.norm(n)
+        if norm < 1e-9:
+            continue
+        n /= norm
+        d = -n @ a
+        count = int((np.abs(points @ n + d) < tol).sum())
+        if count > best[0]:
+            best = (count, n, d)
+    count, n, d = best
+    if n is None:
+        return None
+    inl = np.abs(points @ n + d) < tol
+    # least-squares refit on the inliers
+    q = points[inl]
+    centroid = q.mean(0)
+    n = np.linalg.svd(q - centroid)[2][-1]
+    d = -n @ centroid
+    if d < 0:  # orient towards the camera (the origin is on the positive side)
+        n, d = -n, -d
+    return n, float(d), count / len(points)
+
+
+def object_regions(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float, diameter: float,
+                   rng: np.random.Generator | None = None, min_pixels: int = 30,
+                   max_regions: int = 3) -> list[np.ndarray]:
+    """Boolean masks of regions that could be an object of ``diameter`` (metres), largest first (maybe none)."""
+    import cv2
+
+    rng = rng or np.random.default_rng(0)
+    valid = depth > 0
+    if valid.sum() < min_pixels:
+        return []
+    step = max(1, int(np.sqrt(valid.sum() / 4000)))
+    sub = np.zeros_like(valid)
+    sub[::step, ::step] = valid[::step, ::step]
+    plane = fit_plane(backproject(depth, sub, fx, fy, cx, cy), rng)
+    cand = valid.copy()
+    if plane is not None and plane[2] > 0.2:
+        n, d, _ = plane
+        vv, uu = np.nonzero(valid)
+        z = depth[vv, uu].astype(np.float64)
+        pts = np.stack([(uu - cx) / fx * z, (vv - cy) / fy * z, z], axis=1)
+        cand[vv, uu] = (pts @ n + d) > PLANE_CLEARANCE_M
+    big = np.where(valid, depth, 1e3).astype(np.float32)
+    lo = cv2.erode(big, np.ones((3, 3), np.uint8))
+    hi = cv2.dilate(np.where(valid, depth, 0).astype(np.float32), np.ones((3, 3), np.uint8))
+    cand &= ~(valid & ((hi - lo) > EDGE_STEP_M))
+    _n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(cand.astype(np.uint8), connectivity=8)
+    regions = []
+    for lab in np.argsort(-stats[:, cv2.CC_STAT_AREA]):
+        if lab == 0 or stats[lab, cv2.CC_STAT_AREA] < min_pixels:
+            continue
+        m = labels == lab
+        pts = backproject(depth, m, fx, fy, cx, cy)
+        if len(pts) > 400:
+            pts = pts[rng.choice(len(pts), 400, replace=False)]
+        extent = float(np.linalg.norm(pts.max(0) - pts.min(0)))
+        if 0.2 * diameter <= extent <= 1.5 * diameter:
+            regions.append(m)
+        if len(regions) >= max_regions:
+            break
+    return regions
