@@ -49,6 +49,10 @@ def h36m(
                                "default: 1)."),
     flip: bool = typer.Option(False, "--flip", help="With --model: average with the prediction on the left-right "
                               "mirrored 2D (test-time augmentation, as MotionBERT reports; twice the compute)."),
+    noise: str | None = typer.Option(None, "--noise", help="With --model: detector-style noise on the 2D first, "
+                                     "e.g. drop=0.2,jitter=3 (fraction of joints dropped as x = y = 0, "
+                                     "confidence 0; pixel jitter std; optional swap=P left/right swaps per limb "
+                                     "and frame, seed=N; fixed seed 0 by default)."),
 ) -> None:
     """Score 3D poses on a Human3.6M-format set: P1 (MPJPE), P2 (P-MPJPE), N-MPJPE, MPJVE per action.
 
@@ -71,10 +75,16 @@ def h36m(
         raise _fail("--causal needs --model (it changes how the lifter runs)")
     if flip and model is None:
         raise _fail("--flip needs --model (it changes how the lifter runs)")
+    if noise is not None and model is None:
+        raise _fail("--noise needs --model (it changes the lifter's 2D input)")
     subj = [s.strip() for s in subjects.split(",") if s.strip()]
     if not subj:
         raise _fail("--subjects is empty")
     cams = _ints(cameras, "--cameras")
+    try:
+        noise_2d = ev.parse_noise(noise) if noise is not None else None
+    except ev.EvalError as e:
+        raise _fail(str(e)) from None
     try:
         gt = load_3d(data_3d)
         ev.check_subjects(gt, subj, str(data_3d))
@@ -103,7 +113,8 @@ def h36m(
                 from hdt_service.perception.lifter.lifter import flip_averaged
 
                 run = flip_averaged(getattr(run, "predict_sequence", run))
-            clips = ev.score_lifter(gt, d2, rig, subj, cams, run, str(data_3d), str(data_2d), progress=True)
+            clips = ev.score_lifter(gt, d2, rig, subj, cams, run, str(data_3d), str(data_2d), progress=True,
+                                    noise=noise_2d)
             frame = "each camera's frame (root-relative)"
     except (H36MFormatError, CameraFileError, ev.EvalError) as e:
         raise _fail(str(e)) from None
@@ -117,7 +128,8 @@ def h36m(
         model=model, model_info=model_info, subjects=subj, cameras=cams if model is not None else None,
         inference=None if model is None else (
             (f"causal stream, cached keys/values, K = {chunks} staggered clip(s)" if causal else "offline clips")
-            + (", flip-averaged (test-time augmentation)" if flip else "")),
+            + (", flip-averaged (test-time augmentation)" if flip else "")
+            + (f"; {noise_2d.describe()}" if noise_2d is not None else "")),
         scored_in=frame, root_joint="pelvis (H36M-17 joint 0)",
         mpjve_units="mm per frame at the 3D file's frame rate (50 Hz for Human3.6M)",
         aggregation="per action group (name before the first space): mean over all frames of its clips; "

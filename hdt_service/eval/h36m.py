@@ -20,6 +20,7 @@ report writing live in :mod:`hdt_service.eval.report` and the CLI.
 
 from __future__ import annotations
 
+import zlib
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -30,6 +31,7 @@ from tqdm import tqdm
 
 from hdt_service.data.h36m import Dataset2D, Positions3D, check_pairing
 from hdt_service.metrics.pose import action_group, aggregate_by_action, mpjpe, mpjve, n_mpjpe, p_mpjpe
+from hdt_service.perception.lifter.masking import mask_missing
 from hdt_service.skeleton.camera import CameraRig, cameras_for, normalize_screen
 
 METRICS = ("p1_mm", "p2_mm", "n_mpjpe_mm", "mpjve_mm")
@@ -207,23 +209,89 @@ def score_predictions(
             for s, a in tqdm(jobs, desc="eval", unit="clip", disable=not progress)]
 
 
-def lifter_input(keypoints: np.ndarray, res_w: int, res_h: int) -> np.ndarray:
-    """``(T, 17, 2|3)`` pixels -> ``(T, 17, 3)`` normalised screen x, y + confidence (1 where absent)."""
+@dataclass(frozen=True)
+class Noise2D:
+    """Detector-style noise on the 2D before lifting (``hdt eval h36m --noise``), seeded per clip.
+
+    Attributes:
+        drop: fraction of joints (per joint and frame) missed, written the OpenPose / COCO way
+            (x = y = 0, confidence 0) and then masked as every lifter input is (``mask_missing``).
+        jitter: std of Gaussian pixel noise on x and y.
+        swap: probability per frame and limb (arm, leg) of a left/right swap.
+        seed: with the subject, action and camera, seeds each clip's noise (so a clip's noise does not
+            depend on which other clips are scored).
+    """
+
+    drop: float = 0.0
+    jitter: float = 0.0
+    swap: float = 0.0
+    seed: int = 0
+
+    def describe(self) -> str:
+        return (f"detector noise: {self.drop:.0%} of joints dropped (x = y = 0, confidence 0, then masked), "
+                f"{self.jitter:g} px Gaussian jitter, left/right swap probability {self.swap:g} per limb and frame, "
+                f"seed {self.seed}")
+
+    def apply(self, pixels: np.ndarray, subject: str, action: str, camera: int) -> np.ndarray:
+        """``(T, 17, 3)`` pixels + confidence with this noise (the clip's own seeded draw)."""
+        from hdt_service.perception.lifter.data import detector_noise  # torch: only when noise is asked for
+
+        key = [self.seed, zlib.crc32(subject.encode()), zlib.crc32(action.encode()), camera]
+        return detector_noise(pixels, np.random.default_rng(key), self.jitter, self.drop, self.swap)
+
+
+def parse_noise(text: str) -> Noise2D:
+    """``"drop=0.2,jitter=3[,swap=0.01][,seed=0]"`` -> :class:`Noise2D`; :class:`EvalError` on a bad field."""
+    fields: dict[str, float] = {}
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        key, eq, val = part.partition("=")
+        key = key.strip()
+        if not eq or key not in ("drop", "jitter", "swap", "seed"):
+            raise EvalError(f"--noise: expected comma-separated drop=F, jitter=PX, swap=P, seed=N; got {part!r}")
+        try:
+            fields[key] = float(val)
+        except ValueError:
+            raise EvalError(f"--noise: {key} must be a number, got {val!r}") from None
+    for key in ("drop", "swap"):
+        if not 0 <= fields.get(key, 0) <= 1:
+            raise EvalError(f"--noise: {key} must be in [0, 1], got {fields[key]:g}")
+    if fields.get("jitter", 0) < 0:
+        raise EvalError(f"--noise: jitter must be >= 0 pixels, got {fields['jitter']:g}")
+    seed = fields.get("seed", 0)
+    if seed < 0 or seed != int(seed):
+        raise EvalError(f"--noise: seed must be a non-negative integer, got {seed:g}")
+    return Noise2D(fields.get("drop", 0.0), fields.get("jitter", 0.0), fields.get("swap", 0.0), int(seed))
+
+
+def with_confidence(keypoints: np.ndarray) -> np.ndarray:
+    """``(T, 17, 2|3)`` -> float64 ``(T, 17, 3)``, confidence 1 where the file has none."""
     kp = np.asarray(keypoints, dtype=np.float64)
     if kp.shape[-1] == 2:
         kp = np.concatenate([kp, np.ones(kp.shape[:-1] + (1,))], axis=-1)
-    return normalize_screen(kp, res_w, res_h).astype(np.float32)
+    return kp
+
+
+def lifter_input(keypoints: np.ndarray, res_w: int, res_h: int) -> np.ndarray:
+    """``(T, 17, 2|3)`` pixels -> ``(T, 17, 3)`` normalised screen x, y + confidence (1 where absent).
+
+    Missing joints (confidence below ``masking.CONF_MIN``, the OpenPose / COCO ``0, 0, 0``, NaN) are
+    masked with ``mask_missing``, as in the perception service and in training.
+    """
+    return mask_missing(normalize_screen(with_confidence(keypoints), res_w, res_h).astype(np.float32))
 
 
 def score_lifter(
     gt: Positions3D, data_2d: Dataset2D, rig: CameraRig, subjects: Sequence[str], cameras: Sequence[int],
     lifter: SequenceLifter | Callable[[np.ndarray], np.ndarray], path_3d: str = "data-3d",
-    path_2d: str = "data-2d", progress: bool = False,
+    path_2d: str = "data-2d", progress: bool = False, noise: Noise2D | None = None,
 ) -> list[ClipErrors]:
     """Run a lifter on each selected camera's 2D and score it in that camera's frame.
 
     The target is ``camera.world_to_camera(ground truth)``, root-relative. 2D
     longer than the 3D (VideoPose3D's video vs mocap) is cut to the 3D length.
+    ``noise``: detector-style noise on the pixels first (:class:`Noise2D`).
     """
     check_subjects(gt, subjects, path_3d)
     check_pairing(gt, data_2d, list(subjects), path_3d, path_2d)
@@ -242,7 +310,10 @@ def score_lifter(
     out = []
     for s, a, k, cam in tqdm(jobs, desc="eval", unit="clip", disable=not progress):
         T = gt[s][a].shape[0]
-        kp = lifter_input(data_2d.positions[s][a][k][:T], cam.res_w, cam.res_h)
+        px = with_confidence(data_2d.positions[s][a][k][:T])
+        if noise is not None:
+            px = noise.apply(px, s, a, k)
+        kp = lifter_input(px, cam.res_w, cam.res_h)
         pred = np.asarray(predict(kp))
         where = f"lifter output for subject {s}, action {a!r}, camera {k}"
         _check_pred(pred, gt[s][a], where)

@@ -22,6 +22,28 @@ from hdt_service.perception.lifter.lifter import Lifter, PruneSpec
 
 CMU_ACK = ("The data used in this project was obtained from mocap.cs.cmu.edu. "
            "The database was created with funding from NSF EIA-0196217.")
+HDM05_ACK = ("The data used in this project was obtained from HDM05. HDM05 (Motion Capture Database HDM05, "
+             "http://resources.mpi-inf.mpg.de/HDM05/) is licensed under the Creative Commons Attribution-ShareAlike "
+             "3.0 Unported License (CC BY-SA 3.0); the converted clips used here are an adaptation under the same "
+             "licence. Citation: M. M\u00fcller, T. R\u00f6der, M. Clausen, B. Eberhardt, B. Kr\u00fcger, A. Weber, "
+             "\"Documentation Mocap Database HDM05\", Technical report CG-2007-2, Universit\u00e4t Bonn, June 2007.")
+HRC_ACK = ("Motion data from JakobThumm/human-robot-animations (\u00a9 2023 Jakob Thumm, MIT License), recorded for "
+           "J. Thumm, F. Trost and M. Althoff, \"Human-Robot Gym: Benchmarking Reinforcement Learning in "
+           "Human-Robot Collaboration\", ICRA 2024 (arXiv:2310.06208); converted to the Human3.6M layout, legs "
+           "synthesised (`../shared/data/hrc_motions/README.md`).")
+
+
+def acknowledgements(cfg: TrainConfig) -> list[str]:
+    """The acknowledgement (and licence) paragraphs owed to the data sources of ``cfg``."""
+    dirs = [s.dir.replace("\\", "/").lower() for s in cfg.data]
+    out = []
+    if any("mocap_h36m" in d for d in dirs):
+        out.append(CMU_ACK)
+    if any("hdm05" in d for d in dirs):
+        out.append(HDM05_ACK)
+    if any("hrc_motions" in d for d in dirs):
+        out.append(HRC_ACK)
+    return out or [CMU_ACK]
 
 
 def sha256(path: Path) -> str:
@@ -72,11 +94,16 @@ def ship_models(cfg: TrainConfig, net: torch.nn.Module, tests: dict[str, list[Se
 
 
 def _acc_table(heldout: dict[str, Any], cfg: TrainConfig) -> list[str]:
-    subj = {(s.label or Path(s.dir).name): s.test_subjects for s in cfg.data}
+    subj: dict[str, list[str]] = {}
+    for s in cfg.data:
+        label = s.label or Path(s.dir).name
+        subj.setdefault(label, []).extend(s.test_subjects)
+        subj.setdefault(f"val-{label}", []).extend(s.val_subjects)
     rows = ["| held-out set | subjects | frames | P1 MPJPE (mm) | P2 P-MPJPE (mm) | P1 / P2 without neck+head (mm) |",
             "|---|---|---|---|---|---|"]
     for label, a in heldout.items():
-        rows.append(f"| {label} | {', '.join(subj.get(label, []))} | {a['frames']} | {a['p1_mm']:.1f} | "
+        role = " (validation: chose the model)" if label.startswith("val-") else ""
+        rows.append(f"| {label}{role} | {', '.join(subj.get(label, []))} | {a['frames']} | {a['p1_mm']:.1f} | "
                     f"{a['p2_mm']:.1f} | {a['p1_body_mm']:.1f} / {a['p2_body_mm']:.1f} |")
     return rows
 
@@ -85,8 +112,8 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
                 state: dict[str, Any]) -> str:
     """Markdown model card."""
     fl = metrics["flops_per_clip"]
-    src = "\n".join(f"- `{s.dir}`: train {', '.join(s.train_subjects) or '-'}; held out "
-                    f"{', '.join(s.test_subjects) or '-'}" for s in cfg.data)
+    src = "\n".join(f"- `{s.dir}` [{s.weight:g}]: train {', '.join(s.train_subjects) or '-'}; validation "
+                    f"{', '.join(s.val_subjects) or '-'}; test {', '.join(s.test_subjects) or '-'}" for s in cfg.data)
     per_action = []
     for label, a in metrics["heldout"].items():
         per_action.append(f"\n**{label}** per action (P1 / P2 mm): " + ", ".join(
@@ -118,10 +145,12 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
            "the steps below are this run's own"] if cfg.init_from else []),
         f"- steps: {state['steps_done']} of {cfg.steps} (batch {cfg.batch_size}, window {state['window']} frames), "
         f"{state['train_seconds'] / 60:.1f} min wall time on {cfg.threads} CPU thread(s)",
-        f"- training data: {state['train_frames']:,} frames x camera views, {state['train_windows']:,} windows "
-        f"(stride {cfg.stride}):",
+        f"- training data: {state['train_frames']:,} frames of 3D ({state.get('train_clips', '?')} clips; each window "
+        f"seen through one real rig camera or a virtual one), {state['train_windows']:,} windows (stride "
+        f"{cfg.stride}); sampling weight per source in brackets:",
         src,
-        f"- 2D input: ground-truth projections with augmentation {cfg.augment.model_dump()}",
+        f"- 2D input: ground-truth projections (real rig, or virtual cameras with probability "
+        f"{cfg.augment.p_virtual}) with augmentation `{cfg.augment.model_dump_json()}`",
         f"- loss: MPJPE + {cfg.loss.w_nmpjpe} N-MPJPE + {cfg.loss.w_velocity} velocity; AdamW lr {cfg.lr}, "
         f"seed {cfg.seed}",
     ]
@@ -144,7 +173,9 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
     lines += [
               "These numbers come from the training run above (small data, short CPU training). "
               "They are not comparable to published Human3.6M results.", "",
-              "## Data acknowledgement", "", CMU_ACK, ""]
+              "## Data acknowledgement", ""]
+    for ack in acknowledgements(cfg):
+        lines += [ack, ""]
     return "\n".join(lines)
 
 

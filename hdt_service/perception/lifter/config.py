@@ -13,6 +13,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from hdt_service.perception.lifter.data import Augment, VirtualCameras
 from hdt_service.perception.lifter.kinds import kind_of, kinds_with
 
 
@@ -23,7 +24,11 @@ class DataSourceCfg(BaseModel):
     dir: str = Field(description="folder with data_3d_h36m.npz, data_2d_h36m_gt.npz, optional cameras.json")
     train_subjects: list[str] = Field(default_factory=list, description="subjects to train on")
     test_subjects: list[str] = Field(default_factory=list, description="held-out subjects evaluated at the end")
+    val_subjects: list[str] = Field(default_factory=list, description="held-out subjects that choose: the "
+                                    "learning curve's validation and the ship decision (never reported as a test)")
     label: str = Field("", description="name of this source in reports (default: the folder name)")
+    weight: float = Field(1.0, gt=0, description="share of the training windows drawn from this source "
+                          "(relative to the other sources' weights)")
 
 
 class PruneCfg(BaseModel):
@@ -62,14 +67,45 @@ class ShipCfg(BaseModel):
     description: str = ""
 
 
+class VirtualCamerasCfg(BaseModel):
+    """See :class:`hdt_service.perception.lifter.data.VirtualCameras` (the defaults are its defaults)."""
+
+    model_config = ConfigDict(extra="forbid")
+    distance_m: tuple[float, float] = (2.0, 6.0)
+    elevation_deg: tuple[float, float] = (-10.0, 50.0)
+    roll_deg: float = 5.0
+    aim_jitter_m: float = 0.25
+    fov_deg: tuple[float, float] = (40.0, 90.0)
+    resolutions: list[tuple[int, int]] = Field(
+        default_factory=lambda: [(1000, 1000), (1280, 960), (1920, 1080), (1280, 720), (640, 480)])
+    center_jitter: float = 0.04
+    k1: tuple[float, float] = (-0.3, 0.05)
+    k2: tuple[float, float] = (-0.05, 0.3)
+    tangential: float = 0.002
+
+
 class AugmentCfg(BaseModel):
-    """See :class:`hdt_service.perception.lifter.data.Augment`."""
+    """See :class:`hdt_service.perception.lifter.data.Augment` (the defaults are the old, rig-only training)."""
 
     model_config = ConfigDict(extra="forbid")
     flip_prob: float = 0.5
     noise_prob: float = 0.8
     noise_std_max: float = 0.012
     drop_prob: float = 0.03
+    drop_clip_prob: float = Field(0.0, ge=0, le=1)
+    drop_max: float = Field(0.3, ge=0, le=1)
+    swap_prob: float = Field(0.0, ge=0, le=1)
+    p_virtual: float = Field(0.0, ge=0, le=1)
+    bone_std: float = Field(0.0, ge=0, le=0.3)
+    body_scale: tuple[float, float] = (1.0, 1.0)
+    cameras: VirtualCamerasCfg = Field(default_factory=VirtualCamerasCfg)
+
+    def build(self) -> Augment:
+        """The :class:`~hdt_service.perception.lifter.data.Augment` these settings describe."""
+        d = self.model_dump()
+        cams = d.pop("cameras")
+        cams["resolutions"] = tuple(tuple(r) for r in cams["resolutions"])
+        return Augment(**d, cameras=VirtualCameras(**cams))
 
 
 class LossCfg(BaseModel):

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from hdt_service.metrics.flops import count_flops
-from hdt_service.metrics.pose import aggregate_by_action, mpjpe, p_mpjpe
+from hdt_service.metrics.pose import aggregate_by_action, mpjpe, n_mpjpe, p_mpjpe
 from hdt_service.perception.lifter.data import Sequence
 from hdt_service.perception.lifter.lifter import Lifter
 
@@ -34,12 +34,14 @@ class Accuracy:
     p2_body_mm: float
     frames: int
     per_action: dict[str, tuple[float, float]]
+    n_mpjpe_mm: float = float("nan")
     frame_errors: tuple[np.ndarray, ...] = field(default=(), repr=False, compare=False)
 
     def as_dict(self) -> dict[str, object]:
         return {
             "p1_mm": self.p1_mm, "p2_mm": self.p2_mm, "p1_body_mm": self.p1_body_mm,
-            "p2_body_mm": self.p2_body_mm, "frames": self.frames, "per_action": self.per_action,
+            "p2_body_mm": self.p2_body_mm, "n_mpjpe_mm": self.n_mpjpe_mm, "frames": self.frames,
+            "per_action": self.per_action,
         }
 
 
@@ -52,20 +54,23 @@ def evaluate(lifter: Lifter, sequences: list[Sequence],
     if not sequences:
         raise ValueError("no sequences to evaluate")
     run = predict or lifter.predict_sequence
-    e1, e2, b1, b2 = [], [], [], []
+    e1, e2, b1, b2, en = [], [], [], [], []
     for s in sequences:
         pred = run(s.inputs)
         e1.append((s.action, mpjpe(pred, s.targets)))
         e2.append((s.action, p_mpjpe(pred, s.targets)))
+        en.append((s.action, n_mpjpe(pred - pred[:, :1], s.targets - s.targets[:, :1])))
         b1.append((s.action, mpjpe(pred[:, BODY_JOINTS], s.targets[:, BODY_JOINTS])))
         b2.append((s.action, p_mpjpe(pred[:, BODY_JOINTS], s.targets[:, BODY_JOINTS])))
     pa1, m1 = aggregate_by_action(e1)
     pa2, m2 = aggregate_by_action(e2)
     _, mb1 = aggregate_by_action(b1)
     _, mb2 = aggregate_by_action(b2)
+    _, mn = aggregate_by_action(en)
     per_action = {a: (pa1[a][0] * 1e3, pa2[a][0] * 1e3) for a in pa1}
     frames = int(sum(len(e) for _, e in e1))
-    return Accuracy(m1 * 1e3, m2 * 1e3, mb1 * 1e3, mb2 * 1e3, frames, per_action, tuple(e for _, e in e1))
+    return Accuracy(m1 * 1e3, m2 * 1e3, mb1 * 1e3, mb2 * 1e3, frames, per_action, mn * 1e3,
+                    tuple(e for _, e in e1))
 
 
 def clip_input(lifter: Lifter) -> torch.Tensor:

@@ -14,7 +14,8 @@ How a sequence is fed depends on the network's kind (:mod:`.kinds`):
   (VideoPose3D), one pass.
 * MLP: frame by frame.
 
-Missing joints (NaN) are fed as ``(0, 0)`` with confidence 0, as in training.
+Missing joints (NaN, confidence below ``masking.CONF_MIN``) are fed as ``(0, 0, 0)``
+(:func:`~.masking.mask_missing`), as in training.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import torch
 from torch import nn
 
 from hdt_service.perception.lifter.kinds import KindError, LifterKind, kind_of, kinds_with
+from hdt_service.perception.lifter.masking import mask_missing
 from hdt_service.perception.lifter.pruners import FramePruner, make_pruner
 
 CHECKPOINT_FORMAT = "hdt-lifter/1"
@@ -95,7 +97,11 @@ def build_network(kind: str, model_cfg: dict[str, Any]) -> nn.Module:
 
 
 def clean_keypoints(keypoints: np.ndarray) -> np.ndarray:
-    """Validate ``(T, 17, 2|3)`` and return float32 ``(T, 17, 3)``; NaN joints -> (0, 0, conf 0)."""
+    """Validate ``(T, 17, 2|3)`` and return float32 ``(T, 17, 3)``, missing joints masked (``mask_missing``).
+
+    A joint with NaN or a confidence below ``masking.CONF_MIN`` becomes ``(0, 0, 0)``: the convention the
+    training augmentation writes, so training and inference cannot drift apart.
+    """
     kp = np.asarray(keypoints, dtype=np.float32)
     if kp.ndim != 3 or kp.shape[1] != 17 or kp.shape[2] not in (2, 3):
         raise LifterError(f"keypoints must be (T, 17, 3) screen x, y, confidence; got shape {kp.shape}")
@@ -103,11 +109,7 @@ def clean_keypoints(keypoints: np.ndarray) -> np.ndarray:
         raise LifterError("keypoints hold no frames (T = 0)")
     if kp.shape[2] == 2:
         kp = np.concatenate([kp, np.ones_like(kp[..., :1])], axis=-1)
-    bad = ~np.isfinite(kp).all(axis=-1)
-    if bad.any():
-        kp = kp.copy()
-        kp[bad] = 0.0
-    return kp
+    return mask_missing(kp)
 
 
 def flip_averaged(predict: Callable[[np.ndarray], np.ndarray]) -> Callable[[np.ndarray], np.ndarray]:

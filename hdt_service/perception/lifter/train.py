@@ -13,7 +13,7 @@ import json
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ from hdt_service.data.outputs import output_folder
 from hdt_service.metrics.pose import mpjpe_torch, mpjve_torch
 from hdt_service.perception.lifter.cards import sha256, ship_models
 from hdt_service.perception.lifter.config import PruneCfg, TrainConfig
-from hdt_service.perception.lifter.data import Augment, Sequence, Windows, augment, load_sequences
+from hdt_service.perception.lifter.data import Clip, ClipWindows, Sequence, Windows, augment, load_clips, load_sequences
 from hdt_service.perception.lifter.kinds import kind_of
 from hdt_service.perception.lifter.lifter import PruneSpec, build_network, load_torch_file
 from hdt_service.perception.lifter.pruners import FramePruner, make_pruner
@@ -35,10 +35,11 @@ log = logging.getLogger("hdt.lifter.train")
 
 @dataclass
 class Split:
-    """Training windows and the held-out sequences of each source (by label)."""
+    """Training windows, and the held-out sequences of each source (by label): validation and test."""
 
-    train: Windows
+    train: ClipWindows
     test: dict[str, list[Sequence]]
+    val: dict[str, list[Sequence]] = field(default_factory=dict)
 
 
 def window_length(cfg: TrainConfig, net: torch.nn.Module) -> int:
@@ -47,17 +48,24 @@ def window_length(cfg: TrainConfig, net: torch.nn.Module) -> int:
 
 
 def load_split(cfg: TrainConfig, length: int) -> Split:
-    train: list[Sequence] = []
+    """Training clips of every source (3D-only folders too), the test and the validation sequences."""
+    train: list[Clip] = []
     test: dict[str, list[Sequence]] = {}
-    for src in cfg.data:
+    val: dict[str, list[Sequence]] = {}
+    for i, src in enumerate(cfg.data):
         label = src.label or Path(src.dir).name
         if src.train_subjects:
-            train += load_sequences(src.dir, src.train_subjects)
+            train += load_clips(src.dir, src.train_subjects, source=i)
         if src.test_subjects:
-            test[label] = load_sequences(src.dir, src.test_subjects)
+            test[label] = test.get(label, []) + load_sequences(src.dir, src.test_subjects)
+        if src.val_subjects:
+            val[f"val-{label}"] = val.get(f"val-{label}", []) + load_sequences(src.dir, src.val_subjects)
     if not train:
         raise ValueError("the config's data sources name no train_subjects")
-    return Split(Windows.build(train, length, cfg.stride), test)
+    if cfg.augment.p_virtual == 0 and not all(c.views for c in train):
+        raise ValueError("a training source has 3D only (no data_2d_h36m_gt.npz): it needs virtual cameras "
+                         "(augment.p_virtual > 0)")
+    return Split(ClipWindows.build(train, length, cfg.stride, tuple(s.weight for s in cfg.data)), test, val)
 
 
 def draw_pruner(cfg: TrainConfig, rng: np.random.Generator) -> tuple[FramePruner | None, int]:
@@ -171,8 +179,9 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     net = build_network(cfg.kind, cfg.model)
     length = window_length(cfg, net)
     split = load_split(cfg, length)
-    first_test = next(iter(split.test.values()), None)
-    val = Windows.build(first_test, length, length) if first_test else None
+    # The curve validates on the validation subjects (all of them), else on the first test source.
+    val_seqs = [q for seqs in split.val.values() for q in seqs] or next(iter(split.test.values()), None)
+    val = Windows.build(val_seqs, length, length) if val_seqs else None
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     rng = np.random.default_rng(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -188,7 +197,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         log.info("resumed from %s at step %d", ck, step)
     elif cfg.init_from:
         init_weights(cfg, net)
-    aug = Augment(**cfg.augment.model_dump())
+    aug = cfg.augment.build()
     log.info("%d training windows of %d frames; %d parameters", len(split.train), length,
              sum(p.numel() for p in net.parameters()))
     net.train()
@@ -196,8 +205,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     recent: list[float] = []
     bar = tqdm(total=cfg.steps, initial=step, desc=f"train {cfg.kind}", unit="step")
     while step < cfg.steps and (time.monotonic() - t0) < cfg.max_minutes * 60:
-        rows = rng.integers(0, len(split.train), cfg.batch_size)
-        x, y = augment(*split.train.batch(rows), aug, gen)
+        rows = split.train.sample_rows(cfg.batch_size, rng)
+        x, y = augment(*split.train.batch(rows, aug, rng), aug, gen)
         pruner, n = draw_pruner(cfg, rng)
         # Drawn only when asked for, so configs without causal steps keep their random stream.
         causal = cfg.p_causal > 0 and bool(rng.random() < cfg.p_causal)
@@ -229,12 +238,15 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     if curve:
         plot_curve(curve, out / "learning_curve.png")
     state = {"steps_done": step, "train_seconds": elapsed, "train_windows": len(split.train),
-             "train_frames": int(sum(s.inputs.shape[0] for s in split.train.sequences)), "window": length}
+             "train_frames": split.train.frames, "window": length,
+             "train_clips": len(split.train.clips),
+             "train_subjects": sorted({f"{cfg.data[c.source].label or c.source}:{c.subject}"
+                                       for c in split.train.clips})}
     if cfg.init_from:
         from hdt_service.perception.lifter.registry import checkpoint_path
 
         state["init_sha256"] = sha256(checkpoint_path(cfg.init_from))
-    state["shipped"] = ship_models(cfg, net, split.test, state)
+    state["shipped"] = ship_models(cfg, net, {**split.val, **split.test}, state)
     (out / "metrics.json").write_text(json.dumps(state, indent=1))
     return state
 
