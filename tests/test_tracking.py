@@ -137,3 +137,17 @@ def test_a_joint_never_seen_is_missing_and_limit_zero_never_holds() -> None:
     q[5, 2] = 0.01  # below the masking threshold: missing
     f = filler.fill(DT, q)
     assert f.missing[5] and not f.held.any()
+
+
+def test_irregular_frame_times_do_not_break_a_track() -> None:
+    # Frames 1 ms to 200 ms apart while the people move a fixed step per frame: the velocity
+    # estimates are wild, and the "stayed where seen" alternative keeps everyone matched.
+    rng = np.random.default_rng(0)
+    tracker = Tracker(TrackerConfig(birth_frames=2))
+    t = 0
+    for k in range(300):
+        t += int(rng.uniform(0.001, 0.2) * 1e9)
+        people = np.stack([_figure(200 + k % 7, 400), _figure(500, 380), _figure(800 - k % 5, 420)])
+        upd = tracker.update(t, people)
+        if k >= 1:
+            assert sorted(tr.id for tr, _ in upd.matched) == ["0", "1", "2"], k

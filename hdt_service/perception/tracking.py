@@ -4,8 +4,9 @@
 method (:func:`scipy.optimize.linear_sum_assignment`):
 
 * cost of (track, detection): the mean pixel distance over the joints both have, between the
-  detection and the track's constant-velocity prediction, divided by the person's image size
-  (so the gate means the same near and far). Pairs costing more than ``gate`` are never made.
+  detection and the track's constant-velocity prediction (or its last position, whichever is
+  nearer), divided by the person's image size (so the gate means the same near and far).
+  Pairs costing more than ``gate`` are never made.
 * birth: an unmatched detection opens a *tentative* track; it is confirmed, and gets an id, after
   ``birth_frames`` consecutive matched frames (a ghost that flickers for a frame or two never
   becomes a person). A tentative track that misses a frame is dropped.
@@ -32,6 +33,9 @@ from hdt_service.perception.lifter.masking import CONF_MIN, missing_joints
 
 NS = 1_000_000_000
 _NEVER = 1e6  # cost of an impossible pair inside the assignment matrix (gated out afterwards)
+PREDICT_MAX_S = 0.2
+"""A track's constant-velocity prediction reaches at most this far (a person unseen longer is
+looked for where last seen and along 0.2 s of their motion)."""
 
 
 @dataclass(frozen=True)
@@ -77,8 +81,8 @@ class Track:
     confirmed: bool = False
 
     def predict(self, t_ns: int) -> np.ndarray:
-        """``(17, 2)`` predicted pixels at ``t_ns``."""
-        dt = (t_ns - self.last_t_ns) / NS
+        """``(17, 2)`` predicted pixels at ``t_ns`` (constant velocity, at most ``PREDICT_MAX_S`` ahead)."""
+        dt = min((t_ns - self.last_t_ns) / NS, PREDICT_MAX_S)
         return self.keypoints[:, :2] + self.velocity * dt
 
 
@@ -162,13 +166,16 @@ class Tracker:
             return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
         cost = np.full((len(self.tracks), len(dets)), _NEVER)
         for i, tr in enumerate(self.tracks):
-            pred = tr.predict(t_ns)
             common = tr.seen[None, :] & valid  # (P, 17)
-            d = np.linalg.norm(dets[..., :2] - pred[None], axis=-1)  # (P, 17)
             n = common.sum(axis=1)
             size = max(_size(tr.keypoints, tr.seen), 1.0)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                c = (d * common).sum(axis=1) / n / size
+            c = np.full(len(dets), np.inf)
+            # the better of "moved on at its velocity" and "stayed": a velocity from jittery
+            # detections must not throw a standing person out of their own gate
+            for pred in (tr.predict(t_ns), tr.keypoints[:, :2]):
+                d = np.linalg.norm(dets[..., :2] - pred[None], axis=-1)  # (P, 17)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    c = np.fmin(c, (d * common).sum(axis=1) / n / size)
             ok = (n >= self.config.min_common) & (c <= self.config.gate)
             cost[i, ok] = c[ok]
         rows, cols = linear_sum_assignment(cost)

@@ -456,7 +456,11 @@ class PerceptionService:
         if e.depth is not None:
             from hdt_service.perception.depth import root_from_depth
 
-            root = root_from_depth(np.concatenate([px, conf[:, None]], axis=1), e.depth, cam, pose)
+            try:
+                root = root_from_depth(np.concatenate([px, conf[:, None]], axis=1), e.depth, cam, pose)
+            except ValueError as err:  # e.g. a depth image of another resolution: this frame falls back
+                self._refuse("bad_depth", f"track {track}: {err}")
+                root = None
             if root is not None:
                 self.counts["placed_by_depth"] += 1
                 return cam.camera_to_world(np.asarray(root)[None, :] + pose)

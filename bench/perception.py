@@ -1,0 +1,432 @@
+"""Benchmark of ``hdt serve perception`` on detector files: latency, CPU, world placement, accuracy under noise.
+
+``python bench/perception.py [--quick] [--json PATH]`` prints tables; the full run writes
+``docs/benchmarks/perception.md`` and ``docs/benchmarks/perception.png``.
+
+Data: real motion capture the shipped lifters were not trained on (``../shared/data/mocap_h36m``,
+subjects T03 and T04, held out in ``models/ac-hpe.md``).
+
+1. **Live** (one and three people at 30 Hz): the clips are played in place (each frame's pelvis
+   moved to a fixed spot, the pose untouched) in front of a bench camera 3 m away (1000 x 1000 px,
+   f = 1145 px, Human3.6M's intrinsics, no distortion), projected, written as an OpenPose BODY_25
+   ``--write_json`` folder, and streamed by ``hdt serve perception --source openpose:DIR --fps 30``
+   in its own process. This process is a plain Zenoh subscriber (listening peer, loopback) and takes
+   its wall clock when each skeleton arrives: end-to-end latency = arrival - the frame's ``t_ns``
+   (its nominal capture time, ``t0 + k / fps``), so pacing lateness, tracking, lifting, placement,
+   encoding and Zenoh all count. CPU: user + system time of the perception process (psutil) between
+   its first and last published skeleton, over that wall time (1.0 = one core).
+2. **World placement**: the root (pelvis) of every published skeleton against the true pelvis of
+   that frame, without depth (reprojection) and with ``--depth DIR``: depth images rendered from
+   the true 3D (below), written as 16-bit PNG millimetres.
+3. **Accuracy** (P1 MPJPE, root-relative, mm): the shipped lifter run as the service runs it
+   (:class:`JointFiller`, masking, causal :class:`StreamingLifter`) on the held-out 2D of all four
+   Human3.6M-rig cameras, clean and with the detector-noise model of the issue's target (20 % of
+   the joints dropped at random, 3 px of Gaussian jitter), with and without filling, and with the
+   realistic model of ``hdt_service.data.detections.detect``. Mean over actions.
+
+Depth images (how they are made): every bone is a chain of spheres 2 cm apart (radii: torso 12 cm
+on the pelvis-thorax line plus 9 cm hip-to-shoulder on each side, thighs 8, shins 5, upper arms
+4.5, forearms 3.5, neck 6, head 10 cm), splatted into a z-buffer with each sphere's front surface;
+the background is a wall 7 m away; then RealSense-like noise: Gaussian with sigma = 0.0015 z^2 m
+(1.4 cm at 3 m) and 1 % of the pixels dropped to 0. This body is not the depth placement's own
+body model (``hdt_service/perception/depth.py``), on purpose.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.common import DOCS, machine_info, markdown_table, parse_args, write_outputs
+from hdt_service.skeleton.camera import Camera
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap_h36m"
+HELD_OUT = ("T03", "T04")
+NS = 1_000_000_000
+FPS_DATA = 50.0
+FPS_LIVE = 30.0
+DISTANCE_M = 3.0
+LATERAL_3 = (-0.8, 0.0, 0.8)  # where the three people stand, metres left/right of the optical axis
+
+# bones as (from, to, radius m) in H36M-17 indices; hip-shoulder sides give the trunk its width
+BONES = [(0, 8, 0.12), (1, 14, 0.09), (4, 11, 0.09), (1, 2, 0.08), (2, 3, 0.05), (4, 5, 0.08), (5, 6, 0.05),
+         (14, 15, 0.045), (15, 16, 0.035), (11, 12, 0.045), (12, 13, 0.035), (8, 9, 0.06), (9, 10, 0.10)]
+
+
+# -------------------------------------------------------------------- data --
+def look_at(cam_id: str, eye: np.ndarray, target: np.ndarray, res: int = 1000, f: float = 1145.0) -> Camera:
+    """A distortion-free camera at ``eye`` looking at ``target`` (world z up; image x right, y down)."""
+    fwd = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(fwd, right)
+    return Camera(id=cam_id, res_w=res, res_h=res, focal_length=np.array([f, f]), center=np.array([res / 2, res / 2]),
+                  R_world_to_cam=np.stack([right, down, fwd]), translation=np.asarray(eye, dtype=np.float64))
+
+
+def held_out_clips() -> list[np.ndarray]:
+    """The held-out clips ``(T, 17, 3)`` world metres, in file order."""
+    from hdt_service.data.h36m import load_3d
+
+    d3 = load_3d(DATA / "data_3d_h36m.npz", subjects=list(HELD_OUT))
+    return [d3[s][a] for s in HELD_OUT for a in sorted(d3[s])]
+
+
+def in_place(clip: np.ndarray, spot: np.ndarray, frames: int) -> np.ndarray:
+    """``(frames, 17, 3)``: the clip resampled 50 -> 30 Hz and looped, each pelvis moved onto ``spot`` (x, y)."""
+    idx = np.round(np.arange(frames) * FPS_DATA / FPS_LIVE).astype(int) % len(clip)
+    out = clip[idx].astype(np.float64).copy()
+    out[..., :2] += spot - out[:, :1, :2]
+    return out
+
+
+def render_depth(cam: Camera, people: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``(H, W)`` uint16 millimetres of ``people (P, 17, 3)`` world metres (see the module docstring)."""
+    H, W = cam.res_h, cam.res_w
+    z = np.full((H, W), 7.0)
+    f = float(cam.focal_length[0])
+    for person in people:
+        pc = cam.world_to_camera(person)
+        for a, b, r in BONES:
+            n = max(2, int(np.linalg.norm(pc[b] - pc[a]) / 0.02) + 1)
+            for c in np.linspace(pc[a], pc[b], n):
+                if c[2] <= r:
+                    continue
+                u, v = cam.project(c)
+                R = f * r / c[2]
+                u0, u1 = int(max(0, np.floor(u - R))), int(min(W - 1, np.ceil(u + R)))
+                v0, v1 = int(max(0, np.floor(v - R))), int(min(H - 1, np.ceil(v + R)))
+                if u0 > u1 or v0 > v1:
+                    continue
+                uu, vv = np.meshgrid(np.arange(u0, u1 + 1), np.arange(v0, v1 + 1))
+                rho = np.hypot(uu - u, vv - v) * c[2] / f
+                inside = rho < r
+                surf = np.where(inside, c[2] - np.sqrt(np.maximum(r * r - rho * rho, 0.0)), np.inf)
+                z[v0:v1 + 1, u0:u1 + 1] = np.minimum(z[v0:v1 + 1, u0:u1 + 1], surf)
+    z = z + rng.normal(size=z.shape) * 0.0015 * z**2
+    z[rng.random(z.shape) < 0.01] = 0.0
+    return np.clip(np.round(z * 1000.0), 0, 65535).astype(np.uint16)
+
+
+# -------------------------------------------------------------------- live --
+def _zenoh_listener(port: int, inbox: list, lock: threading.Lock):
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    session = zenoh.open(conf)
+
+    def on_sample(smp) -> None:
+        t_rx = time.time_ns()
+        with lock:
+            inbox.append((t_rx, bytes(smp.payload.to_bytes())))
+
+    session.declare_subscriber("hdt/cell0/human/*/skeleton", on_sample)
+    return session
+
+
+def run_live(work: Path, cam: Camera, people_world: np.ndarray, depth_dir: Path | None, model: str,
+             timeout_s: float) -> dict[str, Any]:
+    """Stream one OpenPose folder through ``hdt serve perception`` in its own process; measure at the subscriber."""
+    import psutil
+
+    from hdt_service.perception.sources import write_openpose_folder
+    from hdt_service.skeleton.camera import save_cameras
+    from hdt_service.twin.testing import child_env, free_tcp_port
+
+    T, P = people_world.shape[:2]
+    folder = work / f"openpose_{P}p"
+    if not folder.exists():
+        px = cam.project_world(people_world)  # (T, P, 17, 2)
+        write_openpose_folder(folder, [np.concatenate([px[k], np.ones((P, 17, 1))], -1) for k in range(T)])
+    cams = work / "cams.json"
+    save_cameras(cams, {"bench": [cam]})
+    port = free_tcp_port()
+    inbox: list = []
+    lock = threading.Lock()
+    session = _zenoh_listener(port, inbox, lock)
+    args = [sys.executable, "-m", "hdt_service.cli", "serve", "perception", "--source", f"openpose:{folder}",
+            "--cameras-file", str(cams), "--fps", str(FPS_LIVE), "--model", model]  # fmt: skip
+    if depth_dir is not None:
+        args += ["--depth", str(depth_dir)]
+    env = child_env(port, listen=False, extra={"OMP_NUM_THREADS": "1"})
+    proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    ps = psutil.Process(proc.pid)
+    samples: list[tuple[float, float]] = []  # (wall ns, cpu seconds) while it runs
+
+    def sample() -> None:
+        while proc.poll() is None:
+            try:
+                ct = ps.cpu_times()
+                samples.append((time.time_ns(), ct.user + ct.system))
+            except psutil.Error:
+                return
+            time.sleep(0.1)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    try:
+        _, err = proc.communicate(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    sampler.join(2)
+    time.sleep(0.3)
+    session.close()
+    if proc.returncode != 0:
+        raise RuntimeError(f"hdt serve perception failed ({proc.returncode}):\n{err[-3000:]}")
+    msgs = [(t, json.loads(p)) for t, p in inbox]
+    if not msgs:
+        raise RuntimeError(f"no skeleton arrived:\n{err[-3000:]}")
+    lat = np.array([(t - m["t_ns"]) / 1e6 for t, m in msgs])
+    svc_lat = np.array([m["latency_s"] * 1e3 for _, m in msgs if m.get("latency_s") is not None])
+    t_first, t_last = min(t for t, _ in msgs), max(t for t, _ in msgs)
+    win = [(w, c) for w, c in samples if t_first <= w <= t_last + 0.15 * NS]
+    cpu = (win[-1][1] - win[0][1]) / ((win[-1][0] - win[0][0]) / NS) if len(win) >= 2 else float("nan")
+    # root error: each skeleton against the nearest true person of its frame
+    errs, p1 = [], []
+    for _, m in msgs:
+        k = m["frame_index"]
+        est = np.asarray(m["joints"])
+        truth = people_world[k]
+        d = np.linalg.norm(truth[:, 0] - est[0], axis=-1)
+        j = int(np.argmin(d))
+        errs.append(d[j])
+        p1.append(np.linalg.norm((est - est[:1]) - (truth[j] - truth[j, :1]), axis=-1).mean())
+    cam_dist = np.linalg.norm(cam.world_to_camera(people_world[:, :, 0]), axis=-1)
+    return {
+        "people": P, "frames": T, "depth": depth_dir is not None, "skeletons": len(msgs), "expected": T * P,
+        "tracks": len({m["track"] for _, m in msgs}),
+        "latency_ms": lat.tolist(),
+        "e2e_p50_ms": float(np.percentile(lat, 50)), "e2e_p99_ms": float(np.percentile(lat, 99)),
+        "e2e_max_ms": float(lat.max()),
+        "svc_p50_ms": float(np.percentile(svc_lat, 50)), "svc_p99_ms": float(np.percentile(svc_lat, 99)),
+        "cpu_cores": float(cpu),
+        "root_err_m": errs,
+        "root_mean_cm": 100 * float(np.mean(errs)), "root_median_cm": 100 * float(np.median(errs)),
+        "root_p95_cm": 100 * float(np.percentile(errs, 95)),
+        "p1_mm": 1000 * float(np.mean(p1)),
+        "distance_m": [float(cam_dist.min()), float(cam_dist.max())],
+    }
+
+
+# ---------------------------------------------------------------- accuracy --
+def lift_like_the_service(lifter, cam: Camera, px: np.ndarray, fill_limit_s: float) -> np.ndarray:
+    """``(T, 17, 3)`` root-relative camera-frame poses of ``px (T, 17, 3)`` pixels + confidence, as the
+    service lifts one track: hold-then-missing filling, masking, the causal streaming lifter."""
+    from hdt_service.perception.lifter.masking import mask_missing
+    from hdt_service.perception.lifter.streaming import StreamingLifter
+    from hdt_service.perception.tracking import JointFiller
+    from hdt_service.skeleton.camera import normalize_screen
+
+    filler = JointFiller(fill_limit_s)
+    stream = StreamingLifter(lifter, lookahead=0)
+    out = []
+    for k in range(len(px)):
+        f = filler.fill(int(k * NS / FPS_DATA), px[k])
+        out.append(stream.push(mask_missing(normalize_screen(f.keypoints, cam.res_w, cam.res_h), f.missing)))
+    return np.stack(out)
+
+
+def accuracy(model: str, quick: bool) -> list[dict[str, Any]]:
+    """P1 per condition (mean over actions) on the held-out subjects' 2D ground truth."""
+    import torch
+    from tqdm import tqdm
+
+    from hdt_service.data.detections import detect, drop_and_jitter
+    from hdt_service.data.h36m import load_2d, load_3d
+    from hdt_service.metrics.pose import mpjpe
+    from hdt_service.perception.lifter.registry import load_lifter
+    from hdt_service.skeleton.camera import cameras_for, load_cameras
+
+    torch.set_num_threads(1)
+    lifter = load_lifter(model)
+    d3 = load_3d(DATA / "data_3d_h36m.npz", subjects=list(HELD_OUT))
+    d2 = load_2d(DATA / "data_2d_h36m_gt.npz")
+    rig = load_cameras(DATA / "cameras.json")
+    views = []
+    for s in HELD_OUT:
+        cams = cameras_for(s, rig)
+        for a in sorted(d3[s]):
+            for c, cam in enumerate(cams):
+                if quick and c > 0:
+                    continue
+                world = d3[s][a]
+                px = d2.positions[s][a][c][: len(world), :, :2].astype(np.float64)
+                cam_xyz = cam.world_to_camera(world)
+                views.append((a.split(" ")[0], cam, px, cam_xyz - cam_xyz[:, :1]))
+    if quick:
+        views = views[:2]
+    conditions = [("clean 2D", None, 0.1), ("20 % dropped + 3 px, fill 0.1 s (service default)", "iid", 0.1),
+                  ("20 % dropped + 3 px, no fill (masked only)", "iid", 0.0),
+                  ("detector model (detect), fill 0.1 s", "detect", 0.1)]  # fmt: skip
+    rows = []
+    bar = tqdm(total=len(conditions) * len(views), desc=f"accuracy {model}", disable=not sys.stderr.isatty())
+    for name, noise, fill in conditions:
+        rng = np.random.default_rng(0)
+        per_action: dict[str, list[np.ndarray]] = {}
+        frames = 0
+        t0 = time.perf_counter()
+        for action, cam, px, target in views:
+            clean = np.concatenate([px, np.ones((len(px), 17, 1))], -1)
+            if noise == "iid":
+                seen = drop_and_jitter(clean, rng, drop=0.2, jitter_px=3.0).astype(np.float64)
+            elif noise == "detect":
+                seen = detect(px, rng).astype(np.float64)
+            else:
+                seen = clean
+            pred = lift_like_the_service(lifter, cam, seen, fill)
+            per_action.setdefault(action, []).append(mpjpe(pred, target))
+            frames += len(px)
+            bar.update(1)
+        rows.append({"model": model, "condition": name, "frames": frames,
+                     "P1 mm": 1000 * float(np.mean([np.concatenate(v).mean() for v in per_action.values()])),
+                     "ms/frame": 1000 * (time.perf_counter() - t0) / frames})  # fmt: skip
+    bar.close()
+    clean = rows[0]["P1 mm"]
+    for r in rows:
+        r["vs clean"] = f"{100 * (r['P1 mm'] / clean - 1):+.1f} %"
+    return rows
+
+
+# -------------------------------------------------------------------- main --
+def plot(live: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    for r in live:
+        lat = np.sort(r["latency_ms"])
+        a1.plot(lat, np.arange(1, len(lat) + 1) / len(lat),
+                label=f"{r['people']} person(s){', depth' if r['depth'] else ''}")  # fmt: skip
+    a1.axvline(20, color="k", ls="--", lw=0.8, label="target p99 20 ms (1 person)")
+    a1.set(xlabel="end-to-end latency, ms (frame time -> skeleton at the subscriber)", ylabel="fraction of skeletons",
+           xscale="log", title="latency at 30 Hz")  # fmt: skip
+    a1.legend(fontsize=8)
+    for r in live:
+        if r["people"] == 1:
+            e = np.sort(np.asarray(r["root_err_m"]) * 100)
+            a2.plot(e, np.arange(1, len(e) + 1) / len(e), label="with depth" if r["depth"] else "reprojection")
+    a2.axvline(5, color="g", ls="--", lw=0.8, label="target 5 cm (depth)")
+    a2.axvline(15, color="r", ls="--", lw=0.8, label="target 15 cm (no depth)")
+    a2.set(xlabel=f"root (pelvis) error, cm, camera {DISTANCE_M:.0f} m away", ylabel="fraction of frames",
+           title="world placement, one person")  # fmt: skip
+    a2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(__doc__.splitlines()[0], argv)
+    import cv2
+    from tqdm import tqdm
+
+    model = os.environ.get("HDT_BENCH_MODEL", "ac-hpe")
+    frames = 90 if args.quick else 600
+    clips = held_out_clips()
+    cam = look_at("bench", np.array([DISTANCE_M, 0.0, 1.3]), np.array([0.0, 0.0, 1.0]))
+    # a camera on the +x axis looks along -x; "lateral" is world y
+    one = in_place(clips[2], np.array([0.0, 0.0]), frames)[:, None]
+    three = np.stack([in_place(clips[2 + i % 3], np.array([0.0, y]), frames) for i, y in enumerate(LATERAL_3)], 1)
+    live = []
+    with tempfile.TemporaryDirectory(prefix="hdt-bench-perception-") as tmp:
+        work = Path(tmp)
+        depth_dir = work / "depth"
+        depth_dir.mkdir()
+        rng = np.random.default_rng(0)
+        for k in tqdm(range(frames), desc="rendering depth", disable=not sys.stderr.isatty()):
+            cv2.imwrite(str(depth_dir / f"{k:012d}.png"), render_depth(cam, one[k], rng))
+        timeout = 120 + frames / FPS_LIVE * 3
+        for people, depth in ((one, None), (one, depth_dir), (three, None)):
+            r = run_live(work, cam, people, depth, model, timeout)
+            live.append(r)
+            print(f"live {r['people']}p depth={r['depth']}: p50 {r['e2e_p50_ms']:.1f} ms, p99 {r['e2e_p99_ms']:.1f} ms, "
+                  f"cpu {r['cpu_cores']:.2f}, root {r['root_mean_cm']:.1f} cm", flush=True)  # fmt: skip
+    acc = accuracy(model, args.quick)
+    live_rows = [{"people": r["people"], "depth": "yes" if r["depth"] else "no", "frames": r["frames"],
+                  "skeletons": f"{r['skeletons']} / {r['expected']}", "tracks": r["tracks"],
+                  "e2e p50 ms": r["e2e_p50_ms"], "e2e p99 ms": r["e2e_p99_ms"], "e2e max ms": r["e2e_max_ms"],
+                  "in-service p99 ms": r["svc_p99_ms"], "CPU (cores)": r["cpu_cores"]} for r in live]  # fmt: skip
+    place_rows = [{"people": r["people"], "placement": "depth (--depth)" if r["depth"] else "reprojection",
+                   "camera distance m": f"{r['distance_m'][0]:.2f}-{r['distance_m'][1]:.2f}",
+                   "root mean cm": r["root_mean_cm"], "root median cm": r["root_median_cm"],
+                   "root p95 cm": r["root_p95_cm"], "P1 of published mm": r["p1_mm"]} for r in live]  # fmt: skip
+    print(markdown_table(live_rows))
+    print(markdown_table(place_rows))
+    print(markdown_table(acc))
+    machine = machine_info(("torch", "eclipse-zenoh", "numpy"))
+    machine["load_average_1min_at_end"] = round(os.getloadavg()[0], 2)
+    one_p, three_p = live[0], live[2]
+    body = body_markdown(model, frames, live_rows, place_rows, acc, one_p, three_p, live[1], machine)
+    results = {"live": [{k: v for k, v in r.items() if k not in ("latency_ms", "root_err_m")} for r in live],
+               "accuracy": acc}  # fmt: skip
+    out = write_outputs("perception", args, results, body, machine)
+    if out is not None:
+        plot(live, DOCS / "perception.png")
+        print(f"wrote {out}")
+    return 0
+
+
+def body_markdown(model, frames, live_rows, place_rows, acc, one_p, three_p, depth_p, machine) -> str:
+    clean, iid = acc[0]["P1 mm"], acc[1]["P1 mm"]
+    met = lambda ok: "met" if ok else "**not met**"  # noqa: E731
+    rise = 100 * (iid / clean - 1)
+    return f"""Lifter: `{model}` (shipped, causal stream). Load average (1 min) at the end of the run:
+{machine['load_average_1min_at_end']} on this shared 2-core machine (others' jobs ran at the same time).
+
+How it is measured: see the docstring of `bench/perception.py`. In short: held-out real motion capture
+(T03/T04) played in place 3 m from a bench camera, written as OpenPose BODY_25 JSON, streamed by
+`hdt serve perception --source openpose:DIR --fps 30` in its own process; this process is the Zenoh
+subscriber. End-to-end latency = arrival at the subscriber - the frame's nominal capture time. CPU =
+the perception process's user + system time over the streaming window (1.0 = one core).
+{frames} frames (20 s at 30 Hz) per run.
+
+## Latency and CPU at 30 Hz
+
+{markdown_table(live_rows)}
+`in-service p99`: the `latency_s` the service writes into each message (frame time -> its publish call),
+without Zenoh and the subscriber.
+
+## World placement (root = pelvis)
+
+{markdown_table(place_rows)}
+Depth images are rendered from the true 3D (a body of spheres along the bones, a wall at 7 m, noise of
+sigma 0.0015 z^2 and 1 % holes; the docstring has the radii), 16-bit PNG millimetres, read by the
+service through `--depth DIR` (files matched to frames by name).
+
+## Accuracy with clean and noisy 2D (held-out T03, T04; four cameras; P1 = MPJPE, mean over actions)
+
+{markdown_table(acc)}
+The service's path: `JointFiller` (missing joints held for up to the fill limit), `mask_missing`,
+the causal `StreamingLifter`; 2D noise seeded (`numpy` generator 0).
+
+## Targets
+
+| target | measured | |
+|---|---|---|
+| one person at 30 Hz: p99 end-to-end <= 20 ms | {one_p['e2e_p99_ms']:.1f} ms | {met(one_p['e2e_p99_ms'] <= 20)} |
+| one person: under one core | {one_p['cpu_cores']:.2f} cores | {met(one_p['cpu_cores'] < 1)} |
+| three people at 30 Hz in real time (every skeleton, p99 under one frame, 33 ms) | {three_p['skeletons']} / {three_p['expected']} skeletons, p99 {three_p['e2e_p99_ms']:.1f} ms, {three_p['cpu_cores']:.2f} cores | {met(three_p['skeletons'] >= 0.99 * three_p['expected'] and three_p['e2e_p99_ms'] <= 1000 / 30)} |
+| root error <= 15 cm without depth (3 m) | mean {one_p['root_mean_cm']:.1f} cm | {met(one_p['root_mean_cm'] <= 15)} |
+| root error <= 5 cm with depth (3 m) | mean {depth_p['root_mean_cm']:.1f} cm | {met(depth_p['root_mean_cm'] <= 5)} |
+| 20 % dropped + 3 px: P1 <= +15 % over clean | {rise:+.1f} % ({clean:.1f} -> {iid:.1f} mm) | {met(rise <= 15)} |
+"""  # noqa: E501
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
