@@ -89,7 +89,8 @@ def _root(
     """hdt: perception-first human digital twin for human-robot collaboration."""
 
 
-app.add_typer(data_app, name="data", help="Generate Human3.6M-format data: synth.")
+app.add_typer(data_app, name="data", help="Make Human3.6M-format data: synth, from-recording (a bus recording's "
+              "skeletons).")  # fmt: skip
 app.add_typer(eval_app, name="eval", help="Evaluate: h36m, planner (3D poses: a lifter or predictions on "
               "Human3.6M-format data; controllers over seeded simulated HRC episodes).")  # fmt: skip
 
@@ -124,6 +125,9 @@ train_app.command("worker-hmm")(train_worker_hmm_command)
 from hdt_service.eval.policy_cli import train_policy_command  # noqa: E402
 
 train_app.command("policy")(train_policy_command)
+from hdt_service.eval.adapt_cli import adapt_command  # noqa: E402
+
+app.command("adapt")(adapt_command)
 # perception:
 from hdt_service.services.perception_cli import serve_perception  # noqa: E402
 

@@ -62,3 +62,50 @@ def synth(
                   f"actions: {', '.join(_split(actions) or list(ACTIONS))}")
     for p in paths:
         console.print(f"  wrote {p}")
+
+
+@app.command("from-recording")
+def from_recording(
+    rec: Path = typer.Argument(..., help="A bus recording (JSON lines, clients/record.py)."),
+    out: Path = typer.Option(..., "--out", help="Human3.6M-format 3D npz to write (positions_3d, 32 joints)."),
+    start_ns: int | None = typer.Option(None, "--start-ns", help="Only skeletons with t_ns >= this."),
+    end_ns: int | None = typer.Option(None, "--end-ns", help="Only skeletons with t_ns <= this."),
+    max_gap: float = typer.Option(0.5, "--max-gap", help="A longer gap between skeletons ends a clip, seconds."),
+    min_seconds: float = typer.Option(1.0, "--min-seconds", help="Shorter intervals are left out, seconds."),
+) -> None:
+    """Convert a bus recording's world skeletons to a Human3.6M-format 3D file (50 Hz, metres, z up).
+
+    One subject per track (track-<id>), one action per continuous interval (Recording NN), resampled
+    to 50 Hz on the skeletons' own times. The file is what hdt adapt --motions and hdt eval planner
+    --human mocap:FILE.npz read.
+    """
+    from rich.console import Console
+    from rich.table import Table
+
+    from hdt_service.data.h36m import save_3d
+    from hdt_service.data.recording import RecordingConversionError, convert_file
+    from hdt_service.twin.recording import RecordingError
+
+    if out.is_dir():
+        raise typer.BadParameter(f"--out {out} is a folder: name the .npz file to write")
+    if not out.parent.is_dir():
+        raise typer.BadParameter(f"--out {out}: the folder {out.parent} does not exist")
+    try:
+        conv = convert_file(rec, start_ns=start_ns, end_ns=end_ns, max_gap_s=max_gap, min_seconds=min_seconds)
+    except (RecordingError, RecordingConversionError) as e:
+        raise typer.BadParameter(str(e)) from None
+    try:
+        save_3d(out, conv.positions)
+    except OSError as e:
+        raise typer.BadParameter(f"--out {out}: cannot write ({e.strerror or e})") from None
+    table = Table(title=f"hdt data from-recording {rec} -> {out}")
+    for col in ("subject", "action", "source", "skeletons", "frames @ 50 Hz", "seconds", "t_start_ns"):
+        table.add_column(col)
+    for c in conv.clips:
+        table.add_row(c.subject, c.action, c.source, str(c.skeletons), str(c.frames), f"{(c.frames - 1) / 50:.2f}",
+                      str(c.t_start_ns))
+    console = Console(stderr=True)
+    console.print(table)
+    if conv.skipped:
+        console.print("left out: " + ", ".join(f"{n} {why}" for why, n in sorted(conv.skipped.items())))
+    typer.echo(f"wrote {out}: {len(conv.clips)} clip(s), {sum(c.frames for c in conv.clips)} frames")

@@ -167,7 +167,9 @@ def planner(
     ssm: str = typer.Option("on", "--ssm", help="on: every controller's output passes the ISO/TS 15066 separation "
                             "limit last; off: the raw controllers."),
     workers: int = typer.Option(1, "--workers", min=1, help="Parallel processes running the episodes."),
-    policy: Path | None = typer.Option(None, "--policy", help="PPO policy folder (default: the shipped one)."),
+    policy: Path | None = typer.Option(None, "--policy", help="A policy folder or its policy.zip (hdt train policy, "
+                                       "hdt adapt): a residual one runs as the hybrid and the switcher's near side, "
+                                       "a plain one as ppo and the switcher's near side (default: the shipped ones)."),
     hybrid_policy: Path | None = typer.Option(None, "--hybrid-policy", help="Hybrid policy folder (default: "
                                               "the shipped one)."),
     out: Path = typer.Option(..., "--out", help="Output folder: results.json, episodes.csv, comparison.png."),

@@ -23,6 +23,7 @@ The board moves at the env's default 5-10 cm/s.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import sys
@@ -166,12 +167,40 @@ class PlannerEval:
         """The episode seeds every controller runs."""
         return range(self.seed, self.seed + self.episodes)
 
+    def policies(self, name: str) -> tuple[str | None, str | None]:
+        """The ``(policy, hybrid_policy)`` the controller ``name`` is built with.
+
+        ``policy`` is the one policy of ``--policy``, whatever its kind: a residual policy (an adapted
+        hybrid, ``hdt adapt``) is what the hybrid runs (unless ``hybrid_policy`` names another) and the
+        switcher's near side, and the plain PPO stays the shipped one; a plain policy is the PPO's and
+        the switcher's near side, as before.
+        """
+        if self.policy is None or not is_residual_policy(self.policy):
+            return self.policy, self.hybrid_policy
+        hybrid = self.hybrid_policy if self.hybrid_policy is not None else self.policy
+        return (None if name == "ppo" else self.policy), hybrid
+
     def build(self, name: str) -> tuple[HRCEnv, Controller]:
         """A fresh env and the controller ``name`` for it (raises ``ValueError`` subclasses, e.g. ``PolicyError``)."""
         env = HRCEnv(self.task, **self.worker.env_kwargs(), max_steps=self.max_steps)
-        ctrl = make_controller(name, self.task, env.cfg, policy=self.policy, hybrid_policy=self.hybrid_policy,
+        policy, hybrid_policy = self.policies(name)
+        ctrl = make_controller(name, self.task, env.cfg, policy=policy, hybrid_policy=hybrid_policy,
                                limit=SSMConfig() if self.ssm else None, seed=self.seed)
         return env, ctrl
+
+
+def is_residual_policy(path: str | Path) -> bool:
+    """Whether the policy folder (or ``policy.zip``) at ``path`` is a residual on the MPC (its card says so).
+
+    An unreadable or missing card is False here: building the controller then names what is wrong.
+    """
+    folder = Path(path)
+    folder = folder.parent if folder.suffix == ".zip" else folder
+    try:
+        card = json.loads((folder / "card.json").read_text())
+        return str(card["config"].get("residual", "none")) != "none"
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return False
 
 
 # -- running -----------------------------------------------------------------

@@ -14,6 +14,7 @@ import logging
 import shlex
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -54,8 +55,15 @@ def _save(model, venv, out: Path, cfg: PolicyConfig, extra: dict[str, Any]) -> N
 
 
 def train_policy(cfg: PolicyConfig, steps: int, envs: int, out: Path, *, resume: bool = False,
-                 checkpoint_every: int = 50_000, progress: bool = True) -> dict[str, Any]:
-    """Train, checkpoint and save a policy folder at ``out``; returns the card's contents."""
+                 checkpoint_every: int = 50_000, progress: bool = True,
+                 env_factory: Callable[[PolicyConfig, int], Callable[[], Any]] = _make_env,
+                 callbacks: list[Any] | None = None) -> dict[str, Any]:
+    """Train, checkpoint and save a policy folder at ``out``; returns the card's contents.
+
+    ``env_factory(cfg, rank)`` gives each training process its env builder (default: :class:`PlanningEnv`;
+    adaptation trains on its own worker mix, :mod:`hdt_service.planning.adapt`); ``callbacks`` are extra
+    SB3 callbacks run beside the curriculum and checkpoint hooks.
+    """
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -63,7 +71,7 @@ def train_policy(cfg: PolicyConfig, steps: int, envs: int, out: Path, *, resume:
 
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
-    factories = [_make_env(cfg, i) for i in range(envs)]
+    factories = [env_factory(cfg, i) for i in range(envs)]
     base = SubprocVecEnv(factories, start_method="forkserver") if envs > 1 else DummyVecEnv(factories)
     base.seed(cfg.seed)
     venv = VecMonitor(base, filename=str(out / "monitor"), info_keywords=("success", "collision",
@@ -95,7 +103,8 @@ def train_policy(cfg: PolicyConfig, steps: int, envs: int, out: Path, *, resume:
             return True
 
     t0 = time.time()
-    model.learn(total_timesteps=steps, callback=Hooks(), progress_bar=progress, reset_num_timesteps=not resume)
+    model.learn(total_timesteps=steps, callback=[Hooks(), *(callbacks or [])], progress_bar=progress,
+                reset_num_timesteps=not resume)
     minutes = (time.time() - t0) / 60
     venv.close()
     card: dict[str, Any] = {
