@@ -94,14 +94,15 @@ class Cell:
         port: the router's port (one router for several cells: pass the same port, ``router=False``).
         cell: the cell name.
         clip: a Human3.6M-format 3D clip the camera replays as 2D keypoints through :data:`CAMERAS`
-            (``subject``, ``action``), or None for no camera.
+            (``subject``, ``action``) for perception to lift, or None for no camera; with ``lift=False`` the
+            clip's skeletons themselves (moved by ``offset``, "x,y,z" metres), without perception.
         planner: extra ``hdt serve planner`` options.
     """
 
     def __init__(self, tmp: Path, port: int, *, cell: str = "cell0", router: bool = True,
                  clip: Path | None = None, subject: str = "W04", action: str = "Stand",
                  planner: tuple[str, ...] = ("--controller", "mpc"), api: bool = True,
-                 simtwin_seed: int = 0) -> None:  # fmt: skip
+                 simtwin_seed: int = 0, lift: bool = True, offset: str = "0,0,0") -> None:  # fmt: skip
         self.tmp, self.port, self.cell = tmp, port, cell
         self.endpoint = f"tcp/127.0.0.1:{port}"
         self.api_port = free_tcp_port() if api else None
@@ -114,11 +115,14 @@ class Cell:
         self.argv["twin"] = hdt("serve", "twin")
         self.argv["simtwin"] = hdt("serve", "simtwin", "--command-timeout", "0.3", "--seed", str(simtwin_seed))
         self.argv["planner"] = hdt("serve", "planner", "--rate", "50", *planner)
-        if clip is not None:
+        if clip is not None and lift:
             self.argv["perception"] = hdt("serve", "perception", "--cameras-file", str(CAMERAS))
             self.argv["camera"] = hdt("replay", f"h36m:{clip}", "--subject", subject, "--action", action,
                                       "--camera", "0", "--keypoints-only", "--cameras-file", str(CAMERAS),
                                       "--rate", str(WORKER_HZ), "--loop", "--wait", "60")  # fmt: skip
+        elif clip is not None:  # the recorded skeletons themselves (source "replay"), without perception
+            self.argv["camera"] = hdt("replay", f"h36m:{clip}", "--subject", subject, "--action", action,
+                                      "--rate", str(WORKER_HZ), "--loop", "--wait", "60", "--offset", offset)
         if api:
             self.argv["api"] = hdt("serve", "api", "--port", str(self.api_port), "--db", str(tmp / f"{cell}.db"),
                                    "--token", TOKEN)  # fmt: skip
@@ -146,7 +150,7 @@ class Cell:
 
     def up(self, timeout: float = 180.0) -> None:
         """Start the router (if this cell owns one), then every service and the tester; wait for every token."""
-        if "router" in self.argv:
+        if "router" in self.argv and ("router" not in self.procs or self.procs["router"].poll() is not None):
             self.start("router")
             assert wait_listening(self.port, 30), self.log("router")
         for name in self.argv:

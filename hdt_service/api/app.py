@@ -35,7 +35,7 @@ from hdt_service.api.config import ApiConfig, ApiSettings, resolve_token
 from hdt_service.api.context import AdaptationRunner, ApiContext
 from hdt_service.api.live import LiveTwin
 from hdt_service.api.prometheus import Registry
-from hdt_service.api.routers import adaptation, health, history, safety, status, tasks, twin, ws
+from hdt_service.api.routers import adaptation, cells, health, history, safety, status, tasks, twin, ws
 from hdt_service.api.security import BodyLimit, RequestMetrics
 from hdt_service.api.store import Store
 from hdt_service.api.streams import LiveStreams
@@ -109,7 +109,7 @@ def create_app(settings: Settings, bus: Bus | None = None, *, adaptation_runner:
     app.state.ctx = ctx
     app.state.token = token
     app.state.token_generated = generated
-    for r in (tasks, status, twin, safety, history, adaptation, health, ws):
+    for r in (tasks, status, twin, safety, history, adaptation, cells, health, ws):
         app.include_router(r.router)
     _errors(app)
     if cfg.cors_origins:
