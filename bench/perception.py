@@ -196,6 +196,9 @@ def run_live(work: Path, cam: Camera, people_world: np.ndarray, depth_dir: Path 
     t_first, t_last = min(t for t, _ in msgs), max(t for t, _ in msgs)
     win = [(w, c) for w, c in samples if t_first <= w <= t_last + 0.15 * NS]
     cpu = (win[-1][1] - win[0][1]) / ((win[-1][0] - win[0][0]) / NS) if len(win) >= 2 else float("nan")
+    # CPU per frame: the same window's CPU seconds over the frames published in it (load-independent-ish)
+    in_win = sum(1 for t, _ in msgs if win and win[0][0] <= t <= win[-1][0]) / P
+    cpu_ms = 1000 * (win[-1][1] - win[0][1]) / in_win if len(win) >= 2 and in_win else float("nan")
     # root error: each skeleton against the nearest true person of its frame
     errs, p1 = [], []
     for _, m in msgs:
@@ -214,7 +217,7 @@ def run_live(work: Path, cam: Camera, people_world: np.ndarray, depth_dir: Path 
         "e2e_p50_ms": float(np.percentile(lat, 50)), "e2e_p99_ms": float(np.percentile(lat, 99)),
         "e2e_max_ms": float(lat.max()),
         "svc_p50_ms": float(np.percentile(svc_lat, 50)), "svc_p99_ms": float(np.percentile(svc_lat, 99)),
-        "cpu_cores": float(cpu),
+        "cpu_cores": float(cpu), "cpu_ms_per_frame": float(cpu_ms),
         "root_err_m": errs,
         "root_mean_cm": 100 * float(np.mean(errs)), "root_median_cm": 100 * float(np.median(errs)),
         "root_p95_cm": 100 * float(np.percentile(errs, 95)),
@@ -355,13 +358,16 @@ def main(argv: list[str] | None = None) -> int:
         for people, depth in ((one, None), (one, depth_dir), (three, None)):
             r = run_live(work, cam, people, depth, model, timeout)
             live.append(r)
-            print(f"live {r['people']}p depth={r['depth']}: p50 {r['e2e_p50_ms']:.1f} ms, p99 {r['e2e_p99_ms']:.1f} ms, "
-                  f"cpu {r['cpu_cores']:.2f}, root {r['root_mean_cm']:.1f} cm", flush=True)  # fmt: skip
+            print(f"live {r['people']}p depth={r['depth']}: p50 {r['e2e_p50_ms']:.1f} ms, "
+                  f"p99 {r['e2e_p99_ms']:.1f} ms, cpu {r['cpu_cores']:.2f}, root {r['root_mean_cm']:.1f} cm",
+                  flush=True)  # fmt: skip
+    os.nice(10)  # the long offline part: measured in ms/frame only as a side note, so it yields to others
     acc = accuracy(model, args.quick)
     live_rows = [{"people": r["people"], "depth": "yes" if r["depth"] else "no", "frames": r["frames"],
                   "skeletons": f"{r['skeletons']} / {r['expected']}", "tracks": r["tracks"],
                   "e2e p50 ms": r["e2e_p50_ms"], "e2e p99 ms": r["e2e_p99_ms"], "e2e max ms": r["e2e_max_ms"],
-                  "in-service p99 ms": r["svc_p99_ms"], "CPU (cores)": r["cpu_cores"]} for r in live]  # fmt: skip
+                  "in-service p99 ms": r["svc_p99_ms"], "CPU (cores)": r["cpu_cores"],
+                  "CPU ms / frame": r["cpu_ms_per_frame"]} for r in live]  # fmt: skip
     place_rows = [{"people": r["people"], "placement": "depth (--depth)" if r["depth"] else "reprojection",
                    "camera distance m": f"{r['distance_m'][0]:.2f}-{r['distance_m'][1]:.2f}",
                    "root mean cm": r["root_mean_cm"], "root median cm": r["root_median_cm"],

@@ -225,3 +225,59 @@ def test_hdt_serve_perception_on_an_openpose_folder_publishes_schema_valid_track
     assert period[10] - period[5] == 5 * 20_000_000  # stamped at 50 Hz by frame index
     for _, m, t_rx in msgs:
         assert 0 <= m["latency_s"] < 1.0 and t_rx >= m["t_ns"]
+
+
+# ------------------------------------------------------------------ the sim --
+def _look_at(cam_id: str, eye, target):
+    from hdt_service.skeleton.camera import Camera
+
+    eye, target = np.asarray(eye, float), np.asarray(target, float)
+    fwd = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    return Camera(id=cam_id, res_w=640, res_h=480, focal_length=np.array([600.0, 600.0]),
+                  center=np.array([320.0, 240.0]), R_world_to_cam=np.stack([right, np.cross(fwd, right), fwd]),
+                  translation=eye)  # fmt: skip
+
+
+def test_the_sim_source_is_the_simulated_worker_seen_through_the_detector_model(mlp) -> None:
+    from hdt_service.services.perception import build_source
+
+    cam = _look_at("front", [3.5, 0.0, 1.4], [0.55, 0.0, 1.0])  # the env's worker stands at x = 0.55 m
+    cfg = PerceptionConfig(source="sim", fps=50.0, sim_seed=3)
+    source = build_source(cfg, {cam.id: cam})
+    assert not source.finite
+    port = free_tcp_port()
+    settings = node_settings(port).extend(PerceptionSettings, perception=cfg)
+    with Bus(hub_settings(port), service="test", hub=True) as hub, Bus(settings, service="perception") as bus:
+        assert hub.wait_connected(10)
+        got = _Collector(hub)
+        svc = PerceptionService(settings, bus, lifter=mlp, cameras={cam.id: cam}, source=source)
+        time.sleep(0.5)
+        stop = threading.Event()
+        runner = threading.Thread(target=svc.run, args=(stop,), daemon=True)
+        runner.start()
+        assert wait_for(lambda: got.count() >= 100, timeout=30)
+        stop.set()
+        runner.join(10)
+        svc.close()
+    assert not runner.is_alive()
+    worker = max(got.skeletons.values(), key=len)
+    pelvis = np.array([m.joints[0] for m in worker])
+    assert np.median(np.linalg.norm(pelvis[:, :2] - [0.55, 0.0], axis=1)) < 0.5  # placed where the worker stands
+    assert svc.stats()["detections"] > svc.stats()["frames"] * 0.9
+
+
+def test_a_missing_openpose_folder_is_one_error_line(tmp_path) -> None:
+    from typer.testing import CliRunner
+
+    from hdt_service.cli import app
+
+    cams = tmp_path / "cams.json"
+    save_cameras(cams, {"S9": [CAM]})
+    (tmp_path / "empty").mkdir()
+    res = CliRunner().invoke(app, ["serve", "perception", "--source", f"openpose:{tmp_path / 'empty'}",
+                                   "--cameras-file", str(cams), "--model", "mlp"])  # fmt: skip
+    assert res.exit_code == 2
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: openpose source") and "no *_keypoints.json" in lines[0]
