@@ -304,5 +304,5 @@ def _write_outputs(out: Path, summary: dict[str, Any], sides: dict[str, tuple[di
 
 
 def command_line(argv: list[str]) -> str:
-    """``hdt adapt ...`` as typed (for the card)."""
+    """``hdt ARGV...`` quoted for a shell (the card's command: every setting spelled out)."""
     return "hdt " + " ".join(shlex.quote(a) for a in argv)

@@ -5,7 +5,6 @@ SB3, torch and MuJoCo load inside the command.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -59,7 +58,12 @@ def adapt_command(
             raise typer.BadParameter(f"--out {out} already holds an adapted policy (results.json): name a new folder")
         req = ad.AdaptRequest(motions=motions, task=TASKS[task], policy=policy, out=out,
                               finetune=FinetuneConfig(steps=steps, envs=envs, new_fraction=new_fraction),
-                              episodes=episodes, seed=seed, workers=workers, command=ad.command_line(sys.argv[1:]))
+                              episodes=episodes, seed=seed, workers=workers,
+                              command=ad.command_line(["adapt", "--motions", str(motions), "--task", task, "--policy",
+                                                       policy, "--steps", str(steps), "--episodes", str(episodes),
+                                                       "--seed", str(seed), "--envs", str(envs), "--workers",
+                                                       str(workers), "--new-fraction", str(new_fraction), "--out",
+                                                       str(out)]))  # fmt: skip
         ad.resolve_policy(req.task, policy)  # a bad --policy before anything is written
         summary = ad.adapt(req, echo=lambda line: typer.echo(line, err=True), bars=progress)
     except (AdaptError, PolicyError, OutputFolderError) as e:
