@@ -99,14 +99,30 @@ class LearnedEncoder:
         return np.concatenate(out).astype(np.float32)
 
 
+def learned_is_better() -> bool:
+    """True if shipped weights exist and their card's held-out retrieval beats the classical descriptor's."""
+    card = DEFAULT_WEIGHTS.with_suffix(".json")
+    if not (DEFAULT_WEIGHTS.is_file() and card.is_file()):
+        return False
+    try:
+        m = json.loads(card.read_text())["retrieval_top1_within_15deg"]
+        return float(m["learned"]) >= float(m["classical"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+
+
 def load_encoder(name: str = "auto") -> Encoder:
-    """``classical``, ``learned`` (shipped weights), a ``.pt`` path, or ``auto`` (learned if shipped, else classical)."""
+    """``classical``, ``learned`` (shipped weights), a ``.pt`` path, or ``auto``.
+
+    ``auto`` is the learned encoder when its model card measured better held-out retrieval than the
+    classical descriptor, else the classical one.
+    """
     if name == "classical":
         return ClassicalEncoder()
     if name == "learned":
         return LearnedEncoder(DEFAULT_WEIGHTS)
     if name == "auto":
-        return LearnedEncoder(DEFAULT_WEIGHTS) if DEFAULT_WEIGHTS.is_file() else ClassicalEncoder()
+        return LearnedEncoder(DEFAULT_WEIGHTS) if learned_is_better() else ClassicalEncoder()
     if name.endswith(".pt"):
         return LearnedEncoder(name)
     raise EncoderError(f"encoder must be auto, learned, classical or a .pt file, got {name!r}")

@@ -131,7 +131,7 @@ class Estimator:
         corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=np.float64)
         lo, hi = model.vertices.min(0), model.vertices.max(0)
         self._corners = lo + corners * (hi - lo)
-        self._sym_points = model.samples[:: max(1, len(model.samples) // 200)]
+        self._sym_points = model.samples[:: max(1, len(model.samples) // 32)]
 
     # -- full estimation --------------------------------------------------------
     def estimate(self, depth: np.ndarray, K: Intrinsics, mask: np.ndarray | None = None) -> PoseEstimate:

@@ -69,17 +69,29 @@ def object_regions(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float
         z = depth[vv, uu].astype(np.float64)
         pts = np.stack([(uu - cx) / fx * z, (vv - cy) / fy * z, z], axis=1)
         cand[vv, uu] = (pts @ n + d) > PLANE_CLEARANCE_M
-    big = np.where(valid, depth, 1e3).astype(np.float32)
-    lo = cv2.erode(big, np.ones((3, 3), np.uint8))
-    hi = cv2.dilate(np.where(valid, depth, 0).astype(np.float32), np.ones((3, 3), np.uint8))
-    cand &= ~(valid & ((hi - lo) > EDGE_STEP_M))
-    _n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(cand.astype(np.uint8), connectivity=8)
+    regions = _components(depth, cand, fx, fy, cx, cy, diameter, rng, min_pixels, max_regions)
+    if not regions:  # touching objects: split at depth edges (which also cut an object's own steps)
+        big = np.where(valid, depth, 1e3).astype(np.float32)
+        lo = cv2.erode(big, np.ones((3, 3), np.uint8))
+        hi = cv2.dilate(np.where(valid, depth, 0).astype(np.float32), np.ones((3, 3), np.uint8))
+        regions = _components(depth, cand & ~(valid & ((hi - lo) > EDGE_STEP_M)), fx, fy, cx, cy, diameter, rng,
+                              min_pixels, max_regions)
+    return regions
+
+
+def _components(depth, cand, fx, fy, cx, cy, diameter, rng, min_pixels, max_regions) -> list[np.ndarray]:
+    """8-connected components of ``cand`` whose 3D extent fits ``diameter``, largest first."""
+    import cv2
+
+    _n, labels, stats, _ = cv2.connectedComponentsWithStats(cand.astype(np.uint8), connectivity=8)
     regions = []
     for lab in np.argsort(-stats[:, cv2.CC_STAT_AREA]):
         if lab == 0 or stats[lab, cv2.CC_STAT_AREA] < min_pixels:
             continue
-        m = labels == lab
-        pts = backproject(depth, m, fx, fy, cx, cy)
+        x, y, w, h = (int(v) for v in stats[lab, :4])
+        m = np.zeros(cand.shape, dtype=bool)
+        m[y:y + h, x:x + w] = labels[y:y + h, x:x + w] == lab
+        pts = backproject(depth[y:y + h, x:x + w], m[y:y + h, x:x + w], fx, fy, cx, cy, x, y)
         if len(pts) > 400:
             pts = pts[rng.choice(len(pts), 400, replace=False)]
         extent = float(np.linalg.norm(pts.max(0) - pts.min(0)))

@@ -1,0 +1,197 @@
+"""``hdt serve objects``: 6D poses of the cell's objects from depth frames, on ``hdt/<cell>/object/<id>/pose``.
+
+Objects come from an ``OBJECTS.toml``::
+
+    [[object]]
+    id = "board"              # key chunk: the pose goes to hdt/<cell>/object/board/pose
+    mesh = "board.stl"        # .ply / .obj / .stl in metres, relative to the TOML file
+    symmetric = true          # optional (default false)
+
+    [camera]                  # the depth camera (folder and OpenCV sources; the simtwin source
+    fx = 600.0                # takes the scene camera's own)
+    fy = 600.0
+    cx = 319.5
+    cy = 239.5
+    width = 640
+    height = 480
+    R_world_to_cam = [[1, 0, 0], [0, -1, 0], [0, 0, -1]]   # X_cam = R (X_world - t)
+    translation_m = [0.3, 0.0, 1.0]                         # t: the camera centre in the world
+
+Depth frames (:mod:`hdt_service.services.objects_sources`): ``folder:DIR`` (``.npy`` metres / 16-bit
+``.png`` millimetres, in name order), ``opencv:N`` (an OpenNI2 depth camera through OpenCV), or
+``simtwin:CAMERA`` (the simulation twin's MuJoCo depth render of a scene camera, by its
+``hdt/<cell>/sim/render`` queryable).
+
+Per frame and object: a tracked object is refined from its last pose (projective ICP, verified by
+rendering); an object never seen, or whose update scored below ``lost_score``, gets a full
+estimation (plane removal and clustering, viewpoint retrieval, in-plane rotation, verification,
+ICP). Every published :class:`~hdt_service.twin.schema.ObjectPose` is in the world frame with the
+estimator's verified agreement as ``confidence``; a pose under ``min_confidence`` is not published
+(the object is counted as lost).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+from pydantic import BaseModel, Field
+
+from hdt_service.config import Settings
+from hdt_service.services.base import serve
+from hdt_service.services.objects_config import CameraSpec, ObjectsFileError, ObjectSpec, load_objects_file
+from hdt_service.twin import schema as s
+from hdt_service.twin.bus import Bus
+
+__all__ = ["CameraSpec", "ObjectSpec", "ObjectsConfig", "ObjectsFileError", "ObjectsService", "ObjectsSettings",
+           "load_objects_file", "run"]
+
+SERVICE = "objects"
+log = logging.getLogger(f"hdt.{SERVICE}")
+
+
+class ObjectsConfig(BaseModel):
+    """The object estimator's section (``HDT_OBJECTS__*``, TOML ``[objects]``).
+
+    Attributes:
+        objects_file: the OBJECTS.toml. source: ``folder:DIR``, ``opencv:N`` or ``simtwin:CAMERA``.
+        rate_hz: frames per second at most (folder and simtwin sources; a camera gives its own).
+        loop: a folder source starts over at its end.
+        encoder: viewpoint descriptor (auto, learned, classical, or a .pt file); views: codebook size.
+        lost_score: a tracking update below this triggers a full estimation.
+        min_confidence: poses below this are not published.
+        status_interval_s: seconds between status log lines.
+    """
+
+    objects_file: Path
+    source: str = "simtwin:top"
+    rate_hz: float = Field(15.0, gt=0.0, le=1000.0)
+    loop: bool = True
+    encoder: str = "auto"
+    views: int = Field(2000, ge=50, le=50000)
+    lost_score: float = Field(0.5, ge=0.0, le=1.0)
+    min_confidence: float = Field(0.3, ge=0.0, le=1.0)
+    status_interval_s: float = Field(10.0, gt=0.0)
+
+
+class ObjectsSettings(Settings):
+    """Bus settings plus the object estimator's section."""
+
+    objects: ObjectsConfig
+
+
+@dataclass
+class _Track:
+    """One object's estimator and tracking state (camera-frame pose of the last good frame)."""
+
+    spec: ObjectSpec
+    estimator: object
+    name: str
+    R: np.ndarray | None = None
+    t: np.ndarray | None = None
+    seq: int = 0
+    full: int = 0
+    tracked: int = 0
+    lost: int = 0
+    last_ms: float = 0.0
+
+
+class ObjectsService:
+    """Estimates and publishes object poses from a depth source (see the module docstring)."""
+
+    name: ClassVar[str] = SERVICE
+    hub: ClassVar[bool] = False
+
+    def __init__(self, settings: ObjectsSettings, bus: Bus, source=None) -> None:
+        from hdt_service.perception.objects.codebook import get_codebook
+        from hdt_service.perception.objects.encoder import load_encoder
+        from hdt_service.perception.objects.estimate import Estimator, EstimatorConfig
+        from hdt_service.perception.objects.model import load_mesh
+        from hdt_service.services.objects_sources import open_source
+
+        self.cfg = settings.objects
+        self.bus = bus
+        specs, camera = load_objects_file(self.cfg.objects_file)
+        encoder = load_encoder(self.cfg.encoder)
+        self.tracks: list[_Track] = []
+        for spec in specs:
+            model = load_mesh(spec.mesh)
+            cb = get_codebook(model, encoder, self.cfg.views, progress=False)
+            est = Estimator(model, cb, encoder, EstimatorConfig(lost_score=self.cfg.lost_score),
+                            symmetric=spec.symmetric)
+            self.tracks.append(_Track(spec, est, model.name))
+            log.info("object %s: mesh %s (diameter %.3f m), codebook of %d views, %s descriptor", spec.id,
+                     spec.mesh, model.diameter, len(cb), encoder.name)
+        self.source = source or open_source(self.cfg.source, bus, camera, self.cfg.rate_hz, self.cfg.loop)
+        self.frames = 0
+        self._pubs = {tr.spec.id: bus.publisher(bus.keys.object_pose(tr.spec.id)) for tr in self.tracks}
+
+    def process(self, depth: np.ndarray, t_ns: int) -> list[s.ObjectPose]:
+        """Estimate (or track) every object in one frame; publish and return the poses that passed."""
+        from hdt_service.perception.objects.estimate import EstimationError
+        from hdt_service.skeleton.rotations import matrix_to_quat
+
+        cam = self.source.camera
+        K = cam.intrinsics
+        out = []
+        self.frames += 1
+        for tr in self.tracks:
+            est = None
+            try:
+                if tr.R is not None:
+                    est = tr.estimator.track(depth, K, tr.R, tr.t)
+                    tr.tracked += 1
+                if est is None or est.score < self.cfg.lost_score:
+                    est = tr.estimator.estimate(depth, K, None)
+                    tr.full += 1
+            except EstimationError as e:
+                log.debug("object %s not found: %s", tr.spec.id, e)
+                est = None
+            if est is None or est.score < self.cfg.min_confidence:
+                tr.R = tr.t = None
+                tr.lost += 1
+                continue
+            tr.R, tr.t, tr.last_ms = est.R, est.t, est.ms
+            Rw, tw = cam.to_world(est.R, est.t)
+            q = matrix_to_quat(Rw)
+            msg = s.ObjectPose(t_ns=t_ns, seq=tr.seq, frame="world", id=tr.spec.id, model=tr.name,
+                               position=tuple(float(v) for v in tw), orientation=tuple(float(v) for v in q),
+                               confidence=float(min(max(est.score, 0.0), 1.0)))
+            tr.seq += 1
+            self._pubs[tr.spec.id].put(msg)
+            out.append(msg)
+        return out
+
+    def run(self, stop: threading.Event) -> None:
+        """Process frames as the source gives them until ``stop`` is set (or a finite source ends)."""
+        last_status = time.monotonic()
+        while not stop.is_set():
+            frame = self.source.next(stop)
+            if frame is None:
+                if self.source.finished:
+                    log.info("source %s ended after %d frames", self.cfg.source, self.frames)
+                    return
+                continue
+            depth, t_ns = frame
+            try:
+                self.process(depth, t_ns)
+            except Exception as e:  # one bad frame never stops the service
+                log.warning("frame dropped: %s: %s", type(e).__name__, e)
+            if time.monotonic() - last_status > self.cfg.status_interval_s:
+                last_status = time.monotonic()
+                log.info("frames %d; %s", self.frames, "; ".join(
+                    f"{tr.spec.id}: full {tr.full} tracked {tr.tracked} lost {tr.lost} last {tr.last_ms:.1f} ms"
+                    for tr in self.tracks))
+
+    def close(self) -> None:
+        self.source.close()
+
+
+def run(settings: ObjectsSettings, stop: threading.Event | None = None, on_ready=None) -> None:
+    """Run the object estimator until ``stop`` is set (SIGINT / SIGTERM when None)."""
+    serve(ObjectsService, settings, name=SERVICE, stop=stop, on_ready=on_ready)

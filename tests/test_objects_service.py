@@ -1,0 +1,120 @@
+"""``hdt serve objects`` over a real Zenoh session: depth frames from a folder in, world-frame object poses out."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hdt_service.metrics.objects import add
+from hdt_service.perception.objects.model import ObjectModel
+from hdt_service.perception.objects.render import Intrinsics, SensorNoise, render_depth
+from hdt_service.services.objects import (
+    ObjectsConfig,
+    ObjectsFileError,
+    ObjectsService,
+    ObjectsSettings,
+    load_objects_file,
+)
+from hdt_service.skeleton.rotations import quat_to_matrix
+from hdt_service.twin import schema as s
+from hdt_service.twin.bus import Bus
+from hdt_service.twin.testing import free_tcp_port, hub_settings, node_settings, wait_for
+from tests.test_objects import l_part
+
+K = Intrinsics(500.0, 500.0, 159.5, 119.5, 320, 240)
+# a camera 0.8 m above the bench looking straight down: X_cam = R (X_world - c)
+R_WC = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+CENTRE = np.array([0.3, 0.0, 0.8])
+
+
+def _objects_file(tmp: Path) -> Path:
+    l_part().export(tmp / "part.stl")
+    toml = tmp / "objects.toml"
+    toml.write_text(f"""
+[[object]]
+id = "part"
+mesh = "part.stl"
+
+[camera]
+fx = {K.fx}
+fy = {K.fy}
+cx = {K.cx}
+cy = {K.cy}
+width = {K.width}
+height = {K.height}
+R_world_to_cam = {R_WC.tolist()}
+translation_m = {CENTRE.tolist()}
+""")
+    return toml
+
+
+def _frames(tmp: Path, model: ObjectModel, R_world: np.ndarray, t_world: np.ndarray, n: int) -> Path:
+    """``n`` noisy frames of the part resting at one world pose on the bench (z = 0)."""
+    folder = tmp / "frames"
+    folder.mkdir()
+    R_c, t_c = R_WC @ R_world, R_WC @ (t_world - CENTRE)
+    bench = 0.8  # the bench top is 0.8 m below the camera
+    obj = render_depth(model.vertices, model.faces, R_c, t_c, K, backend="rays", mesh=model.mesh)
+    clean = np.where(obj > 0, obj, bench).astype(np.float32)
+    rng = np.random.default_rng(0)
+    for i in range(n):
+        np.save(folder / f"{i:04d}.npy", SensorNoise().apply(clean, rng))
+    return folder
+
+
+def test_objects_file_errors_name_the_problem(tmp_path: Path) -> None:
+    bad = tmp_path / "o.toml"
+    bad.write_text('[[object]]\nid = "a/b"\nmesh = "x.stl"\n')
+    with pytest.raises(ObjectsFileError, match="object id"):
+        load_objects_file(bad)
+    bad.write_text('[[object]]\nid = "a"\n')
+    with pytest.raises(ObjectsFileError, match="id, mesh"):
+        load_objects_file(bad)
+    bad.write_text('[[object]]\nid = "a"\nmesh = "x.stl"\n[camera]\nfx = 1\n')
+    with pytest.raises(ObjectsFileError, match="camera"):
+        load_objects_file(bad)
+
+
+def test_service_publishes_tracked_world_poses_with_confidence(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setenv("HDT_OBJECTS_CACHE", str(tmp_path / "cache"))
+    toml = _objects_file(tmp_path)
+    model = ObjectModel.from_trimesh(l_part(), "part")
+    # lying on the bench (its lowest point at z = 0), turned 30 degrees about the vertical
+    a = np.radians(30.0)
+    R_world = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    t_world = np.array([0.32, 0.03, -model.vertices[:, 2].min()])
+    folder = _frames(tmp_path, model, R_world, t_world, 6)
+    port = free_tcp_port()
+    got: list[s.ObjectPose] = []
+    when: list[float] = []
+    cfg = ObjectsConfig(objects_file=toml, source=f"folder:{folder}", rate_hz=20.0, encoder="classical", views=400)
+    settings = node_settings(port).extend(ObjectsSettings, objects=cfg)
+    stop = threading.Event()
+    with Bus(hub_settings(port), service="test", hub=True) as hub:
+        hub.subscribe(hub.keys.object_pose("part"), lambda d: (got.append(d.message), when.append(time.monotonic())),
+                      expected=s.ObjectPose)
+        with Bus(settings, service="objects") as bus:
+            svc = ObjectsService(settings, bus)
+            assert hub.wait_connected(10)
+            runner = threading.Thread(target=svc.run, args=(stop,), daemon=True)
+            runner.start()
+            try:
+                assert wait_for(lambda: len(got) >= 20, timeout=30), f"{len(got)} poses"
+            finally:
+                stop.set()
+                runner.join(timeout=10)
+                svc.close()
+    track = svc.tracks[0]
+    assert track.full >= 1 and track.tracked >= 10  # detected once, then tracked
+    rate = (len(when) - 1) / (when[-1] - when[0])
+    assert rate >= 10.0, f"{rate:.1f} Hz"  # 20 Hz requested; tracking updates must keep 10 Hz
+    seqs = [m.seq for m in got]
+    assert seqs == sorted(seqs)
+    for m in got[-5:]:
+        assert m.frame == "world" and m.id == "part" and 0.5 < m.confidence <= 1.0
+        R = quat_to_matrix(np.asarray(m.orientation))
+        assert add(R, np.asarray(m.position), R_world, t_world, model.samples) < 0.1 * model.diameter
