@@ -94,10 +94,11 @@ app.add_typer(data_app, name="data", help="Make Human3.6M-format data: synth, fr
 app.add_typer(eval_app, name="eval", help="Evaluate: h36m, planner (3D poses: a lifter or predictions on "
               "Human3.6M-format data; controllers over seeded simulated HRC episodes).")  # fmt: skip
 
-train_app = typer.Typer(help="Train models: lifter, worker-hmm (the simulated worker's arm motion), policy (PPO).",
+train_app = typer.Typer(help="Train models: lifter, worker-hmm (the simulated worker's arm motion), policy (PPO), "
+                        "viewpoint-encoder (object pose).",
                         no_args_is_help=True)  # fmt: skip
 app.add_typer(train_app, name="train")
-serve_app = typer.Typer(help="Run one service of the twin: twin, perception, simtwin, planner, api, router.",
+serve_app = typer.Typer(help="Run one service of the twin: twin, perception, objects, simtwin, planner, api, router.",
                         no_args_is_help=True)  # fmt: skip
 app.add_typer(serve_app, name="serve")
 
@@ -132,6 +133,15 @@ app.command("adapt")(adapt_command)
 from hdt_service.services.perception_cli import serve_perception  # noqa: E402
 
 serve_app.command("perception")(serve_perception)
+# objects (6D pose from depth):
+from hdt_service.perception.objects.cli import app as objects_app  # noqa: E402
+from hdt_service.perception.objects.cli import train_viewpoint_encoder_command  # noqa: E402
+
+app.add_typer(objects_app, name="objects")
+train_app.command("viewpoint-encoder")(train_viewpoint_encoder_command)
+from hdt_service.services.objects_cli import serve_objects  # noqa: E402
+
+serve_app.command("objects")(serve_objects)
 from hdt_service.services.planner_cli import serve_planner  # noqa: E402
 
 serve_app.command("planner")(serve_planner)
