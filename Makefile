@@ -20,7 +20,7 @@ TORCH_INDEX ?= $(if $(filter Linux,$(shell uname -s)),$(TORCH_CPU_INDEX))
 TORCH = $(shell grep -E '^torch==' requirements.lock)
 TORCH_FROM = $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) $(if $(filter $(TORCH_CPU_INDEX),$(TORCH_INDEX)),--no-deps)
 
-.PHONY: demo test lint install clean system-deps
+.PHONY: demo test lint install clean system-deps detector
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -34,6 +34,20 @@ $(STAMP): requirements.lock pyproject.toml | $(BIN)/python
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# The live detector's own environment (hdt-detect, MediaPipe Pose): mediapipe 0.10.21 pins numpy<2, so it
+# cannot live in .venv. About 3 min and 1 GB the first time; re-installs when its lock or pyproject changes.
+# The project goes in with --no-deps: the detector imports only numpy, OpenCV, mediapipe and the bus.
+DET_VENV  := .venv-detector
+DET_STAMP := $(DET_VENV)/.installed
+$(DET_STAMP): requirements-detector.lock pyproject.toml
+	$(PY) -m venv $(DET_VENV)
+	$(DET_VENV)/bin/python -m pip install --quiet $(BUILD_TOOLS)
+	$(DET_VENV)/bin/pip install --quiet -r requirements-detector.lock
+	$(DET_VENV)/bin/pip install --quiet --no-deps --no-build-isolation -e .
+	touch $(DET_STAMP)
+
+detector: $(DET_STAMP)
 
 # System packages the tests need (headless Chromium for the dashboard tests,
 # OSMesa for MuJoCo offscreen rendering). Idempotent, skipped when present.
@@ -50,4 +64,4 @@ test: install system-deps lint
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache build *.egg-info
+	rm -rf $(VENV) $(DET_VENV) .pytest_cache .ruff_cache build *.egg-info
