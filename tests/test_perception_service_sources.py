@@ -174,6 +174,20 @@ def test_with_depth_the_root_distance_comes_from_the_depth_images(tmp_path, mlp)
         np.testing.assert_allclose(CAM.project(root_cam), frames[0][0, 0, :2], atol=30)
 
 
+def test_a_corrupted_depth_file_costs_only_its_frame_its_depth(tmp_path, mlp) -> None:
+    pytest.importorskip("hdt_service.perception.depth")
+    frames = [_person_px(0.0)[None] for _ in range(4)]
+    depth_dir = tmp_path / "depth"
+    depth_dir.mkdir()
+    for i in range(4):
+        np.save(depth_dir / f"{i:012d}.npy", np.full((CAM.res_h, CAM.res_w), 3.0, dtype=np.float32))
+    (depth_dir / "000000000002.npy").write_bytes(b"\x93NUMPY garbage")
+    svc, got = _serve_source(tmp_path, mlp, frames, depth_dir=depth_dir)
+    stats = svc.stats()
+    assert stats["bad_depth"] == 1 and stats["placed_by_depth"] == 3 and stats["skeletons"] == 4
+    assert sorted(m.frame_index for m in got.skeletons["0"]) == [0, 1, 2, 3]
+
+
 # --------------------------------------------------------------- the process --
 def test_hdt_serve_perception_on_an_openpose_folder_publishes_schema_valid_tracks_and_exits(tmp_path, mlp) -> None:
     frames = [np.stack([_person_px(-0.7 + 0.01 * k), _person_px(0.7)]) for k in range(20)]

@@ -40,7 +40,8 @@ import logging
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar, Literal
@@ -325,6 +326,7 @@ class PerceptionService:
         self.streams: dict[tuple[str, str], _Stream] = {}
         self.trackers: dict[str, Tracker] = {}
         self.last_frame_t: dict[str, int] = {}
+        self._depth_ahead: dict[int, Future] = {}  # frame index -> its depth image, loading
         self.counts: Counter[str] = Counter()
         self.latencies: deque[float] = deque(maxlen=1000)
         self._seq = 0
@@ -411,22 +413,41 @@ class PerceptionService:
                 self.counts["tracks_ended"] += 1
                 if (tr.id, frame.camera) in self.streams:
                     self._end((tr.id, frame.camera))
-            depth = None
-            if self.depth is not None and upd.matched:
-                depth = self._load_depth(frame)
+            depth = self._depth_for(frame) if self.depth is not None else None
             for tr, det in upd.matched:
                 self._push(tr.id, cam, self._stream(tr.id, frame.camera), t_ns, det, frame.index, depth,
                            publish_2d=True)  # fmt: skip
 
-    def _load_depth(self, frame: SourceFrame) -> np.ndarray | None:
+    def _read_ahead(self, source: FrameSource) -> Iterator[SourceFrame]:
+        """``source``'s frames; with ``--depth``, each frame's depth image starts loading as soon as the
+        frame is read, so its decoding (tens of ms for a large PNG) overlaps the wait for its time slot."""
+        if self.depth is None:
+            yield from source
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="depth") as pool:
+            for frame in source:
+                self._depth_ahead[frame.index] = pool.submit(self._read_depth, frame)
+                yield frame
+            self._depth_ahead.clear()
+
+    def _read_depth(self, frame: SourceFrame) -> tuple[np.ndarray | None, str | None]:
+        """The frame's depth image or None, and what was wrong with its file (None if nothing); no shared state."""
         try:
-            d = self.depth.load(frame)
-        except ValueError as e:  # DepthError is a ValueError: a bad depth file loses only its depth
-            self._refuse("bad_depth", str(e))
-            return None
-        if d is None:
+            return self.depth.load(frame), None
+        except (OSError, ValueError) as e:  # DepthError is a ValueError: a bad depth file loses only its depth
+            return None, str(e)
+
+    def _depth_for(self, frame: SourceFrame) -> np.ndarray | None:
+        """The frame's depth image (read ahead, or now); counts a missing or bad file (lock held)."""
+        pending = self._depth_ahead.pop(frame.index, None)
+        depth, error = pending.result() if pending is not None else self._read_depth(frame)
+        if error is not None:
+            self._refuse("bad_depth", error)
+        elif depth is None:
             self.counts["no_depth"] += 1
-        return d
+        return depth
 
     def finish(self) -> None:
         """End every stream (the source is done), publishing the poses still owed."""
@@ -522,7 +543,7 @@ class PerceptionService:
             self._run_bus(stop)
             return
         next_status = time.monotonic() + self.config.status_interval_s
-        for t_ns, frame in paced(self.source, self.config.fps, stop):
+        for t_ns, frame in paced(self._read_ahead(self.source), self.config.fps, stop):
             try:
                 self.process_frame(t_ns, frame)
             except Exception:  # a bad frame must not end the stream; the message says which
