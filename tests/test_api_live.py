@@ -178,12 +178,13 @@ def test_readyz_reports_a_missing_bus(tmp_path) -> None:
     assert "no Zenoh peer" in r.json()["detail"]
 
 
-def test_adaptation_records_the_request_and_answers_501_until_hdt_adapt_exists(api, http) -> None:
+def test_adaptation_records_a_request_it_cannot_run_and_says_why(api, http) -> None:
+    # the service runs hdt adapt (tests/test_api_adaptation.py); no recording covers this interval
     r = http.post("/api/v1/adaptation", json={"t_start_ns": 10, "t_end_ns": 20, "task": "drawer_open"},
                   headers=api.auth)  # fmt: skip
-    assert r.status_code == 501 and "hdt adapt is not available" in r.json()["detail"]
-    got = http.get(f"/api/v1/adaptation/{r.json()['id']}").json()
-    assert got["state"] == "unavailable" and got["request"]["task"] == "drawer_open"
+    assert r.status_code == 404 and "no indexed recording covers" in r.json()["detail"]
+    got = http.get("/api/v1/adaptation").json()[0]
+    assert got["state"] == "failed" and got["request"]["task"] == "drawer_open"
     bad = http.post("/api/v1/adaptation", json={"t_start_ns": 20, "t_end_ns": 10}, headers=api.auth)
     assert bad.status_code == 422 and "after t_start_ns" in bad.json()["detail"]
 

@@ -4,7 +4,8 @@ The app opens the store (SQLite, WAL) when it is built, so a bad ``--db`` fails 
 starts. Its lifespan declares the API's side of the bus (the cell's subscription, liveliness
 watcher, alert hand-over to the event loop, the task republisher) on the ``bus`` it was given, or
 on a bus of its own when ``bus`` is None (closed again at shutdown), and closes the store on the
-way out. One router per resource under ``/api/v1/``; OpenAPI at ``/docs`` and ``/openapi.json``;
+way out. One router per resource under ``/api/v1/``; OpenAPI at ``/docs`` (Swagger UI, its files served by
+the app: :mod:`hdt_service.api.docs`) and ``/openapi.json``;
 the dashboard at ``/``.
 
 Usage::
@@ -33,6 +34,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from hdt_service.api.config import ApiConfig, ApiSettings, resolve_token
 from hdt_service.api.context import AdaptationRunner, ApiContext
+from hdt_service.api.docs import mount_docs
 from hdt_service.api.live import LiveTwin
 from hdt_service.api.prometheus import Registry
 from hdt_service.api.routers import adaptation, cells, health, history, safety, status, tasks, twin, ws
@@ -101,11 +103,12 @@ def create_app(settings: Settings, bus: Bus | None = None, *, adaptation_runner:
                 b.close()
             store.close()
 
-    app = FastAPI(title="hdt API", version=package_version(), lifespan=lifespan, docs_url="/docs",
+    app = FastAPI(title="hdt API", version=package_version(), lifespan=lifespan, docs_url=None,
                   openapi_url="/openapi.json", redoc_url=None,
                   description="Tasks, status, twin, plan, safety, history and adaptation of one hdt cell; "
                   "mutating endpoints need `Authorization: Bearer TOKEN`. Websockets: `/ws/twin?rate=HZ` "
                   "(hdt.twin_snapshot/1 frames, 1-60 Hz) and `/ws/alerts` (hdt.safety/1 frames).")  # fmt: skip
+    mount_docs(app)  # /docs with its Swagger UI files served here, not from a CDN
     app.state.ctx = ctx
     app.state.token = token
     app.state.token_generated = generated

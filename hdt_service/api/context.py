@@ -20,11 +20,22 @@ class AdaptationBusyError(Exception):
     """An adaptation is already running (the API answers 409)."""
 
 
+class AdaptationRequestError(Exception):
+    """A request ``hdt adapt`` cannot run (no recording covers the interval, its file is missing): the API answers
+    ``status`` (404 or 422) with the message, and nothing starts."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+
+
 class AdaptationRunner(Protocol):
-    """What starts ``hdt adapt`` for the API (the service layer provides it once the command exists).
+    """What starts ``hdt adapt`` for the API (:class:`~hdt_service.api.adaptation_runner.SubprocessAdaptation`,
+    handed to the app by ``hdt serve api``).
 
     ``start(ident, request, store)`` starts the run of the stored request ``ident`` (its state and result
-    are written to ``store`` as it goes) or raises :class:`AdaptationBusyError`.
+    are written to ``store`` as it goes) or raises :class:`AdaptationBusyError` or
+    :class:`AdaptationRequestError`.
     """
 
     def start(self, ident: int, request: dict[str, Any], store: Store) -> None: ...

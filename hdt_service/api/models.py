@@ -224,7 +224,10 @@ class RecordingView(BaseModel):
 
 # -------------------------------------------------------------- adaptation --
 class AdaptationCreate(BaseModel):
-    """Adapt the policy on a recorded interval (what ``hdt adapt`` will run on)."""
+    """Adapt the policy on a recorded interval: ``hdt data from-recording`` of the interval, then ``hdt adapt``.
+
+    ``t_start_ns`` / ``t_end_ns`` bound the skeletons' own times; ``recording`` names the indexed recording
+    (default: the newest that covers the interval)."""
 
     model_config = REQUEST
     t_start_ns: RequestTimeNs
@@ -233,6 +236,8 @@ class AdaptationCreate(BaseModel):
     recording: StrictInt | None = Field(None, ge=1, description="id of an indexed recording (default: any that "
                                         "covers the interval)")  # fmt: skip
     steps: StrictInt | None = Field(None, ge=1, le=100_000_000, description="fine-tuning steps (hdt adapt's default)")
+    episodes: StrictInt | None = Field(None, ge=1, le=100_000, description="held-out evaluation episodes per side "
+                                       "(hdt adapt's default)")  # fmt: skip
 
 
 class AdaptationView(BaseModel):

@@ -3,7 +3,8 @@
 The service builds :func:`hdt_service.api.app.create_app` on its injected bus, binds the HTTP socket
 when it is built (a taken port fails before anything runs, and port 0 picks a free one: ``self.port``),
 and runs uvicorn in ``run(stop)`` until the event is set (SIGINT / SIGTERM through :func:`serve`).
-Adaptation requests answer 501 until ``hdt adapt`` exists (no runner is handed to the app).
+Adaptation requests run ``hdt data from-recording`` and ``hdt adapt`` as child processes
+(:class:`~hdt_service.api.adaptation_runner.SubprocessAdaptation`), in ``adaptation/<id>/`` beside the store.
 """
 
 from __future__ import annotations
@@ -13,8 +14,10 @@ import logging
 import socket
 import threading
 from collections.abc import Callable
+from pathlib import Path
 from typing import ClassVar
 
+from hdt_service.api.adaptation_runner import SubprocessAdaptation
 from hdt_service.api.app import create_app
 from hdt_service.api.config import ApiConfig, ApiSettings
 from hdt_service.config import Settings
@@ -55,7 +58,8 @@ class ApiService:
     def __init__(self, settings: Settings, bus: Bus) -> None:
         self.settings = settings
         self.config = settings.api if isinstance(settings, ApiSettings) else ApiConfig()
-        self.app = create_app(settings, bus)
+        self.adaptation = SubprocessAdaptation(Path(self.config.db).parent / "adaptation")
+        self.app = create_app(settings, bus, adaptation_runner=self.adaptation)
         self.sock = bind(self.config.host, self.config.port)
         self.port = int(self.sock.getsockname()[1])
         host = self.config.host if ":" not in self.config.host else f"[{self.config.host.strip('[]')}]"
@@ -88,6 +92,7 @@ class ApiService:
             stop.set()
 
     def close(self) -> None:
+        self.adaptation.close()  # a running adaptation's processes stop with the API
         with contextlib.suppress(OSError):
             self.sock.close()
 

@@ -1,8 +1,13 @@
 """``/api/v1/adaptation``: adapt the policy on a recorded interval (``hdt adapt``), and see the result.
 
-``hdt adapt`` is not part of this hdt yet. Until the service layer hands the app a runner for it, a
-request is stored (state ``unavailable``) and answered 501 with its id, so nothing is lost and the
-client knows why nothing runs. With a runner, a request starts a run (202) unless one is running (409).
+A request names an interval of skeleton times (and optionally the indexed recording that holds it,
+``/api/v1/history/recordings``); ``hdt serve api`` hands the app a runner
+(:class:`~hdt_service.api.adaptation_runner.SubprocessAdaptation`) that converts the interval
+(``hdt data from-recording``) and runs ``hdt adapt`` on it in the background: 202 with the stored
+request, then ``GET /api/v1/adaptation/{id}`` shows its stage and progress and, at the end,
+``hdt adapt``'s ``results.json`` (before / after on the held-out clips). 409 while another runs; 404 /
+422 when no recording covers the interval or its file is missing (stored as failed, nothing runs).
+An app built without a runner stores the request (state ``unavailable``) and answers 501 with its id.
 """
 
 from __future__ import annotations
@@ -13,13 +18,13 @@ from fastapi import APIRouter, Depends, HTTPException, Path, Query
 from fastapi.responses import JSONResponse
 
 from hdt_service.api import models as m
-from hdt_service.api.context import AdaptationBusyError, ApiContext, context
+from hdt_service.api.context import AdaptationBusyError, AdaptationRequestError, ApiContext, context
 from hdt_service.api.routers.tasks import AUTH_ERRORS
 from hdt_service.api.security import require_token
 from hdt_service.api.store import AdaptationRow
 
 router = APIRouter(prefix="/api/v1/adaptation", tags=["adaptation"])
-UNAVAILABLE = ("hdt adapt is not available in this version of hdt: the request is recorded (id {id}) and will not "
+UNAVAILABLE = ("this API was started without an adaptation runner: the request is recorded (id {id}) and will not "
                "run; see GET /api/v1/adaptation/{id}")  # fmt: skip
 
 
@@ -29,14 +34,15 @@ def adaptation_view(r: AdaptationRow) -> m.AdaptationView:
 
 @router.post("", status_code=202, response_model=m.AdaptationView, dependencies=[Depends(require_token)],
              responses={**AUTH_ERRORS, 409: {"model": m.ErrorBody, "description": "an adaptation is running"},
-                        501: {"model": m.ErrorBody, "description": "hdt adapt is not available (request recorded)"}},
+                        404: {"model": m.ErrorBody, "description": "no indexed recording covers the interval"},
+                        501: {"model": m.ErrorBody, "description": "no adaptation runner (request recorded)"}},
              summary="Start hdt adapt on a recorded interval")  # fmt: skip
 def start(req: m.AdaptationCreate, ctx: ApiContext = Depends(context)) -> m.AdaptationView | JSONResponse:
     if req.t_end_ns <= req.t_start_ns:
         raise HTTPException(422, "t_end_ns must be after t_start_ns")
     request = req.model_dump()
     if ctx.adaptation is None:
-        row = ctx.store.add_adaptation(request, "unavailable", "hdt adapt is not available in this version")
+        row = ctx.store.add_adaptation(request, "unavailable", "no adaptation runner in this API")
         return JSONResponse(status_code=501, content={"detail": UNAVAILABLE.format(id=row.id), "id": row.id})
     row = ctx.store.add_adaptation(request, "running", "started")
     try:
@@ -44,6 +50,9 @@ def start(req: m.AdaptationCreate, ctx: ApiContext = Depends(context)) -> m.Adap
     except AdaptationBusyError as e:
         ctx.store.update_adaptation(row.id, "failed", f"not started: {e}")
         raise HTTPException(409, f"an adaptation is already running: {e}") from None
+    except AdaptationRequestError as e:
+        ctx.store.update_adaptation(row.id, "failed", f"not started: {e}")
+        raise HTTPException(e.status, f"{e} (request {row.id} stored as failed)") from None
     return adaptation_view(ctx.store.adaptation(row.id) or row)
 
 
