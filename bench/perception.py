@@ -305,6 +305,33 @@ def accuracy(model: str, quick: bool) -> list[dict[str, Any]]:
     return rows
 
 
+def placement_vs_distance(model: str, frames: int) -> list[dict[str, Any]]:
+    """Offline, the service's lifting path: reprojection root error and the lifted pose's scale at 2-5.5 m."""
+    import torch
+
+    from hdt_service.data.body import bone_lengths
+    from hdt_service.perception.lifter.registry import load_lifter
+    from hdt_service.perception.placement import place_by_reprojection
+
+    torch.set_num_threads(1)
+    lifter = load_lifter(model)
+    clip = held_out_clips()[3]
+    rows = []
+    for dist in (2.0, 3.0, 4.0, 5.5):
+        cam = look_at("b", np.array([dist, 0.0, 1.3]), np.array([0.0, 0.0, 1.0]))
+        w = in_place(clip, np.array([0.0, 0.0]), frames)
+        px = np.concatenate([cam.project_world(w), np.ones((frames, 17, 1))], -1)
+        pose = lift_like_the_service(lifter, cam, px, 0.1)
+        est = cam.world_to_camera(place_by_reprojection(pose, px[..., :2], cam)[:, 0])
+        true = cam.world_to_camera(w[:, 0])
+        size = bone_lengths(pose).sum(-1).mean() / bone_lengths(w).sum(-1).mean()
+        err = np.linalg.norm(est - true, axis=-1)
+        rows.append({"camera distance m": dist, "root error cm": 100 * float(err.mean()),
+                     "along the optical axis cm": 100 * float((est[:, 2] - true[:, 2]).mean()),
+                     "lifted size / true size": float(size)})  # fmt: skip
+    return rows
+
+
 # -------------------------------------------------------------------- main --
 def plot(live: list[dict[str, Any]], path: Path) -> None:
     import matplotlib
@@ -362,6 +389,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"p99 {r['e2e_p99_ms']:.1f} ms, cpu {r['cpu_cores']:.2f}, root {r['root_mean_cm']:.1f} cm",
                   flush=True)  # fmt: skip
     os.nice(10)  # the long offline part: measured in ms/frame only as a side note, so it yields to others
+    sweep = placement_vs_distance(model, 60 if args.quick else 300)
+    print(markdown_table(sweep))
     acc = accuracy(model, args.quick)
     live_rows = [{"people": r["people"], "depth": "yes" if r["depth"] else "no", "frames": r["frames"],
                   "skeletons": f"{r['skeletons']} / {r['expected']}", "tracks": r["tracks"],
@@ -378,9 +407,9 @@ def main(argv: list[str] | None = None) -> int:
     machine = machine_info(("torch", "eclipse-zenoh", "numpy"))
     machine["load_average_1min_at_end"] = round(os.getloadavg()[0], 2)
     one_p, three_p = live[0], live[2]
-    body = body_markdown(model, frames, live_rows, place_rows, acc, one_p, three_p, live[1], machine)
+    body = body_markdown(model, frames, live_rows, place_rows, sweep, acc, one_p, three_p, live[1], machine)
     results = {"live": [{k: v for k, v in r.items() if k not in ("latency_ms", "root_err_m")} for r in live],
-               "accuracy": acc}  # fmt: skip
+               "placement_vs_distance": sweep, "accuracy": acc}  # fmt: skip
     out = write_outputs("perception", args, results, body, machine)
     if out is not None:
         plot(live, DOCS / "perception.png")
@@ -388,7 +417,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def body_markdown(model, frames, live_rows, place_rows, acc, one_p, three_p, depth_p, machine) -> str:
+def body_markdown(model, frames, live_rows, place_rows, sweep, acc, one_p, three_p, depth_p, machine) -> str:
     clean, iid = acc[0]["P1 mm"], acc[1]["P1 mm"]
     met = lambda ok: "met" if ok else "**not met**"  # noqa: E731
     rise = 100 * (iid / clean - 1)
@@ -414,6 +443,13 @@ without Zenoh and the subscriber.
 Depth images are rendered from the true 3D (a body of spheres along the bones, a wall at 7 m, noise of
 sigma 0.0015 z^2 and 1 % holes; the docstring has the radii), 16-bit PNG millimetres, read by the
 service through `--depth DIR` (files matched to frames by name).
+
+Reprojection against distance (offline, the same lifting path, T04 `WalkStop 131_01` in place, no depth):
+
+{markdown_table(sweep)}
+Reprojection can only be as right as the lifted pose's metric size: the root depth error is the size
+error times the distance. The lifter's size follows the person's size in the image (too large near
+the camera, too small at Human3.6M's 5.5 m), so the error does not shrink as the camera comes closer.
 
 ## Accuracy with clean and noisy 2D (held-out T03, T04; four cameras; P1 = MPJPE, mean over actions)
 
