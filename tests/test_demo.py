@@ -1,9 +1,8 @@
-"""`hdt demo` end to end on the bundled sample (what `make demo` runs), on a free loopback port."""
+"""`hdt demo` (what `make demo` runs): port checks, the loop's metrics, the whole loop end to end on free ports."""
 
 from __future__ import annotations
 
 import json
-import math
 import socket
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -48,36 +47,56 @@ def test_a_taken_default_port_falls_back_to_a_free_one(monkeypatch) -> None:
         assert chosen != port and port_free(chosen)
 
 
-def test_hdt_demo_on_a_taken_port_says_so_in_one_line_before_any_lifter_work(monkeypatch, tmp_path) -> None:
+def test_hdt_demo_on_a_taken_port_says_so_in_one_line_before_any_service_starts(monkeypatch, tmp_path) -> None:
     def no_work(*args, **kwargs):
-        raise AssertionError("the lifter step started before the port check")
+        raise AssertionError("the loop started before the port check")
 
-    monkeypatch.setattr(demo, "evaluate_lifters", no_work)
+    monkeypatch.setattr(demo, "run_loop", no_work)
     with _taken_port() as port:
-        res = CliRunner().invoke(app, ["demo", "--port", str(port), "--out", str(tmp_path / "d")])
+        res = CliRunner().invoke(app, ["demo", "--headless", "--port", str(port), "--out", str(tmp_path / "d")])
     assert res.exit_code == 2, res.output
     assert res.output.strip().startswith("error:") and len(res.output.strip().splitlines()) == 1, res.output
     assert f"127.0.0.1:{port} is taken" in res.output and "--port" in res.output
     assert not (tmp_path / "d").exists()
 
 
+def test_the_loop_metrics_count_edges_not_messages() -> None:
+    from hdt_service.twin import schema as s
+
+    m = demo.LoopMetrics()
+    for i, (stop, coll, d) in enumerate([(False, False, 0.5), (True, False, 0.1), (True, False, 0.08),
+                                         (False, False, 0.3), (True, True, 0.0), (False, False, 0.4)]):  # fmt: skip
+        m.safety(i, s.SafetyState(t_ns=1, d_rh=d, d_ro=0.2, separation_limit=0.1, alert="info",
+                                  protective_stop=stop, collision=coll))  # fmt: skip
+    for c in ("idle", "mpc", "mpc", "protective_stop", "mpc", "ppo", "ppo", "protective_stop", "mpc"):
+        m.plan(0, s.Plan(t_ns=1, controller=c, waypoints=(), horizon_s=0.0))
+    out = m.summary()
+    assert out["protective_stops"] == 2 and out["collisions"] == 1 and out["min_separation_m"] == 0.0
+    assert out["controller_switches"] == 2  # mpc -> ppo -> mpc; holding in between is no switch
+    assert out["latency_ms"]["keypoints_to_skeleton"] == {"p50": None, "p99": None, "n": 0}
+
+
 @pytest.mark.slow
-def test_demo_runs_the_whole_loop_and_reports_what_it_measured(tmp_path, capfd) -> None:
-    res = demo.run(tmp_path, episodes=1, port=free_tcp_port())
-    assert "1/3 lifters: 100%" in capfd.readouterr().err  # the lifter step's progress bar
-    assert set(res.lifters) == {"ac-hpe", "ac-hpe-full", "tcn", "mlp"}
-    assert all(math.isfinite(m["p1_mm"]) and m["p1_mm"] > 0 for m in res.lifters.values())
-    for name in res.lifters:
-        assert (tmp_path / "eval" / name / "results.json").is_file()
-    live = res.live
-    assert live["frames_sent"] == 150
-    assert live["skeletons_received"] >= 140  # the last look-ahead frames are never owed
-    assert math.isfinite(live["world_mpjpe_mm"]) and live["latency_ms_p50"] > 0
-    assert "hdt/cell0/human/0/skeleton" in live["twin_streams"]
-    assert (tmp_path / "live.rrd").stat().st_size > 0
-    assert set(res.sim) == {"hdt/PickPlace-v0", "hdt/ButtonPress-v0", "hdt/DrawerOpen-v0"}
-    assert (tmp_path / "eval" / "models.png").stat().st_size > 0
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["live"]["skeletons_received"] == live["skeletons_received"]
-    assert summary["run"]["version"] and summary["run"]["started"] and summary["run"]["seconds"] > 0
-    assert "Live twin" in (tmp_path / "summary.md").read_text()
+def test_hdt_demo_headless_runs_the_whole_loop_and_writes_the_summary(tmp_path) -> None:
+    out = tmp_path / "demo"
+    res = CliRunner().invoke(app, ["demo", "--headless", "--out", str(out), "--port", str(free_tcp_port()),
+                                   "--api-port", str(free_tcp_port())])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    summary = json.loads((out / "summary.json").read_text())
+    print(json.dumps({k: summary[k] for k in list(summary)[:6]}, indent=1))
+    assert list(summary)[:6] == ["task_result", "collisions", "min_separation_m", "controller_switches",
+                                 "protective_stops", "latency_ms"]  # fmt: skip
+    assert summary["task_result"] == "succeeded", (summary, (out / "services.log").read_text()[-3000:])
+    assert summary["collisions"] == 0
+    assert 0.0 < summary["min_separation_m"] < 0.5  # the worker came close, and nothing touched
+    assert isinstance(summary["controller_switches"], int) and isinstance(summary["protective_stops"], int)
+    for stage in demo.STAGES:
+        lat = summary["latency_ms"][stage]
+        assert lat["n"] > 100 and 0 < lat["p50"] <= lat["p99"], (stage, lat)
+    assert summary["loop"]["messages"]["skeletons"] > 500
+    assert summary["run"]["version"] and summary["run"]["seconds"] > 0
+    assert (out / "live.rrd").stat().st_size > 0 and (out / "services.log").stat().st_size > 0
+    assert "dashboard: http://127.0.0.1:" in res.output and "API token: " in res.output
+    snapshot = json.loads((out / "twin_snapshot.json").read_text())
+    assert "hdt/cell0/robot/state" in snapshot["streams"]
+    assert "succeeded" in (out / "summary.md").read_text()

@@ -1,32 +1,35 @@
-"""``hdt demo``: the whole loop on this one machine, on the bundled sample.
+"""``hdt demo``: the whole loop on this one machine, every service its own process, on bundled data.
 
-1. **Lifters offline**: every shipped lifter (``models/``) is scored with
-   ``hdt eval h36m --model`` semantics on the bundled sample's held-out subject
-   (S9, 4 cameras) -> ``<out>/eval/<model>/`` (per-action plots on one y scale) and
-   ``<out>/eval/models.png`` (the models side by side); a progress bar over the models.
-2. **Live twin**: in one process, the twin service (hub, embedded Zenoh
-   default), the perception service (ac-hpe, causal stream with cached
-   keys/values, reprojection placement)
-   and a Rerun recorder, all on real Zenoh sessions; the sample's 2D keypoints of
-   one camera are published at 50 Hz as a camera would. The demo measures what
-   came out the other end: world-frame skeletons against the ground truth
-   (absolute and root-relative error), end-to-end latency, and the twin snapshot.
-3. **Simulation**: episodes of the three HRC tasks in the gymnasium env with the
-   scripted policy and the HMM worker -> success, collisions, minimum separation.
+**The loop** (:func:`run_loop`): a Zenoh router (``hdt serve router``, loopback) and, each as its own
+process and a Zenoh client of it (the topology of ``hdt up`` and ``docker/compose.yaml``), the twin, the
+MuJoCo simulation twin, perception (``ac-hpe``, causal stream) lifting the 2D keypoints of the bundled
+recorded clip (``pose_data/demo``: a real worker at a bench, seen by one camera, published at 50 Hz as the
+camera would), the planner (the switcher: MPC far from the worker, the learned policy near), the API with
+its dashboard, and a Rerun recorder. Once the worker is tracked, a pick-and-place task is assigned through
+the HTTP API (``POST /api/v1/tasks``) while the worker moves through the robot's workspace. The demo's own
+subscriber measures what the loop does; it stops after the task and at least one pass of the clip (or on
+Ctrl-C; ``live`` keeps running until then).
 
-Before any of it, the hub's port is checked (:func:`hub_settings`). Everything lands in ``<out>``
-(default ``runs/demo``); ``summary.md`` says what was measured, ``summary.json`` also which build
-(version, commit) ran when.
+``<out>/summary.json`` = ``{"task_result", "collisions", "min_separation_m", "controller_switches",
+"protective_stops", "latency_ms": {stage: {"p50", "p99", "n"}}, "loop": {...}, "run": {...}, "lifters":
+{...}}`` beside ``live.rrd`` (the Rerun recording), ``services.log`` (every service's log, prefixed),
+``twin_snapshot.json`` and ``summary.md``. With ``lifters``, every shipped lifter is also scored offline
+on the bundled synthetic sample (:func:`evaluate_lifters`, ``<out>/eval/``).
+
+Before any of it, the router's port is checked (:func:`hub_settings`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import re
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -42,16 +45,15 @@ SAMPLE = REPO / "pose_data" / "sample"
 
 @dataclass
 class DemoResult:
-    """What the demo measured (mm, ms, counts); written as ``summary.json``.
+    """What the demo measured (m, ms, counts); written as ``summary.json`` (:func:`summary_json`).
 
-    ``run``: which build ran and when (``version``, ``commit``, ``started`` and ``finished`` as
-    ISO 8601 UTC, ``seconds``).
+    ``loop``: :func:`run_loop`'s result; ``lifters``: mean metrics (mm) per model; ``run``: which build ran
+    and when (``version``, ``commit``, ``started`` and ``finished`` as ISO 8601 UTC, ``seconds``).
     """
 
     run: dict[str, Any] = field(default_factory=dict)
+    loop: dict[str, Any] = field(default_factory=dict)
     lifters: dict[str, dict[str, float]] = field(default_factory=dict)
-    live: dict[str, Any] = field(default_factory=dict)
-    sim: dict[str, dict[str, float]] = field(default_factory=dict)
 
 
 # --------------------------------------------------------------- 1. lifters --
@@ -80,7 +82,7 @@ def evaluate_lifters(out: Path, sample: Path, subject: str = "S9", progress: boo
     for name in sorted(set(KNOWN) - set(shipped)):
         log.warning("lifter %s is not shipped in %s; skipped", name, models_dir())
     evals: dict[str, ev.EvalResult] = {}
-    bar = tqdm(shipped, desc="1/3 lifters", unit="model", disable=not progress)
+    bar = tqdm(shipped, desc="lifters", unit="model", disable=not progress)
     for name in bar:
         bar.set_postfix_str(name)
         clips = ev.score_lifter(gt, d2, rig, [subject], [0, 1, 2, 3], load_lifter(name), progress=False)
@@ -142,188 +144,316 @@ def hub_settings(port: int | None) -> Settings:
     return base
 
 
-def live_twin(out: Path, sample: Path, subject: str = "S9", action: str = "Reach", camera: int = 0,
-              hub: Settings | None = None) -> dict[str, Any]:  # fmt: skip
-    """Run twin + perception + Rerun recorder on real Zenoh sessions and stream one clip's 2D through them.
+# ------------------------------------------------------------- 2. the loop --
 
-    ``hub``: the hub's settings (:func:`hub_settings`; default: ``hub_settings(None)``).
-    """
-    from hdt_service.data.h36m import load_2d, load_3d
-    from hdt_service.metrics.pose import mpjpe
-    from hdt_service.perception.lifter.registry import load_lifter
-    from hdt_service.services.perception import PerceptionService
-    from hdt_service.services.twin import TwinService
-    from hdt_service.skeleton.camera import load_cameras
+CLIP_SECONDS = 966 / 50
+"""Length of the bundled clip (``pose_data/demo``): the demo runs at least this long."""
+STAGES = ("keypoints_to_skeleton", "skeleton_to_command", "command_to_state", "keypoints_to_command")
+"""Latency stages, all timed by the demo's own subscriber (receive times on one clock): a 2D frame's time
+to its skeleton's arrival; a skeleton's arrival to the next robot command's; a command's to the next robot
+state's; and the whole way, the 2D frame's time to the command that followed its skeleton."""
+_KEEP = 200_000
+"""Samples kept per latency stage (a --live run keeps the newest)."""
+
+
+class LoopMetrics:
+    """What the demo's subscriber measures on the bus, updated per message (thread-safe, bounded memory)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.latency: dict[str, deque[float]] = {k: deque(maxlen=_KEEP) for k in STAGES}
+        self.counts: dict[str, int] = dict.fromkeys(("keypoints", "skeletons", "commands", "states", "plans",
+                                                     "safety"), 0)  # fmt: skip
+        self.first_skeleton_ns: int | None = None
+        self.min_separation_m: float | None = None
+        self.collisions = 0
+        self.protective_stops = 0
+        self.controller_switches = 0
+        self.human_contacts = 0
+        self.controllers: dict[str, int] = {}
+        self._pending_skeletons: list[tuple[int, int]] = []  # (receive ns, source frame ns)
+        self._pending_commands: list[int] = []
+        self._stop = self._collision = self._contact = False
+        self._controller: str | None = None
+
+    def keypoints(self, t_recv: int, msg) -> None:
+        with self.lock:
+            self.counts["keypoints"] += 1
+
+    def skeleton(self, t_recv: int, msg) -> None:
+        with self.lock:
+            self.counts["skeletons"] += 1
+            if msg.source != "perception":
+                return
+            self.first_skeleton_ns = self.first_skeleton_ns or t_recv
+            self.latency["keypoints_to_skeleton"].append((t_recv - msg.t_ns) / 1e6)
+            self._pending_skeletons.append((t_recv, msg.t_ns))
+
+    def command(self, t_recv: int, msg) -> None:
+        with self.lock:
+            self.counts["commands"] += 1
+            for t_skel, t_frame in self._pending_skeletons:
+                self.latency["skeleton_to_command"].append((t_recv - t_skel) / 1e6)
+                self.latency["keypoints_to_command"].append((t_recv - t_frame) / 1e6)
+            self._pending_skeletons.clear()
+            self._pending_commands.append(t_recv)
+
+    def state(self, t_recv: int, msg) -> None:
+        with self.lock:
+            self.counts["states"] += 1
+            for t_cmd in self._pending_commands:
+                self.latency["command_to_state"].append((t_recv - t_cmd) / 1e6)
+            self._pending_commands.clear()
+
+    def safety(self, t_recv: int, msg) -> None:
+        with self.lock:
+            self.counts["safety"] += 1
+            if msg.d_rh is not None:
+                self.min_separation_m = msg.d_rh if self.min_separation_m is None else min(self.min_separation_m,
+                                                                                            msg.d_rh)  # fmt: skip
+            self.protective_stops += msg.protective_stop and not self._stop
+            self.collisions += msg.collision and not self._collision
+            self._stop, self._collision = msg.protective_stop, msg.collision
+
+    def plan(self, t_recv: int, msg) -> None:
+        with self.lock:
+            self.counts["plans"] += 1
+            c = msg.controller
+            self.controllers[c] = self.controllers.get(c, 0) + 1
+            if c in ("idle", "protective_stop", ""):
+                return  # holding is not a controller of its own: a switch is MPC <-> PPO (or hybrid)
+            self.controller_switches += self._controller is not None and c != self._controller
+            self._controller = c
+
+    def scene(self, t_recv: int, msg) -> None:
+        with self.lock:
+            contact = any("human" in c for c in msg.contacts)
+            self.human_contacts += contact and not self._contact
+            self._contact = contact
+
+    def summary(self) -> dict[str, Any]:
+        """``collisions``, ``min_separation_m``, ``controller_switches``, ``protective_stops``, ``latency_ms``
+        per stage (``p50``, ``p99``, ``n``), plus the message counts and controller ticks."""
+        with self.lock:
+            lat = {}
+            for stage, v in self.latency.items():
+                a = np.asarray(v)
+                if len(a):
+                    lat[stage] = {"p50": round(float(np.percentile(a, 50)), 2),
+                                  "p99": round(float(np.percentile(a, 99)), 2), "n": len(a)}  # fmt: skip
+                else:
+                    lat[stage] = {"p50": None, "p99": None, "n": 0}
+            return {"collisions": self.collisions, "min_separation_m": None if self.min_separation_m is None
+                    else round(float(self.min_separation_m), 4), "controller_switches": self.controller_switches,
+                    "protective_stops": self.protective_stops, "latency_ms": lat, "human_contacts": self.human_contacts,
+                    "messages": dict(self.counts), "plan_controllers": dict(self.controllers)}  # fmt: skip
+
+
+def subscribe_metrics(bus, metrics: LoopMetrics) -> None:
+    """Feed ``metrics`` from the cell's streams on ``bus`` (receive times on this process's clock)."""
     from hdt_service.twin import schema as s
+
+    k = bus.keys
+    for key, cls, fn in ((f"{k.root}/human/*/keypoints2d", s.Keypoints2D, metrics.keypoints),
+                         (k.skeletons, s.Skeleton, metrics.skeleton),
+                         (k.robot_command, s.RobotCommand, metrics.command),
+                         (k.robot_state, s.RobotState, metrics.state), (k.safety, s.SafetyState, metrics.safety),
+                         (k.plan, s.Plan, metrics.plan), (k.scene, s.SceneState, metrics.scene)):  # fmt: skip
+        bus.subscribe(key, lambda d, fn=fn: fn(d.t_recv_ns, d.message), expected=cls, name=f"demo {cls.short}")
+
+
+@dataclass
+class LoopOptions:
+    """How the loop runs.
+
+    Attributes:
+        port: the router's loopback port (None: :func:`hub_settings` picks, as before).
+        api_port: the API's port (None: 8000, or a free one when 8000 is taken).
+        headless: no Rerun web viewer, no browser; the recording is written either way.
+        live: keep running after the task until ``stop`` is set (Ctrl-C).
+        task_timeout_s: the task counts as ``timeout`` if not finished this long after it was assigned.
+        up_timeout_s: how long the services get to come up (model loading on a busy machine).
+    """
+
+    port: int | None = None
+    api_port: int | None = None
+    headless: bool = True
+    live: bool = False
+    task_timeout_s: float = 150.0
+    up_timeout_s: float = 180.0
+
+
+def _free_or(port: int) -> int:
+    from hdt_service.twin.ports import free_tcp_port, port_free
+
+    return port if port_free(port) else free_tcp_port()
+
+
+def run_loop(out: Path, opts: LoopOptions, stop: threading.Event, say: Callable[[str], None] = log.info
+             ) -> dict[str, Any]:  # fmt: skip
+    """The whole loop as processes: router, twin, simulation twin, perception on the bundled clip's camera,
+    planner (switcher), API with its dashboard, Rerun recorder; a pick-and-place task assigned through the
+    HTTP API while the recorded worker moves through the robot's workspace. Returns the summary's loop part
+    (``task_result`` and :meth:`LoopMetrics.summary`), also after ``stop`` (``task_result`` "interrupted").
+    """
+    import secrets
+
+    import httpx
+
+    from hdt_service.services import up as u
     from hdt_service.twin.bus import Bus
-    from hdt_service.viz.live import VizOptions
-    from hdt_service.viz.live import run as viz_run
 
-    gt = load_3d(sample / "data_3d_h36m.npz")[subject][action].astype(np.float64)
-    kp2d = load_2d(sample / "data_2d_h36m_gt.npz").positions[subject][action][camera]
-    cam = load_cameras(sample / "cameras.json")[subject][camera]
-    hub = hub if hub is not None else hub_settings(None)
-    endpoint = (hub.zenoh_listen or ["tcp/127.0.0.1:7447"])[0]
-    node = hub.model_copy(update={"zenoh_listen": [], "zenoh_connect": [endpoint]})
+    hub = hub_settings(opts.port)
+    port = int(hub.zenoh_listen[0].rsplit(":", 1)[1])
+    api_port = opts.api_port or _free_or(8000)
+    token = secrets.token_urlsafe(24)
+    (out / "api.db").unlink(missing_ok=True)  # a fresh store: no task of an earlier run is offered again
+    env = {"HDT_API__DB": str(out / "api.db"), "HDT_API__PORT": str(api_port), "HDT_CELL": hub.cell}
+    children = u.plan(["twin", "simtwin", "perception", "planner", "api", "camera"], port, api_token=token,
+                      extra_env=env)  # fmt: skip
+    viz = ["viz", "--save", str(out / "live.rrd")]
+    viewer = None
+    if not opts.headless:
+        web, grpc = _free_or(9090), _free_or(9877)
+        viz += ["--serve", "--web-port", str(web), "--grpc-port", str(grpc)]
+        viewer = f"http://127.0.0.1:{web}"
+    # The recorder runs niced: on a busy machine the real-time loop (perception, planner, simulation) comes first.
+    children.append(u.Child("viz", u.hdt_argv(*viz), dict(children[1].env), nice=10))
+    dashboard = f"http://127.0.0.1:{api_port}/#token={token}"
+    logfile = open(out / "services.log", "w")  # noqa: SIM115 (closed below, after the pumps)
+    sup = u.Supervisor(children, logfile, kill_after_s=15.0)
+    sup.before_start = lambda name: None if name == "router" else u.wait_listening(port)
+    metrics = LoopMetrics()
+    result: dict[str, Any] = {"task_result": "interrupted"}
+    node = hub.model_copy(update={"zenoh_mode": "client", "zenoh_connect": [f"tcp/127.0.0.1:{port}"],
+                                  "zenoh_listen": []})  # fmt: skip
+    t0 = time.monotonic()
+    try:
+        sup.start()
+        say(f"services starting (router tcp/127.0.0.1:{port}); their logs: {out / 'services.log'}")
+        with Bus(node, service="demo") as bus:
+            subscribe_metrics(bus, metrics)
+            watcher = bus.watch_alive()
+            want = {"twin", "simtwin", "perception", "planner", "api", "replay", "viz"}
+            deadline = time.monotonic() + opts.up_timeout_s
+            while not stop.is_set() and not want <= set(watcher.services()):
+                sup.poll()
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"services not up after {opts.up_timeout_s:.0f} s: missing "
+                                       f"{sorted(want - set(watcher.services()))} (see {out / 'services.log'})")
+                stop.wait(0.2)
+            say(f"dashboard: {dashboard}")
+            say(f"API token: {token}")
+            if viewer:
+                say(f"Rerun web viewer: {viewer}")
+            while not stop.is_set() and metrics.first_skeleton_ns is None:  # the worker is tracked
+                sup.poll()
+                stop.wait(0.1)
+            if stop.is_set():
+                return {**result, **metrics.summary()}
+            result["services_up_s"] = round(time.monotonic() - t0, 1)
+            with httpx.Client(base_url=f"http://127.0.0.1:{api_port}", timeout=10.0,
+                              headers={"Authorization": f"Bearer {token}"}) as http:  # fmt: skip
+                r = http.post("/api/v1/tasks", json={"kind": "pick_place", "description": "hdt demo"})
+                r.raise_for_status()
+                task_id = r.json()["id"]
+                t_assigned = time.monotonic()
+                say(f"task {task_id} (pick and place) assigned through POST /api/v1/tasks")
+                state = "queued"
+                clip_end = t_assigned + CLIP_SECONDS
+                while not stop.wait(0.25):
+                    sup.poll()
+                    if state not in ("succeeded", "failed", "cancelled"):
+                        state = http.get(f"/api/v1/tasks/{task_id}").json()["state"]
+                        if state in ("succeeded", "failed", "cancelled"):
+                            result.update(task_result=state, task_seconds=round(time.monotonic() - t_assigned, 1))
+                            say(f"task {task_id}: {state} after {result['task_seconds']} s")
+                        elif time.monotonic() - t_assigned > opts.task_timeout_s:
+                            result.update(task_result="timeout", task_seconds=opts.task_timeout_s)
+                            say(f"task {task_id}: not finished within {opts.task_timeout_s:.0f} s")
+                            state = "timeout"
+                    finished = state in ("succeeded", "failed", "cancelled", "timeout")
+                    if finished and not opts.live and time.monotonic() >= clip_end:
+                        break
+                result["task_id"] = task_id
+                result["task"] = http.get(f"/api/v1/tasks/{task_id}").json()
+            with contextlib.suppress(LookupError, RuntimeError):
+                from hdt_service.twin import schema as s
 
-    received: dict[int, tuple[np.ndarray, int]] = {}  # source t_ns -> (joints, receive t_ns)
-    lock = threading.Lock()
-    stop_viz = threading.Event()
-    rrd = out / "live.rrd"
-    stop_services = threading.Event()
-    with Bus(hub, service="twin", hub=True) as hub_bus, Bus(node, service="perception") as perc_bus:
-        twin = TwinService(hub, hub_bus)
-        perc = PerceptionService(node, perc_bus, lifter=load_lifter("ac-hpe"), cameras={cam.id: cam})
-        hub_bus.declare_alive("twin")
-        perc_bus.declare_alive("perception")
-        services = [threading.Thread(target=svc.run, args=(stop_services,), daemon=True) for svc in (twin, perc)]
-        for t in services:
-            t.start()
-
-        def on_skeleton(d) -> None:
-            with lock:
-                received[d.message.t_ns] = (d.message.joints_array(), d.t_recv_ns)
-
-        twin.bus.subscribe(twin.bus.keys.skeleton("0"), on_skeleton, expected=s.Skeleton)
-        viz = threading.Thread(target=viz_run, args=(node, VizOptions(save=rrd), stop_viz), daemon=True)
-        viz.start()
-        time.sleep(1.5)  # let the sessions meet and the subscriptions propagate
-        pub = twin.bus.publisher(twin.bus.keys.keypoints2d("0"))
-        period = 1 / 50
-        t_start = time.monotonic()
-        sent: list[int] = []
-        for i, px in enumerate(kp2d[: len(gt)]):
-            t_ns = time.time_ns()
-            msg = s.Keypoints2D(
-                t_ns=t_ns, seq=i + 1, frame=f"camera:{cam.id}", track="0", camera=cam.id,
-                keypoints=px[:, :2].tolist(), confidence=[1.0] * 17, res_w=cam.res_w, res_h=cam.res_h,
-            )  # fmt: skip
-            pub.put(msg)
-            sent.append(t_ns)
-            time.sleep(max(0.0, t_start + (i + 1) * period - time.monotonic()))
-        deadline = time.monotonic() + 5
-        while time.monotonic() < deadline:
-            with lock:
-                if len(received) >= len(sent):
-                    break
-            time.sleep(0.05)
-        snapshot = twin.snapshot()
-        stats = perc.stats()
-        stream = f"{perc.stream_mode} stream, look-ahead {perc.lookahead} frames"
-        stop_services.set()
-        for t in services:
-            t.join(timeout=5)
-        perc.close()
-        twin.close()
-    stop_viz.set()
-    viz.join(timeout=10)
-
-    (out / "twin_snapshot.json").write_bytes(s.encode(snapshot))
-    frames = [i for i, t in enumerate(sent) if t in received]
-    if not frames:
-        raise RuntimeError(f"no skeleton came back from the perception service (stats {stats})")
-    pred = np.stack([received[sent[i]][0] for i in frames])
-    target = gt[frames]
-    latency_ms = np.array([(received[sent[i]][1] - sent[i]) / 1e6 for i in frames])
-    return {
-        "clip": f"{subject} {action} camera {camera} ({cam.id})",
-        "frames_sent": len(sent),
-        "skeletons_received": len(frames),
-        "world_mpjpe_mm": float(mpjpe(pred, target, root=None).mean() * 1000),
-        "root_relative_mpjpe_mm": float(mpjpe(pred, target).mean() * 1000),
-        "pelvis_error_mm": float(np.linalg.norm(pred[:, 0] - target[:, 0], axis=-1).mean() * 1000),
-        "latency_ms_p50": float(np.percentile(latency_ms, 50)),
-        "latency_ms_p99": float(np.percentile(latency_ms, 99)),
-        "perception_stats": stats,
-        "perception_stream": stream,
-        "twin_streams": sorted(snapshot.streams),
-        "rerun_recording": str(rrd),
-    }
-
-
-# ----------------------------------------------------------- 3. simulation --
-
-
-def simulate(episodes: int = 5, seed: int = 0) -> dict[str, dict[str, float]]:
-    """Scripted controller, HMM worker, ``episodes`` per task; rates and means per task."""
-    import gymnasium
-
-    import hdt_service.sim  # noqa: F401  (registers the envs)
-    from hdt_service.eval.episodes import run_episodes, summarise
-    from hdt_service.planning.reference import ScriptedController
-    from hdt_service.sim import ENV_IDS
-
-    out: dict[str, dict[str, float]] = {}
-    for env_id in ENV_IDS:
-        env = gymnasium.make(env_id, human="hmm")
-        m = summarise(run_episodes(env, ScriptedController(env.unwrapped.cfg), range(seed, seed + episodes)))
-        env.close()
-        out[env_id] = {k: m[k] for k in ("episodes", "success_rate", "collision_rate", "overtime_rate", "mean_steps",
-                                         "min_d_rh_m")}
-        log.info("sim %-20s success %.0f %%  collision %.0f %%", env_id, 100 * out[env_id]["success_rate"],
-                 100 * out[env_id]["collision_rate"])  # fmt: skip
-    return out
-
+                (out / "twin_snapshot.json").write_bytes(s.encode(bus.snapshot(timeout=2.0)))
+    finally:
+        sup.stop()
+        logfile.close()
+    result.update(metrics.summary())
+    result.update(seconds=round(time.monotonic() - t0, 1), dashboard=dashboard.split("#")[0],
+                  rerun_recording=str(out / "live.rrd"), restarts={c.name: c.restarts for c in children})  # fmt: skip
+    return result
 
 # ---------------------------------------------------------------- summary --
 
 
 def summary_markdown(res: DemoResult) -> str:
     """The human-readable summary of one demo run."""
-    run = res.run
+    run, lp = res.run, res.loop
     lines = ["# hdt demo", "", f"hdt {run.get('version')} (commit {run.get('commit') or 'unknown'}), started "
              f"{run.get('started')}, {run.get('seconds', 0):.0f} s", "",
-             "## 1. Lifters on the bundled sample (S9, 4 cameras, camera frame)", "",
-             "| model | P1 mm | P2 mm | N-MPJPE mm | MPJVE mm/frame |", "|---|---|---|---|---|"]  # fmt: skip
-    for name, m in res.lifters.items():
-        lines.append(f"| {name} | {m['p1_mm']:.1f} | {m['p2_mm']:.1f} | {m['n_mpjpe_mm']:.1f} | {m['mpjve_mm']:.2f} |")
-    if res.lifters:
-        lines += ["", "Per action: `eval/<model>/per_action.png` (one y scale for all models), side by side: "
-                  "`eval/models.png`."]  # fmt: skip
-    lv = res.live
-    lines += ["", "## 2. Live twin (real Zenoh sessions: keypoints2d -> perception -> skeleton -> twin)", ""]
-    if lv:
+             "## The loop (every service its own process, Zenoh clients of one router)", ""]  # fmt: skip
+    if lp:
+        lat = lp.get("latency_ms", {})
         lines += [
-            f"- clip: {lv['clip']}; lifter ac-hpe, {lv['perception_stream']}; {lv['frames_sent']} frames sent at "
-            "50 Hz, "
-            f"{lv['skeletons_received']} world skeletons received",
-            f"- world-frame error (placement included): {lv['world_mpjpe_mm']:.1f} mm; "
-            f"root-relative: {lv['root_relative_mpjpe_mm']:.1f} mm; pelvis position: {lv['pelvis_error_mm']:.1f} mm",
-            f"- keypoints-published to skeleton-received latency: p50 {lv['latency_ms_p50']:.1f} ms, "
-            f"p99 {lv['latency_ms_p99']:.1f} ms",
-            f"- twin streams: {', '.join(lv['twin_streams'])}",
-            f"- Rerun recording: `{lv['rerun_recording']}` (open with `rerun {lv['rerun_recording']}`)",
-        ]
-    lines += ["", "## 3. Simulation (HMM worker; the scripted reference policy follows the task stages and "
-              "ignores the worker, so its collisions show what a planner must avoid)", "",
-              "| env | episodes | success | collision | overtime | mean steps | min d_rh m |",
-              "|---|---|---|---|---|---|---|"]  # fmt: skip
-    for env_id, m in res.sim.items():
-        lines.append(f"| {env_id} | {m['episodes']} | {m['success_rate']:.0%} | {m['collision_rate']:.0%} | "
-                     f"{m['overtime_rate']:.0%} | {m['mean_steps']:.0f} | {m['min_d_rh_m']:.3f} |")  # fmt: skip
+            f"- task (pick and place, assigned through the HTTP API): **{lp.get('task_result')}**"
+            + (f" after {lp['task_seconds']} s" if "task_seconds" in lp else ""),
+            f"- collisions: {lp.get('collisions')}; minimum separation robot-worker: {lp.get('min_separation_m')} m; "
+            f"protective stops: {lp.get('protective_stops')}; controller switches (MPC <-> PPO): "
+            f"{lp.get('controller_switches')}",
+            f"- messages heard: {', '.join(f'{k} {v}' for k, v in lp.get('messages', {}).items())}",
+            "", "| latency stage | p50 ms | p99 ms | samples |", "|---|---|---|---|",
+            *[f"| {k} | {v['p50']} | {v['p99']} | {v['n']} |" for k, v in lat.items()],
+            "", f"- Rerun recording: `{lp.get('rerun_recording')}` (open with `rerun {lp.get('rerun_recording')}`)",
+            f"- services' logs: `{Path(lp.get('rerun_recording', '.')).parent / 'services.log'}`",
+        ]  # fmt: skip
+    if res.lifters:
+        lines += ["", "## Lifters on the bundled sample (S9, 4 cameras, camera frame)", "",
+                  "| model | P1 mm | P2 mm | N-MPJPE mm | MPJVE mm/frame |", "|---|---|---|---|---|"]  # fmt: skip
+        for name, m in res.lifters.items():
+            lines.append(f"| {name} | {m['p1_mm']:.1f} | {m['p2_mm']:.1f} | {m['n_mpjpe_mm']:.1f} | "
+                         f"{m['mpjve_mm']:.2f} |")  # fmt: skip
+        lines += ["", "Per action: `eval/<model>/per_action.png` (one y scale), side by side: `eval/models.png`."]
     return "\n".join(lines) + "\n"
 
 
-def run(out: Path, episodes: int = 5, port: int | None = None, sample: Path = SAMPLE, progress: bool = True
-        ) -> DemoResult:  # fmt: skip
-    """All three parts; writes ``summary.json`` and ``summary.md`` into ``out``.
+def summary_json(res: DemoResult) -> dict[str, Any]:
+    """``summary.json``: the loop's figures at the top level (the issue's layout), then ``run`` and ``lifters``."""
+    lp = dict(res.loop)
+    top = {k: lp.pop(k, None) for k in ("task_result", "collisions", "min_separation_m", "controller_switches",
+                                        "protective_stops", "latency_ms")}  # fmt: skip
+    return {**top, "loop": lp, "run": res.run, "lifters": res.lifters}
 
-    The hub's port is checked first (:func:`hub_settings`): a taken port the user chose is a
-    :class:`DemoError` before any work.
+
+def run(out: Path, port: int | None = None, sample: Path = SAMPLE, progress: bool = True, *, lifters: bool = False,
+        headless: bool = True, live: bool = False, api_port: int | None = None, stop: threading.Event | None = None,
+        say: Callable[[str], None] = log.info) -> DemoResult:  # fmt: skip
+    """The loop (:func:`run_loop`), then with ``lifters`` the shipped lifters on the sample; writes
+    ``summary.json`` and ``summary.md`` into ``out``.
+
+    The router's port is checked first (:func:`hub_settings`): a taken port the user chose is a
+    :class:`DemoError` before any work. ``stop`` (set by Ctrl-C in ``hdt demo``) ends the loop early.
     """
     from hdt_service import build_info
 
-    hub = hub_settings(port)
+    hub_settings(port)  # checked before anything starts
     out.mkdir(parents=True, exist_ok=True)
+    stop = stop or threading.Event()
     started, t0 = datetime.now(UTC), time.monotonic()
     res = DemoResult(run={**build_info(), "started": started.isoformat(timespec="seconds")})
-    log.info("1/3 lifters on %s", sample)
-    res.lifters = evaluate_lifters(out, sample, progress=progress)
-    log.info("2/3 live twin over Zenoh")
-    res.live = live_twin(out, sample, hub=hub)
-    log.info("3/3 simulation, %d episodes per task", episodes)
-    res.sim = simulate(episodes)
-    res.run.update(finished=datetime.now(UTC).isoformat(timespec="seconds"), seconds=round(time.monotonic() - t0, 1))
-    (out / "summary.json").write_text(json.dumps(asdict(res), indent=1))
-    (out / "summary.md").write_text(summary_markdown(res))
+    try:
+        res.loop = run_loop(out, LoopOptions(port=port, api_port=api_port, headless=headless, live=live), stop, say)
+        if lifters and not stop.is_set():
+            say(f"lifters on {sample}")
+            res.lifters = evaluate_lifters(out, sample, progress=progress)
+    finally:
+        res.run.update(finished=datetime.now(UTC).isoformat(timespec="seconds"),
+                       seconds=round(time.monotonic() - t0, 1))  # fmt: skip
+        (out / "summary.json").write_text(json.dumps(summary_json(res), indent=1))
+        (out / "summary.md").write_text(summary_markdown(res))
     return res

@@ -56,12 +56,14 @@ class Child:
         argv: the full command line.
         env: variables set for the child on top of ``os.environ``.
         last: stopped after every other child (the router).
+        nice: added to the child's niceness (a recorder that must not take CPU from the real-time loop).
     """
 
     name: str
     argv: list[str]
     env: dict[str, str] = field(default_factory=dict)
     last: bool = False
+    nice: int = 0
     proc: subprocess.Popen | None = None
     started: float = 0.0
     restarts: int = 0
@@ -115,8 +117,8 @@ class Supervisor:
         env = {**os.environ, **child.env}
         # Its own session: a Ctrl-C in the terminal reaches `hdt up` only, which stops the children in order.
         child.proc = subprocess.Popen(child.argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                      stdin=subprocess.DEVNULL, text=True, bufsize=1,
-                                      start_new_session=True)  # fmt: skip
+                                      stdin=subprocess.DEVNULL, text=True, bufsize=1, start_new_session=True,
+                                      preexec_fn=(lambda n=child.nice: os.nice(n)) if child.nice else None)  # fmt: skip
         child.started = time.monotonic()
         pump = threading.Thread(target=self._pump, args=(child.name, child.proc.stdout), daemon=True,
                                 name=f"hdt-up {child.name}")  # fmt: skip
