@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -130,3 +132,87 @@ def test_limited_runs_the_controller_and_keeps_the_last_decision() -> None:
 
     ctrl = Limited(Ahead(), SeparationLimit(CFG, beta_pos_m=0.05, control_dt_s=0.1))
     assert ctrl.act(_state(0.1)).stop and ctrl.last.protective_stop and ctrl.name == "ahead"
+
+
+# -- one protective distance per worker capsule (the real UR3 and the worker's eight capsules) --------
+
+def _capsule_state(torso_gap: float, torso_speed: float, hand_speed: float) -> tuple[HRCState, float, np.ndarray]:
+    """The UR3 at home; the worker's torso capsule beside the tool at about ``torso_gap``, every other capsule
+    (a moving hand among them) 0.4 m farther out. Returns the state, the torso's true gap and the unit
+    direction from the tool to the torso."""
+    from hdt_service.sim.distance import min_separation
+    from hdt_service.sim.human import HUMAN_RADII
+    from hdt_service.sim.robot import load_ur3
+
+    robot = load_ur3()
+    q = robot.home_q.copy()
+    robot.forward(q)
+    tcp = robot.tcp_pos.copy()
+    out = np.array([1.0, 0.0, 0.0])
+    caps = np.zeros((8, 2, 3))
+    for k in range(8):
+        c = tcp + out * (0.4 + torso_gap + 0.3)
+        caps[k] = [c - [0, 0, 0.05], c + [0, 0, 0.05]]
+    caps[0] = [tcp + out * 0.5 - [0, 0, 0.2], tcp + out * 0.5 + [0, 0, 0.2]]
+    for _ in range(3):  # slide the torso in along x until its gap is torso_gap
+        sep0 = min_separation(robot.segments, robot.capsule_radii, caps[:1], HUMAN_RADII[:1])
+        caps[0] -= out * (sep0.distance - torso_gap)
+    sep = min_separation(robot.segments, robot.capsule_radii, caps, HUMAN_RADII)
+    assert sep.index_b == 0 and sep.distance == pytest.approx(torso_gap, abs=1e-6)  # the torso is the closest
+    speeds = np.full(8, hand_speed)
+    speeds[0] = torso_speed
+    z = np.zeros(3)
+    state = HRCState(tcp, tcp + out, sep.point_b, z, d_ro=1.0, d_rh=sep.distance, d_gt=1.0, d_gp=1.0,
+                     q=q, human_capsules=caps, d_rh_true=sep.distance, human_speed_mps=max(torso_speed, hand_speed),
+                     human_capsule_speeds=speeds, p_human=sep.point_b, p_robot_human=sep.point_a,
+                     robot_capsule_human=sep.index_a)
+    return state, sep.distance, out
+
+
+def _limit_for_arm() -> SeparationLimit:
+    from hdt_service.sim.robot import load_ur3
+
+    return SeparationLimit(SSMConfig(), beta_pos_m=0.02, control_dt_s=0.1, robot=load_ur3())
+
+
+def _step(direction: np.ndarray) -> Action:
+    return Action(np.concatenate([direction, np.zeros(3)]), -1.0, controller="test")
+
+
+def test_a_resting_torso_beside_the_arm_is_weighed_with_its_own_speed_not_a_moving_hands() -> None:
+    cfg = SSMConfig()
+    state, gap, out = _capsule_state(0.08, torso_speed=0.0, hand_speed=0.3)
+    # hand-computed: the torso's v_h is 0 + 0.1 m/s, S_p(0) = 0.1 * 0.15 + 0.045 = 0.06 m < 0.08 m: it may move
+    assert protective_distance(cfg, 0.0, 0.1) == pytest.approx(0.06)
+    _, d = _limit_for_arm().limit(state, _step(np.array([0.0, 1.0, 0.0])))
+    assert not d.protective_stop and d.gap_m == pytest.approx(gap)
+    # one speed for the whole body (the hand's 0.3 m/s at the torso's gap): S_p(0) = 0.4 * 0.15 + 0.045 = 0.105 m
+    whole = replace(state, human_capsule_speeds=None)
+    _, d_whole = _limit_for_arm().limit(whole, _step(np.array([0.0, 1.0, 0.0])))
+    assert d_whole.protective_stop
+
+
+def test_a_step_towards_a_capsule_is_scaled_to_that_capsules_safe_speed() -> None:
+    cfg = SSMConfig()
+    state, gap, out = _capsule_state(0.09, torso_speed=0.05, hand_speed=0.0)
+    action, d = _limit_for_arm().limit(state, _step(out))
+    allowed = max_safe_speed(cfg, gap, 0.05 + cfg.speed_margin_mps)
+    assert d.allowed_speed_mps == pytest.approx(allowed) and d.alert == "slow"
+    assert d.robot_speed_mps * d.speed_scale == pytest.approx(allowed, rel=1e-6)
+    assert action.delta[0] == pytest.approx(d.speed_scale)
+
+
+def test_inside_a_resting_capsules_protective_distance_the_arm_may_back_off_but_not_close_in() -> None:
+    state, gap, out = _capsule_state(0.05, torso_speed=0.0, hand_speed=0.0)
+    assert gap < 0.06  # inside S_p(0) of the resting torso
+    limit = _limit_for_arm()
+    back, d_back = limit.limit(state, _step(-out))
+    assert not back.stop and not d_back.protective_stop and "backing off" in d_back.reason
+    closer, d_closer = limit.limit(state, _step(out))
+    assert closer.stop and d_closer.protective_stop
+
+
+def test_inside_a_moving_capsules_protective_distance_the_arm_is_held_even_backing_off() -> None:
+    state, _, out = _capsule_state(0.05, torso_speed=0.5, hand_speed=0.0)  # walking in, faster than the arm
+    back, d = _limit_for_arm().limit(state, _step(-out))
+    assert back.stop and d.protective_stop

@@ -16,8 +16,9 @@ env's workspace box for the TCP, and linearised separations
 
     d + n^T J_r (q_k - q) + slack >= d_safe(k)
 
-for the closest robot-capsule points to the worker's capsules (``d_safe`` grows with the
-worker's worst-case travel over the horizon), to the obstacle capsules and to the bench top.
+for the closest robot-capsule points to the worker's capsules (``d_safe`` is the separation
+limit's stop distance S_p(0) for that capsule's tracked speed plus ``human_margin_m``, and grows with
+the capsule's travel over the horizon), to the obstacle capsules and to the bench top.
 The first step ``dq_0`` is the decision; it is returned as eq 15's normalised TCP step. The
 gripper follows the task stage as the scripted reference does.
 
@@ -27,7 +28,7 @@ solves in well under a millisecond (DEPENDENCIES.md: 0.11 ms median for N = 10).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import osqp
@@ -36,6 +37,7 @@ from scipy import sparse
 
 from hdt_service.planning.controller import Action
 from hdt_service.planning.reference import GRASP_FRACTION, REGRASP_FRACTION
+from hdt_service.planning.ssm import SSMConfig, protective_distance
 from hdt_service.sim.distance import capsule_distance_matrix
 from hdt_service.sim.env import EnvConfig
 from hdt_service.sim.human import HUMAN_RADII
@@ -62,11 +64,14 @@ class MPCConfig:
         r_joint: R, weight of a joint step, per rad^2.
         w_rot: weight of the tool-orientation error, per rad^2.
         a_max_rad_s2: joint acceleration limit, rad/s^2.
-        human_margin_m: the smallest gap kept to the worker's capsules, metres (beyond the separation
-            limit's protective distance of a standing robot for a tracked, slow worker, ~0.09 m).
+        human_margin_m: the gap kept to each worker capsule *beyond* the separation limit's protective
+            distance of a standing robot for that capsule (S_p(0) with the capsule's tracked speed, ISO/TS
+            15066), metres: the plan stays out of the zone where the limit would hold the arm (a held
+            arm next to a resting torso is held for good), rather than drive into it.
+        ssm: the separation limit's constants (for S_p(0)); default :class:`~hdt_service.planning.ssm.SSMConfig`.
         obstacle_margin_m: the smallest gap kept to the obstacles and the bench, metres.
-        human_speed_mps: worst-case worker speed over the horizon when untracked, m/s (a tracked
-            speed from the state is used when it is larger).
+        human_speed_mps: the worker's speed over the horizon when untracked, m/s (tracked: each
+            capsule's own speed plus the limit's ``speed_margin_mps``).
         influence_m: pairs farther apart than this are not constrained, metres.
         max_pairs: separation pairs constrained (the closest robot capsules), per kind.
         slack_weight: rho, quadratic penalty of a violated separation (soft constraints keep the
@@ -80,13 +85,14 @@ class MPCConfig:
     r_joint: float = 0.5
     w_rot: float = 10.0
     a_max_rad_s2: float = 8.0
-    human_margin_m: float = 0.05
+    human_margin_m: float = 0.015
     obstacle_margin_m: float = 0.01
     human_speed_mps: float = 0.2
     influence_m: float = 0.30
     max_pairs: int = 4
     slack_weight: float = 1e3
     target_speed_cap_mps: float = 0.15
+    ssm: SSMConfig = field(default_factory=SSMConfig)
 
 
 class MPCController:
@@ -187,20 +193,29 @@ class MPCController:
         return r.tcp_pos.copy(), r.tcp_rot.copy(), J6[:3].copy(), J6[3:].copy(), r.segments.copy()
 
     def _separation_rows(self, state: HRCState, segs: np.ndarray) -> list[tuple[np.ndarray, float, float]]:
-        """Linearised separation rows ``(a (6,), gap, growth per step)``: gap + a . (q_k - q) >= margin + k growth."""
+        """Linearised separation rows ``(a (6,), gap, growth per step)``: gap + a.(q_k - q) >= margin + (k-1) growth."""
         r, cfg = self.robot, self.cfg
         rad = r.capsule_radii
         rows: list[tuple[np.ndarray, float, float]] = []
-        v_h = max(cfg.human_speed_mps, state.human_speed_mps or 0.0)
-        groups = [(self.obstacles.segments, self.obstacles.radii, cfg.obstacle_margin_m, 0.0)]
+        n_obs = len(self.obstacles.radii)
+        groups = [(self.obstacles.segments, self.obstacles.radii, np.full(n_obs, cfg.obstacle_margin_m),
+                   np.zeros(n_obs))]
         if state.human_fresh and state.human_capsules is not None and len(state.human_capsules):
-            n_h = len(state.human_capsules) // len(HUMAN_RADII)
-            groups.append((state.human_capsules, np.tile(HUMAN_RADII, n_h), cfg.human_margin_m, v_h * self.dt))
-        for other, orad, margin, growth in groups:
+            caps = state.human_capsules
+            # each capsule's tracked speed plus the limit's margin; where untracked (NaN) the default speed:
+            # the limit holds the arm then anyway, and ISO 13855's 2 m/s would send the plan off the bench
+            v_cap = self._capsule_speeds(state, len(caps))
+            v_h = np.where(np.isfinite(v_cap), np.nan_to_num(v_cap) + cfg.ssm.speed_margin_mps, cfg.human_speed_mps)
+            margin = np.array([protective_distance(cfg.ssm, 0.0, float(v)) for v in v_h])
+            growth = v_h * self.dt  # the travel per step beyond the first (S_p(0) holds the reaction time's)
+            groups.append((caps, np.tile(HUMAN_RADII, len(caps) // len(HUMAN_RADII)), margin + cfg.human_margin_m,
+                           growth))
+        for other, orad, margins, growths in groups:
             gaps, s_, t_ = capsule_distance_matrix(segs, rad, other, orad)
             best = gaps.min(axis=1)
             for i in np.argsort(best)[: cfg.max_pairs]:
                 j = int(np.argmin(gaps[i]))
+                margin, growth = float(margins[j]), float(growths[j])
                 if gaps[i, j] > cfg.influence_m + growth * cfg.horizon:
                     continue
                 pa = segs[i, 0] + s_[i, j] * (segs[i, 1] - segs[i, 0])
@@ -224,6 +239,18 @@ class MPCController:
                     rows.append((self.robot.point_jacobian(i, segs[i, e])[2], float(zs[k, e]) - cfg.obstacle_margin_m,
                                  0.0))
         return rows
+
+    @staticmethod
+    def _capsule_speeds(state: HRCState, n: int) -> np.ndarray:
+        """The tracked speed of each of the ``n`` worker capsules, m/s (the fastest joint's where not per capsule).
+
+        NaN where the worker is not tracked: :func:`~hdt_service.planning.ssm.human_speed_bound` then
+        takes ISO 13855's speed.
+        """
+        v = state.human_capsule_speeds
+        if v is not None and len(v) == n:
+            return np.asarray(v, dtype=np.float64)
+        return np.full(n, np.nan if state.human_speed_mps is None else state.human_speed_mps)
 
     # -- the QP ------------------------------------------------------------------
     def act(self, state: HRCState) -> Action:
@@ -319,7 +346,7 @@ class MPCController:
         if m:
             a_rows = np.array([a for a, _, _ in rows])  # (m, 6)
             A_sep = np.einsum("ij,kjl->kil", a_rows, Sc.reshape(kc, 6, nz)).reshape(kc * m, nz)
-            need = np.concatenate([[-gap + growth * k for _, gap, growth in rows] for k in self._checks])
+            need = np.concatenate([[-gap + growth * (k - 1) for _, gap, growth in rows] for k in self._checks])
             A = np.zeros((sum(len(x) for x in l_parts) + kc * m + m, nz + m))
             top = np.vstack(A_parts)
             A[: len(top), :nz] = top

@@ -33,6 +33,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from hdt_service.planning.controller import Action
+from hdt_service.sim.distance import capsule_distance_matrix
+from hdt_service.sim.human import HUMAN_RADII
 from hdt_service.sim.robot import UR3
 from hdt_service.sim.state import HRCState
 
@@ -42,6 +44,10 @@ ISO13855_NEAR_SPEED_MPS = 2.0
 """Approach speed of a person (ISO 13855) within :data:`ISO13855_NEAR_M`, m/s."""
 ISO13855_NEAR_M = 0.5
 """Separation below which ISO 13855's higher approach speed applies, metres."""
+RETREAT_MIN_MPS = 0.01
+"""A step backs off a capsule when both the TCP and the nearest robot point move away from it at least this fast."""
+CAPSULE_SKIP_SPEED_MPS = 1.0
+"""A worker capsule farther than S_p at this robot speed is not weighed (the UR3's TCP steps reach ~0.3 m/s)."""
 
 
 @dataclass(frozen=True)
@@ -62,6 +68,12 @@ class SSMConfig:
         speed_margin_mps: added to a tracked speed (a tracker lags a sudden start).
         stop_speed_mps: below this allowed speed the robot is held (protective stop), m/s.
         warning_factor: an alert ``warning`` when the gap is within this factor of S_p at full speed.
+        retreat_human_speed_mps: inside a worker capsule's protective distance, a step that does not
+            approach that capsule is let through when the capsule's tracked speed is at most this
+            (m/s, before the margin): the arm backs off a torso resting beside it instead of standing
+            there for good. A faster capsule (a worker walking at the robot) still means a hold, since
+            a worker faster than the arm walks into a retreating robot. Needs per-capsule speeds
+            (:attr:`HRCState.human_capsule_speeds`); 0 disables it.
         worker_zone_lo, worker_zone_hi: the box a worker may be anywhere in when the skeleton is
             stale or missing (world metres); the default covers the robot's whole workspace, so a
             lost worker means a protective stop.
@@ -76,6 +88,7 @@ class SSMConfig:
     speed_margin_mps: float = 0.1
     stop_speed_mps: float = 0.005
     warning_factor: float = 2.0
+    retreat_human_speed_mps: float = 0.1
     worker_zone_lo: tuple[float, float, float] = (-1.0, -1.0, -1.0)
     worker_zone_hi: tuple[float, float, float] = (1.0, 1.0, 1.5)
 
@@ -84,7 +97,7 @@ class SSMConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"SSMConfig.{name} must be > 0, got {getattr(self, name)}")
         for name in ("intrusion_m", "human_uncertainty_m", "robot_uncertainty_m", "speed_margin_mps",
-                     "stop_speed_mps"):
+                     "stop_speed_mps", "retreat_human_speed_mps"):
             if getattr(self, name) < 0:
                 raise ValueError(f"SSMConfig.{name} must be >= 0, got {getattr(self, name)}")
 
@@ -169,33 +182,89 @@ class SeparationLimit:
     beta_rot_rad: float = 0.1
     robot: UR3 | None = None
 
+    def _twist_dq(self, state: HRCState, action: Action) -> np.ndarray | None:
+        """The joint step (6,) the IK's damped least squares makes of ``action`` at ``state.q`` (None: no arm model)."""
+        if self.robot is None or state.q is None:
+            return None
+        r = self.robot
+        r.forward(state.q)
+        J = r.tcp_jacobian()
+        twist = np.concatenate([action.delta[:3] * self.beta_pos_m, action.delta[3:] * self.beta_rot_rad])
+        return J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), twist)
+
+    def _directed(self, step: np.ndarray, dq: np.ndarray | None, p_human: np.ndarray, p_robot: np.ndarray,
+                  capsule: int) -> float:
+        """Signed speed (m/s) of the TCP and of the robot point ``p_robot`` on ``capsule`` towards ``p_human``.
+
+        The larger of the two (negative: both move away). When the two points touch there is no
+        direction to tell away from towards: the full speed.
+        """
+        jac = self.robot.point_jacobian(capsule, p_robot) if dq is not None and capsule >= 0 else None
+        n = p_human - p_robot
+        norm = float(np.linalg.norm(n))
+        if norm < 1e-6:
+            v = float(np.linalg.norm(step))
+            return max(v, float(np.linalg.norm(jac @ dq)) if jac is not None else 0.0) / self.control_dt_s
+        n = n / norm
+        v = float(step @ n)
+        if jac is not None:
+            v = max(v, float(n @ (jac @ dq)))
+        return v / self.control_dt_s
+
     def approach_speed(self, state: HRCState, action: Action) -> float:
-        """The commanded speed towards the worker, m/s (the full TCP speed when the direction is unknown)."""
+        """The commanded speed towards the worker's closest point, m/s (full TCP speed if the direction is unknown)."""
         if action.stop:
             return 0.0
         step = action.delta[:3] * self.beta_pos_m
-        full = float(np.linalg.norm(step)) / self.control_dt_s
         if not state.human_fresh or state.p_human is None or state.p_robot_human is None:
-            return full
-        n = state.p_human - state.p_robot_human
-        norm = float(np.linalg.norm(n))
-        if norm < 1e-6:  # touching: no direction to tell away from towards
-            return full
-        n /= norm
-        v = [float(step @ n) / self.control_dt_s]
-        if self.robot is not None and state.q is not None and state.robot_capsule_human >= 0:
-            r = self.robot
-            r.forward(state.q)
-            J = r.tcp_jacobian()
-            twist = np.concatenate([step, action.delta[3:] * self.beta_rot_rad])
-            dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), twist)  # the IK's damped least squares
-            v.append(float(n @ (r.point_jacobian(state.robot_capsule_human, state.p_robot_human) @ dq))
-                     / self.control_dt_s)
-        return max(max(v), 0.0)
+            return float(np.linalg.norm(step)) / self.control_dt_s
+        dq = self._twist_dq(state, action) if state.robot_capsule_human >= 0 else None
+        return max(self._directed(step, dq, state.p_human, state.p_robot_human, state.robot_capsule_human), 0.0)
+
+    def _capsule_terms(self, state: HRCState, action: Action) -> list[tuple[float, float, float]] | None:
+        """``(gap m, v_h m/s, v_r m/s)`` for every worker capsule within reach, or None without the data.
+
+        Each capsule is weighed with its own gap, its own tracked speed (:attr:`HRCState.human_capsule_speeds`)
+        and the robot's speed towards it: a torso resting beside the arm and a hand moving 20 cm
+        away are two cases of ISO/TS 15066's S_p, not one case with the torso's gap and the hand's speed.
+        Capsules farther than S_p at :data:`CAPSULE_SKIP_SPEED_MPS` (beyond any speed the arm reaches in
+        one step) cannot limit anything and are skipped.
+        """
+        cfg = self.config
+        caps, speeds = state.human_capsules, state.human_capsule_speeds
+        if (self.robot is None or state.q is None or caps is None or speeds is None or not cfg.tracked
+                or len(caps) != len(speeds) or not len(caps)):
+            return None
+        r = self.robot
+        r.forward(state.q)
+        seg = r.segments.copy()
+        hrad = np.tile(HUMAN_RADII, len(caps) // len(HUMAN_RADII))
+        gaps, s_, t_ = capsule_distance_matrix(seg, r.capsule_radii, caps, hrad)
+        step = action.delta[:3] * self.beta_pos_m
+        dq = None
+        terms = []
+        for j in range(len(caps)):
+            i = int(np.argmin(gaps[:, j]))
+            gap = float(gaps[i, j])
+            v_h = max(float(speeds[j]), 0.0) + cfg.speed_margin_mps
+            if gap >= protective_distance(cfg, CAPSULE_SKIP_SPEED_MPS, v_h):
+                continue
+            v_r = 0.0
+            if not action.stop:
+                if dq is None:
+                    dq = self._twist_dq(state, action)  # leaves the arm's kinematics at state.q
+                pa = seg[i, 0] + s_[i, j] * (seg[i, 1] - seg[i, 0])
+                pb = caps[j, 0] + t_[i, j] * (caps[j, 1] - caps[j, 0])
+                v_r = self._directed(step, dq, pb, pa, i)
+            terms.append((gap, v_h, v_r))
+        return terms
 
     def decide(self, state: HRCState, action: Action) -> SafetyDecision:
         """The decision for ``action`` in ``state`` (see the module docstring)."""
         cfg = self.config
+        terms = self._capsule_terms(state, action) if state.human_fresh else None
+        if terms is not None:
+            return self._decide_capsules(state, action, terms)
         v_cmd = self.approach_speed(state, action)
         if state.human_fresh:
             gap = state.d_rh_true if state.d_rh_true is not None else state.d_rh
@@ -218,6 +287,40 @@ class SeparationLimit:
         else:
             alert = "clear"
         return SafetyDecision(gap, v_h, v_cmd, allowed, s_p, scale, False, alert, why)
+
+    def _decide_capsules(self, state: HRCState, action: Action, terms: list[tuple[float, float, float]]
+                         ) -> SafetyDecision:
+        """:meth:`decide` with one S_p per worker capsule: the tightest one decides."""
+        cfg = self.config
+        gap0 = state.d_rh_true if state.d_rh_true is not None else state.d_rh
+        v_full = self.beta_pos_m / self.control_dt_s
+        worst = (math.inf, 1.0, gap0, human_speed_bound(cfg, gap0, state.human_speed_mps), 0.0)
+        warning = retreat = False
+        for gap, v_h, v_r in terms:
+            allowed = max_safe_speed(cfg, gap, v_h)
+            if allowed >= cfg.stop_speed_mps:
+                scale = 1.0 if v_r <= allowed else allowed / v_r  # moving away (v_r <= 0) is not limited
+            elif (v_r <= -RETREAT_MIN_MPS and gap > 0.0 and not action.stop
+                  and v_h - cfg.speed_margin_mps <= cfg.retreat_human_speed_mps):
+                scale, retreat = 1.0, True  # backing off a slow capsule from inside its protective distance
+            else:
+                scale = 0.0
+            warning |= gap < cfg.warning_factor * protective_distance(cfg, v_full, v_h)
+            if (scale, allowed) < (worst[1], worst[0]):
+                worst = (allowed, scale, gap, v_h, v_r)
+        allowed, scale, gap, v_h, v_r = worst
+        s_p = protective_distance(cfg, v_r, v_h)
+        if scale == 0.0:
+            return SafetyDecision(gap, v_h, v_r, allowed, s_p, 0.0, True, "stop",
+                                  f"gap {gap:.3f} m within the protective distance of a standing robot")
+        if retreat:
+            return SafetyDecision(gap, v_h, v_r, allowed, s_p, scale, False, "slow",
+                                  "backing off a slow worker from inside the protective distance")
+        if not terms:  # every capsule clear even at full speed
+            return SafetyDecision(gap0, worst[3], 0.0, math.inf, protective_distance(cfg, 0.0, worst[3]), 1.0, False,
+                                  "warning" if warning else "clear")
+        alert = "slow" if scale < 1.0 else ("warning" if warning else "clear")
+        return SafetyDecision(gap, v_h, v_r, allowed, s_p, scale, False, alert)
 
     def limit(self, state: HRCState, action: Action) -> tuple[Action, SafetyDecision]:
         """``action`` with its step scaled to the safe speed, or a hold; and the decision."""

@@ -25,8 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hdt_service.sim.human import capsule_speeds
 from hdt_service.sim.robot import UR3
-from hdt_service.sim.state import HRCState, Obstacles, joint_speed, measure_separations, observe
+from hdt_service.sim.state import HRCState, Obstacles, joint_speed, joint_speeds, measure_separations, observe
 from hdt_service.sim.tasks import STAGES
 from hdt_service.twin import schema as s
 
@@ -96,6 +97,21 @@ class WorkerTracks:
                 return None
             speeds.append(joint_speed(tr.prev_joints, tr.joints, dt))
         return max(speeds) if speeds else None
+
+    def capsule_speeds(self, now_ns: int) -> np.ndarray | None:
+        """A speed bound of every capsule of every fresh track ``(8 n,)`` m/s, in :meth:`fresh`'s order.
+
+        None under the same conditions as :meth:`speed_mps` (the limit then weighs the worker as one).
+        """
+        out = []
+        for tr in self._tracks.values():
+            if not self._fresh(tr, now_ns):
+                continue
+            dt = (tr.t_ns - tr.prev_t_ns) / NS
+            if tr.prev_joints is None or dt > 2 * self.stale_after_s:
+                return None
+            out.append(capsule_speeds(tr.joints, joint_speeds(tr.prev_joints, tr.joints, dt)))
+        return np.concatenate(out) if out else None
 
     def next_stale_ns(self, now_ns: int) -> int | None:
         """When the first fresh track goes stale (epoch ns), None without a fresh track."""
@@ -193,7 +209,9 @@ def assess(robot: UR3, now_ns: int, robot_state: s.RobotState | None, scene: s.S
     if inputs_ok:
         try:
             state = bus_state(robot, robot_state, scene, humans, human_fresh=not human_stale,
-                              human_speed_mps=tracks.speed_mps(now_ns), cap_m=cap_m, t_s=(scene.t_ns - t0_ns) / NS)
+                              human_speed_mps=tracks.speed_mps(now_ns),
+                              human_capsule_speeds=tracks.capsule_speeds(now_ns), cap_m=cap_m,
+                              t_s=(scene.t_ns - t0_ns) / NS)
         except RobotModelError as e:
             reasons.append(str(e))
     return Assessment(state, tuple(reasons), human_stale, len(humans), min(deadlines) if deadlines else None)
@@ -204,7 +222,8 @@ class RobotModelError(ValueError):
 
 
 def bus_state(robot: UR3, robot_state: s.RobotState, scene: s.SceneState, humans: Sequence[np.ndarray], *,
-              human_fresh: bool, human_speed_mps: float | None, cap_m: float, t_s: float) -> HRCState:
+              human_fresh: bool, human_speed_mps: float | None, cap_m: float, t_s: float,
+              human_capsule_speeds: np.ndarray | None = None) -> HRCState:
     """The env's :class:`HRCState` of the robot at ``robot_state``'s joints among ``humans`` ``(17, 3)`` and the scene.
 
     P_t and P_p are the scene's target and place (the TCP where the scene has none: nothing to reach),
@@ -217,4 +236,5 @@ def bus_state(robot: UR3, robot_state: s.RobotState, scene: s.SceneState, humans
     target = sep.tcp if scene.target is None else np.asarray(scene.target, dtype=np.float64)
     place = target if scene.place is None else np.asarray(scene.place, dtype=np.float64)
     return observe(sep, target, place, STAGES.index(scene.stage), robot_state.gripper < 0.5, human_fresh=human_fresh,
-                   cap_m=cap_m, q=q, human_speed_mps=human_speed_mps, t_s=t_s)
+                   cap_m=cap_m, q=q, human_speed_mps=human_speed_mps, human_capsule_speeds=human_capsule_speeds,
+                   t_s=t_s)

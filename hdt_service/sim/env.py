@@ -44,12 +44,13 @@ from hdt_service.sim.human import (
     HumanModel,
     StaticHuman,
     WorkerHMM,
+    capsule_speeds,
     default_reach_clips,
     place_clip,
     standing_skeleton,
 )
 from hdt_service.sim.robot import load_ur3
-from hdt_service.sim.state import VECTOR_SIZE, HRCState, cell_obstacles, joint_speed, measure_separations, observe
+from hdt_service.sim.state import VECTOR_SIZE, HRCState, cell_obstacles, joint_speeds, measure_separations, observe
 from hdt_service.sim.tasks import STAGES, TASKS, Board, EpisodeMetrics
 
 STANDSTILL_RAD = 1e-6
@@ -309,9 +310,11 @@ class HRCEnv(gym.Env):
         else:
             measured = None
         st = self.status
+        v = joint_speeds(self._prev_skeleton, self.skeleton, self.dt)
         self.state: HRCState = observe(sep, st.target, st.place, st.stage, self.closed, measured=measured,
                                        cap_m=self.cfg.obs_distance_cap_m, q=self.q, t_s=self.t_s,
-                                       human_speed_mps=joint_speed(self._prev_skeleton, self.skeleton, self.dt))
+                                       human_speed_mps=None if v is None else float(v.max()),
+                                       human_capsule_speeds=None if v is None else capsule_speeds(self.skeleton, v))
         self.d_ro_meas, self.d_rh_meas = self.state.d_ro, self.state.d_rh
         self._dist = (self.state.d_gt, self.state.d_gp)
 

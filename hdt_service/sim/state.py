@@ -165,6 +165,9 @@ class HRCState:
         d_rh_true, d_ro_true: the noise-free gaps (the env's metrics; the planner's own estimate).
         human_speed_mps: the tracked worker's fastest joint speed, m/s (None: not tracked), for the
             separation limit's v_h.
+        human_capsule_speeds: a bound on the speed of each worker capsule ``(8 n,)`` m/s, aligned with
+            ``human_capsules`` (None: not tracked), so the separation limit can weigh a resting torso
+            near the arm apart from a hand moving farther away.
         p_human, p_robot_human: the closest points on the worker and on the robot ``(3,)``, and
             robot_capsule_human the robot capsule carrying the latter (-1: no worker).
         t_s: time of the state, seconds (episode time in the env, bus time on the twin).
@@ -186,6 +189,7 @@ class HRCState:
     d_rh_true: float | None = field(default=None, compare=False)
     d_ro_true: float | None = field(default=None, compare=False)
     human_speed_mps: float | None = field(default=None, compare=False)
+    human_capsule_speeds: np.ndarray | None = field(default=None, compare=False)
     p_human: np.ndarray | None = field(default=None, compare=False)
     p_robot_human: np.ndarray | None = field(default=None, compare=False)
     robot_capsule_human: int = field(default=-1, compare=False)
@@ -222,7 +226,8 @@ class HRCState:
 def observe(sep: Separations, target: np.ndarray, place: np.ndarray, stage: int, gripper_closed: bool, *,
             human_fresh: bool = True, measured: tuple[float, float] | None = None, cap_m: float = math.inf,
             q: np.ndarray | None = None, human_capsules: np.ndarray | None = None,
-            human_speed_mps: float | None = None, t_s: float = 0.0) -> HRCState:
+            human_speed_mps: float | None = None, human_capsule_speeds: np.ndarray | None = None,
+            t_s: float = 0.0) -> HRCState:
     """The :class:`HRCState` of one measurement.
 
     Args:
@@ -232,8 +237,8 @@ def observe(sep: Separations, target: np.ndarray, place: np.ndarray, stage: int,
         human_fresh: False when the worker's skeleton is stale or missing.
         measured: (d_ro, d_rh) as measured (e.g. with the paper's Gaussian noise); default the true gaps.
         cap_m: measured gaps above this are reported as this (no worker: the cap), metres.
-        q, human_capsules, human_speed_mps, t_s: context for model-based controllers and the
-            separation limit (see :class:`HRCState`).
+        q, human_capsules, human_speed_mps, human_capsule_speeds, t_s: context for model-based
+            controllers and the separation limit (see :class:`HRCState`).
     """
     d_ro, d_rh = (sep.d_ro, sep.d_rh) if measured is None else measured
     tcp = sep.tcp
@@ -244,14 +249,22 @@ def observe(sep: Separations, target: np.ndarray, place: np.ndarray, stage: int,
                     q=None if q is None else np.asarray(q, dtype=np.float64).copy(),
                     human_capsules=sep.human_segments if human_capsules is None else human_capsules,
                     d_rh_true=sep.d_rh, d_ro_true=sep.d_ro, human_speed_mps=human_speed_mps,
+                    human_capsule_speeds=None if human_capsule_speeds is None
+                    else np.asarray(human_capsule_speeds, dtype=np.float64),
                     p_human=None if sep.p_human is None else sep.p_human.copy(),
                     p_robot_human=None if sep.p_robot_human is None else sep.p_robot_human.copy(),
                     robot_capsule_human=sep.robot_capsule_human, t_s=t_s)
 
 
-def joint_speed(previous: np.ndarray | None, current: np.ndarray | None, dt: float) -> float | None:
-    """The fastest joint's speed between two skeletons ``(17, 3)`` metres ``dt`` seconds apart, m/s (None: unknown)."""
+def joint_speeds(previous: np.ndarray | None, current: np.ndarray | None, dt: float) -> np.ndarray | None:
+    """Each joint's speed ``(17,)`` m/s between skeletons ``(17, 3)`` metres ``dt`` seconds apart (None: unknown)."""
     if previous is None or current is None or dt <= 0:
         return None
     d = current - previous
-    return float(np.sqrt(np.max(np.einsum("ij,ij->i", d, d)))) / dt
+    return np.sqrt(np.einsum("ij,ij->i", d, d)) / dt
+
+
+def joint_speed(previous: np.ndarray | None, current: np.ndarray | None, dt: float) -> float | None:
+    """The fastest joint's speed between two skeletons ``(17, 3)`` metres ``dt`` seconds apart, m/s (None: unknown)."""
+    v = joint_speeds(previous, current, dt)
+    return None if v is None else float(v.max())

@@ -29,6 +29,7 @@ from hdt_service.sim.human.body import (
     HUMAN_CAPSULE_NAMES,
     HUMAN_RADII,
     J,
+    capsule_speeds,
     check_skeleton,
     skeleton_capsules,
 )
@@ -78,6 +79,7 @@ __all__ = [
     "WorkerHMM",
     "body_frame_wrists",
     "body_to_world",
+    "capsule_speeds",
     "check_skeleton",
     "default_reach_clips",
     "heading",

@@ -61,6 +61,27 @@ def _skeleton_capsules(joints, idx_a, idx_b, hands, elbows, hand_length):  # pra
     return seg
 
 
+def capsule_speeds(joints: np.ndarray, joint_speeds: np.ndarray) -> np.ndarray:
+    """A bound on the speed of every point of each capsule ``(8,)`` m/s, from the joints' speeds ``(17,)`` m/s.
+
+    A point between two joints moves at most as fast as the faster of them. A hand capsule reaches
+    ``HAND_LENGTH_M`` past the wrist along the forearm, so its far end can also swing with the forearm's
+    rotation: its bound adds the forearm's angular speed times that reach (|v_wrist| + |v_elbow| over the
+    forearm's length bounds the rotation rate).
+
+    Args:
+        joints: the H36M-17 skeleton ``(17, 3)`` world metres (for the forearm lengths).
+        joint_speeds: each joint's speed ``(17,)`` m/s (:func:`hdt_service.sim.state.joint_speeds`).
+    """
+    v = np.asarray(joint_speeds, dtype=np.float64)
+    out = np.maximum(v[_A], v[_B])
+    for k, elbow in zip(_HANDS, _ELBOW_OF_HAND, strict=True):
+        wrist = _A[k]
+        fore = max(float(np.linalg.norm(joints[wrist] - joints[elbow])), 0.05)  # a folded forearm: no blow-up
+        out[k] = v[wrist] + (v[wrist] + v[elbow]) * HAND_LENGTH_M / fore
+    return out
+
+
 def skeleton_capsules(joints: np.ndarray) -> np.ndarray:
     """Capsule segments ``(8, 2, 3)`` world metres for an H36M-17 skeleton ``(17, 3)`` (radii: HUMAN_RADII).
 
