@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from torch.nn import functional as fn
 
 from hdt_service.perception.lifter.kinds import kinds_with
 from hdt_service.perception.lifter.lifter import Lifter, LifterError, clean_keypoints
@@ -122,6 +123,7 @@ class CausalStream:
         self._v = [torch.zeros(shape) for _ in range(2 * len(self.net.blocks))]
         self._slots = torch.arange(self.F)
         self.scale = dh**-0.5
+        self._w = stream_weights(self.net)
         self.reset()
 
     def reset(self) -> None:
@@ -142,30 +144,50 @@ class CausalStream:
         # ignores key order (positions live in the tokens), so clip k only needs to know which slots
         # hold frames of its current run: those of age (t - frame) <= pos[k].
         ring = self.t % self.F
-        age = (ring - self._slots) % self.F
-        # Additive mask, one row per (clip, joint, head) query: 0 where the slot is in the clip, -inf not.
-        bias = torch.zeros(active, self.F).masked_fill_(age[None] > pos[:, None], float("-inf"))
-        bias = bias.repeat_interleave(self.J * self.H, dim=0)[:, None, :]
-        net = self.net
-        # Tokens of the new frame in each running clip: (A, 1, J, C).
-        h = net.embed(kp)[None, None] + net.pos_joint + net.pos_time[0, pos][:, None]
-        for b, blk in enumerate(net.blocks):
-            x_st, _ = blk.st_s(h)
-            x_st = self._temporal_step(blk.st_t, x_st, 2 * b, active, ring, bias)
-            x_ts = self._temporal_step(blk.ts_t, h, 2 * b + 1, active, ring, bias)
-            x_ts, _ = blk.ts_s(x_ts)
-            alpha = blk.fuse(torch.cat([x_st, x_ts], dim=-1)).softmax(dim=-1)
+        bias = self._bias(ring, pos)
+        net, w = self.net, self._w
+        # Tokens of the new frame in each running clip: (A, J, C).
+        h = fn.linear(kp, *w["embed"])[None] + w["pos_joint"] + w["pos_time"][pos]
+        for b, blk in enumerate(w["blocks"]):
+            x_st = self._spatial_step(blk["st_s"], h)
+            x_st = self._temporal_step(blk["st_t"], x_st, 2 * b, active, ring, bias)
+            x_ts = self._temporal_step(blk["ts_t"], h, 2 * b + 1, active, ring, bias)
+            x_ts = self._spatial_step(blk["ts_s"], x_ts)
+            alpha = fn.linear(torch.cat([x_st, x_ts], dim=-1), *blk["fuse"]).softmax(dim=-1)
             h = x_st * alpha[..., :1] + x_ts * alpha[..., 1:]
-        best = int(torch.argmax(pos))
-        return root_relative(net.head(net.pre_logits(net.norm(h[best, 0])))).numpy()
+        best = int(torch.argmax(pos)) if active > 1 else 0
+        y = net.head(net.pre_logits(net.norm(h[best])))
+        return root_relative(y).numpy()
 
-    def _temporal_step(self, blk: AxisBlock, x: torch.Tensor, i: int, active: int, ring: int,
-                       bias: torch.Tensor) -> torch.Tensor:
-        """One temporal AxisBlock for the new frame's tokens ``x (A, 1, J, C)``, attending to cache ``i``."""
-        A, _, J, C = x.shape
+    def _bias(self, ring: int, pos: torch.Tensor) -> torch.Tensor:
+        """Additive attention mask, one row per (clip, joint, head) query: 0 where the slot is in the clip, -inf not.
+
+        With one clip (the default) the rows are all alike: one ``(1, 1, F)`` row broadcast by ``baddbmm``.
+        """
+        age = (ring - self._slots) % self.F
+        bias = torch.zeros(pos.shape[0], self.F).masked_fill_(age[None] > pos[:, None], float("-inf"))
+        if pos.shape[0] == 1:
+            return bias[:, None, :]
+        return bias.repeat_interleave(self.J * self.H, dim=0)[:, None, :]
+
+    def _spatial_step(self, blk: dict[str, tuple[torch.Tensor, ...]], x: torch.Tensor) -> torch.Tensor:
+        """One spatial AxisBlock on the new frame's tokens ``x (A, J, C)`` (the module's math, fewer calls)."""
+        A, J, C = x.shape
+        H = self.H
+        qkv = fn.linear(fn.layer_norm(x, (C,), *blk["norm1"]), *blk["qkv"])
+        q, k, v = qkv.view(A, J, 3, H, C // H).permute(2, 0, 3, 1, 4)
+        a = fn.scaled_dot_product_attention(q, k, v)
+        x = x + fn.linear(a.transpose(1, 2).reshape(A, J, C), *blk["proj"])
+        m = fn.gelu(fn.linear(fn.layer_norm(x, (C,), *blk["norm2"]), *blk["fc1"]))
+        return x + fn.linear(m, *blk["fc2"])
+
+    def _temporal_step(self, blk: dict[str, tuple[torch.Tensor, ...]], x: torch.Tensor, i: int, active: int,
+                       ring: int, bias: torch.Tensor) -> torch.Tensor:
+        """One temporal AxisBlock for the new frame's tokens ``x (A, J, C)``, attending to cache ``i``."""
+        A, J, C = x.shape
         H, F, dh = self.H, self.F, C // self.H
         seq = x.reshape(A * J, C)
-        q, k, v = blk.attn.qkv(blk.norm1(seq)).reshape(A * J, 3, H, dh).unbind(1)
+        q, k, v = fn.linear(fn.layer_norm(seq, (C,), *blk["norm1"]), *blk["qkv"]).view(A * J, 3, H, dh).unbind(1)
         keys = self._k[i][:active].view(A * J, H, F, dh)
         vals = self._v[i][:active].view(A * J, H, F, dh)
         keys[:, :, ring] = k
@@ -174,6 +196,24 @@ class CausalStream:
         logits = torch.baddbmm(bias, q.reshape(A * J * H, 1, dh), keys.view(A * J * H, F, dh).transpose(1, 2),
                                alpha=self.scale)
         a = torch.bmm(logits.softmax(dim=-1), vals.view(A * J * H, F, dh))  # (A*J*H, 1, dh)
-        seq = seq + blk.attn.proj(a.view(A * J, C))
-        seq = seq + blk.mlp(blk.norm2(seq))
-        return seq.reshape(A, 1, J, C)
+        seq = seq + fn.linear(a.view(A * J, C), *blk["proj"])
+        m = fn.gelu(fn.linear(fn.layer_norm(seq, (C,), *blk["norm2"]), *blk["fc1"]))
+        seq = seq + fn.linear(m, *blk["fc2"])
+        return seq.view(A, J, C)
+
+
+def _block_weights(blk: AxisBlock) -> dict[str, tuple[torch.Tensor, ...]]:
+    """The tensors of one AxisBlock, for calls without the nn.Module machinery (the same parameters, not copies)."""
+    return {"norm1": (blk.norm1.weight, blk.norm1.bias, blk.norm1.eps), "qkv": (blk.attn.qkv.weight, blk.attn.qkv.bias),
+            "proj": (blk.attn.proj.weight, blk.attn.proj.bias),
+            "norm2": (blk.norm2.weight, blk.norm2.bias, blk.norm2.eps),
+            "fc1": (blk.mlp[0].weight, blk.mlp[0].bias), "fc2": (blk.mlp[2].weight, blk.mlp[2].bias)}
+
+
+def stream_weights(net: DSTformer) -> dict[str, object]:
+    """Every tensor :class:`CausalStream` uses, looked up once (a frame makes ~150 small calls; attribute
+    lookups and module hooks were a third of its time)."""
+    return {"embed": (net.embed.weight, net.embed.bias), "pos_joint": net.pos_joint[0],
+            "pos_time": net.pos_time[0], "blocks": [
+                {"st_s": _block_weights(b.st_s), "st_t": _block_weights(b.st_t), "ts_t": _block_weights(b.ts_t),
+                 "ts_s": _block_weights(b.ts_s), "fuse": (b.fuse.weight, b.fuse.bias)} for b in net.blocks]}

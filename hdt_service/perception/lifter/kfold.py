@@ -5,7 +5,8 @@
 For each fold, the fold's subjects are taken out of every source's training subjects and become its
 validation subjects; the config's validation subjects are trained on in the other folds, its test
 subjects stay out of training and are never looked at here. Each setting (a JSON object of config overrides, e.g.
-``{"augment": {"p_virtual": 0}}``) is trained from scratch on every fold for ``--steps`` steps and
+``{"augment": {"p_virtual": 0}}``) is trained on every fold for ``--steps`` steps (from scratch, or
+fine-tuned from ``--init-from`` weights when the CPU budget allows no more) and
 scored on the fold's subjects with clean ground-truth 2D and with the detector-noise model. The
 summary (mean and spread over folds) is what chooses the recipe of the shipped models; the numbers
 the shipped models are reported with come from other subjects (the config's test subjects).
@@ -39,7 +40,7 @@ def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def fold_config(cfg: TrainConfig, fold: list[str], setting: dict[str, Any], out_dir: str, steps: int,
-                max_minutes: float) -> TrainConfig:
+                max_minutes: float, init_from: str = "") -> TrainConfig:
     """``cfg`` trained without ``fold`` (validated on it), with ``setting``'s overrides, nothing shipped."""
     raw = merge(cfg.model_dump(), setting)
     drop_3d_only = bool(raw.pop("drop_3d_only_sources", False))
@@ -52,7 +53,7 @@ def fold_config(cfg: TrainConfig, fold: list[str], setting: dict[str, Any], out_
             continue
         if train or val:
             data.append({**src, "train_subjects": train, "val_subjects": val, "test_subjects": []})
-    raw.update(data=data, ship=[], out_dir=out_dir, steps=steps, max_minutes=max_minutes, init_from="",
+    raw.update(data=data, ship=[], out_dir=out_dir, steps=steps, max_minutes=max_minutes, init_from=init_from,
                command=f"kfold fold {','.join(fold)}")
     return TrainConfig.model_validate(raw)
 
@@ -101,19 +102,23 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--max-minutes", type=float, default=10.0)
     ap.add_argument("--out", default="runs/lifter/kfold")
+    ap.add_argument("--init-from", default="", help="start every fold from these weights (a short fine-tune; "
+                    "then no fold may hold out a subject those weights trained on)")
     args = ap.parse_args(argv)
     cfg = load_config(args.config)
     folds = [f.split(",") for f in args.folds]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     result: dict[str, Any] = {"config": args.config, "steps": args.steps, "folds": folds, "noise": NOISE,
+                              "init_from": args.init_from,
                               "settings": {}}
     for spec in args.setting:
         name, _, js = spec.partition(":")
         setting = json.loads(js or "{}")
         rows = []
         for k, fold in enumerate(folds):
-            fc = fold_config(cfg, fold, setting, str(out / name / f"fold{k}"), args.steps, args.max_minutes)
+            fc = fold_config(cfg, fold, setting, str(out / name / f"fold{k}"), args.steps, args.max_minutes,
+                             args.init_from)
             rows.append(run_fold(fc))
             print(json.dumps({"setting": name, "fold": fold, **rows[-1]}), flush=True)
         result["settings"][name] = {"overrides": setting, "folds": rows, "summary": summarise(rows)}
