@@ -133,6 +133,9 @@ app.command("adapt")(adapt_command)
 from hdt_service.services.perception_cli import serve_perception  # noqa: E402
 
 serve_app.command("perception")(serve_perception)
+from hdt_service.perception.calibrate_cli import calibrate as calibrate_command  # noqa: E402
+
+app.command("calibrate")(calibrate_command)
 # objects (6D pose from depth):
 from hdt_service.perception.objects.cli import app as objects_app  # noqa: E402
 from hdt_service.perception.objects.cli import train_viewpoint_encoder_command  # noqa: E402
