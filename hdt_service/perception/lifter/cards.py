@@ -112,8 +112,9 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
                 state: dict[str, Any]) -> str:
     """Markdown model card."""
     fl = metrics["flops_per_clip"]
-    src = "\n".join(f"- `{s.dir}` [{s.weight:g}]: train {', '.join(s.train_subjects) or '-'}; validation "
-                    f"{', '.join(s.val_subjects) or '-'}; test {', '.join(s.test_subjects) or '-'}" for s in cfg.data)
+    src = "\n".join(f"- `{s.dir}`{f' [{s.weight:g}]' if s.weight else ''}: train "
+                    f"{', '.join(s.train_subjects) or '-'}; validation {', '.join(s.val_subjects) or '-'}; test "
+                    f"{', '.join(s.test_subjects) or '-'}" for s in cfg.data)
     per_action = []
     for label, a in metrics["heldout"].items():
         per_action.append(f"\n**{label}** per action (P1 / P2 mm): " + ", ".join(
@@ -145,9 +146,11 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
            "the steps below are this run's own"] if cfg.init_from else []),
         f"- steps: {state['steps_done']} of {cfg.steps} (batch {cfg.batch_size}, window {state['window']} frames), "
         f"{state['train_seconds'] / 60:.1f} min wall time on {cfg.threads} CPU thread(s)",
-        f"- training data: {state['train_frames']:,} frames of 3D ({state.get('train_clips', '?')} clips; each window "
-        f"seen through one real rig camera or a virtual one), {state['train_windows']:,} windows (stride "
-        f"{cfg.stride}); sampling weight per source in brackets:",
+        (f"- training data: {state['train_frames']:,} frames of 3D ({state['train_clips']} clips; each window "
+         f"seen through one real rig camera or a virtual one), {state['train_windows']:,} windows (stride "
+         f"{cfg.stride}); sampling weight per source in brackets:" if "train_clips" in state else
+         f"- training data: {state['train_frames']:,} frames x camera views, {state['train_windows']:,} windows "
+         f"(stride {cfg.stride}), every window equally likely:"),
         src,
         f"- 2D input: ground-truth projections (real rig, or virtual cameras with probability "
         f"{cfg.augment.p_virtual}) with augmentation `{cfg.augment.model_dump_json()}`",

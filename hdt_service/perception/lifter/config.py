@@ -27,8 +27,9 @@ class DataSourceCfg(BaseModel):
     val_subjects: list[str] = Field(default_factory=list, description="held-out subjects that choose: the "
                                     "learning curve's validation and the ship decision (never reported as a test)")
     label: str = Field("", description="name of this source in reports (default: the folder name)")
-    weight: float = Field(1.0, gt=0, description="share of the training windows drawn from this source "
-                          "(relative to the other sources' weights)")
+    weight: float | None = Field(None, gt=0, description="share of the training windows drawn from this source, "
+                                 "relative to the other sources' weights (a source without one: 1); no source "
+                                 "with a weight = every training window equally likely")
 
 
 class PruneCfg(BaseModel):

@@ -406,7 +406,7 @@ class ClipWindows:
         for i, st in self.index[rows]:
             c = self.clips[i]
             sl = np.minimum(np.arange(st, st + self.length), c.world.shape[0] - 1)
-            if c.views and rng.random() >= aug.p_virtual:
+            if c.views and (aug.p_virtual == 0 or rng.random() >= aug.p_virtual):
                 v = c.views[rng.integers(len(c.views))]
                 xs.append(v.inputs[sl])
                 ys.append(v.targets[sl])

@@ -25,7 +25,16 @@ from hdt_service.data.outputs import output_folder
 from hdt_service.metrics.pose import mpjpe_torch, mpjve_torch
 from hdt_service.perception.lifter.cards import sha256, ship_models
 from hdt_service.perception.lifter.config import PruneCfg, TrainConfig
-from hdt_service.perception.lifter.data import Clip, ClipWindows, Sequence, Windows, augment, load_clips, load_sequences
+from hdt_service.perception.lifter.data import (
+    Augment,
+    Clip,
+    ClipWindows,
+    Sequence,
+    Windows,
+    augment,
+    load_clips,
+    load_sequences,
+)
 from hdt_service.perception.lifter.kinds import kind_of
 from hdt_service.perception.lifter.lifter import PruneSpec, build_network, load_torch_file
 from hdt_service.perception.lifter.pruners import FramePruner, make_pruner
@@ -37,7 +46,7 @@ log = logging.getLogger("hdt.lifter.train")
 class Split:
     """Training windows, and the held-out sequences of each source (by label): validation and test."""
 
-    train: ClipWindows
+    train: ClipWindows | Windows
     test: dict[str, list[Sequence]]
     val: dict[str, list[Sequence]] = field(default_factory=dict)
 
@@ -65,7 +74,26 @@ def load_split(cfg: TrainConfig, length: int) -> Split:
     if cfg.augment.p_virtual == 0 and not all(c.views for c in train):
         raise ValueError("a training source has 3D only (no data_2d_h36m_gt.npz): it needs virtual cameras "
                          "(augment.p_virtual > 0)")
-    return Split(ClipWindows.build(train, length, cfg.stride, tuple(s.weight for s in cfg.data)), test, val)
+    if is_legacy(cfg):
+        # Rig views only, every window alike: the windows (and random draws) of the configs before
+        # virtual cameras, so their model cards' commands still give the same weights.
+        views = [v for c in train for v in c.views]
+        return Split(Windows.build(views, length, cfg.stride), test, val)
+    weights = tuple(s.weight or 1.0 for s in cfg.data)
+    return Split(ClipWindows.build(train, length, cfg.stride, weights), test, val)
+
+
+def is_legacy(cfg: TrainConfig) -> bool:
+    """No virtual cameras and no source weights: the training batches of the configs that came before them."""
+    return cfg.augment.p_virtual == 0 and all(s.weight is None for s in cfg.data)
+
+
+def draw_batch(cfg: TrainConfig, split: Split, aug: Augment, rng: np.random.Generator) -> tuple[torch.Tensor,
+                                                                                                  torch.Tensor]:
+    """One training batch before :func:`~.data.augment`: ``(B, L, 17, 3)`` inputs and targets."""
+    if isinstance(split.train, ClipWindows):
+        return split.train.batch(split.train.sample_rows(cfg.batch_size, rng), aug, rng)
+    return split.train.batch(rng.integers(0, len(split.train), cfg.batch_size))
 
 
 def draw_pruner(cfg: TrainConfig, rng: np.random.Generator) -> tuple[FramePruner | None, int]:
@@ -205,8 +233,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     recent: list[float] = []
     bar = tqdm(total=cfg.steps, initial=step, desc=f"train {cfg.kind}", unit="step")
     while step < cfg.steps and (time.monotonic() - t0) < cfg.max_minutes * 60:
-        rows = split.train.sample_rows(cfg.batch_size, rng)
-        x, y = augment(*split.train.batch(rows, aug, rng), aug, gen)
+        x, y = augment(*draw_batch(cfg, split, aug, rng), aug, gen)
         pruner, n = draw_pruner(cfg, rng)
         # Drawn only when asked for, so configs without causal steps keep their random stream.
         causal = cfg.p_causal > 0 and bool(rng.random() < cfg.p_causal)
@@ -238,10 +265,13 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     if curve:
         plot_curve(curve, out / "learning_curve.png")
     state = {"steps_done": step, "train_seconds": elapsed, "train_windows": len(split.train),
-             "train_frames": split.train.frames, "window": length,
-             "train_clips": len(split.train.clips),
-             "train_subjects": sorted({f"{cfg.data[c.source].label or c.source}:{c.subject}"
-                                       for c in split.train.clips})}
+             "window": length}
+    if isinstance(split.train, ClipWindows):
+        state |= {"train_frames": split.train.frames, "train_clips": len(split.train.clips),
+                  "train_subjects": sorted({f"{cfg.data[c.source].label or c.source}:{c.subject}"
+                                            for c in split.train.clips})}
+    else:
+        state["train_frames"] = int(sum(s.inputs.shape[0] for s in split.train.sequences))
     if cfg.init_from:
         from hdt_service.perception.lifter.registry import checkpoint_path
 
