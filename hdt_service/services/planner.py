@@ -56,6 +56,7 @@ from pydantic import BaseModel, Field, model_validator
 
 from hdt_service.config import Settings
 from hdt_service.services.base import serve
+from hdt_service.services.objects_scene import estimated_scene
 from hdt_service.services.planner_state import NS, Assessment, Limits, WorkerTracks, assess
 from hdt_service.services.planner_task import Event, TaskTracker
 from hdt_service.twin import schema as s
@@ -88,6 +89,8 @@ class PlannerConfig(BaseModel):
         task_timeout_s: an accepted task not done within this many seconds fails.
         policy, hybrid_policy: policy folders for the ``ppo`` side and the ``hybrid``.
         status_interval_s: seconds between status log lines.
+        objects: ``scene`` (P_t as the scene says) or ``estimated`` (P_t from the object estimator's poses,
+            :func:`hdt_service.services.objects_scene.estimated_scene`).
     """
 
     controller: Literal["switcher", "mpc", "ppo", "hybrid"] = "switcher"
@@ -103,6 +106,7 @@ class PlannerConfig(BaseModel):
     policy: Path | None = None
     hybrid_policy: Path | None = None
     status_interval_s: float = Field(10.0, gt=0.0)
+    objects: Literal["scene", "estimated"] = "scene"
 
     @model_validator(mode="after")
     def _decisions_within_ticks(self) -> PlannerConfig:
@@ -258,6 +262,8 @@ class Planner:
         self._seen |= alive
         with self._lock:
             scene = self._scene
+            if scene is not None and self.cfg.objects == "estimated":
+                scene = estimated_scene(scene, self.objects, now_ns, self.cfg.robot_stale_s * 5)
             tasks = list(self._tasks_in) if tick else []
             if tick:
                 self._tasks_in.clear()

@@ -31,6 +31,9 @@ def serve_planner(
     hybrid_policy: Annotated[Path | None, typer.Option(help="hybrid policy folder, also the switcher's near side "
                                                        "by default [default: the shipped "
                                                        "models/policies/<task>/hybrid]")] = None,
+    objects: Annotated[str | None, typer.Option(help="P_t from the scene (scene) or from the object estimator's "
+                                                "poses on hdt/<cell>/object/<id>/pose (estimated) [default: "
+                                                "scene]")] = None,
     listen: Listen = None,
     connect: Connect = None,
 ) -> None:
@@ -51,7 +54,7 @@ def serve_planner(
     given: dict[str, Any] = {
         "controller": controller, "rate_hz": rate, "stale_after_s": stale_after, "decision_hz": decision_rate,
         "task": task_kind(task) if task is not None else None, "robot_stale_s": robot_stale_after,
-        "policy": policy, "hybrid_policy": hybrid_policy,
+        "policy": policy, "hybrid_policy": hybrid_policy, "objects": objects,
     }
     try:
         settings = planner.PlannerSettings(**endpoint_fields(listen, connect))

@@ -1,0 +1,80 @@
+"""``--objects estimated``: the scene's target from estimated object poses (pure; the edits in the planner and
+the simulation twin only call this)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hdt_service.services.objects_scene import estimated_scene
+from hdt_service.twin import schema as s
+
+NOW = 10_000_000_000
+
+
+def _scene(task: str, stage: str = "approach") -> s.SceneState:
+    return s.SceneState(t_ns=NOW, task=task, stage=stage, target=(0.4, 0.05, 0.07), place=(0.2, -0.3, 0.02),
+                        board_y=0.05)
+
+
+def _pose(ident: str, position, t_ns: int = NOW, confidence: float = 0.9, frame: str = "world") -> s.ObjectPose:
+    return s.ObjectPose(t_ns=t_ns, id=ident, model=ident, position=position, orientation=(1.0, 0.0, 0.0, 0.0),
+                        confidence=confidence, frame=frame)
+
+
+def test_pick_place_target_is_the_estimated_cube_before_the_grasp_only() -> None:
+    poses = {"pick_cube": _pose("pick_cube", (0.41, 0.06, 0.071))}
+    assert estimated_scene(_scene("pick_place"), poses, NOW).target == (0.41, 0.06, 0.071)
+    held = _scene("pick_place", stage="manipulate")
+    assert estimated_scene(held, poses, NOW).target == held.target
+
+
+def test_board_tasks_move_the_target_by_the_estimated_board_offset() -> None:
+    poses = {"board": _pose("board", (0.4, 0.08, 0.02))}  # 3 cm further along the track than the sim says
+    out = estimated_scene(_scene("button_press"), poses, NOW)
+    assert out.target[0] == 0.4 and abs(out.target[1] - 0.08) < 1e-12 and out.target[2] == 0.07
+
+
+def test_no_fresh_confident_world_estimate_means_no_target_not_the_truth() -> None:
+    sc = _scene("pick_place")
+    assert estimated_scene(sc, {}, NOW).target is None
+    stale = {"pick_cube": _pose("pick_cube", (0.41, 0.06, 0.07), t_ns=NOW - 2_000_000_000)}
+    assert estimated_scene(sc, stale, NOW, stale_s=0.5).target is None
+    unsure = {"pick_cube": _pose("pick_cube", (0.41, 0.06, 0.07), confidence=0.1)}
+    assert estimated_scene(sc, unsure, NOW).target is None
+    camera = {"pick_cube": _pose("pick_cube", (0.41, 0.06, 0.07), frame="camera:top")}
+    assert estimated_scene(sc, camera, NOW).target is None
+    assert estimated_scene(s.SceneState(t_ns=NOW, task=None), {}, NOW).target is None
+
+
+def test_the_planner_with_objects_estimated_steers_to_the_estimate() -> None:
+    """A planner built with ``objects = "estimated"`` takes P_t from the cube's estimated pose, else holds."""
+    import time
+
+    from hdt_service.services.planner import Planner, PlannerConfig, PlannerSettings
+    from hdt_service.sim.robot import load_ur3
+    from hdt_service.twin.bus import Bus
+    from hdt_service.twin.testing import free_tcp_port, hub_settings
+    from tests.test_planner import Constant, robot_state, scene, skeleton
+
+    robot = load_ur3()
+    port = free_tcp_port()
+    for mode in ("estimated", "scene"):
+        settings = hub_settings(port).extend(PlannerSettings, planner=PlannerConfig(controller="mpc", objects=mode,
+                                                                                     watch=()))
+        with Bus(settings, service="planner", hub=True) as bus:
+            planner = Planner(settings, bus, controller=Constant([0.0] * 6))
+            now = time.time_ns()
+            planner._robot_state = robot_state(robot, robot.home_q, now)
+            planner._scene = scene(now, target=(0.33, 0.05, 0.04))
+            planner.tracks.update(skeleton(now))
+            planner.objects["pick_cube"] = _pose("pick_cube", (0.35, 0.02, 0.045), t_ns=now)
+            planner.step()
+            got = tuple(planner.last_assessment.state.p_target)
+            if mode == "estimated":
+                assert got == (0.35, 0.02, 0.045)
+                planner.objects.clear()  # no estimate: nothing to reach (P_t = the TCP), never the truth
+                planner.step()
+                assert np.allclose(planner.last_assessment.state.p_target, planner.last_assessment.state.p_gripper)
+            else:
+                assert got == (0.33, 0.05, 0.04)
+            planner.close()
