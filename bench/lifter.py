@@ -517,6 +517,12 @@ def render(rows: dict[str, Any], lite: dict[str, Any], tg: list[dict[str, Any]],
         "",
         "The data used in this project was obtained from mocap.cs.cmu.edu. The database was created with funding "
         "from NSF EIA-0196217.", "",
+        "## Generalisation to unseen people and cameras (issue 15)", "",
+        "This page measures the issue-13 question (pruning, FLOPs, CPU time) on the subjects those models were "
+        "tuned on. Accuracy on people no model trained on or was chosen on, per camera (with the spread over the "
+        "four cameras), per action group, with detector-style noise on the 2D, under virtual cameras at 0-60 "
+        "degrees of elevation, and the causal stream's time per frame before and after its rewrite, are in "
+        "[`lifter_generalisation.md`](lifter_generalisation.md) (`python bench/lifter_generalisation.py`).", "",
     ])
 
 
