@@ -78,3 +78,35 @@ def test_the_planner_with_objects_estimated_steers_to_the_estimate() -> None:
             else:
                 assert got == (0.33, 0.05, 0.04)
             planner.close()
+
+
+def test_the_simtwin_with_objects_estimated_publishes_the_estimate_and_keeps_its_cube() -> None:
+    from hdt_service.services.simtwin import SimTwin, SimTwinConfig, SimTwinSettings
+    from hdt_service.twin.bus import Bus
+    from hdt_service.twin.testing import free_tcp_port, hub_settings, node_settings, wait_for
+
+    port = free_tcp_port()
+    settings = hub_settings(port).extend(SimTwinSettings, simtwin=SimTwinConfig(objects="estimated"))
+    scenes: list[s.SceneState] = []
+    with Bus(settings, service="simtwin", hub=True) as hub, Bus(node_settings(port), service="test") as node:
+        sim = SimTwin(settings, hub)
+        try:
+            node.subscribe(node.keys.scene, lambda d: scenes.append(d.message), expected=s.SceneState)
+            assert node.wait_connected(10)
+            cube = sim.task.obj.copy()
+            sim.tick(0.02)
+            assert wait_for(lambda: scenes, 5)
+            assert scenes[-1].target is None  # no estimate yet: no target
+            import time
+
+            est = (float(cube[0]) + 0.01, float(cube[1]) - 0.005, float(cube[2]))
+            pub = node.publisher(node.keys.object_pose("pick_cube"), congestion="block")
+            assert wait_for(lambda: (pub.put(_pose("pick_cube", est, t_ns=time.time_ns())), "pick_cube" in
+                                     sim._in.poses)[1], 5)
+            n = len(scenes)
+            sim.tick(0.02)
+            assert wait_for(lambda: len(scenes) > n, 5)
+            assert scenes[-1].target == est
+            assert np.allclose(sim.task.obj[[0, 2]], cube[[0, 2]])  # the sim's cube was not moved to the estimate
+        finally:
+            sim.close()

@@ -74,6 +74,9 @@ class SimTwinConfig(BaseModel):
         physics: run MuJoCo dynamics (position servos) instead of kinematic mirroring.
         render_timeout_s: how long a render query waits for the tick loop.
         seed: seed of the task fixture (board start and speed).
+        objects: ``truth`` (object poses on the bus move the sim's board and cube) or ``estimated``
+            (the sim's objects stay the world the cameras see; the published scene's P_t comes from the
+            estimator's poses, :func:`hdt_service.services.objects_scene.estimated_scene`).
     """
 
     rate_hz: float = Field(50.0, gt=0.0, le=1000.0)
@@ -82,6 +85,7 @@ class SimTwinConfig(BaseModel):
     physics: bool = False
     render_timeout_s: float = Field(5.0, gt=0.0)
     seed: int = Field(0, ge=0)
+    objects: Literal["truth", "estimated"] = "truth"
 
 
 class SimTwinSettings(Settings):
@@ -102,6 +106,7 @@ class _Inputs:
     commands: list = field(default_factory=list)
     renders: list[tuple[dict, Future]] = field(default_factory=list)
     unmapped_objects: set[str] = field(default_factory=set)
+    poses: dict[str, s.ObjectPose] = field(default_factory=dict)
 
 
 class SimTwin:
@@ -171,7 +176,9 @@ class SimTwin:
     def _on_object(self, d: Delivery) -> None:
         msg: s.ObjectPose = d.message
         with self._lock:
-            if msg.id == "board":
+            if self.cfg.objects == "estimated":  # estimates steer the scene's target, never the sim's truth
+                self._in.poses[msg.id] = msg
+            elif msg.id == "board":
                 self._in.board_y = float(msg.position[1])
             elif msg.id == "pick_cube":
                 self._in.cube = np.asarray(msg.position, dtype=np.float64)
@@ -278,13 +285,20 @@ class SimTwin:
         def vec(v) -> tuple[float, float, float] | None:
             return None if v is None else (float(v[0]), float(v[1]), float(v[2]))
 
-        self._scene_pub.put(s.SceneState(
+        msg = s.SceneState(
             t_ns=time.time_ns(), seq=self.seq, task=self.cfg.task, stage=STAGES[st.stage] if st else "approach",
             target=vec(st.target) if st else None, place=vec(st.place) if st else None,
             obstacles=tuple(s.Capsule(a=vec(a), b=vec(b), radius=float(r))
                             for (a, b), r in zip(ob.segments, ob.radii, strict=True)),
             plane_z=ob.plane_z, board_y=float(self.board.y), board_velocity=float(self.board.velocity),
-            contacts=tuple(sorted({_contact_name(c) for c in self.contacts}))[:64]))
+            contacts=tuple(sorted({_contact_name(c) for c in self.contacts}))[:64])
+        if self.cfg.objects == "estimated":
+            from hdt_service.services.objects_scene import estimated_scene
+
+            with self._lock:
+                poses = dict(self._in.poses)
+            msg = estimated_scene(msg, poses, msg.t_ns)
+        self._scene_pub.put(msg)
 
     # -- queries -------------------------------------------------------------
     def _answer_render(self, parameters: str) -> bytes:

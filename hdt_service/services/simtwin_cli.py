@@ -22,6 +22,8 @@ def serve_simtwin(
     command_timeout: Annotated[float, typer.Option(help="seconds after which a command is stale: hold")] = 0.5,
     physics: Annotated[bool, typer.Option("--physics", help="MuJoCo dynamics instead of kinematic mirroring")] = False,
     seed: Annotated[int, typer.Option(min=0, help="seed of the task fixture (board start and speed)")] = 0,
+    objects: Annotated[str, typer.Option(help="truth (object poses on the bus move the sim's objects) or "
+                                         "estimated (they set the scene's target; the sim keeps its own)")] = "truth",
     listen: Listen = None,
     connect: Connect = None,
 ) -> None:
@@ -36,7 +38,8 @@ def serve_simtwin(
 
     try:
         section = simtwin.SimTwinConfig(rate_hz=rate, command_timeout_s=command_timeout,
-                                        task=None if task == "none" else task, physics=physics, seed=seed)
+                                        task=None if task == "none" else task, physics=physics, seed=seed,
+                                        objects=objects)
         settings = simtwin.SimTwinSettings(simtwin=section, **endpoint_fields(listen, connect))
     except ValueError as e:  # pydantic's ValidationError included
         raise typer.BadParameter(validation_message(e)) from None
