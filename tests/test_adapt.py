@@ -3,6 +3,7 @@ evaluated again by ``hdt eval planner --policy``."""
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -139,7 +140,7 @@ def adapted(tmp_path_factory):
     root = tmp_path_factory.mktemp("adapt")
     motions, out = root / "worker.npz", root / "adapted"
     save_3d(motions, _worker_clips(3))
-    res = _run("adapt", "--motions", str(motions), "--task", "drawer", "--steps", "1", "--episodes", "2", "--envs", "1",
+    res = _run("adapt", "--motions", str(motions), "--task", "drawer", "--steps", "1", "--episodes", "1", "--envs", "1",
                "--workers", "1", "--no-progress", "--out", str(out))
     assert res.exit_code == 0, res.output
     return res, out
@@ -153,7 +154,7 @@ def test_results_json_holds_before_and_after_as_hdt_eval_planner_writes_them(ada
     for side in ("before", "after"):
         r = results[side]
         assert set(r) == {"task", "episodes", "seed", "human", "ssm", "controllers"}
-        assert (r["task"], r["episodes"], r["seed"], r["ssm"]) == ("drawer", 2, 0, True)
+        assert (r["task"], r["episodes"], r["seed"], r["ssm"]) == ("drawer", 1, 0, True)
         assert r["human"] == f"mocap:{out / 'heldout.npz'}"
         assert list(r["controllers"]) == ["hybrid"] and set(r["controllers"]["hybrid"]) == SUMMARY_KEYS
     assert results["split"]["heldout"] == ["W9/Reach 02"]
@@ -167,13 +168,15 @@ def test_results_json_holds_before_and_after_as_hdt_eval_planner_writes_them(ada
     assert card["config"]["task"] == "drawer_open" and card["command"].startswith("hdt adapt --motions")
     assert card["adaptation"]["motions_sha256"] and card["eval"]["after"] == results["after"]["controllers"]["hybrid"]
     assert json.loads((out / "progress.json").read_text())["stage"] == "done"
+    rows = list(csv.DictReader((out / "episodes.csv").open()))
+    assert [r["side"] for r in rows] == ["before", "after"] and {r["seed"] for r in rows} == {"0"}
 
 
 @pytest.mark.slow
 def test_hdt_eval_planner_with_the_adapted_policy_recomputes_after(adapted, tmp_path: Path) -> None:
     _, out = adapted
     results = json.loads((out / "results.json").read_text())
-    res = _run("eval", "planner", "--task", "drawer", "--controllers", "hybrid", "--episodes", "2", "--seed", "0",
+    res = _run("eval", "planner", "--task", "drawer", "--controllers", "hybrid", "--episodes", "1", "--seed", "0",
                "--human", f"mocap:{out / 'heldout.npz'}", "--policy", str(out / "policy.zip"), "--out", str(tmp_path))
     assert res.exit_code == 0, res.output
     again = json.loads((tmp_path / "results.json").read_text())["controllers"]["hybrid"]

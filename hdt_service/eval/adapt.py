@@ -20,6 +20,7 @@ Both sides are :func:`~hdt_service.eval.planner.results_dict` of the same
 
 from __future__ import annotations
 
+import csv
 import json
 import shlex
 import time
@@ -33,7 +34,7 @@ import numpy as np
 from hdt_service.data.h36m import H36MFormatError, load_3d, save_3d
 from hdt_service.eval.episodes import EpisodeResult
 from hdt_service.eval.planner import MOCAP_STAND_X_M, PlannerEval, parse_human, results_dict, run
-from hdt_service.eval.planner_report import _json_safe, plot_comparison, write_episodes_csv
+from hdt_service.eval.planner_report import _json_safe, plot_comparison
 from hdt_service.eval.report import sha256
 from hdt_service.planning.adapt import (
     AdaptError,
@@ -258,7 +259,7 @@ def _write_outputs(out: Path, summary: dict[str, Any], sides: dict[str, tuple[di
             "controllers": {f"{ctrl} before": summary["before"]["controllers"][ctrl],
                             f"{ctrl} after": summary["after"]["controllers"][ctrl]}}
     plot_comparison(both, out / "comparison.png")
-    write_episodes_csv({"before": sides["before"][1], "after": sides["after"][1]}, out / "episodes.csv")
+    _episodes_csv(sides, out / "episodes.csv")
     b, a, p = card["eval"]["before"], card["eval"]["after"], ad["paired"]
 
     def row(name: str, m: dict[str, Any]) -> str:
@@ -301,6 +302,15 @@ def _write_outputs(out: Path, summary: dict[str, Any], sides: dict[str, tuple[di
         "`worker_hmm.npz`, `curve.png` (fine-tuning).",
     ]
     (out / "card.md").write_text("\n".join(lines) + "\n")
+
+
+def _episodes_csv(sides: dict[str, tuple[dict[str, Any], list[EpisodeResult]]], path: Path) -> None:
+    """A row per side and held-out episode: ``side`` (before / after), then the fields of ``hdt eval planner``."""
+    rows = [{"side": side, **r.as_dict()} for side in ("before", "after") for r in sides[side][1]]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
 
 
 def command_line(argv: list[str]) -> str:
