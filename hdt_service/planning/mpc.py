@@ -121,6 +121,7 @@ class MPCController:
         self.obstacles = obstacles or cell_obstacles()
         self.dt = 1.0 / self.env.control_hz
         self._setup_blocks()
+        self._setup_qp()
         self.reset()
 
     def _setup_blocks(self) -> None:
@@ -154,6 +155,7 @@ class MPCController:
         self._R_cmd: np.ndarray | None = None  # the orientation the robot is commanded to (see _keep_clear)
         self._last_dq = np.zeros(6)
         self._warm: np.ndarray | None = None
+        self._solver = None  # a new episode: no warm start from the last one
         self._prev_target: np.ndarray | None = None
         self._prev_t: float | None = None
         self.last_solve_status = ""
@@ -317,9 +319,47 @@ class MPCController:
         dq_k = (self._Sk @ self._warm[: 6 * len(self._blocks)]).reshape(-1, 6)  # q_k - q, k = 1..N
         return p + dq_k @ Jp.T
 
+    def _setup_qp(self) -> None:
+        """The QP's fixed sparsity pattern, so one OSQP solver is set up once and only updated per decision.
+
+        OSQP's ``update`` keeps the factorisation's symbolic part and the warm start (primal and dual),
+        but only for an unchanged pattern: the separation rows are therefore padded to
+        :attr:`_m_max` (unused rows get a zero row and no lower bound, and their slack settles at 0).
+        A fresh ``setup`` per decision cost more than the solve itself.
+        """
+        nb, kc = len(self._blocks), len(self._checks)
+        nz = 6 * nb
+        m = self._m_max = 4 * self.cfg.max_pairs  # obstacles, worker, and both ends of the bench's capsules
+        nv = nz + m
+        P_mask = np.zeros((nv, nv), dtype=bool)
+        P_mask[:nz, :nz] = np.triu(np.ones((nz, nz), dtype=bool))
+        P_mask[nz:, nz:] = np.eye(m, dtype=bool)
+        top = np.vstack([self._Sk_check, np.eye(nz), self._Db])
+        n_top = len(top)
+        self._row_jp = slice(n_top, n_top + 3 * kc)
+        self._row_sep = slice(n_top + 3 * kc, n_top + 3 * kc + kc * m)
+        A = np.zeros((n_top + 3 * kc + kc * m + m, nv))
+        A[:n_top, :nz] = top
+        A[self._row_sep, nz:] = np.tile(np.eye(m), (kc, 1))
+        A[self._row_sep.stop:, nz:] = np.eye(m)
+        A_mask = A != 0
+        A_mask[self._row_jp, :nz] = True
+        A_mask[self._row_sep, :nz] = True
+        self._A = A  # the constant blocks stay; the kinematic rows are written per decision
+
+        def index(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            csc = sparse.csc_matrix(mask.astype(np.float64))
+            return csc.indices.copy(), np.repeat(np.arange(mask.shape[1]), np.diff(csc.indptr))
+
+        self._P_idx, self._A_idx = index(P_mask), index(A_mask)
+        self._P_mask, self._A_mask = P_mask, A_mask
+        self._solver: osqp.OSQP | None = None
+
     def _solve(self, q, p, Jp, Jw, e_rot, goal, v_goal, rows, n, dt) -> np.ndarray:
         cfg, r = self.cfg, self.robot
-        m, nb = len(rows), len(self._blocks)
+        nb, m = len(self._blocks), self._m_max
+        rows = rows[:m]
+        used = len(rows)
         nz = 6 * nb
         S, Sc = self._Sk, self._Sk_check  # (6N, 6nb) and the rows of the checked steps
         JpS = np.einsum("ij,kjl->kil", Jp, S.reshape(n, 6, nz)).reshape(3 * n, nz)
@@ -333,41 +373,41 @@ class MPCController:
         c = np.concatenate([-2.0 * (cfg.q_pos * JpS.T @ ref + cfg.w_rot * JwS.T @ np.tile(e_rot, n)),
                             np.full(m, cfg.slack_weight)])
         kc = len(self._checks)
-        Jp_c = np.einsum("ij,kjl->kil", Jp, Sc.reshape(kc, 6, nz)).reshape(3 * kc, nz)
+        A = self._A
+        A[self._row_jp, :nz] = np.einsum("ij,kjl->kil", Jp, Sc.reshape(kc, 6, nz)).reshape(3 * kc, nz)
+        a_rows = np.zeros((m, 6))
+        need = np.full((kc, m), -np.inf)  # padded rows: no lower bound
+        if used:
+            a_rows[:used] = [a for a, _, _ in rows]
+            gap = np.array([g for _, g, _ in rows])
+            growth = np.array([gr for _, _, gr in rows])
+            need[:, :used] = -gap[None, :] + growth[None, :] * (self._checks[:, None] - 1)
+        A[self._row_sep, :nz] = np.einsum("ij,kjl->kil", a_rows, Sc.reshape(kc, 6, nz)).reshape(kc * m, nz)
         a_step = cfg.a_max_rad_s2 * dt * dt
         first = np.zeros(nz)
         first[:6] = self._last_dq
         ws_lo, ws_hi = np.asarray(self.env.workspace_lo), np.asarray(self.env.workspace_hi)
-        A_parts = [Sc, np.eye(nz), self._Db, Jp_c]
-        l_parts = [np.tile(r.q_lower - q, kc), -np.tile(r.v_max * dt, nb), first - a_step * self._block_len_rep,
-                   np.tile(ws_lo - p, kc)]
-        u_parts = [np.tile(r.q_upper - q, kc), np.tile(r.v_max * dt, nb), first + a_step * self._block_len_rep,
-                   np.tile(ws_hi - p, kc)]
-        if m:
-            a_rows = np.array([a for a, _, _ in rows])  # (m, 6)
-            A_sep = np.einsum("ij,kjl->kil", a_rows, Sc.reshape(kc, 6, nz)).reshape(kc * m, nz)
-            need = np.concatenate([[-gap + growth * (k - 1) for _, gap, growth in rows] for k in self._checks])
-            A = np.zeros((sum(len(x) for x in l_parts) + kc * m + m, nz + m))
-            top = np.vstack(A_parts)
-            A[: len(top), :nz] = top
-            A[len(top): len(top) + kc * m, :nz] = A_sep
-            A[len(top): len(top) + kc * m, nz:] = np.tile(np.eye(m), (kc, 1))
-            A[len(top) + kc * m:, nz:] = np.eye(m)
-            l_parts += [need, np.zeros(m)]
-            u_parts += [np.full(kc * m, np.inf), np.full(m, np.inf)]
+        lo = np.concatenate([np.tile(r.q_lower - q, kc), -np.tile(r.v_max * dt, nb),
+                             first - a_step * self._block_len_rep, np.tile(ws_lo - p, kc), need.ravel(), np.zeros(m)])
+        hi = np.concatenate([np.tile(r.q_upper - q, kc), np.tile(r.v_max * dt, nb),
+                             first + a_step * self._block_len_rep, np.tile(ws_hi - p, kc), np.full(kc * m, np.inf),
+                             np.full(m, np.inf)])
+        Px, Ax = P[self._P_idx], A[self._A_idx]
+        solver = self._solver
+        if solver is None:
+            solver = self._solver = osqp.OSQP()
+            shape_P, shape_A = self._P_mask.shape, self._A_mask.shape
+            solver.setup(P=sparse.csc_matrix((Px, self._P_idx), shape=shape_P),
+                         q=c, A=sparse.csc_matrix((Ax, self._A_idx), shape=shape_A), l=lo, u=hi, verbose=False,
+                         warm_starting=True, polishing=False, eps_abs=1e-4, eps_rel=1e-4, max_iter=400)
         else:
-            A = np.vstack(A_parts)
-        solver = osqp.OSQP()
-        solver.setup(P=sparse.csc_matrix(np.triu(P)), q=c, A=sparse.csc_matrix(A), l=np.concatenate(l_parts),
-                     u=np.concatenate(u_parts), verbose=False, warm_starting=True, polishing=False,
-                     eps_abs=1e-4, eps_rel=1e-4, max_iter=400)
-        if self._warm is not None and len(self._warm) == nz + m:
-            solver.warm_start(x=self._warm)
+            solver.update(q=c, l=lo, u=hi, Px=Px, Ax=Ax)
         res = solver.solve(raise_error=False)  # an unsolved QP is handled below (stand still)
         self.last_solve_status = str(res.info.status)
         x = res.x
         if x is None or not np.all(np.isfinite(x)):
             self._warm = None
+            self._solver = None  # start the next decision from a fresh solver, not from this failure
             return np.zeros(6)  # no solution: stand still (the separation limit decides the rest)
         self._warm = x.copy()
         # the solver meets its bounds to its tolerance (1e-4): clip the step onto the hard limits
