@@ -127,3 +127,52 @@ def test_the_api_serves_its_cell_and_lists_both(cells) -> None:
     assert {"twin", "simtwin", "planner", "api", "replay"} <= set(by["cell0"]["alive"])
     assert {"twin", "simtwin", "planner", "replay"} <= set(by["cell1"]["alive"]) and "api" not in by["cell1"]["alive"]
     assert status["cell"] == "cell0"
+
+
+def test_two_routers_in_a_mesh_carry_a_cells_messages_and_tokens_between_their_clients(tmp_path) -> None:
+    """Machines of a plant: `hdt serve router` on each, one connecting to the other (docs/deployment.md)."""
+    import subprocess
+
+    from whole_loop_cell import hdt
+
+    pa, pb = free_tcp_port(), free_tcp_port()
+    env = {**__import__("os").environ, "HDT_ZENOH_MULTICAST_SCOUTING": "false"}
+    routers = [subprocess.Popen(hdt("serve", "router", "--listen", f"tcp/127.0.0.1:{pa}"), env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]  # fmt: skip
+    try:
+        assert wait_listening(pa, 30)
+        routers.append(subprocess.Popen(hdt("serve", "router", "--listen", f"tcp/127.0.0.1:{pb}", "--connect",
+                                            f"tcp/127.0.0.1:{pa}"), env=env, stdout=subprocess.DEVNULL,
+                                        stderr=subprocess.DEVNULL))  # fmt: skip
+        assert wait_listening(pb, 30)
+        from hdt_service.config import Settings
+
+        def client(port: int) -> Bus:
+            return Bus(Settings(zenoh_mode="client", zenoh_connect=[f"tcp/127.0.0.1:{port}"], zenoh_listen=[]),
+                       service="mesh")  # fmt: skip
+
+        with client(pa) as a, client(pb) as b:
+            got: list[s.RobotState] = []
+            b.subscribe(b.keys.robot_state, lambda d: got.append(d.message), expected=s.RobotState)
+            a.declare_alive("simtwin")
+            pub = a.publisher(a.keys.robot_state, congestion="block")
+            assert pub.wait_matched(10)  # B's subscription reached A's side through the routers
+
+            def state(i: int) -> s.RobotState:
+                return s.RobotState(t_ns=time.time_ns(), seq=i, model="ur3", joint_names=("j",), joint_positions=(0.0,),
+                                    joint_velocities=(0.0,), ee_position=(0.3, 0.0, 0.2),
+                                    ee_orientation=(1.0, 0.0, 0.0, 0.0))  # fmt: skip
+
+            # the first samples may go while the routers still set up the route: probe until one arrives
+            assert wait_for(lambda: bool(pub.put(state(0))) and bool(got), 10, interval=0.05)
+            n0 = len(got)
+            for i in range(1, 21):
+                pub.put(state(i))
+                time.sleep(0.01)
+            assert wait_for(lambda: len(got) >= n0 + 20, 5), len(got) - n0
+            assert [m.seq for m in got[-20:]] == list(range(1, 21))
+            assert wait_for(lambda: "simtwin" in b.alive_services(), 5)
+    finally:
+        for r in routers:
+            r.terminate()
+            r.wait(10)
