@@ -139,7 +139,7 @@ def _zenoh_listener(port: int, inbox: list, lock: threading.Lock):
 
 
 def run_live(work: Path, cam: Camera, people_world: np.ndarray, depth_dir: Path | None, model: str,
-             timeout_s: float) -> dict[str, Any]:
+             timeout_s: float, nice: int = 0) -> dict[str, Any]:
     """Stream one OpenPose folder through ``hdt serve perception`` in its own process; measure at the subscriber."""
     import psutil
 
@@ -163,6 +163,9 @@ def run_live(work: Path, cam: Camera, people_world: np.ndarray, depth_dir: Path 
     if depth_dir is not None:
         args += ["--depth", str(depth_dir)]
     env = child_env(port, listen=False, extra={"OMP_NUM_THREADS": "1"})
+    if nice:  # the service at another scheduling priority (a real-time service would get its own)
+        args = ["nice", "-n", str(nice), *args]
+    load_before = os.getloadavg()[0]
     proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     ps = psutil.Process(proc.pid)
     samples: list[tuple[float, float]] = []  # (wall ns, cpu seconds) while it runs
@@ -211,7 +214,8 @@ def run_live(work: Path, cam: Camera, people_world: np.ndarray, depth_dir: Path 
         p1.append(np.linalg.norm((est - est[:1]) - (truth[j] - truth[j, :1]), axis=-1).mean())
     cam_dist = np.linalg.norm(cam.world_to_camera(people_world[:, :, 0]), axis=-1)
     return {
-        "people": P, "frames": T, "depth": depth_dir is not None, "skeletons": len(msgs), "expected": T * P,
+        "people": P, "frames": T, "depth": depth_dir is not None, "nice": nice,
+        "load_avg_1min": round((load_before + os.getloadavg()[0]) / 2, 1), "skeletons": len(msgs), "expected": T * P,
         "tracks": len({m["track"] for _, m in msgs}),
         "latency_ms": lat.tolist(),
         "e2e_p50_ms": float(np.percentile(lat, 50)), "e2e_p99_ms": float(np.percentile(lat, 99)),
@@ -342,14 +346,15 @@ def plot(live: list[dict[str, Any]], path: Path) -> None:
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
     for r in live:
         lat = np.sort(r["latency_ms"])
-        a1.plot(lat, np.arange(1, len(lat) + 1) / len(lat),
-                label=f"{r['people']} person(s){', depth' if r['depth'] else ''}")  # fmt: skip
+        a1.plot(lat, np.arange(1, len(lat) + 1) / len(lat), ls="-" if not r["nice"] else ":",
+                label=f"{r['people']} person(s){', depth' if r['depth'] else ''}"
+                      + (f", nice {r['nice']}" if r["nice"] else ""))  # fmt: skip
     a1.axvline(20, color="k", ls="--", lw=0.8, label="target p99 20 ms (1 person)")
     a1.set(xlabel="end-to-end latency, ms (frame time -> skeleton at the subscriber)", ylabel="fraction of skeletons",
            xscale="log", title="latency at 30 Hz")  # fmt: skip
     a1.legend(fontsize=8)
     for r in live:
-        if r["people"] == 1:
+        if r["people"] == 1 and not r["nice"]:
             e = np.sort(np.asarray(r["root_err_m"]) * 100)
             a2.plot(e, np.arange(1, len(e) + 1) / len(e), label="with depth" if r["depth"] else "reprojection")
     a2.axvline(5, color="g", ls="--", lw=0.8, label="target 5 cm (depth)")
@@ -367,6 +372,9 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     model = os.environ.get("HDT_BENCH_MODEL", "ac-hpe")
+    # HDT_BENCH_SERVICE_NICE=-10: the live runs once more with the service at that priority (root only)
+    extra_nice = int(os.environ.get("HDT_BENCH_SERVICE_NICE", "0"))
+    nices = [0] + ([extra_nice] if extra_nice else [])
     frames = 90 if args.quick else 600
     clips = held_out_clips()
     cam = look_at("bench", np.array([DISTANCE_M, 0.0, 1.3]), np.array([0.0, 0.0, 1.0]))
@@ -382,17 +390,19 @@ def main(argv: list[str] | None = None) -> int:
         for k in tqdm(range(frames), desc="rendering depth", disable=not sys.stderr.isatty()):
             cv2.imwrite(str(depth_dir / f"{k:012d}.png"), render_depth(cam, one[k], rng))
         timeout = 120 + frames / FPS_LIVE * 3
-        for people, depth in ((one, None), (one, depth_dir), (three, None)):
-            r = run_live(work, cam, people, depth, model, timeout)
-            live.append(r)
-            print(f"live {r['people']}p depth={r['depth']}: p50 {r['e2e_p50_ms']:.1f} ms, "
-                  f"p99 {r['e2e_p99_ms']:.1f} ms, cpu {r['cpu_cores']:.2f}, root {r['root_mean_cm']:.1f} cm",
-                  flush=True)  # fmt: skip
+        for nice in nices:
+            for people, depth in ((one, None), (one, depth_dir), (three, None)):
+                r = run_live(work, cam, people, depth, model, timeout, nice)
+                live.append(r)
+                print(f"live {r['people']}p depth={r['depth']} nice={nice}: p50 {r['e2e_p50_ms']:.1f} ms, "
+                      f"p99 {r['e2e_p99_ms']:.1f} ms, cpu {r['cpu_cores']:.2f}, root {r['root_mean_cm']:.1f} cm",
+                      flush=True)  # fmt: skip
     os.nice(10)  # the long offline part: measured in ms/frame only as a side note, so it yields to others
     sweep = placement_vs_distance(model, 60 if args.quick else 300)
     print(markdown_table(sweep))
     acc = accuracy(model, args.quick)
-    live_rows = [{"people": r["people"], "depth": "yes" if r["depth"] else "no", "frames": r["frames"],
+    live_rows = [{"service nice": r["nice"], "load avg": r["load_avg_1min"], "people": r["people"],
+                  "depth": "yes" if r["depth"] else "no", "frames": r["frames"],
                   "skeletons": f"{r['skeletons']} / {r['expected']}", "tracks": r["tracks"],
                   "e2e p50 ms": r["e2e_p50_ms"], "e2e p99 ms": r["e2e_p99_ms"], "e2e max ms": r["e2e_max_ms"],
                   "in-service p99 ms": r["svc_p99_ms"], "CPU (cores)": r["cpu_cores"],
@@ -400,14 +410,13 @@ def main(argv: list[str] | None = None) -> int:
     place_rows = [{"people": r["people"], "placement": "depth (--depth)" if r["depth"] else "reprojection",
                    "camera distance m": f"{r['distance_m'][0]:.2f}-{r['distance_m'][1]:.2f}",
                    "root mean cm": r["root_mean_cm"], "root median cm": r["root_median_cm"],
-                   "root p95 cm": r["root_p95_cm"], "P1 of published mm": r["p1_mm"]} for r in live]  # fmt: skip
+                   "root p95 cm": r["root_p95_cm"], "P1 of published mm": r["p1_mm"]} for r in live[:3]]  # fmt: skip
     print(markdown_table(live_rows))
     print(markdown_table(place_rows))
     print(markdown_table(acc))
     machine = machine_info(("torch", "eclipse-zenoh", "numpy"))
     machine["load_average_1min_at_end"] = round(os.getloadavg()[0], 2)
-    one_p, three_p = live[0], live[2]
-    body = body_markdown(model, frames, live_rows, place_rows, sweep, acc, one_p, three_p, live[1], machine)
+    body = body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machine)
     results = {"live": [{k: v for k, v in r.items() if k not in ("latency_ms", "root_err_m")} for r in live],
                "placement_vs_distance": sweep, "accuracy": acc}  # fmt: skip
     out = write_outputs("perception", args, results, body, machine)
@@ -417,10 +426,26 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def body_markdown(model, frames, live_rows, place_rows, sweep, acc, one_p, three_p, depth_p, machine) -> str:
+def body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machine) -> str:
     clean, iid = acc[0]["P1 mm"], acc[1]["P1 mm"]
     met = lambda ok: "met" if ok else "**not met**"  # noqa: E731
     rise = 100 * (iid / clean - 1)
+    depth_p = live[1]
+    timing = []
+    for k in range(0, len(live), 3):
+        one_p, three_p = live[k], live[k + 2]
+        at = f" (service at nice {one_p['nice']})" if one_p["nice"] else ""
+        timing.append(f"| one person at 30 Hz: p99 end-to-end <= 20 ms{at} | {one_p['e2e_p99_ms']:.1f} ms "
+                      f"(load {one_p['load_avg_1min']}) | {met(one_p['e2e_p99_ms'] <= 20)} |")
+        timing.append(f"| one person: under one core{at} | {one_p['cpu_cores']:.2f} cores, "
+                      f"{one_p['cpu_ms_per_frame']:.1f} ms CPU per frame | {met(one_p['cpu_cores'] < 1)} |")
+        ok3 = three_p["skeletons"] >= 0.99 * three_p["expected"] and three_p["e2e_p99_ms"] <= 1000 / 30
+        timing.append(f"| three people at 30 Hz in real time (every skeleton, p99 under one frame, 33 ms){at} | "
+                      f"{three_p['skeletons']} / {three_p['expected']} skeletons, p99 {three_p['e2e_p99_ms']:.1f} ms, "
+                      f"{three_p['cpu_cores']:.2f} cores, {three_p['cpu_ms_per_frame']:.1f} ms CPU per frame | "
+                      f"{met(ok3)} |")
+    one_p = live[0]
+    timing_rows = "\n".join(timing)
     return f"""Lifter: `{model}` (shipped, causal stream). Load average (1 min) at the end of the run:
 {machine['load_average_1min_at_end']} on this shared 2-core machine (others' jobs ran at the same time).
 
@@ -461,13 +486,11 @@ the causal `StreamingLifter`; 2D noise seeded (`numpy` generator 0).
 
 | target | measured | |
 |---|---|---|
-| one person at 30 Hz: p99 end-to-end <= 20 ms | {one_p['e2e_p99_ms']:.1f} ms | {met(one_p['e2e_p99_ms'] <= 20)} |
-| one person: under one core | {one_p['cpu_cores']:.2f} cores | {met(one_p['cpu_cores'] < 1)} |
-| three people at 30 Hz in real time (every skeleton, p99 under one frame, 33 ms) | {three_p['skeletons']} / {three_p['expected']} skeletons, p99 {three_p['e2e_p99_ms']:.1f} ms, {three_p['cpu_cores']:.2f} cores | {met(three_p['skeletons'] >= 0.99 * three_p['expected'] and three_p['e2e_p99_ms'] <= 1000 / 30)} |
+{timing_rows}
 | root error <= 15 cm without depth (3 m) | mean {one_p['root_mean_cm']:.1f} cm | {met(one_p['root_mean_cm'] <= 15)} |
 | root error <= 5 cm with depth (3 m) | mean {depth_p['root_mean_cm']:.1f} cm | {met(depth_p['root_mean_cm'] <= 5)} |
 | 20 % dropped + 3 px: P1 <= +15 % over clean | {rise:+.1f} % ({clean:.1f} -> {iid:.1f} mm) | {met(rise <= 15)} |
-"""  # noqa: E501
+"""
 
 
 if __name__ == "__main__":
