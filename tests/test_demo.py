@@ -100,3 +100,24 @@ def test_hdt_demo_headless_runs_the_whole_loop_and_writes_the_summary(tmp_path) 
     snapshot = json.loads((out / "twin_snapshot.json").read_text())
     assert "hdt/cell0/robot/state" in snapshot["streams"]
     assert "succeeded" in (out / "summary.md").read_text()
+
+
+def test_latencies_pair_messages_by_arrival_time_not_by_handling_order() -> None:
+    from hdt_service.twin import schema as s
+
+    m = demo.LoopMetrics()
+    ms = 1_000_000
+    sk = s.Skeleton(t_ns=100 * ms, track="0", joints=[[0.0, 0.0, 0.0]] * 17, confidence=[1.0] * 17)
+    cmd = s.RobotCommand(t_ns=1, mode="stop")
+    state = s.RobotState(t_ns=1, model="ur3", joint_names=("j",), joint_positions=(0.0,), joint_velocities=(0.0,),
+                         ee_position=(0.0, 0.0, 0.0), ee_orientation=(1.0, 0.0, 0.0, 0.0))  # fmt: skip
+    # the command handler runs ahead of the skeleton handler: arrival times decide
+    for t in (95, 106, 130):
+        m.command(t * ms, cmd)
+    m.skeleton(104 * ms, sk)  # frame at 100 ms, arrived at 104 ms
+    m.state(110 * ms, state)
+    lat = m.latencies_ms()
+    assert lat["keypoints_to_skeleton"].tolist() == [4.0]
+    assert lat["skeleton_to_command"].tolist() == [2.0]  # 104 -> the command at 106, not 95 or 130
+    assert lat["keypoints_to_command"].tolist() == [6.0]
+    assert lat["command_to_state"].tolist() == [15.0, 4.0]  # 95 -> 110, 106 -> 110; 130 has no state after it

@@ -157,22 +157,29 @@ _KEEP = 200_000
 
 
 class LoopMetrics:
-    """What the demo's subscriber measures on the bus, updated per message (thread-safe, bounded memory)."""
+    """What the demo's subscriber measures on the bus, updated per message (thread-safe, bounded memory).
+
+    Latencies pair messages by their arrival times (stamped on Zenoh's thread when a sample arrives), not by
+    the order the subscriptions' worker threads handle them in, which differs between streams on a busy
+    machine: a skeleton's arrival with the first command arriving at or after it, and so on.
+    """
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
-        self.latency: dict[str, deque[float]] = {k: deque(maxlen=_KEEP) for k in STAGES}
+        self._skel_recv: deque[int] = deque(maxlen=_KEEP)
+        self._skel_frame: deque[int] = deque(maxlen=_KEEP)
+        self._cmd_recv: deque[int] = deque(maxlen=_KEEP)
+        self._state_recv: deque[int] = deque(maxlen=_KEEP)
         self.counts: dict[str, int] = dict.fromkeys(("keypoints", "skeletons", "commands", "states", "plans",
                                                      "safety"), 0)  # fmt: skip
         self.first_skeleton_ns: int | None = None
         self.min_separation_m: float | None = None
+        self.last_d_rh: float | None = None
         self.collisions = 0
         self.protective_stops = 0
         self.controller_switches = 0
         self.human_contacts = 0
         self.controllers: dict[str, int] = {}
-        self._pending_skeletons: list[tuple[int, int]] = []  # (receive ns, source frame ns)
-        self._pending_commands: list[int] = []
         self._stop = self._collision = self._contact = False
         self._controller: str | None = None
 
@@ -186,28 +193,44 @@ class LoopMetrics:
             if msg.source != "perception":
                 return
             self.first_skeleton_ns = self.first_skeleton_ns or t_recv
-            self.latency["keypoints_to_skeleton"].append((t_recv - msg.t_ns) / 1e6)
-            self._pending_skeletons.append((t_recv, msg.t_ns))
+            self._skel_recv.append(t_recv)
+            self._skel_frame.append(msg.t_ns)
 
     def command(self, t_recv: int, msg) -> None:
         with self.lock:
             self.counts["commands"] += 1
-            for t_skel, t_frame in self._pending_skeletons:
-                self.latency["skeleton_to_command"].append((t_recv - t_skel) / 1e6)
-                self.latency["keypoints_to_command"].append((t_recv - t_frame) / 1e6)
-            self._pending_skeletons.clear()
-            self._pending_commands.append(t_recv)
+            self._cmd_recv.append(t_recv)
 
     def state(self, t_recv: int, msg) -> None:
         with self.lock:
             self.counts["states"] += 1
-            for t_cmd in self._pending_commands:
-                self.latency["command_to_state"].append((t_recv - t_cmd) / 1e6)
-            self._pending_commands.clear()
+            self._state_recv.append(t_recv)
+
+    def latencies_ms(self) -> dict[str, np.ndarray]:
+        """Per stage (:data:`STAGES`), the latencies in ms (see the class docstring for the pairing)."""
+        with self.lock:
+            skel = np.asarray(self._skel_recv, dtype=np.int64)
+            frame = np.asarray(self._skel_frame, dtype=np.int64)
+            cmd = np.sort(np.asarray(self._cmd_recv, dtype=np.int64))
+            state = np.sort(np.asarray(self._state_recv, dtype=np.int64))
+
+        def next_after(times: np.ndarray, sorted_after: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            i = np.searchsorted(sorted_after, times, side="left")
+            ok = i < len(sorted_after)
+            return sorted_after[i[ok]], ok
+
+        out = {"keypoints_to_skeleton": (skel - frame) / 1e6}
+        c_next, ok = next_after(skel, cmd)
+        out["skeleton_to_command"] = (c_next - skel[ok]) / 1e6
+        out["keypoints_to_command"] = (c_next - frame[ok]) / 1e6
+        s_next, ok = next_after(cmd, state)
+        out["command_to_state"] = (s_next - cmd[ok]) / 1e6
+        return {k: out[k] for k in STAGES}
 
     def safety(self, t_recv: int, msg) -> None:
         with self.lock:
             self.counts["safety"] += 1
+            self.last_d_rh = msg.d_rh
             if msg.d_rh is not None:
                 self.min_separation_m = msg.d_rh if self.min_separation_m is None else min(self.min_separation_m,
                                                                                             msg.d_rh)  # fmt: skip
@@ -234,15 +257,14 @@ class LoopMetrics:
     def summary(self) -> dict[str, Any]:
         """``collisions``, ``min_separation_m``, ``controller_switches``, ``protective_stops``, ``latency_ms``
         per stage (``p50``, ``p99``, ``n``), plus the message counts and controller ticks."""
+        lat = {}
+        for stage, a in self.latencies_ms().items():
+            if len(a):
+                lat[stage] = {"p50": round(float(np.percentile(a, 50)), 2),
+                              "p99": round(float(np.percentile(a, 99)), 2), "n": len(a)}  # fmt: skip
+            else:
+                lat[stage] = {"p50": None, "p99": None, "n": 0}
         with self.lock:
-            lat = {}
-            for stage, v in self.latency.items():
-                a = np.asarray(v)
-                if len(a):
-                    lat[stage] = {"p50": round(float(np.percentile(a, 50)), 2),
-                                  "p99": round(float(np.percentile(a, 99)), 2), "n": len(a)}  # fmt: skip
-                else:
-                    lat[stage] = {"p50": None, "p99": None, "n": 0}
             return {"collisions": self.collisions, "min_separation_m": None if self.min_separation_m is None
                     else round(float(self.min_separation_m), 4), "controller_switches": self.controller_switches,
                     "protective_stops": self.protective_stops, "latency_ms": lat, "human_contacts": self.human_contacts,
@@ -273,6 +295,8 @@ class LoopOptions:
         live: keep running after the task until ``stop`` is set (Ctrl-C).
         task_timeout_s: the task counts as ``timeout`` if not finished this long after it was assigned.
         up_timeout_s: how long the services get to come up (model loading on a busy machine).
+        screenshots: folder for ``dashboard.png``, taken while the task runs with the worker close
+            (:mod:`~hdt_service.services.demo_shots`); None: no picture.
     """
 
     port: int | None = None
@@ -281,6 +305,11 @@ class LoopOptions:
     live: bool = False
     task_timeout_s: float = 150.0
     up_timeout_s: float = 180.0
+    screenshots: Path | None = None
+
+
+SHOT_NEAR_M = 0.25
+"""The dashboard's picture is taken once the worker is this close to the robot during the task (metres)."""
 
 
 def _free_or(port: int) -> int:
@@ -361,8 +390,15 @@ def run_loop(out: Path, opts: LoopOptions, stop: threading.Event, say: Callable[
                 say(f"task {task_id} (pick and place) assigned through POST /api/v1/tasks")
                 state = "queued"
                 clip_end = t_assigned + CLIP_SECONDS
+                shot: threading.Thread | None = None
                 while not stop.wait(0.25):
                     sup.poll()
+                    near = metrics.last_d_rh is not None and metrics.last_d_rh < SHOT_NEAR_M
+                    if opts.screenshots and shot is None and state == "running" and (
+                            near or time.monotonic() - t_assigned > CLIP_SECONDS / 2):
+                        shot = threading.Thread(target=_dashboard_shot, args=(dashboard, opts.screenshots, say),
+                                                daemon=True)  # fmt: skip
+                        shot.start()
                     if state not in ("succeeded", "failed", "cancelled"):
                         state = http.get(f"/api/v1/tasks/{task_id}").json()["state"]
                         if state in ("succeeded", "failed", "cancelled"):
@@ -375,6 +411,8 @@ def run_loop(out: Path, opts: LoopOptions, stop: threading.Event, say: Callable[
                     finished = state in ("succeeded", "failed", "cancelled", "timeout")
                     if finished and not opts.live and time.monotonic() >= clip_end:
                         break
+                if shot is not None:
+                    shot.join(60)
                 result["task_id"] = task_id
                 result["task"] = http.get(f"/api/v1/tasks/{task_id}").json()
             with contextlib.suppress(LookupError, RuntimeError):
@@ -430,11 +468,21 @@ def summary_json(res: DemoResult) -> dict[str, Any]:
     return {**top, "loop": lp, "run": res.run, "lifters": res.lifters}
 
 
+def _dashboard_shot(url: str, folder: Path, say: Callable[[str], None]) -> None:
+    from hdt_service.services import demo_shots
+
+    try:
+        say(f"dashboard picture: {demo_shots.dashboard(url, folder / 'dashboard.png')}")
+    except Exception as e:  # a missing browser must not stop the loop
+        say(f"no dashboard picture: {type(e).__name__}: {e}")
+
+
 def run(out: Path, port: int | None = None, sample: Path = SAMPLE, progress: bool = True, *, lifters: bool = False,
         headless: bool = True, live: bool = False, api_port: int | None = None, stop: threading.Event | None = None,
-        say: Callable[[str], None] = log.info) -> DemoResult:  # fmt: skip
+        say: Callable[[str], None] = log.info, screenshots: Path | None = None) -> DemoResult:  # fmt: skip
     """The loop (:func:`run_loop`), then with ``lifters`` the shipped lifters on the sample; writes
-    ``summary.json`` and ``summary.md`` into ``out``.
+    ``summary.json`` and ``summary.md`` into ``out``; with ``screenshots``, ``dashboard.png`` (during the task)
+    and ``rerun.png`` (the recording, after) into that folder.
 
     The router's port is checked first (:func:`hub_settings`): a taken port the user chose is a
     :class:`DemoError` before any work. ``stop`` (set by Ctrl-C in ``hdt demo``) ends the loop early.
@@ -447,7 +495,15 @@ def run(out: Path, port: int | None = None, sample: Path = SAMPLE, progress: boo
     started, t0 = datetime.now(UTC), time.monotonic()
     res = DemoResult(run={**build_info(), "started": started.isoformat(timespec="seconds")})
     try:
-        res.loop = run_loop(out, LoopOptions(port=port, api_port=api_port, headless=headless, live=live), stop, say)
+        res.loop = run_loop(out, LoopOptions(port=port, api_port=api_port, headless=headless, live=live,
+                                             screenshots=screenshots), stop, say)  # fmt: skip
+        if screenshots is not None and not stop.is_set():
+            from hdt_service.services import demo_shots
+
+            try:
+                say(f"Rerun picture: {demo_shots.rerun_view(out / 'live.rrd', screenshots / 'rerun.png')}")
+            except Exception as e:
+                say(f"no Rerun picture: {type(e).__name__}: {e}")
         if lifters and not stop.is_set():
             say(f"lifters on {sample}")
             res.lifters = evaluate_lifters(out, sample, progress=progress)

@@ -19,6 +19,9 @@ def demo(
     ] = None,
     api_port: Annotated[int | None, typer.Option(min=1, max=65535, help="port of the API and dashboard (default "
                                                  "8000, or a free one if 8000 is taken)")] = None,
+    screenshots: Annotated[Path | None, typer.Option(metavar="DIR", help="write dashboard.png (taken during the "
+                                                     "task, the worker close) and rerun.png (the recording) "
+                                                     "here, with headless Chromium")] = None,
     lifters: Annotated[bool, typer.Option("--lifters", help="also score every shipped lifter on the bundled "
                                           "synthetic sample, offline (eval/ in --out)")] = False,
 ) -> None:
@@ -46,7 +49,7 @@ def demo(
     install_stop_signals(stop)
     try:
         res = d.run(out, port=port, api_port=api_port, lifters=lifters, headless=headless, live=live, stop=stop,
-                    say=lambda line: typer.echo(f"hdt demo: {line}", err=True))  # fmt: skip
+                    screenshots=screenshots, say=lambda line: typer.echo(f"hdt demo: {line}", err=True))  # fmt: skip
     except d.DemoError as e:
         raise typer.BadParameter(str(e)) from None
     except RuntimeError as e:  # a service did not come up
