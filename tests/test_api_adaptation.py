@@ -150,3 +150,17 @@ def test_an_adaptation_on_a_recorded_interval_runs_and_shows_its_progress_and_re
                                                                 "controllers"}  # fmt: skip
     assert results["split"]["heldout"] == ["track-0/Recording 02"]
     assert Path(done["result"]["policy"]).is_file() and "success" in done["detail"]
+
+
+def test_a_run_a_killed_server_left_running_is_stored_as_failed_at_the_next_start(tmp_path: Path) -> None:
+    from hdt_service.api.store import Store
+
+    store = Store(tmp_path / "k.db")
+    try:
+        row = store.add_adaptation({"t_start_ns": 1, "t_end_ns": 2}, "running", "finetune (40%)")
+        done = store.add_adaptation({"t_start_ns": 1, "t_end_ns": 2}, "succeeded", "ok")
+        assert SubprocessAdaptation(tmp_path / "runs").recover(store) == 1
+        assert store.adaptation(row.id).state == "failed" and "interrupted" in store.adaptation(row.id).detail
+        assert store.adaptation(done.id).state == "succeeded"
+    finally:
+        store.close()

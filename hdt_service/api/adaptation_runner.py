@@ -172,6 +172,13 @@ class SubprocessAdaptation:
             return False
         return True
 
+    def recover(self, store: Store) -> int:
+        """Store requests left ``running`` by a server that was killed as failed; returns how many."""
+        stale = [r for r in store.adaptations(limit=1000) if r.state == "running" and r.id != self._running]
+        for r in stale:
+            store.update_adaptation(r.id, "failed", "interrupted: the API stopped while it ran", r.result)
+        return len(stale)
+
     def close(self, timeout: float = 15.0) -> None:
         """Stop a running adaptation (its processes) and wait for its thread."""
         self._stop.set()

@@ -101,6 +101,8 @@ def create_app(settings: Settings, bus: Bus | None = None, *, adaptation_runner:
             ctx.live, ctx.streams, ctx.tasks.bus = None, None, None
             if own:
                 b.close()
+            if hasattr(ctx.adaptation, "close"):  # a running adaptation stops (stored failed) before the store closes
+                await asyncio.to_thread(ctx.adaptation.close)
             store.close()
 
     app = FastAPI(title="hdt API", version=package_version(), lifespan=lifespan, docs_url=None,

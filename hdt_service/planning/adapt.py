@@ -206,7 +206,7 @@ class FinetuneConfig:
         seed: seed of the fine-tuning envs (the policy's own training used its card's seed).
     """
 
-    steps: int = 30_000
+    steps: int = 20_000
     envs: int = 2
     new_fraction: float = 0.5
     stand_x_m: float = 0.8

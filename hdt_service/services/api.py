@@ -60,6 +60,7 @@ class ApiService:
         self.config = settings.api if isinstance(settings, ApiSettings) else ApiConfig()
         self.adaptation = SubprocessAdaptation(Path(self.config.db).parent / "adaptation")
         self.app = create_app(settings, bus, adaptation_runner=self.adaptation)
+        self.adaptation.recover(self.app.state.ctx.store)  # runs a killed server left "running" are failed
         self.sock = bind(self.config.host, self.config.port)
         self.port = int(self.sock.getsockname()[1])
         host = self.config.host if ":" not in self.config.host else f"[{self.config.host.strip('[]')}]"
@@ -92,7 +93,7 @@ class ApiService:
             stop.set()
 
     def close(self) -> None:
-        self.adaptation.close()  # a running adaptation's processes stop with the API
+        self.adaptation.close()  # a running adaptation's processes stop with the API (the app's lifespan does it too)
         with contextlib.suppress(OSError):
             self.sock.close()
 
