@@ -43,6 +43,7 @@ from __future__ import annotations
 import re
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -256,6 +257,7 @@ def root_from_depth(
     min_joints: int = 2,
     outlier_m: float = 0.08,
     iterations: int = 3,
+    body_model: bool = True,
 ) -> np.ndarray | None:
     """The root (pelvis) position ``(3,)`` in the camera frame, metres, from a depth image; None without one.
 
@@ -271,6 +273,8 @@ def root_from_depth(
         outlier_m: a sample whose root vote is farther than this (or 3 robust sigmas, if larger) from
             the median vote is rejected.
         iterations: rounds of (ray cast, vote, re-place).
+        body_model: False puts every joint a fixed :data:`DEFAULT_SURFACE_OFFSET_M` behind the surface
+            its pixel sees, without the body model's ray casting (the ablation of ``bench/depth_placement.py``).
 
     Returns:
         ``(3,)`` camera-frame metres, or None when the torso has no usable depth.
@@ -312,7 +316,7 @@ def root_from_depth(
         return np.array([*np.average(xy, axis=0, weights=conf), z])
 
     votes = z_meas + DEFAULT_SURFACE_OFFSET_M - rel[joints, 2]
-    for _ in range(max(int(iterations), 1)):
+    for _ in range(max(int(iterations), 1) if body_model else 0):
         root = _vote(votes, outlier_m, min_joints, root_xy)
         if root is None:
             return None
@@ -342,7 +346,7 @@ def place_by_depth(
     pixels: np.ndarray,
     depth: np.ndarray,
     camera: Camera,
-    **kwargs: float,
+    **kwargs: Any,
 ) -> np.ndarray | None:
     """World-frame skeleton ``(17, 3)`` metres (z-up) placed by :func:`root_from_depth`; None without depth.
 
