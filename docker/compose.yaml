@@ -71,6 +71,19 @@ services:
       HDT_SERVICE: perception
     command: ["serve", "perception", "--cameras-file", "pose_data/demo/cameras.json"]
 
+  # 6D pose of the task's cube from the simulation twin's depth camera (hdt serve objects; docs/objects.md).
+  objects:
+    <<: *hdt
+    environment:
+      <<: *hdt-env
+      HDT_SERVICE: objects
+    command: ["serve", "objects", "--objects", "pose_data/demo/objects/objects.toml", "--source", "simtwin:top",
+              "--rate", "5"]
+    depends_on:
+      <<: *on-router
+      simtwin:
+        condition: service_healthy
+
   planner:
     <<: *hdt
     environment:

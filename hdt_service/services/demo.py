@@ -295,6 +295,8 @@ class LoopOptions:
         live: keep running after the task until ``stop`` is set (Ctrl-C).
         task_timeout_s: the task counts as ``timeout`` if not finished this long after it was assigned.
         up_timeout_s: how long the services get to come up (model loading on a busy machine).
+        objects: also run the object estimator (``hdt serve objects`` on the simulation twin's depth camera,
+            :data:`~hdt_service.services.up.OBJECTS_RATE_HZ`); its poses go to the twin and the dashboard.
         screenshots: folder for ``dashboard.png``, taken while the task runs with the worker close
             (:mod:`~hdt_service.services.demo_shots`); None: no picture.
     """
@@ -306,6 +308,7 @@ class LoopOptions:
     task_timeout_s: float = 150.0
     up_timeout_s: float = 180.0
     screenshots: Path | None = None
+    objects: bool = False
 
 
 SHOT_NEAR_M = 0.25
@@ -338,8 +341,8 @@ def run_loop(out: Path, opts: LoopOptions, stop: threading.Event, say: Callable[
     token = secrets.token_urlsafe(24)
     (out / "api.db").unlink(missing_ok=True)  # a fresh store: no task of an earlier run is offered again
     env = {"HDT_API__DB": str(out / "api.db"), "HDT_API__PORT": str(api_port), "HDT_CELL": hub.cell}
-    children = u.plan(["twin", "simtwin", "perception", "planner", "api", "camera"], port, api_token=token,
-                      extra_env=env)  # fmt: skip
+    names = ["twin", "simtwin", "perception", "planner", "api", "camera", *(["objects"] if opts.objects else [])]
+    children = u.plan(names, port, api_token=token, extra_env=env)
     viz = ["viz", "--save", str(out / "live.rrd")]
     viewer = None
     if not opts.headless:
@@ -363,7 +366,8 @@ def run_loop(out: Path, opts: LoopOptions, stop: threading.Event, say: Callable[
         with Bus(node, service="demo") as bus:
             subscribe_metrics(bus, metrics)
             watcher = bus.watch_alive()
-            want = {"twin", "simtwin", "perception", "planner", "api", "replay", "viz"}
+            want = {"twin", "simtwin", "perception", "planner", "api", "replay", "viz", *(["objects"] if opts.objects
+                                                                                          else [])}  # fmt: skip
             deadline = time.monotonic() + opts.up_timeout_s
             while not stop.is_set() and not want <= set(watcher.services()):
                 sup.poll()
@@ -479,7 +483,8 @@ def _dashboard_shot(url: str, folder: Path, say: Callable[[str], None]) -> None:
 
 def run(out: Path, port: int | None = None, sample: Path = SAMPLE, progress: bool = True, *, lifters: bool = False,
         headless: bool = True, live: bool = False, api_port: int | None = None, stop: threading.Event | None = None,
-        say: Callable[[str], None] = log.info, screenshots: Path | None = None) -> DemoResult:  # fmt: skip
+        say: Callable[[str], None] = log.info, screenshots: Path | None = None, objects: bool = False
+        ) -> DemoResult:  # fmt: skip
     """The loop (:func:`run_loop`), then with ``lifters`` the shipped lifters on the sample; writes
     ``summary.json`` and ``summary.md`` into ``out``; with ``screenshots``, ``dashboard.png`` (during the task)
     and ``rerun.png`` (the recording, after) into that folder.
@@ -496,7 +501,7 @@ def run(out: Path, port: int | None = None, sample: Path = SAMPLE, progress: boo
     res = DemoResult(run={**build_info(), "started": started.isoformat(timespec="seconds")})
     try:
         res.loop = run_loop(out, LoopOptions(port=port, api_port=api_port, headless=headless, live=live,
-                                             screenshots=screenshots), stop, say)  # fmt: skip
+                                             screenshots=screenshots, objects=objects), stop, say)  # fmt: skip
         if screenshots is not None and not stop.is_set():
             from hdt_service.services import demo_shots
 

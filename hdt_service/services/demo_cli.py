@@ -22,6 +22,8 @@ def demo(
     screenshots: Annotated[Path | None, typer.Option(metavar="DIR", help="write dashboard.png (taken during the "
                                                      "task, the worker close) and rerun.png (the recording) "
                                                      "here, with headless Chromium")] = None,
+    objects: Annotated[bool, typer.Option("--objects", help="also run the object estimator (hdt serve objects) on "
+                                          "the simulation twin's depth camera")] = False,
     lifters: Annotated[bool, typer.Option("--lifters", help="also score every shipped lifter on the bundled "
                                           "synthetic sample, offline (eval/ in --out)")] = False,
 ) -> None:
@@ -49,7 +51,8 @@ def demo(
     install_stop_signals(stop)
     try:
         res = d.run(out, port=port, api_port=api_port, lifters=lifters, headless=headless, live=live, stop=stop,
-                    screenshots=screenshots, say=lambda line: typer.echo(f"hdt demo: {line}", err=True))  # fmt: skip
+                    screenshots=screenshots, objects=objects,
+                    say=lambda line: typer.echo(f"hdt demo: {line}", err=True))  # fmt: skip
     except d.DemoError as e:
         raise typer.BadParameter(str(e)) from None
     except RuntimeError as e:  # a service did not come up

@@ -39,6 +39,9 @@ DEMO_CLIP = REPO / "pose_data" / "demo"
 SERVICES = ("twin", "perception", "planner", "simtwin", "api", "objects", "camera")
 """What ``--services`` accepts. ``camera`` publishes the bundled clip's 2D keypoints as a camera would
 (``hdt replay ... --keypoints-only --loop``), for perception to lift when no camera of your own does."""
+OBJECTS_RATE_HZ = 5.0
+"""Depth frames per second of the object estimator under ``hdt up`` (each a MuJoCo render plus an
+estimate or tracking update: on a 2-core machine, a rate that leaves CPU to the real-time loop)."""
 DEFAULT_SERVICES = ("twin", "perception", "planner", "simtwin", "api")
 """What ``hdt up`` runs without ``--services`` (plus ``objects`` where ``hdt serve objects`` exists)."""
 
@@ -224,10 +227,14 @@ def parse_services(text: str | None) -> list[str]:
 
 
 def service_argv(name: str, clip: Path = DEMO_CLIP) -> list[str]:
-    """The ``hdt`` command line of service ``name`` (perception and the camera use the bundled clip's camera)."""
+    """The ``hdt`` command line of service ``name`` (perception and the camera use the bundled clip's camera, the
+    object estimator the bundled cell's objects, ``<clip>/objects/objects.toml``)."""
     cams = str(clip / "cameras.json")
     if name == "perception":
         return hdt_argv("serve", "perception", "--cameras-file", cams)
+    if name == "objects":  # the simulated cell's cube, seen in the simulation twin's depth camera
+        return hdt_argv("serve", "objects", "--objects", str(clip / "objects" / "objects.toml"), "--source",
+                        "simtwin:top", "--rate", str(OBJECTS_RATE_HZ))  # fmt: skip
     if name == "camera":
         return hdt_argv("replay", f"h36m:{clip / 'data_3d_h36m.npz'}", "--subject", "W04", "--action",
                         "PickPlace 00", "--camera", "0", "--keypoints-only", "--cameras-file", cams, "--loop",
