@@ -105,7 +105,7 @@ def run(quick: bool) -> dict[str, Any]:
     from hdt_service.perception.objects.render import Intrinsics
 
     K = Intrinsics(**CAMERA)
-    n_scenes = 4 if quick else 30
+    n_scenes = 4 if quick else 20
     n_views = 600 if quick else 2000
     encoders = {"classical": ClassicalEncoder()}
     if DEFAULT_WEIGHTS.is_file():

@@ -1,9 +1,11 @@
-"""Object regions in a depth image without a mask: remove the dominant plane (the bench), cluster the rest.
+"""Object regions in a depth image without a mask: remove the support planes, cluster the rest.
 
-The plane is fitted by RANSAC to a subsample of the back-projected pixels; pixels more than
-``PLANE_CLEARANCE_M`` in front of it (towards the camera) are candidates. Depth edges split touching
-regions; 8-connected components of the rest, with enough pixels and a 3D extent that an object of
-the given diameter could have, are the regions, largest first.
+Planes are fitted by RANSAC to a subsample of the back-projected pixels, one after the other (the
+bench, then the floor or a wall seen beside it; up to ``MAX_PLANES``, while a plane spans more than
+twice the object's diameter); pixels more than ``PLANE_CLEARANCE_M`` in front of every plane (towards
+the camera) are candidates. 8-connected components of them, with enough pixels and a 3D extent that
+an object of the given diameter could have, are the regions, largest first; when none fits, depth
+edges split the candidates (touching objects) and the components are taken again.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from hdt_service.perception.objects.geometry import backproject
 PLANE_TOL_M = 0.006
 PLANE_CLEARANCE_M = 0.008
 EDGE_STEP_M = 0.02
+MAX_PLANES = 3
 
 
 def fit_plane(points: np.ndarray, rng: np.random.Generator, iterations: int = 150,
@@ -58,17 +61,27 @@ def object_regions(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float
     valid = depth > 0
     if valid.sum() < min_pixels:
         return []
-    step = max(1, int(np.sqrt(valid.sum() / 4000)))
-    sub = np.zeros_like(valid)
-    sub[::step, ::step] = valid[::step, ::step]
-    plane = fit_plane(backproject(depth, sub, fx, fy, cx, cy), rng)
     cand = valid.copy()
-    if plane is not None and plane[2] > 0.2:
+    vv, uu = np.nonzero(valid)
+    z = depth[vv, uu].astype(np.float64)
+    pts = np.stack([(uu - cx) / fx * z, (vv - cy) / fy * z, z], axis=1)
+    keep = np.ones(len(pts), dtype=bool)
+    for _ in range(MAX_PLANES):  # the bench, then e.g. the floor or a wall beyond it
+        idx = np.flatnonzero(keep)
+        if len(idx) < 50:
+            break
+        sample = idx[:: max(1, len(idx) // 4000)]
+        plane = fit_plane(pts[sample], rng)
+        if plane is None or plane[2] < 0.2:
+            break
         n, d, _ = plane
-        vv, uu = np.nonzero(valid)
-        z = depth[vv, uu].astype(np.float64)
-        pts = np.stack([(uu - cx) / fx * z, (vv - cy) / fy * z, z], axis=1)
-        cand[vv, uu] = (pts @ n + d) > PLANE_CLEARANCE_M
+        dist = pts[idx] @ n + d
+        on = pts[idx[np.abs(dist) < PLANE_TOL_M]]
+        if len(on) == 0 or np.linalg.norm(on.max(0) - on.min(0)) < 2.0 * diameter:
+            break  # a face of an object, not a support surface
+        # a plane's own pixels and what lies behind it go; what stands in front of it stays
+        keep[idx[dist <= PLANE_CLEARANCE_M]] = False
+    cand[vv, uu] = keep
     regions = _components(depth, cand, fx, fy, cx, cy, diameter, rng, min_pixels, max_regions)
     if not regions:  # touching objects: split at depth edges (which also cut an object's own steps)
         big = np.where(valid, depth, 1e3).astype(np.float32)
