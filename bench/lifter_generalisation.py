@@ -141,7 +141,7 @@ def elevation_sweep(lf: Lifter, quick: bool) -> dict[int, dict[str, float]]:
     for folder, subjects in SETS["test"]:
         gt = load_3d(folder / "data_3d_h36m.npz")
         for s in subjects:
-            worlds += list(gt[s].values())[:: (24 if quick else 6)]
+            worlds += list(gt[s].values())[:: (24 if quick else 8)]
     out = {}
     for el in ELEVATIONS:
         e1, en, e2, er = [], [], [], []
@@ -163,23 +163,45 @@ def elevation_sweep(lf: Lifter, quick: bool) -> dict[int, dict[str, float]]:
     return out
 
 
-def stream_timing(lf: Lifter, frames: int) -> dict[str, float]:
-    """Per-frame wall ms of ``CausalStream.push`` on one thread after the first clip (median, mean, p99)."""
+def old_stream_class(rev: str) -> Any:
+    """``CausalStream`` as it was at git revision ``rev`` (to time the code before and after, paired)."""
+    import importlib.util
+
+    path = REPO / "runs" / "lifter" / "baseline" / rev / "causal.py"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(subprocess.run(["git", "show", f"{rev}:hdt_service/perception/lifter/causal.py"], cwd=REPO,
+                                    capture_output=True, check=True).stdout)
+    spec = importlib.util.spec_from_file_location("causal_before", path)
+    mod = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(mod)  # type: ignore[union-attr]
+    return mod.CausalStream
+
+
+def stream_timing(lf: Lifter, frames: int) -> dict[str, dict[str, float]]:
+    """Per-frame wall ms of ``CausalStream.push`` on one thread after the first clip, this code and the code at
+    :data:`BASELINE_REV`, pushes interleaved (same weights, same frames; median, mean, p99, min)."""
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     kp = rng.uniform(-0.5, 0.5, (lf.clip_len + frames, 17, 3)).astype(np.float32)
     kp[..., 2] = 1
-    st = CausalStream(lf)
-    for t in range(lf.clip_len):
-        st.push(kp[t])
-    ts = []
+    streams = {"this code": CausalStream(lf), f"code at {BASELINE_REV}": old_stream_class(BASELINE_REV)(lf)}
+    for st in streams.values():
+        for t in range(lf.clip_len):
+            st.push(kp[t])
+    ts: dict[str, list[float]] = {k: [] for k in streams}
+    diff = 0.0
     for t in range(lf.clip_len, lf.clip_len + frames):
-        t0 = time.perf_counter()
-        st.push(kp[t])
-        ts.append((time.perf_counter() - t0) * 1e3)
+        out = []
+        for k, st in streams.items():
+            t0 = time.perf_counter()
+            out.append(st.push(kp[t]))
+            ts[k].append((time.perf_counter() - t0) * 1e3)
+        diff = max(diff, float(np.abs(out[0] - out[1]).max()))
     torch.set_num_threads(2)
-    return {"median_ms": float(np.median(ts)), "mean_ms": float(np.mean(ts)), "p99_ms": float(np.percentile(ts, 99)),
-            "min_ms": float(np.min(ts))}
+    res = {k: {"median_ms": float(np.median(v)), "mean_ms": float(np.mean(v)), "p99_ms": float(np.percentile(v, 99)),
+               "min_ms": float(np.min(v))} for k, v in ts.items()}
+    res["this code"]["max_abs_diff_m"] = diff
+    return res
 
 
 def main() -> None:
@@ -188,13 +210,16 @@ def main() -> None:
     models: dict[str, Lifter] = {}
     # HDT_BENCH_ONLY_BEFORE=1: measure (and cache) only the old weights, e.g. while the new ones train.
     only_before = os.environ.get("HDT_BENCH_ONLY_BEFORE") == "1"
-    for n in NAMES:
+    # HDT_BENCH_MODELS=a,b: only these names (the CPU budget of a shared machine); default all four.
+    names = [n for n in os.environ.get("HDT_BENCH_MODELS", ",".join(NAMES)).split(",") if n]
+    for n in names:
         if not only_before:
             models[n] = load_lifter(n)
         models[f"{n} (before)"] = baseline(n, BASELINE_REV)
     rows, per_action, sweeps = [], defaultdict(dict), {}
+    set_names = [x for x in os.environ.get("HDT_BENCH_SETS", "test,val").split(",") if x]
     for name, lf in models.items():
-        for set_name, sets in SETS.items():
+        for set_name, sets in ((k, SETS[k]) for k in set_names):
             clean = cached(lf, f"{set_name}:clean", args.quick,
                            lambda lf=lf, sets=sets: score(lf, sets, None, args.quick))
             # The noisy and the causal scores on the test set only (the CPU budget of a shared machine).
@@ -220,7 +245,7 @@ def main() -> None:
             print(name, json.dumps(sweeps[name]), flush=True)
     if only_before:
         return
-    timing = {n: stream_timing(models[n], 60 if args.quick else 400) for n in ("ac-hpe-full", "ac-hpe-full (before)")}
+    timing = stream_timing(models["ac-hpe-full"], 60 if args.quick else 400) if "ac-hpe-full" in models else {}
     print(json.dumps(timing))
     kfold = json.loads(KFOLD.read_text()) if KFOLD.is_file() else None
     tg = targets(rows, timing)
@@ -240,29 +265,36 @@ def columns(rows: list[dict[str, Any]]) -> list[str]:
 
 
 def targets(rows: list[dict[str, Any]], timing: dict[str, dict[str, float]]) -> list[dict[str, Any]]:
+    """The issue's targets on the test set, for the models measured (a target needing a missing one is left out)."""
     r = {(x["model"], x["set"]): x for x in rows}
     out = []
 
     def add(target: str, measured: str, met: bool) -> None:
         out.append({"target": target, "measured": measured, "met": "yes" if met else "NO"})
 
-    a, f = r["ac-hpe", "test"], r["ac-hpe-full", "test"]
+    a, f = r.get(("ac-hpe", "test")), r.get(("ac-hpe-full", "test"))
     for b in ("tcn", "mlp"):
         for m in ("P1", "P2"):
-            gain = 1 - a[m] / r[b, "test"][m]
-            add(f"ac-hpe >= 5 % better than {b} in {m} (test)", f"{a[m]:.1f} vs {r[b, 'test'][m]:.1f} mm "
-                f"({gain:+.1%})", gain >= 0.05)
-    add("ac-hpe P1 within +1 % of ac-hpe-full (test)", f"{a['P1']:.1f} vs {f['P1']:.1f} mm "
-        f"({a['P1'] / f['P1'] - 1:+.1%})", a["P1"] <= 1.01 * f["P1"])
-    add("ac-hpe P1 <= 70 mm on unseen people (test)", f"{a['P1']:.1f} mm", a["P1"] <= 70)
-    add("spread over the four cameras <= 5 mm (ac-hpe, test)", f"{a['cam_spread']:.1f} mm", a["cam_spread"] <= 5)
-    add("P1 rises <= 15 % with drop=0.2, jitter=3 px (ac-hpe, test)", f"{a['P1']:.1f} -> {a['P1_noisy']:.1f} mm "
-        f"({a['noise_rise_%']:+.1f} %)", a["noise_rise_%"] <= 15)
-    t = timing["ac-hpe-full"]
-    add("causal cached stream <= 2 ms per frame, one thread", f"median {t['median_ms']:.2f} ms, mean "
-        f"{t['mean_ms']:.2f} ms (before: median {timing['ac-hpe-full (before)']['median_ms']:.2f} ms, same run)",
-        t["median_ms"] <= 2)
-    if "causal_+%" in f:
+            if a and (b, "test") in r:
+                gain = 1 - a[m] / r[b, "test"][m]
+                add(f"ac-hpe >= 5 % better than {b} in {m} (test)", f"{a[m]:.1f} vs {r[b, 'test'][m]:.1f} mm "
+                    f"({gain:+.1%})", gain >= 0.05)
+    if a and f:
+        add("ac-hpe P1 within +1 % of ac-hpe-full (test)", f"{a['P1']:.1f} vs {f['P1']:.1f} mm "
+            f"({a['P1'] / f['P1'] - 1:+.1%})", a["P1"] <= 1.01 * f["P1"])
+    for m in (a, f):
+        if m:
+            add(f"{m['model']} P1 <= 70 mm on unseen people (test)", f"{m['P1']:.1f} mm", m["P1"] <= 70)
+            add(f"{m['model']}: spread over the four cameras <= 5 mm (test)", f"{m['cam_spread']:.1f} mm",
+                m["cam_spread"] <= 5)
+            add(f"{m['model']}: P1 rises <= 15 % with drop=0.2, jitter=3 px (test)", f"{m['P1']:.1f} -> "
+                f"{m['P1_noisy']:.1f} mm ({m['noise_rise_%']:+.1f} %)", m["noise_rise_%"] <= 15)
+    if "this code" in timing:
+        t, b = timing["this code"], timing[f"code at {BASELINE_REV}"]
+        add("causal cached stream <= 2 ms per frame, one thread", f"median {t['median_ms']:.2f} ms, mean "
+            f"{t['mean_ms']:.2f} ms, min {t['min_ms']:.2f} ms (the code at {BASELINE_REV}, interleaved: median "
+            f"{b['median_ms']:.2f}, min {b['min_ms']:.2f} ms)", t["median_ms"] <= 2)
+    if f and "causal_+%" in f:
         add("causal stream within +3 % of the offline P1 (test)", f"{f['P1_causal']:.1f} vs {f['P1']:.1f} mm "
             f"({f['causal_+%']:+.1f} %)", f["causal_+%"] <= 3)
     return out
@@ -290,7 +322,8 @@ def render(rows: list[dict[str, Any]], per_action: dict[str, dict[str, float]], 
         f"The test people's 3D seen through virtual cameras 4 m away at azimuths {list(AZIMUTHS)} degrees, "
         "looking at the pelvis (f = 1145 px, 1000 x 1000 px, no distortion), per elevation above the pelvis.", "",
         markdown_table(sw), "",
-        "## Causal cached stream timing (one thread, random 2D, after the first 81 frames)", "",
+        "## Causal cached stream timing (`ac-hpe-full`, one thread, random 2D, after the first 81 frames; this "
+        f"code and the code at `{BASELINE_REV}` pushed in turn, the same frames)", "",
         markdown_table([{"model": k, **v} for k, v in timing.items()]), "",
     ]
     if kfold:
