@@ -265,3 +265,48 @@ def test_the_detector_imports_neither_torch_nor_the_lifter() -> None:
             "'hdt_service.services'))]; print(bad); sys.exit(1 if bad else 0)")  # fmt: skip
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+@needs_detector
+def test_the_perception_service_lifts_what_the_detector_publishes(tmp_path: Path) -> None:
+    """hdt-detect -> bus -> ``hdt serve perception --source bus`` (the service on its own bus, as it runs)."""
+    from hdt_service.perception.lifter.registry import load_lifter
+    from hdt_service.services.perception import PerceptionConfig, PerceptionService, PerceptionSettings
+    from hdt_service.skeleton.camera import Camera
+    from hdt_service.twin.testing import node_settings
+
+    img = _portrait()
+    video = _video(tmp_path / "hopper.avi", [np.roll(img, 2 * i, axis=1) for i in range(8)], fps=25)
+    h, w = img.shape[:2]
+    cam = Camera(id="front", res_w=w, res_h=h, focal_length=np.array([600.0, 600.0]), center=np.array([w / 2, h / 2]),
+                 translation=np.array([0.0, -3.0, 1.5]))  # fmt: skip
+    lifter = load_lifter("mlp")  # the shipped frame MLP: a person-sized pose, so reprojection can place it
+    port = free_tcp_port()
+    skeletons: list[Delivery] = []
+    with Bus(hub_settings(port, cell="det"), service="test", hub=True) as hub:
+        sub = hub.subscribe(hub.keys.skeletons, skeletons.append, expected=s.Skeleton)
+        settings = node_settings(port, cell="det").extend(
+            PerceptionSettings, perception=PerceptionConfig(source="bus", min_joints=3, flush_after_s=5.0))
+        stop = threading.Event()
+        with Bus(settings, service="perception") as bus:
+            svc = PerceptionService(settings, bus, lifter=lifter, cameras={"front": cam})
+            runner = threading.Thread(target=svc.run, args=(stop,), daemon=True)
+            runner.start()
+            try:
+                env = child_env(port, listen=False, extra={"HDT_CELL": "det"})
+                r = _detect("--video", str(video), "--camera-id", "front", "--fps", "0", env=env, exe=[str(DETECT)])
+                assert r.returncode == 0, r.stderr[-2000:]
+                published = int(r.stderr.split(" with a person, ")[1].split(" published")[0])
+                assert published >= 6
+                assert wait_for(lambda: len(skeletons) >= published, 30), (len(skeletons), svc.stats())
+            finally:
+                stop.set()
+                runner.join(timeout=10)
+                svc.close()
+        sub.wait_idle()
+    assert {d.key for d in skeletons} == {"hdt/det/human/0/skeleton"}
+    sk = [d.message for d in skeletons]
+    assert all(m.source == "perception" and m.camera == "front" and m.frame == "world" for m in sk)
+    assert all(b.t_ns > a.t_ns for a, b in itertools.pairwise(sk))
+    # a head-and-shoulders portrait 600 px tall through f = 600 px: the person is well under 2 m from the camera
+    assert all(0.3 < np.linalg.norm(m.joints_array()[8] - cam.translation) < 2.0 for m in sk)
