@@ -218,3 +218,17 @@ def test_the_command_writes_the_file_and_errors_are_one_line(board_dir: Path, tm
     assert not (tmp_path / "x.json").exists()
     r = runner.invoke(app, ["calibrate", "--images", str(board_dir), "--board", "9by6"])
     assert r.exit_code == 2 and "error: --board/--square" in r.output
+
+
+def test_the_command_with_a_world_image_draws_the_world_axes(board_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "cams.json"
+    r = CliRunner().invoke(app, ["calibrate", "--images", str(board_dir), "--out", str(out), "--world-image",
+                                 "view_0.png", "--board-origin", "1,2,0"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert "world from view_0.png" in r.output and (tmp_path / "cams.world.png").is_file()
+    cam = load_cameras(out)["rig"][0]
+    # the world origin (1, 2, 0) lands on the pixel of the board's origin corner (the one at its black corner square)
+    _, t = _views(np.random.default_rng(0), 10)[0]  # view_0's board pose: its origin corner at t, camera frame
+    assert np.linalg.norm(cam.project_world(np.array([1.0, 2.0, 0.0])) - TRUE.project(t)) < 1.0
+    r = CliRunner().invoke(app, ["calibrate", "--images", str(board_dir), "--out", str(out), "--board-origin", "1,2"])
+    assert r.exit_code == 2 and "--board-origin" in r.output

@@ -142,6 +142,18 @@ def test_unpaced_frames_and_max_frames(tmp_path: Path) -> None:
     assert len(got) == 4 and all(b.t_ns > a.t_ns for a, b in itertools.pairwise(got))
 
 
+def test_live_frames_carry_their_grab_time(tmp_path: Path) -> None:
+    video = _video(tmp_path / "v.avi", [np.zeros((48, 64, 3), np.uint8)] * 5, fps=2)
+    cap = open_capture(video=video)
+    before = time.time_ns()
+    t0 = time.monotonic()
+    got = list(frames(cap, live=True))  # as a camera: no pacing, the wall clock at each grab
+    cap.release()
+    assert time.monotonic() - t0 < 1.5  # not paced at the file's 2 Hz
+    assert len(got) == 5 and before <= got[0].t_ns <= time.time_ns()
+    assert all(b.t_ns > a.t_ns for a, b in itertools.pairwise(got))
+
+
 def test_stop_ends_a_paced_video_early(tmp_path: Path) -> None:
     video = _video(tmp_path / "v.avi", [np.zeros((48, 64, 3), np.uint8)] * 30, fps=2)
     stop = threading.Event()
