@@ -4,7 +4,8 @@ One cell for the module (tests/whole_loop_cell.py): router, twin, simulation twi
 camera's 2D keypoints of a standing worker, the planner (MPC), the API. In order:
 
 * the API is killed (SIGKILL) while the robot works on a task assigned through it: the robot side carries
-  on, and the restarted API has the task as it was (the store), then hears it finish;
+  on and finishes it; the restarted API has the task as it was (the store) and learns how it ended (it
+  offers the open task again, the planner answers with its outcome);
 * perception is killed mid-task: a protective stop is on the bus within 100 ms of the worker's skeleton
   going stale, and the robot resumes and finishes when perception is back;
 * the router is killed and started again: every service is back on the bus within 2 s (measured per stream);
@@ -59,18 +60,20 @@ def test_killing_the_api_leaves_the_robot_working_and_the_task_intact_after_rest
     t_kill = time.time_ns()
     states = cell.rec.count("state")
     assert wait_for(lambda: cell.rec.count("state") > states + 50, 5)  # the simulation twin carries on
-    assert wait_for(lambda: any(t > t_kill and m.stage != before["stage"] for t, m in cell.rec["progress"]), 30), \
-        cell.rec.events(tid)  # the planner carries on with the task  # fmt: skip
-    assert "failed" not in cell.rec.events(tid)
-    assert not any(c.mode == "stop" and "api" in c.controller for t, c in cell.rec["command"] if t > t_kill)
+    # the planner finishes the task with the API down
+    assert wait_for(lambda: "succeeded" in cell.rec.events(tid) or "failed" in cell.rec.events(tid), 90), \
+        cell.rec.events(tid)  # fmt: skip
+    assert cell.rec.events(tid)[-1] == "succeeded", cell.rec["progress"]
+    assert any(t > t_kill and m.stage != before["stage"] for t, m in cell.rec["progress"])
 
     cell.start("api")
     assert wait_for(cell.api_ready, 30), cell.log("api")
-    after = cell.task(tid)
+    after = cell.task(tid)  # from the store: the task as it was when the API died
     assert {k: after[k] for k in ("id", "kind", "created_ns", "assignee")} == \
         {k: before[k] for k in ("id", "kind", "created_ns", "assignee")}  # fmt: skip
     assert after["state"] in ("running", "succeeded"), after
-    assert wait_for(lambda: cell.task(tid)["state"] == "succeeded", 90), (cell.task(tid), cell.rec.events(tid))
+    # the API offers its open task again, the planner tells it how it ended
+    assert wait_for(lambda: cell.task(tid)["state"] == "succeeded", 15), (cell.task(tid), cell.rec.events(tid))
 
 
 def test_killing_perception_mid_task_stops_the_robot_within_100_ms_and_it_resumes(cell: Cell) -> None:

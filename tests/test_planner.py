@@ -172,7 +172,9 @@ def test_a_task_is_accepted_follows_the_scene_stages_and_succeeds() -> None:
     done = tt.update(scene(T0, stage="done"), T0)
     assert [(e.event, e.stage) for e in done] == [("succeeded", "done")] and not tt.working
     assert done[0].message(T0, 1, "mpc").progress == 1.0
-    assert tt.offer(_task(), scene(T0, stage="done"), T0) == []  # the same assignment again: already finished
+    # the same assignment again (an assigner that missed the end, e.g. an API restarted meanwhile): told again
+    assert [(e.event, e.stage) for e in tt.offer(_task(), scene(T0, stage="done"), T0)] == [("succeeded", "done")]
+    assert tt.offer(_task(status="done"), scene(T0, stage="done"), T0) == []  # closed by the assigner: nothing
 
 
 @pytest.mark.parametrize(("task", "scene_msg", "reason"), [

@@ -64,6 +64,9 @@ class TaskTracker:
     stage: str | None = None
     accepted_ns: int = 0
     finished: set[str] = field(default_factory=set)
+    outcomes: dict[str, Event] = field(default_factory=dict)
+    """The last event of each task this planner ended (succeeded / failed), told again when the assigner
+    still offers the task as open: an API that restarted while the task ended missed it."""
 
     @property
     def working(self) -> bool:
@@ -75,16 +78,16 @@ class TaskTracker:
         cur = self.active
         if cur is not None and task.id == cur.id:
             return self._change(task)
-        if task.id in self.finished or task.assignee not in FOR_ROBOT or task.status not in ("pending", "active"):
+        if task.assignee not in FOR_ROBOT or task.status not in ("pending", "active"):
             return []
+        if task.id in self.finished:
+            told = self.outcomes.get(task.id)
+            return [told] if told is not None else []
         kind = task_kind(task.kind)
         if kind != self.kind:
-            self.finished.add(task.id)
-            return [Event(task.id, task.kind, "failed", reason=f"this planner runs {self.kind} (hdt serve planner "
-                          f"--task), not {task.kind}")]  # fmt: skip
+            return [self._refuse(task, f"this planner runs {self.kind} (hdt serve planner --task), not {task.kind}")]
         if cur is not None:
-            self.finished.add(task.id)
-            return [Event(task.id, task.kind, "failed", reason=f"busy with task {cur.id}")]
+            return [self._refuse(task, f"busy with task {cur.id}")]
         self.active, self.paused, self.accepted_ns, self.stage = task, False, now_ns, None
         return [Event(task.id, task.kind, "accepted", scene.stage if scene is not None else None),
                 *self.update(scene, now_ns)]
@@ -100,12 +103,18 @@ class TaskTracker:
         self.active = task
         return []
 
+    def _refuse(self, task: s.Task, reason: str) -> Event:
+        self.finished.add(task.id)
+        ev = self.outcomes[task.id] = Event(task.id, task.kind, "failed", reason=reason)
+        return ev
+
     def _end(self, event: str, reason: str = "") -> Event:
         task = self.active
         assert task is not None
         self.finished.add(task.id)
         self.active, self.paused = None, False
-        return Event(task.id, task.kind, event, self.stage, reason)
+        ev = self.outcomes[task.id] = Event(task.id, task.kind, event, self.stage, reason)
+        return ev
 
     def update(self, scene: s.SceneState | None, now_ns: int, collision: str = "") -> list[Event]:
         """Follow the scene's task: stage changes, done, collisions, the time limit."""
