@@ -43,6 +43,7 @@ from hdt_service.sim.env import EnvConfig
 from hdt_service.sim.human import HUMAN_RADII
 from hdt_service.sim.robot import UR3, load_ur3
 from hdt_service.sim.state import HRCState, Obstacles, cell_obstacles, measure_separations
+from hdt_service.sim.tasks import ButtonPress
 
 _DOWN = np.diag([1.0, -1.0, -1.0])  # tool z pointing down, tool x along world +x (the env's home orientation)
 KEEP_CLEAR_M = 0.006
@@ -116,6 +117,7 @@ class MPCController:
                  robot: UR3 | None = None, obstacles: Obstacles | None = None, task: str = "pick_place") -> None:
         self.env = env_config or EnvConfig()
         self.release_at_place = task == "pick_place"
+        self.press = task == "button_press"
         self.cfg = config or MPCConfig()
         self.robot = robot or load_ur3()
         self.obstacles = obstacles or cell_obstacles()
@@ -163,6 +165,8 @@ class MPCController:
 
     # -- gripper and reference -------------------------------------------------
     def _goal(self, state: HRCState) -> np.ndarray:
+        if self.press:
+            return self._press_goal(state)
         tol = self.env.approach_tol_m
         if self.closed and state.d_gt > REGRASP_FRACTION * tol:
             self.closed = False
@@ -175,6 +179,22 @@ class MPCController:
             self.closed = False
         if self.closed and self.release_at_place:
             return state.p_place + np.array([0.0, 0.0, PLACE_LIFT_M])
+        return state.p_place if self.closed else state.p_target
+
+    def _press_goal(self, state: HRCState) -> np.ndarray:
+        """The button's goal: its cap until the TCP is over it, then the pressed point, following the board.
+
+        A press only needs the TCP over the cap (within its radius), not within a grasp's 8 mm of the
+        cap's top: the cap moves with the board at up to 10 cm/s. The press is given up (back to the
+        cap's top) only when the TCP falls as far behind as a lost grasp. ``closed`` here means
+        "pressing"; the gripper stays as it is.
+        """
+        lateral = float(np.hypot(*(state.p_gripper[:2] - state.p_target[:2])))
+        tol = self.env.approach_tol_m
+        if self.closed and state.d_gt > REGRASP_FRACTION * tol:
+            self.closed = False
+        elif not self.closed and lateral < ButtonPress.cap_radius_m and state.d_gt < tol:
+            self.closed = True
         return state.p_place if self.closed else state.p_target
 
     def _target_velocity(self, state: HRCState) -> np.ndarray:
@@ -260,7 +280,9 @@ class MPCController:
             raise ValueError("the MPC needs the joint angles: HRCState.q is None")
         n, dt = self.cfg.horizon, self.dt
         goal = self._goal(state)
-        v_goal = self._target_velocity(state) if not self.closed or state.stage <= 1 else np.zeros(3)
+        # the cap moves with the board while it is pressed; a grasped object's place does not
+        moving = not self.closed or state.stage <= 1 or self.press
+        v_goal = self._target_velocity(state) if moving else np.zeros(3)
         q = np.asarray(state.q, dtype=np.float64)
         p, R, Jp, Jw, segs = self._kinematics(q)
         e_rot = pin.log3(_DOWN @ R.T)
