@@ -113,6 +113,14 @@ def test_hdt_up_runs_the_services_restarts_a_killed_one_and_stops_all_on_sigterm
                                                                                                text())  # fmt: skip
         assert re.search(r"^simtwin +\| .*simtwin up: cell cell0", text(), re.M), text()
         assert f"dashboard: http://127.0.0.1:{api_port}/#token=" in text()
+        # the containers' health check: a service's token on the bus, the API's /readyz
+        health_env = {**env, "HDT_ZENOH_MODE": "client", "HDT_ZENOH_CONNECT": f"tcp/127.0.0.1:{port}",
+                      "HDT_API__PORT": str(api_port)}  # fmt: skip
+        for service, code in (("twin", 0), ("router", 0), ("api", 0), ("planner", 1)):
+            r = subprocess.run([sys.executable, "-m", "hdt_service.cli", "health", service], env=health_env,
+                               capture_output=True, text=True, timeout=60)  # fmt: skip
+            assert r.returncode == code, (service, r.stdout, r.stderr)
+            assert r.stdout.startswith(f"{service}: {'healthy' if code == 0 else 'unhealthy'}"), r.stdout
         pid = int(re.search(r"started simtwin \(pid (\d+)\)", text())[1])
         os.kill(pid, signal.SIGKILL)
         assert wait_for(lambda: "simtwin" not in watcher.services(), 10)
@@ -133,3 +141,13 @@ def test_hdt_up_runs_the_services_restarts_a_killed_one_and_stops_all_on_sigterm
     assert not any(_alive(p) for p in pids), text()
     for name in ("twin", "simtwin", "api", "router"):
         assert f"stopped {name} (status 0)" in text(), text()
+
+
+def test_hdt_up_with_an_unknown_service_says_so_in_one_line() -> None:
+    from typer.testing import CliRunner
+
+    from hdt_service.cli import app
+
+    res = CliRunner().invoke(app, ["up", "--services", "twin,robot"])
+    assert res.exit_code == 2
+    assert res.output.strip().splitlines() == [res.output.strip()] and res.output.startswith("error: --services: robot")
