@@ -44,7 +44,7 @@ def fit_plane(points: np.ndarray, rng: np.random.Generator, iterations: int = 15
     # least-squares refit on the inliers
     q = points[inl]
     centroid = q.mean(0)
-    n = np.linalg.svd(q - centroid)[2][-1]
+    n = np.linalg.eigh(np.cov((q - centroid).T))[1][:, 0]  # the smallest-variance direction
     d = -n @ centroid
     if d < 0:  # orient towards the camera (the origin is on the positive side)
         n, d = -n, -d
@@ -61,27 +61,30 @@ def object_regions(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float
     valid = depth > 0
     if valid.sum() < min_pixels:
         return []
-    cand = valid.copy()
-    vv, uu = np.nonzero(valid)
-    z = depth[vv, uu].astype(np.float64)
-    pts = np.stack([(uu - cx) / fx * z, (vv - cy) / fy * z, z], axis=1)
-    keep = np.ones(len(pts), dtype=bool)
+    H, W = depth.shape
+    ray_u = ((np.arange(W) - cx) / fx)[None, :]
+    ray_v = ((np.arange(H) - cy) / fy)[:, None]
+    keep = valid.copy()
+    step = max(1, int(np.sqrt(valid.sum() / 4000)))
     for _ in range(MAX_PLANES):  # the bench, then e.g. the floor or a wall beyond it
-        idx = np.flatnonzero(keep)
-        if len(idx) < 50:
+        sub = keep[::step, ::step]
+        zs = depth[::step, ::step][sub].astype(np.float64)
+        if len(zs) < 50:
             break
-        sample = idx[:: max(1, len(idx) // 4000)]
-        plane = fit_plane(pts[sample], rng)
+        vs, us = np.nonzero(sub)
+        pts = np.stack([(us * step - cx) / fx * zs, (vs * step - cy) / fy * zs, zs], axis=1)
+        plane = fit_plane(pts, rng)
         if plane is None or plane[2] < 0.2:
             break
         n, d, _ = plane
-        dist = pts[idx] @ n + d
-        on = pts[idx[np.abs(dist) < PLANE_TOL_M]]
+        on = pts[np.abs(pts @ n + d) < PLANE_TOL_M]
         if len(on) == 0 or np.linalg.norm(on.max(0) - on.min(0)) < 2.0 * diameter:
             break  # a face of an object, not a support surface
+        # signed distance of every pixel's point from the plane: z (n . ray) + d, the ray's z being 1
+        dist = depth * (n[0] * ray_u + n[1] * ray_v + n[2]) + d
         # a plane's own pixels and what lies behind it go; what stands in front of it stays
-        keep[idx[dist <= PLANE_CLEARANCE_M]] = False
-    cand[vv, uu] = keep
+        keep &= dist > PLANE_CLEARANCE_M
+    cand = keep
     regions = _components(depth, cand, fx, fy, cx, cy, diameter, rng, min_pixels, max_regions)
     if not regions:  # touching objects: split at depth edges (which also cut an object's own steps)
         big = np.where(valid, depth, 1e3).astype(np.float32)
