@@ -175,7 +175,6 @@ def train(cfg: TrainConfig) -> dict:
     t_data = time.time() - t_start
     net = build_network(cfg.dim, cfg.width)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps, pct_start=0.1)
     cos_near = np.cos(np.radians(cfg.near_deg))
     curve = []
     from tqdm import tqdm
@@ -199,10 +198,15 @@ def train(cfg: TrainConfig) -> dict:
         logits = logits.masked_fill(torch.from_numpy(near), -1e4)
         target = torch.arange(n)
         loss = 0.5 * (nnf.cross_entropy(logits, target) + nnf.cross_entropy(logits.T, target))
+        # one cycle over whichever ends first, the steps or the time budget: warm up over the first
+        # 10 %, then cosine down (a step schedule cut short by the budget would never anneal)
+        frac = max((_step + 1) / cfg.steps, (time.time() - t0) / (cfg.max_minutes * 60))
+        lr = cfg.lr * (frac / 0.1 if frac < 0.1 else 0.5 * (1 + np.cos(np.pi * min((frac - 0.1) / 0.9, 1.0))))
+        for g in opt.param_groups:
+            g["lr"] = lr
         opt.zero_grad()
         loss.backward()
         opt.step()
-        sched.step()
         curve.append(loss.item())
         bar.set_postfix(loss=f"{np.mean(curve[-20:]):.3f}")
         if time.time() - t0 > cfg.max_minutes * 60:
@@ -259,7 +263,8 @@ occlusion), a random in-plane rotation per crop per step. No real data, nothing 
 
 Command: `nice -n 10 hdt train viewpoint-encoder --seed {c['seed']}` (1 torch thread).
 Steps done: {info['steps_done']} (budget {c['steps']} steps / {c['max_minutes']} min), batch
-{c['batch_meshes']} meshes x {c['batch_views']} views x 2; AdamW lr {c['lr']}, one-cycle; InfoNCE, temperature
+{c['batch_meshes']} meshes x {c['batch_views']} views x 2; AdamW lr {c['lr']}, warm-up + cosine over the
+steps or the time budget, whichever ends first; InfoNCE, temperature
 {c['temperature']}; data {info['data_seconds']} s, training {info['train_seconds']} s.
 Final loss (mean of the last 50 steps): {info['final_loss']:.3f}. Curve: `viewpoint_encoder.curve.png`.
 
