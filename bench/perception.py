@@ -230,6 +230,30 @@ def run_live(work: Path, cam: Camera, people_world: np.ndarray, depth_dir: Path 
     }
 
 
+def depth_cost(depth_dir: Path, cam: Camera, people: np.ndarray, n: int = 30) -> list[dict[str, Any]]:
+    """CPU ms per frame (``time.process_time``) of the depth path's parts, on the bench's own files."""
+    from hdt_service.perception.depth import load_depth, root_from_depth
+
+    files = sorted(depth_dir.glob("*.png"))[:n]
+    t0 = time.process_time()
+    depths = [load_depth(f) for f in files]
+    png = (time.process_time() - t0) / len(files)
+    npy = depth_dir.parent / "one_depth.npy"
+    np.save(npy, depths[0])
+    t0 = time.process_time()
+    for _ in files:
+        load_depth(npy)
+    npy_ms = (time.process_time() - t0) / len(files)
+    t0 = time.process_time()
+    for k, d in enumerate(depths):
+        pc = cam.world_to_camera(people[k, 0])
+        root_from_depth(np.concatenate([cam.project(pc), np.ones((17, 1))], 1), d, cam, pc - pc[:1])
+    root = (time.process_time() - t0) / len(files)
+    return [{"part": f"load_depth, 16-bit PNG {cam.res_w}x{cam.res_h}", "CPU ms / frame": 1000 * png},
+            {"part": f"load_depth, float32 .npy {cam.res_w}x{cam.res_h}", "CPU ms / frame": 1000 * npy_ms},
+            {"part": "root_from_depth (torso samples, body model, 3 rounds)", "CPU ms / frame": 1000 * root}]
+
+
 # ---------------------------------------------------------------- accuracy --
 def lift_like_the_service(lifter, cam: Camera, px: np.ndarray, fill_limit_s: float) -> np.ndarray:
     """``(T, 17, 3)`` root-relative camera-frame poses of ``px (T, 17, 3)`` pixels + confidence, as the
@@ -389,6 +413,8 @@ def main(argv: list[str] | None = None) -> int:
         rng = np.random.default_rng(0)
         for k in tqdm(range(frames), desc="rendering depth", disable=not sys.stderr.isatty()):
             cv2.imwrite(str(depth_dir / f"{k:012d}.png"), render_depth(cam, one[k], rng))
+        dcost = depth_cost(depth_dir, cam, one)
+        print(markdown_table(dcost))
         timeout = 120 + frames / FPS_LIVE * 3
         for nice in nices:
             for people, depth in ((one, None), (one, depth_dir), (three, None)):
@@ -416,9 +442,9 @@ def main(argv: list[str] | None = None) -> int:
     print(markdown_table(acc))
     machine = machine_info(("torch", "eclipse-zenoh", "numpy"))
     machine["load_average_1min_at_end"] = round(os.getloadavg()[0], 2)
-    body = body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machine)
+    body = body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machine, dcost)
     results = {"live": [{k: v for k, v in r.items() if k not in ("latency_ms", "root_err_m")} for r in live],
-               "placement_vs_distance": sweep, "accuracy": acc}  # fmt: skip
+               "placement_vs_distance": sweep, "accuracy": acc, "depth_cost": dcost}  # fmt: skip
     out = write_outputs("perception", args, results, body, machine)
     if out is not None:
         plot(live, DOCS / "perception.png")
@@ -426,7 +452,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machine) -> str:
+def body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machine, dcost) -> str:
     clean, iid = acc[0]["P1 mm"], acc[1]["P1 mm"]
     met = lambda ok: "met" if ok else "**not met**"  # noqa: E731
     rise = 100 * (iid / clean - 1)
@@ -460,11 +486,23 @@ the perception process's user + system time over the streaming window (1.0 = one
 
 {markdown_table(live_rows)}
 `in-service p99`: the `latency_s` the service writes into each message (frame time -> its publish call),
-without Zenoh and the subscriber.
+without Zenoh and the subscriber. `CPU ms / frame` is the figure the machine's load changes least: the
+work one frame needs; the latencies are what this shared machine's scheduler made of it at the load
+average shown (2 cores; a load of 19 means about ten runnable threads per core), where a frame that
+needs 6 ms of CPU can wait tens of milliseconds for a core.
 
 ## World placement (root = pelvis)
 
 {markdown_table(place_rows)}
+What the depth path costs per frame, on this machine (CPU time, `time.process_time`):
+
+{markdown_table(dcost)}
+With `--depth` a frame costs the lifter's few ms plus these. At 30 Hz a 1000 x 1000 PNG alone is
+{dcost[0]['CPU ms / frame'] * 30 / 1000:.2f} of a core: where the machine cannot give the perception
+process that much (the load average is in the first table), the depth run falls behind, and its
+latency grows through the run to seconds. A camera driver hands the image over in memory, without the
+decode; `.npy` files cost what the second row says.
+
 Depth images are rendered from the true 3D (a body of spheres along the bones, a wall at 7 m, noise of
 sigma 0.0015 z^2 and 1 % holes; the docstring has the radii), 16-bit PNG millimetres, read by the
 service through `--depth DIR` (files matched to frames by name).
