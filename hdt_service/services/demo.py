@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import numpy as np
 
@@ -348,7 +349,7 @@ def run_loop(out: Path, opts: LoopOptions, stop: threading.Event, say: Callable[
     if not opts.headless:
         web, grpc = _free_or(9090), _free_or(9877)
         viz += ["--serve", "--web-port", str(web), "--grpc-port", str(grpc)]
-        viewer = f"http://127.0.0.1:{web}"
+        viewer = f"http://127.0.0.1:{web}/?url={quote(f'rerun+http://127.0.0.1:{grpc}/proxy', safe='')}"
     # The recorder runs niced: on a busy machine the real-time loop (perception, planner, simulation) comes first.
     children.append(u.Child("viz", u.hdt_argv(*viz), dict(children[1].env), nice=10))
     dashboard = f"http://127.0.0.1:{api_port}/#token={token}"
