@@ -118,3 +118,13 @@ def test_service_publishes_tracked_world_poses_with_confidence(tmp_path: Path, m
         assert m.frame == "world" and m.id == "part" and 0.5 < m.confidence <= 1.0
         R = quat_to_matrix(np.asarray(m.orientation))
         assert add(R, np.asarray(m.position), R_world, t_world, model.samples) < 0.1 * model.diameter
+
+
+def test_the_default_objects_file_describes_the_simulated_cell(tmp_path: Path) -> None:
+    from hdt_service.services.objects_config import sim_cell_objects_file
+
+    objects, camera = load_objects_file(sim_cell_objects_file(tmp_path))
+    assert [(o.id, o.symmetric) for o in objects] == [("board", True), ("pick_cube", True)]
+    assert camera is None  # the simtwin source takes the scene camera's own
+    cube = ObjectModel.from_trimesh(__import__("trimesh").load(objects[1].mesh), "cube")
+    assert abs(cube.diameter - 0.04 * 3**0.5) < 1e-6

@@ -11,8 +11,9 @@ from hdt_service.services.cli_options import Connect, Listen, endpoint_fields
 
 
 def serve_objects(
-    objects: Annotated[Path, typer.Option(help="OBJECTS.toml: [[object]] id, mesh, symmetric; [camera] for "
-                                          "folder and opencv sources (docs/objects.md)")],
+    objects: Annotated[Path | None, typer.Option(help="OBJECTS.toml: [[object]] id, mesh, symmetric; [camera] "
+                                                 "for folder and opencv sources (docs/objects.md) [default: the "
+                                                 "simulated cell's board and cube]")] = None,
     source: Annotated[str, typer.Option(help="depth frames: folder:DIR (.npy metres / 16-bit .png mm), "
                                         "opencv:N (OpenNI2 camera) or simtwin:CAMERA (the simulation twin's "
                                         "depth render)")] = "simtwin:top",
@@ -37,6 +38,10 @@ def serve_objects(
     from hdt_service.services import objects as svc
     from hdt_service.services.objects_sources import SourceError
 
+    if objects is None:
+        from hdt_service.services.objects_config import sim_cell_objects_file
+
+        objects = sim_cell_objects_file()
     try:
         section = svc.ObjectsConfig(objects_file=objects, source=source, rate_hz=rate, loop=loop, encoder=encoder,
                                     views=views, lost_score=lost_score, min_confidence=min_confidence,

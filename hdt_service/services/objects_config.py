@@ -85,3 +85,25 @@ def load_objects_file(path: str | Path) -> tuple[list[ObjectSpec], CameraSpec | 
             raise ObjectsFileError(f"{p}: [camera] R_world_to_cam must be a 3x3 rotation, translation_m a 3-vector")
         camera = CameraSpec(K, R, t)
     return objects, camera
+
+
+def sim_cell_objects_file(directory: Path | None = None) -> Path:
+    """An OBJECTS.toml of the simulated cell's objects (``board``, ``pick_cube``), meshes made from the sim's sizes.
+
+    Written once to ``directory`` (default: the codebook cache directory) and reused: what ``hdt serve
+    objects`` estimates when no ``--objects`` is given (``hdt up`` runs it so, on the simtwin's camera).
+    """
+    import trimesh
+
+    from hdt_service.perception.objects.codebook import cache_dir
+    from hdt_service.sim.tasks import BOARD_TOP_Z, PickPlace
+
+    d = (directory or cache_dir()) / "sim_cell"
+    d.mkdir(parents=True, exist_ok=True)
+    h = PickPlace.cube_half_m
+    trimesh.creation.box((0.2, 0.2, BOARD_TOP_Z)).export(d / "board.stl")
+    trimesh.creation.box((2 * h, 2 * h, 2 * h)).export(d / "pick_cube.stl")
+    path = d / "objects.toml"
+    path.write_text('[[object]]\nid = "board"\nmesh = "board.stl"\nsymmetric = true\n\n'
+                    '[[object]]\nid = "pick_cube"\nmesh = "pick_cube.stl"\nsymmetric = true\n')
+    return path
