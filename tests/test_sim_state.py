@@ -130,3 +130,25 @@ def test_env_simulation_twin_and_a_script_measure_the_same_separations(ur3) -> N
     assert env.d_ro == tw.d_ro == pytest.approx(d_ro, abs=1e-12)
     assert 0 < env.d_rh < 0.5  # the scene is a meaningful one: the worker is near the arm
     np.testing.assert_allclose(env.state.p_hazard, p_human, atol=1e-12)
+
+
+def test_capsule_speeds_bound_every_point_of_each_capsule() -> None:
+    """A worker turning about the pelvis: every sampled point of every capsule moves no faster than its bound."""
+    from hdt_service.sim.human import capsule_speeds, skeleton_capsules, standing_skeleton
+    from hdt_service.sim.state import joint_speeds
+
+    a = standing_skeleton()
+    a[13] += [0.25, 0.1, 0.3]  # the left hand raised and forward: a bent arm
+    a[16] += [0.3, -0.1, 0.25]
+    c, s = np.cos(0.05), np.sin(0.05)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    b = (a - a[0]) @ Rz.T + a[0] + [0.01, 0.0, 0.0]
+    b[16] += [0.0, 0.02, 0.01]  # and the right wrist moves on its own
+    dt = 0.1
+    bound = capsule_speeds(b, joint_speeds(a, b, dt))
+    ca, cb = skeleton_capsules(a), skeleton_capsules(b)
+    for k in range(len(ca)):
+        for t in np.linspace(0.0, 1.0, 11):
+            pa = ca[k, 0] + t * (ca[k, 1] - ca[k, 0])
+            pb = cb[k, 0] + t * (cb[k, 1] - cb[k, 0])
+            assert np.linalg.norm(pb - pa) / dt <= bound[k] + 1e-9

@@ -75,10 +75,10 @@ def capsule_speeds(joints: np.ndarray, joint_speeds: np.ndarray) -> np.ndarray:
     """
     v = np.asarray(joint_speeds, dtype=np.float64)
     out = np.maximum(v[_A], v[_B])
-    for k, elbow in zip(_HANDS, _ELBOW_OF_HAND, strict=True):
-        wrist = _A[k]
-        fore = max(float(np.linalg.norm(joints[wrist] - joints[elbow])), 0.05)  # a folded forearm: no blow-up
-        out[k] = v[wrist] + (v[wrist] + v[elbow]) * HAND_LENGTH_M / fore
+    wrist, elbow = _A[_HANDS], _ELBOW_OF_HAND
+    d = joints[wrist] - joints[elbow]
+    fore = np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 0.05)  # a folded forearm: no blow-up
+    out[_HANDS] = v[wrist] + (v[wrist] + v[elbow]) * HAND_LENGTH_M / fore
     return out
 
 
