@@ -81,37 +81,43 @@ class WorkerTracks:
         return sorted(k for k, tr in self._tracks.items()
                       if not self._fresh(tr, now_ns) and now_ns - tr.t_ns <= self.forget_after_s * NS)
 
-    def speed_mps(self, now_ns: int) -> float | None:
-        """The fastest joint of any fresh track between its last two skeletons, m/s.
+    def _moving(self, now_ns: int) -> list[_Track] | None:
+        """Every fresh track with the previous skeleton its speed comes from, in :meth:`fresh`'s order.
 
-        None (the separation limit then assumes ISO 13855's speeds) when a fresh track has no
-        previous skeleton within ``2 * stale_after_s`` of its newest: a speed over a gap that long
-        would underestimate the worker.
-        """
-        speeds = []
-        for tr in self._tracks.values():
-            if not self._fresh(tr, now_ns):
-                continue
-            dt = (tr.t_ns - tr.prev_t_ns) / NS
-            if tr.prev_joints is None or dt > 2 * self.stale_after_s:
-                return None
-            speeds.append(joint_speed(tr.prev_joints, tr.joints, dt))
-        return max(speeds) if speeds else None
-
-    def capsule_speeds(self, now_ns: int) -> np.ndarray | None:
-        """A speed bound of every capsule of every fresh track ``(8 n,)`` m/s, in :meth:`fresh`'s order.
-
-        None under the same conditions as :meth:`speed_mps` (the limit then weighs the worker as one).
+        None when a fresh track has no previous skeleton within ``2 * stale_after_s`` of its newest:
+        a speed over a gap that long would underestimate the worker.
         """
         out = []
         for tr in self._tracks.values():
             if not self._fresh(tr, now_ns):
                 continue
-            dt = (tr.t_ns - tr.prev_t_ns) / NS
-            if tr.prev_joints is None or dt > 2 * self.stale_after_s:
+            if tr.prev_joints is None or (tr.t_ns - tr.prev_t_ns) / NS > 2 * self.stale_after_s:
                 return None
-            out.append(capsule_speeds(tr.joints, joint_speeds(tr.prev_joints, tr.joints, dt)))
-        return np.concatenate(out) if out else None
+            out.append(tr)
+        return out
+
+    def speed_mps(self, now_ns: int) -> float | None:
+        """The fastest joint of any fresh track between its last two skeletons, m/s.
+
+        None (the separation limit then assumes ISO 13855's speeds) when a fresh track has no
+        recent previous skeleton, or no track is fresh.
+        """
+        tracks = self._moving(now_ns)
+        if not tracks:
+            return None
+        return max(joint_speed(tr.prev_joints, tr.joints, (tr.t_ns - tr.prev_t_ns) / NS) for tr in tracks)
+
+    def capsule_speeds(self, now_ns: int) -> np.ndarray | None:
+        """A speed bound of every capsule of every fresh track ``(8 n,)`` m/s, in :meth:`fresh`'s order.
+
+        None where :meth:`speed_mps` is None (the limit then weighs the worker as one).
+        """
+        tracks = self._moving(now_ns)
+        if not tracks:
+            return None
+        return np.concatenate([capsule_speeds(tr.joints, joint_speeds(tr.prev_joints, tr.joints,
+                                                                      (tr.t_ns - tr.prev_t_ns) / NS))
+                               for tr in tracks])
 
     def next_stale_ns(self, now_ns: int) -> int | None:
         """When the first fresh track goes stale (epoch ns), None without a fresh track."""
