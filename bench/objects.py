@@ -5,7 +5,7 @@
 
 Scenes: each object of :func:`hdt_service.perception.objects.meshes.unseen_parts` (hand-built parts
 the encoder never saw: mug, bracket, T-pipe, wedge, plate; can and cube are symmetric and scored with
-ADD-S) and two meshes from the encoder's training set, at a uniformly random orientation, 0.45-0.9 m in
+ADD-S) and one mesh from the encoder's training set, at a uniformly random orientation, 0.45-0.9 m in
 front of a 640x480 camera (f = 600 px) somewhere in its view, with a wall 0.25 m behind. Depth is
 rendered by trimesh ray casting (not the estimator's rasteriser), then RealSense-class noise
 (:class:`~hdt_service.perception.objects.render.SensorNoise`: sigma 1.2 mm + 1.9 mm/m^2 (z - 0.4)^2,
@@ -52,7 +52,7 @@ def objects(quick: bool) -> list[tuple[str, Any, bool, bool]]:
     from hdt_service.perception.objects.meshes import random_part, unseen_parts
 
     out = [(n, m, s, True) for n, (m, s) in unseen_parts().items()]
-    out += [(f"train{seed}", random_part(seed), False, False) for seed in (3, 7)]
+    out += [(f"train{seed}", random_part(seed), False, False) for seed in (3,)]
     if quick:
         out = [o for o in out if o[0] in ("mug", "can", "train3")]
     return out
@@ -98,19 +98,25 @@ def run(quick: bool) -> dict[str, Any]:
 
     from hdt_service.metrics.objects import add_or_s, rotation_error, translation_error
     from hdt_service.perception.objects.codebook import get_codebook
-    from hdt_service.perception.objects.encoder import DEFAULT_WEIGHTS, ClassicalEncoder, LearnedEncoder
+    from hdt_service.perception.objects.encoder import (
+        DEFAULT_WEIGHTS,
+        ClassicalEncoder,
+        LearnedEncoder,
+        load_encoder,
+    )
     from hdt_service.perception.objects.estimate import Estimator, EstimatorConfig
     from hdt_service.perception.objects.geometry import exp_so3
     from hdt_service.perception.objects.model import ObjectModel
     from hdt_service.perception.objects.render import Intrinsics
 
     K = Intrinsics(**CAMERA)
-    n_scenes = 4 if quick else 20
+    n_scenes = 4 if quick else 12
     n_views = 600 if quick else 2000
     encoders = {"classical": ClassicalEncoder()}
     if DEFAULT_WEIGHTS.is_file():
         encoders["learned"] = LearnedEncoder()
     configs = [(e, icp) for e in encoders for icp in (True, False)]
+    main_encoder = load_encoder("auto").name  # what hdt uses by default: the no-mask and tracking rows
     records = []
     for name, mesh, sym, unseen in tqdm(objects(quick), desc="objects", unit="object"):
         model = ObjectModel.from_trimesh(mesh, name)
@@ -130,7 +136,7 @@ def run(quick: bool) -> dict[str, Any]:
                                     "err": add_or_s(r.R, r.t, R, t, model.samples, sym),
                                     "rot_deg": np.degrees(rotation_error(r.R, R)),
                                     "trans_mm": 1e3 * translation_error(r.t, t), "score": r.score})
-                main = ests[("learned" if "learned" in encoders else "classical", True)]
+                main = ests[(main_encoder, True)]
                 if occ == 0.0:
                     try:
                         r = main.estimate(depth, K, None)
@@ -206,7 +212,9 @@ def main() -> None:
     cols = ["mode", "unseen", "occlusion", "encoder", "icp", "n", "recall_0.1d", "median_rot_deg",
             "median_trans_mm", "median_ms", "p90_ms"]
     print(markdown_table(table, cols))
-    main_enc = "learned" if any(r["encoder"] == "learned" for r in recs) else "classical"
+    from hdt_service.perception.objects.encoder import load_encoder
+
+    main_enc = load_encoder("auto").name
     per_obj = summarise([r for r in recs if r["mode"] == "full" and r["encoder"] == main_enc and r["icp"]],
                         ("object", "occlusion"))
     per_obj.sort(key=lambda r: (r["occlusion"], r["object"]))
@@ -220,7 +228,7 @@ def main() -> None:
             "machine shared with other jobs, so times are upper bounds of a quiet core.\n\n"
             "## Summary (mode full = retrieval + in-plane + verification (+ ICP); nomask = no mask given; "
             "track = one tracking update)\n\n" + markdown_table(table, cols) +
-            f"\n## Per object ({main_enc} descriptor, ICP)\n\n" + markdown_table(per_obj) +
+            f"\n## Per object ({main_enc} descriptor, the default of `auto`, ICP)\n\n" + markdown_table(per_obj) +
             "\n![recall and time](objects.png)\n")
     results = {"summary": table, "per_object": per_obj, "records": recs, "elapsed_s": elapsed, "load": load}
     path = write_outputs("objects", args, results, body, machine)

@@ -13,7 +13,8 @@ regions :func:`.segment.object_regions` finds), :meth:`Estimator.estimate`:
    (:func:`depth_agreement`: pixels within ``tol`` count for it, pixels the render puts where the
    camera saw farther, or object pixels it does not explain, against; pixels seen in front of the
    render are occlusions and do not count);
-6. refines the best candidates with point-to-plane ICP (:mod:`.icp`) and keeps the best verified one.
+6. refines the best candidates with point-to-plane ICP (:mod:`.icp`) and keeps the best verified pose,
+   refined or not (an ICP that slid into another basin lowers the agreement and is dropped).
 
 :meth:`Estimator.track` refines from the last pose instead (ICP on the pixels around its rendered
 silhouette); the tracker falls back to :meth:`estimate` when the agreement drops (the object is lost).
@@ -198,7 +199,9 @@ class Estimator:
         else:  # the object's own pixels only: neighbours and the bench cannot pull the model
             sub = np.where(mask[v0:v0 + h, u0:u0 + w], depth[v0:v0 + h, u0:u0 + w], 0.0)
         best = None
-        for _, R, t in scored[: cfg.refine_top]:
+        for score0, R, t in scored[: cfg.refine_top]:
+            if best is None or score0 > best[2]:  # refinement is kept only where it raises the agreement
+                best = (R, t, score0)
             if cfg.icp_kind == "tree":
                 res = icp_point_to_plane(pts, m, R, t, cfg.icp_iterations)
             else:
