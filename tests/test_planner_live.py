@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import signal
 import subprocess
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from whole_loop_cell import Recorder
 
 from hdt_service.data.h36m import save_3d
 from hdt_service.sim.human import standing_skeleton
@@ -33,38 +33,6 @@ def write_worker_clip(path: Path) -> None:
     sway = 0.01 * np.sin(2 * np.pi * 0.5 * t)
     frames = standing_skeleton()[None] + np.stack([0 * t, sway, 0 * t], axis=1)[:, None, :]
     save_3d(path, {"S1": {"Stand": frames.astype(np.float32)}}, joints=17)
-
-
-class Recorder:
-    """What an outside subscriber sees: (receive time, message) per stream."""
-
-    def __init__(self, bus: Bus) -> None:
-        self.lock = threading.Lock()
-        self.streams: dict[str, list[tuple[int, s.Message]]] = {}
-        k = bus.keys
-        for name, key, cls in (("command", k.robot_command, s.RobotCommand), ("skeleton", k.skeletons, s.Skeleton),
-                               ("state", k.robot_state, s.RobotState), ("safety", k.safety, s.SafetyState),
-                               ("scene", k.scene, s.SceneState), ("progress", k.task_progresses, s.TaskProgress)):
-            self.streams[name] = []
-            bus.subscribe(key, self._keep(name), expected=cls, name=f"test {name}")
-
-    def _keep(self, name: str):
-        def handler(d) -> None:
-            with self.lock:
-                self.streams[name].append((d.t_recv_ns, d.message))
-        return handler
-
-    def __getitem__(self, name: str) -> list[tuple[int, s.Message]]:
-        with self.lock:
-            return list(self.streams[name])
-
-    def last(self, name: str) -> s.Message | None:
-        with self.lock:
-            items = self.streams[name]
-            return items[-1][1] if items else None
-
-    def events(self) -> list[str]:
-        return [m.event for _, m in self["progress"]]
 
 
 def _stop(proc: subprocess.Popen, sig=signal.SIGTERM) -> str:
