@@ -219,6 +219,25 @@ def main() -> None:
                         ("object", "occlusion"))
     per_obj.sort(key=lambda r: (r["occlusion"], r["object"]))
     print(markdown_table(per_obj))
+    def row(mode: str, occ: float, enc: str = main_enc, icp: bool = True) -> dict:
+        return next(r for r in table if r["mode"] == mode and r["unseen"] and r["occlusion"] == occ
+                    and r["encoder"] == (enc if mode != "track" else "-") and r["icp"] == icp)
+
+    full0, full3, trk = row("full", 0.0), row("full", 0.3), row("track", 0.0)
+    targets = [
+        ("ADD(-S) 0.1 d recall, unseen, unoccluded, noisy", ">= 95 %", f"{100 * full0['recall_0.1d']:.1f} %",
+         full0["recall_0.1d"] >= 0.95),
+        ("ADD(-S) 0.1 d recall, unseen, 30 % occluded", ">= 80 %", f"{100 * full3['recall_0.1d']:.1f} %",
+         full3["recall_0.1d"] >= 0.80),
+        ("full estimation per object, median (p90)", "<= 50 ms", f"{full0['median_ms']:.1f} ms "
+         f"({full0['p90_ms']:.1f})", full0["median_ms"] <= 50),
+        ("tracking update per object, median (p90)", "<= 10 ms", f"{trk['median_ms']:.2f} ms "
+         f"({trk['p90_ms']:.1f})", trk["median_ms"] <= 10),
+    ]
+    target_md = (f"## Targets (the default: {main_enc} descriptor, ICP, visible mask given)\n\n"
+                 "| target | wanted | measured | met |\n|---|---|---|---|\n"
+                 + "".join(f"| {a} | {b} | {c} | {'yes' if ok else '**no**'} |\n" for a, b, c, ok in targets))
+    print(target_md)
     machine = machine_info(("numpy", "numba", "scipy", "trimesh", "opencv-python-headless", "torch"))
     load = os.getloadavg()
     elapsed = time.time() - t0
@@ -226,6 +245,7 @@ def main() -> None:
             f"{res['n_scenes']} scenes per object and occlusion level; codebooks of {res['n_views']} views; "
             f"run took {elapsed:.0f} s; load average at the end {load[0]:.1f} / {load[1]:.1f} (1 / 5 min) on a "
             "machine shared with other jobs, so times are upper bounds of a quiet core.\n\n"
+            + target_md + "\n"
             "## Summary (mode full = retrieval + in-plane + verification (+ ICP); nomask = no mask given; "
             "track = one tracking update)\n\n" + markdown_table(table, cols) +
             f"\n## Per object ({main_enc} descriptor, the default of `auto`, ICP)\n\n" + markdown_table(per_obj) +
