@@ -137,3 +137,16 @@ def test_lookahead_delays_each_pose_by_that_many_frames_and_keeps_its_timestamp(
         assert svc.stats()["flushed"] == 2
         assert all(np.isfinite(m.joints_array()).all() for m in got)
         assert svc.placement == "reprojection"
+
+
+def test_a_frame_that_waited_too_long_in_the_queue_is_dropped_to_catch_up(buses) -> None:
+    from hdt_service.twin.dispatch import Delivery
+
+    hub, svc, cam = buses
+    now = time.time_ns()
+    msg = _keypoints(cam, now, 1, cam.id)
+    late = Delivery(hub.keys.keypoints2d("7"), msg, now - int(1e9 * (svc.config.max_backlog_s + 0.5)), 100)
+    svc._on_message(late)
+    assert svc.stats()["backlog"] == 1
+    svc._on_message(Delivery(hub.keys.keypoints2d("7"), _keypoints(cam, now + 1, 2, cam.id), time.time_ns(), 100))
+    assert svc.stats().get("backlog", 0) == 1 and svc.stats()["keypoints"] == 2

@@ -103,6 +103,10 @@ class PerceptionConfig(BaseModel):
             workers fought the service's own threads (a one-off harness calling ``demo.live_twin``: p50
             latency 258 ms with 2, 8.5 ms with 1; ``make demo`` prints its own p50).
         status_interval_s: seconds between status log lines.
+        bus_queue: keypoints frames (all tracks) held between the bus and the lifter, drop-oldest.
+        max_backlog_s: a bus frame that waited longer than this in that queue is dropped (counted
+            ``backlog``), seconds: a process starved of CPU catches up with the camera rather than
+            lifting frames seconds old, which the planner would only find stale.
     """
 
     source: str = "bus"
@@ -125,6 +129,8 @@ class PerceptionConfig(BaseModel):
     sim_noise: bool = True
     sim_seed: int = 0
     flush_after_s: float = Field(0.25, gt=0.0)
+    bus_queue: int = Field(64, ge=1)
+    max_backlog_s: float = Field(0.25, gt=0.0)
     torch_threads: int = Field(1, ge=1)
     status_interval_s: float = Field(10.0, gt=0.0)
 
@@ -334,15 +340,23 @@ class PerceptionService:
         self.bus = bus
         self.sub = None
         if source is None:
-            self.sub = self.bus.subscribe(self.bus.keys.humans, self._on_message, name=SERVICE)
+            # keypoints only (not the skeletons beside them, our own output among them), and a short queue:
+            # a starved process drops the oldest frames and stays with the camera instead of falling behind it
+            self.sub = self.bus.subscribe(self.bus.keys.all_keypoints2d, self._on_message, name=SERVICE,
+                                          queue_size=self.config.bus_queue)
 
     # -- bus source -----------------------------------------------------
     def _on_message(self, d: Delivery) -> None:
         msg = d.message
         if not isinstance(msg, s.Keypoints2D):
-            return  # skeletons share the humans key space (our own output among them)
+            return
         with self._lock:
             self.counts["keypoints"] += 1
+            waited_s = (time.time_ns() - d.t_recv_ns) / 1e9  # in our own queue: our clock only
+            if waited_s > self.config.max_backlog_s:
+                self._refuse("backlog", f"track {msg.track}: frame waited {waited_s:.3f} s in the queue "
+                                        f"(> {self.config.max_backlog_s} s): dropped to catch up")  # fmt: skip
+                return
             cam = self.cameras.get(msg.camera)
             if cam is None:
                 self._refuse("unknown_camera", f"no calibration for camera {msg.camera!r}")

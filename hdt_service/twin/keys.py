@@ -117,6 +117,11 @@ class Keys:
         return f"{self.root}/human/*/skeleton"
 
     @property
+    def all_keypoints2d(self) -> str:
+        """Every track's 2D keypoints (what the perception service lifts)."""
+        return f"{self.root}/human/*/keypoints2d"
+
+    @property
     def humans(self) -> str:
         return f"{self.root}/human/**"
 
