@@ -277,3 +277,16 @@ def test_cli_bad_inputs_are_one_line_errors(part, tmp_path: Path) -> None:
         lines = [ln for ln in r.output.splitlines() if ln.strip()]
         assert len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], r.output
         assert not out.exists()
+
+
+def test_the_shipped_viewpoint_encoder_loads_without_pickles_and_gives_unit_vectors() -> None:
+    from hdt_service.perception.objects.crops import polar, polar_spectrum
+    from hdt_service.perception.objects.encoder import DEFAULT_WEIGHTS, LearnedEncoder, load_encoder
+
+    enc = LearnedEncoder(DEFAULT_WEIGHTS)  # torch.load(weights_only=True)
+    assert load_encoder("auto").name in ("learned", "classical")
+    img = np.zeros((1, 2, 64, 64), np.float32)
+    img[0, 0, 20:44, 16:40] = 1.0
+    img[0, 1, 20:44, 16:40] = np.linspace(-0.3, 0.3, 24)[None, :]
+    z = enc.encode(img, polar_spectrum(np.stack([polar(x) for x in img])))
+    assert z.shape == (1, enc.config["dim"]) and np.allclose(np.linalg.norm(z, axis=1), 1.0, atol=1e-5)

@@ -74,7 +74,7 @@ def train_viewpoint_encoder_command(
     threads: Annotated[int, typer.Option(min=1, help="torch threads (1 on a shared machine)")] = 1,
     seed: Annotated[int, typer.Option(min=0, help="seed of meshes, views, noise and initialisation")] = 0,
     out: Annotated[Path, typer.Option(help="weights file (its .json, .md card and .curve.png go beside it)")] = Path(
-        "models/viewpoint_encoder.pt"),
+        "models/viewpoint_encoder/viewpoint_encoder.pt"),
 ) -> None:
     """Train the OVE6D-style viewpoint encoder on renders of procedurally generated meshes (CPU)."""
     from hdt_service.logs import setup_logging

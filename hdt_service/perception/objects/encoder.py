@@ -6,7 +6,7 @@ Two behind one interface (:class:`Encoder`):
   average pooling, a linear layer) on the 2-channel normalised crop (:mod:`.crops`), trained
   contrastively on renders of procedurally generated meshes so that the same viewpoint under any
   in-plane rotation, distance and sensor noise maps close and other viewpoints far
-  (``hdt train viewpoint-encoder``, :mod:`.train`). Weights: ``models/viewpoint_encoder.pt``.
+  (``hdt train viewpoint-encoder``, :mod:`.train`). Weights: ``models/viewpoint_encoder/viewpoint_encoder.pt``.
 * :class:`ClassicalEncoder`: the Fourier-polar descriptor of :func:`.crops.classical_descriptor`,
   rotation-invariant by construction; nothing to train (the comparison baseline, and the fallback
   when no weights are shipped).
@@ -24,7 +24,7 @@ import numpy as np
 from hdt_service.perception.objects.crops import classical_descriptor
 
 MODELS_DIR = Path(__file__).resolve().parents[3] / "models"
-DEFAULT_WEIGHTS = MODELS_DIR / "viewpoint_encoder.pt"
+DEFAULT_WEIGHTS = MODELS_DIR / "viewpoint_encoder" / "viewpoint_encoder.pt"
 
 
 class EncoderError(ValueError):
