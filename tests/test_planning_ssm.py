@@ -181,7 +181,7 @@ def _step(direction: np.ndarray) -> Action:
 
 def test_a_resting_torso_beside_the_arm_is_weighed_with_its_own_speed_not_a_moving_hands() -> None:
     cfg = SSMConfig()
-    state, gap, out = _capsule_state(0.08, torso_speed=0.0, hand_speed=0.3)
+    state, gap, _ = _capsule_state(0.08, torso_speed=0.0, hand_speed=0.3)
     # hand-computed: the torso's v_h is 0 + 0.1 m/s, S_p(0) = 0.1 * 0.15 + 0.045 = 0.06 m < 0.08 m: it may move
     assert protective_distance(cfg, 0.0, 0.1) == pytest.approx(0.06)
     _, d = _limit_for_arm().limit(state, _step(np.array([0.0, 1.0, 0.0])))
