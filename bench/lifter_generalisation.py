@@ -305,7 +305,10 @@ def render(rows: list[dict[str, Any]], per_action: dict[str, dict[str, float]], 
     acts = sorted({a for v in per_action.values() for a in v})
     pa = [{"model": m, **{a: v.get(a, float("nan")) for a in acts}} for m, v in per_action.items()]
     sw = [{"model": m, "elevation_deg": el, **v} for m, s in sweeps.items() for el, v in s.items()]
+    chosen = [f"{k}={os.environ[k]}" for k in ("HDT_BENCH_MODELS", "HDT_BENCH_SETS") if os.environ.get(k)]
     lines = [
+        *([f"Run with `{' '.join(chosen)}` (the CPU budget of a shared machine): only those models and sets.", ""]
+          if chosen else []),
         "Models: the shipped `models/NAME.pt` and, as `NAME (before)`, the weights at commit "
         f"`{BASELINE_REV}` (issue 13: trained on T01, T02 and the synthetic set, tuned on T03, T04). "
         "Sets: `test` = T03 (CMU subject 16: two jumps, 328 frames) and T07 (HDM05 actor bk), "
@@ -334,7 +337,10 @@ def render(rows: list[dict[str, Any]], per_action: dict[str, dict[str, float]], 
         lines += ["## Recipe choice: k-fold by subject", "",
                   f"`python -m hdt_service.perception.lifter.kfold --config {kfold['config']} --folds "
                   f"{' '.join(','.join(f) for f in kfold['folds'])} --steps {kfold['steps']} ...` "
-                  "(short from-scratch runs per fold, mean ± std over folds, mm; noisy = drop 0.2, jitter 3 px):",
+                  "(short runs per fold, " + (f"fine-tuned from the shipped `{kfold['init_from']}` weights"
+                                               if kfold.get("init_from") else "from scratch")
+                  + ", validated on the fold's subjects through their rig cameras; mean ± std over folds, mm; "
+                  "noisy = drop 0.2, jitter 3 px):",
                   "", markdown_table(krows), ""]
     lines += ["## Targets (issue 15)", "", markdown_table(tg), "",
               "Timings on a shared 2-core machine: other work ran beside this benchmark.", "",
