@@ -139,7 +139,7 @@ def test_a_lost_liveliness_token_stops_the_robot_one_never_seen_does_not(robot) 
     assert a.reasons == ("simtwin liveliness lost",)
 
 
-def test_worker_speed_comes_from_consecutive_skeletons() -> None:
+def test_worker_speed_comes_from_the_last_skeletons() -> None:
     j = standing_skeleton()
     moved = j.copy()
     moved[16] += [0.0, 0.01, 0.0]  # the right wrist, 1 cm in 1/30 s
@@ -148,6 +148,20 @@ def test_worker_speed_comes_from_consecutive_skeletons() -> None:
     assert tracks_with(skeleton(T0, j)).speed_mps(T0) is None  # one skeleton: no speed, ISO 13855's then
     gap = tracks_with(skeleton(T0, j), skeleton(T0 + NS, moved))  # a second between them: too long to tell
     assert gap.speed_mps(T0 + NS) is None
+
+
+def test_worker_speed_is_taken_over_the_baseline_so_frame_jitter_does_not_read_as_motion() -> None:
+    """50 Hz skeletons of a resting worker whose wrist jitters 3 mm frame to frame, and then one who moves."""
+    j = standing_skeleton()
+    rest = [skeleton(T0 + k * NS // 50, j + [0.0, 0.003 * (k % 2), 0.0]) for k in range(11)]  # 0.2 s
+    tr = tracks_with(*rest)
+    now = T0 + 10 * NS // 50
+    # frame to frame that jitter reads 0.003 / 0.02 = 0.15 m/s; over the 0.1 s baseline (k = 5 -> 10) 0.03 m/s
+    assert tr.speed_mps(now) == pytest.approx(0.03, rel=1e-6)
+    walk = tracks_with(*[skeleton(T0 + k * NS // 50, j + [0.004 * k, 0.0, 0.0]) for k in range(11)])  # 0.2 m/s
+    assert walk.speed_mps(now) == pytest.approx(0.2, rel=1e-6)
+    caps = walk.capsule_speeds(now)
+    assert caps.shape == (8,) and np.all(caps >= 0.2 - 1e-9)
 
 
 def test_skeletons_outside_the_world_frame_or_out_of_order_are_ignored() -> None:

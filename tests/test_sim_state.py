@@ -135,7 +135,6 @@ def test_env_simulation_twin_and_a_script_measure_the_same_separations(ur3) -> N
 def test_capsule_speeds_bound_every_point_of_each_capsule() -> None:
     """A worker turning about the pelvis: every sampled point of every capsule moves no faster than its bound."""
     from hdt_service.sim.human import capsule_speeds, skeleton_capsules, standing_skeleton
-    from hdt_service.sim.state import joint_speeds
 
     a = standing_skeleton()
     a[13] += [0.25, 0.1, 0.3]  # the left hand raised and forward: a bent arm
@@ -145,10 +144,11 @@ def test_capsule_speeds_bound_every_point_of_each_capsule() -> None:
     b = (a - a[0]) @ Rz.T + a[0] + [0.01, 0.0, 0.0]
     b[16] += [0.0, 0.02, 0.01]  # and the right wrist moves on its own
     dt = 0.1
-    bound = capsule_speeds(b, joint_speeds(a, b, dt))
+    bound = capsule_speeds(a, b, dt)
     ca, cb = skeleton_capsules(a), skeleton_capsules(b)
     for k in range(len(ca)):
         for t in np.linspace(0.0, 1.0, 11):
             pa = ca[k, 0] + t * (ca[k, 1] - ca[k, 0])
             pb = cb[k, 0] + t * (cb[k, 1] - cb[k, 0])
             assert np.linalg.norm(pb - pa) / dt <= bound[k] + 1e-9
+        assert bound[k] == pytest.approx(max(np.linalg.norm(cb[k, e] - ca[k, e]) for e in range(2)) / dt)

@@ -2,9 +2,9 @@
 
 Pure computation (no Zenoh, no threads), so the planner's state and its fail-safe are tested without a bus.
 
-* :class:`WorkerTracks` keeps the newest and the previous skeleton of every track (world frame only):
+* :class:`WorkerTracks` keeps the newest skeletons of every track (world frame only):
   which are fresh (newer than ``stale_after_s``), which were seen lately but went stale, the workers'
-  speed (:func:`~hdt_service.sim.state.joint_speed` of consecutive skeletons) and when the next
+  speed (:func:`~hdt_service.sim.state.joint_speed` over ``speed_baseline_s``) and when the next
   fresh one goes stale.
 * :func:`scene_obstacles` turns the scene's capsules and bench plane into the env's :class:`Obstacles`.
 * :func:`assess` builds the state a controller sees from robot state, scene and the fresh skeletons
@@ -20,6 +20,7 @@ positions world metres.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 
@@ -27,7 +28,7 @@ import numpy as np
 
 from hdt_service.sim.human import capsule_speeds
 from hdt_service.sim.robot import UR3
-from hdt_service.sim.state import HRCState, Obstacles, joint_speed, joint_speeds, measure_separations, observe
+from hdt_service.sim.state import HRCState, Obstacles, joint_speed, measure_separations, observe
 from hdt_service.sim.tasks import STAGES
 from hdt_service.twin import schema as s
 
@@ -38,8 +39,9 @@ NS = 1_000_000_000
 class _Track:
     joints: np.ndarray  # (17, 3) world metres
     t_ns: int
-    prev_joints: np.ndarray | None = None
+    prev_joints: np.ndarray | None = None  # the skeleton the speed is taken from (see WorkerTracks)
     prev_t_ns: int = 0
+    history: deque = field(default_factory=lambda: deque(maxlen=256))  # (t_ns, joints), oldest first
 
 
 @dataclass
@@ -49,10 +51,15 @@ class WorkerTracks:
     Args:
         stale_after_s: a skeleton older than this is stale (the worker is "unknown and close"), seconds.
         forget_after_s: a track silent this long has left (its staleness no longer stops the robot), seconds.
+        speed_baseline_s: speeds are taken between the newest skeleton and the newest one at least this
+            much older (the env's control period, so live speeds are the evaluation's), not between two
+            consecutive skeletons: a lifter's few millimetres of jitter per frame read as 0.1-0.3 m/s at
+            50 Hz, which would widen every protective distance and hold the arm beside a resting worker.
     """
 
     stale_after_s: float = 0.1
     forget_after_s: float = 2.0
+    speed_baseline_s: float = 0.1
     _tracks: dict[str, _Track] = field(default_factory=dict)
 
     def update(self, msg: s.Skeleton) -> bool:
@@ -61,12 +68,17 @@ class WorkerTracks:
             return False
         tr = self._tracks.get(msg.track)
         if tr is None:
-            self._tracks[msg.track] = _Track(msg.joints_array(), msg.t_ns)
+            tr = self._tracks[msg.track] = _Track(msg.joints_array(), msg.t_ns)
+            tr.history.append((tr.t_ns, tr.joints))
             return True
         if msg.t_ns <= tr.t_ns:
             return False
-        tr.prev_joints, tr.prev_t_ns = tr.joints, tr.t_ns
         tr.joints, tr.t_ns = msg.joints_array(), msg.t_ns
+        base = msg.t_ns - int(self.speed_baseline_s * NS)
+        while len(tr.history) > 1 and tr.history[1][0] <= base:
+            tr.history.popleft()  # keep one skeleton at least the baseline old, and the newer ones
+        tr.prev_t_ns, tr.prev_joints = tr.history[0]
+        tr.history.append((tr.t_ns, tr.joints))
         return True
 
     def _fresh(self, tr: _Track, now_ns: int) -> bool:
@@ -84,14 +96,16 @@ class WorkerTracks:
     def _moving(self, now_ns: int) -> list[_Track] | None:
         """Every fresh track with the previous skeleton its speed comes from, in :meth:`fresh`'s order.
 
-        None when a fresh track has no previous skeleton within ``2 * stale_after_s`` of its newest:
+        None when a fresh track has no previous skeleton within twice ``stale_after_s`` (or the speed
+        baseline, if longer) of its newest:
         a speed over a gap that long would underestimate the worker.
         """
         out = []
         for tr in self._tracks.values():
             if not self._fresh(tr, now_ns):
                 continue
-            if tr.prev_joints is None or (tr.t_ns - tr.prev_t_ns) / NS > 2 * self.stale_after_s:
+            if tr.prev_joints is None or (tr.t_ns - tr.prev_t_ns) / NS > 2 * max(self.stale_after_s,
+                                                                                   self.speed_baseline_s):
                 return None
             out.append(tr)
         return out
@@ -115,8 +129,7 @@ class WorkerTracks:
         tracks = self._moving(now_ns)
         if not tracks:
             return None
-        return np.concatenate([capsule_speeds(tr.joints, joint_speeds(tr.prev_joints, tr.joints,
-                                                                      (tr.t_ns - tr.prev_t_ns) / NS))
+        return np.concatenate([capsule_speeds(tr.prev_joints, tr.joints, (tr.t_ns - tr.prev_t_ns) / NS)
                                for tr in tracks])
 
     def next_stale_ns(self, now_ns: int) -> int | None:

@@ -314,7 +314,8 @@ class HRCEnv(gym.Env):
         self.state: HRCState = observe(sep, st.target, st.place, st.stage, self.closed, measured=measured,
                                        cap_m=self.cfg.obs_distance_cap_m, q=self.q, t_s=self.t_s,
                                        human_speed_mps=None if v is None else float(v.max()),
-                                       human_capsule_speeds=None if v is None else capsule_speeds(self.skeleton, v))
+                                       human_capsule_speeds=None if v is None
+                                       else capsule_speeds(self._prev_skeleton, self.skeleton, self.dt))
         self.d_ro_meas, self.d_rh_meas = self.state.d_ro, self.state.d_rh
         self._dist = (self.state.d_gt, self.state.d_gp)
 

@@ -61,25 +61,18 @@ def _skeleton_capsules(joints, idx_a, idx_b, hands, elbows, hand_length):  # pra
     return seg
 
 
-def capsule_speeds(joints: np.ndarray, joint_speeds: np.ndarray) -> np.ndarray:
-    """A bound on the speed of every point of each capsule ``(8,)`` m/s, from the joints' speeds ``(17,)`` m/s.
+def capsule_speeds(previous: np.ndarray, current: np.ndarray, dt: float) -> np.ndarray:
+    """The fastest point of each capsule ``(8,)`` m/s between two skeletons ``(17, 3)`` world metres ``dt`` s apart.
 
-    A point between two joints moves at most as fast as the faster of them. A hand capsule reaches
-    ``HAND_LENGTH_M`` past the wrist along the forearm, so its far end can also swing with the forearm's
-    rotation: its bound adds the forearm's angular speed times that reach (|v_wrist| + |v_elbow| over the
-    forearm's length bounds the rotation rate).
-
-    Args:
-        joints: the H36M-17 skeleton ``(17, 3)`` world metres (for the forearm lengths).
-        joint_speeds: each joint's speed ``(17,)`` m/s (:func:`hdt_service.sim.state.joint_speeds`).
+    A capsule's axis is a straight segment between its two end points (a hand's far end lies
+    ``HAND_LENGTH_M`` past the wrist), and every point of it moves by the interpolation of its ends'
+    displacements, so the faster end bounds the whole capsule: exact, where a bound from the joints'
+    speeds alone would have to allow for the forearm's rotation.
     """
-    v = np.asarray(joint_speeds, dtype=np.float64)
-    out = np.maximum(v[_A], v[_B])
-    wrist, elbow = _A[_HANDS], _ELBOW_OF_HAND
-    d = joints[wrist] - joints[elbow]
-    fore = np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 0.05)  # a folded forearm: no blow-up
-    out[_HANDS] = v[wrist] + (v[wrist] + v[elbow]) * HAND_LENGTH_M / fore
-    return out
+    if dt <= 0:
+        raise ValueError(f"dt must be > 0 s, got {dt}")
+    d = skeleton_capsules(current) - skeleton_capsules(previous)  # (8, 2, 3)
+    return np.sqrt(np.einsum("kij,kij->ki", d, d)).max(axis=1) / dt
 
 
 def skeleton_capsules(joints: np.ndarray) -> np.ndarray:
