@@ -70,9 +70,10 @@ class SSMConfig:
         warning_factor: an alert ``warning`` when the gap is within this factor of S_p at full speed.
         retreat_human_speed_mps: inside a worker capsule's protective distance, a step that does not
             approach that capsule is let through when the capsule's tracked speed is at most this
-            (m/s, before the margin): the arm backs off a torso resting beside it instead of standing
-            there for good. A faster capsule (a worker walking at the robot) still means a hold, since
-            a worker faster than the arm walks into a retreating robot. Needs per-capsule speeds
+            (m/s, before the margin) and the gap exceeds C + Z_d + Z_r (closer, the worker may already be
+            touching the arm): the arm backs off a torso resting beside it instead of standing there
+            for good. A faster capsule (a worker walking at the robot) still means a hold, since a
+            worker faster than the arm walks into a retreating robot. Needs per-capsule speeds
             (:attr:`HRCState.human_capsule_speeds`); 0 disables it.
         worker_zone_lo, worker_zone_hi: the box a worker may be anywhere in when the skeleton is
             stale or missing (world metres); the default covers the robot's whole workspace, so a
@@ -296,11 +297,13 @@ class SeparationLimit:
         v_full = self.beta_pos_m / self.control_dt_s
         worst = (math.inf, 1.0, gap0, human_speed_bound(cfg, gap0, state.human_speed_mps), 0.0)
         warning = retreat = False
+        # within C + Z_d + Z_r the worker may already touch the arm: no backing off there, only a hold
+        sensed = cfg.intrusion_m + cfg.human_uncertainty_m + cfg.robot_uncertainty_m
         for gap, v_h, v_r in terms:
             allowed = max_safe_speed(cfg, gap, v_h)
             if allowed >= cfg.stop_speed_mps:
                 scale = 1.0 if v_r <= allowed else allowed / v_r  # moving away (v_r <= 0) is not limited
-            elif (v_r <= -RETREAT_MIN_MPS and gap > 0.0 and not action.stop
+            elif (v_r <= -RETREAT_MIN_MPS and gap > sensed and not action.stop
                   and v_h - cfg.speed_margin_mps <= cfg.retreat_human_speed_mps):
                 scale, retreat = 1.0, True  # backing off a slow capsule from inside its protective distance
             else:
