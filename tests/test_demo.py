@@ -65,13 +65,15 @@ def test_the_loop_metrics_count_edges_not_messages() -> None:
 
     m = demo.LoopMetrics()
     for i, (stop, coll, d) in enumerate([(False, False, 0.5), (True, False, 0.1), (True, False, 0.08),
-                                         (False, False, 0.3), (True, True, 0.0), (False, False, 0.4)]):  # fmt: skip
+                                         (False, False, 0.3), (True, True, 0.0), (False, False, 0.4),
+                                         (False, True, 0.0), (False, True, 0.0), (False, False, 0.3)]):  # fmt: skip
         m.safety(i, s.SafetyState(t_ns=1, d_rh=d, d_ro=0.2, separation_limit=0.1, alert="info",
                                   protective_stop=stop, collision=coll))  # fmt: skip
     for c in ("idle", "mpc", "mpc", "protective_stop", "mpc", "ppo", "ppo", "protective_stop", "mpc"):
         m.plan(0, s.Plan(t_ns=1, controller=c, waypoints=(), horizon_s=0.0))
     out = m.summary()
-    assert out["protective_stops"] == 2 and out["collisions"] == 1 and out["min_separation_m"] == 0.0
+    assert out["protective_stops"] == 2 and out["min_separation_m"] == 0.0
+    assert out["collisions"] == 1 and out["contacts_while_stopped"] == 1  # moving robot vs held robot
     assert out["controller_switches"] == 2  # mpc -> ppo -> mpc; holding in between is no switch
     assert out["latency_ms"]["keypoints_to_skeleton"] == {"p50": None, "p99": None, "n": 0}
 

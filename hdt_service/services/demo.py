@@ -12,9 +12,11 @@ Ctrl-C; ``live`` keeps running until then).
 
 ``<out>/summary.json`` = ``{"task_result", "collisions", "min_separation_m", "controller_switches",
 "protective_stops", "latency_ms": {stage: {"p50", "p99", "n"}}, "loop": {...}, "run": {...}, "lifters":
-{...}}`` beside ``live.rrd`` (the Rerun recording), ``services.log`` (every service's log, prefixed),
-``twin_snapshot.json`` and ``summary.md``. With ``lifters``, every shipped lifter is also scored offline
-on the bundled synthetic sample (:func:`evaluate_lifters`, ``<out>/eval/``).
+{...}}`` (``collisions``: contacts with a moving robot, as in the evaluation tables; the worker touching
+the arm in a protective stop is ``loop.contacts_while_stopped``) beside ``live.rrd`` (the Rerun
+recording), ``services.log`` (every service's log, prefixed), ``twin_snapshot.json`` and ``summary.md``.
+With ``lifters``, every shipped lifter is also scored offline on the bundled synthetic sample
+(:func:`evaluate_lifters`, ``<out>/eval/``).
 
 Before any of it, the router's port is checked (:func:`hub_settings`).
 """
@@ -176,12 +178,13 @@ class LoopMetrics:
         self.first_skeleton_ns: int | None = None
         self.min_separation_m: float | None = None
         self.last_d_rh: float | None = None
-        self.collisions = 0
+        self.collisions = 0  # contacts with a moving robot (the project's collision)
+        self.contacts_while_stopped = 0  # the worker touching the arm in a protective stop (ISO/TS 15066 allows it)
         self.protective_stops = 0
         self.controller_switches = 0
         self.human_contacts = 0
         self.controllers: dict[str, int] = {}
-        self._stop = self._collision = self._contact = False
+        self._stop = self._collision = self._contact = self._stopped_contact = False
         self._controller: str | None = None
 
     def keypoints(self, t_recv: int, msg) -> None:
@@ -236,8 +239,10 @@ class LoopMetrics:
                 self.min_separation_m = msg.d_rh if self.min_separation_m is None else min(self.min_separation_m,
                                                                                             msg.d_rh)  # fmt: skip
             self.protective_stops += msg.protective_stop and not self._stop
-            self.collisions += msg.collision and not self._collision
-            self._stop, self._collision = msg.protective_stop, msg.collision
+            moving, stopped = msg.collision and not msg.protective_stop, msg.collision and msg.protective_stop
+            self.collisions += moving and not self._collision
+            self.contacts_while_stopped += stopped and not self._stopped_contact
+            self._stop, self._collision, self._stopped_contact = msg.protective_stop, moving, stopped
 
     def plan(self, t_recv: int, msg) -> None:
         with self.lock:
@@ -266,7 +271,8 @@ class LoopMetrics:
             else:
                 lat[stage] = {"p50": None, "p99": None, "n": 0}
         with self.lock:
-            return {"collisions": self.collisions, "min_separation_m": None if self.min_separation_m is None
+            return {"collisions": self.collisions, "contacts_while_stopped": self.contacts_while_stopped,
+                    "min_separation_m": None if self.min_separation_m is None
                     else round(float(self.min_separation_m), 4), "controller_switches": self.controller_switches,
                     "protective_stops": self.protective_stops, "latency_ms": lat, "human_contacts": self.human_contacts,
                     "messages": dict(self.counts), "plan_controllers": dict(self.controllers)}  # fmt: skip
