@@ -3,6 +3,7 @@ continuous interval, 50 Hz; a round trip through the project's own recorder (``c
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -102,6 +103,7 @@ def test_a_replayed_clip_recorded_by_the_recorder_comes_back_as_the_same_clip(tm
                             "--wait", "15"], child_env(port, listen=False))  # fmt: skip
             _o, err = player.communicate(timeout=60)
             assert player.returncode == 0, err
+            time.sleep(1.0)  # the gap itself: a quick second process start would leave less than from-recording's 0.5 s
         _o, err = recorder.communicate(timeout=30)
         assert recorder.returncode == 0, err
     res = CliRunner().invoke(app, ["data", "from-recording", str(rec), "--out", str(out)])
