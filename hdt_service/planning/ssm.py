@@ -17,8 +17,11 @@ speed *towards* the worker, as ISO/TS 15066 defines it: the velocity of the robo
 the worker (through the arm's Jacobian, not only the TCP's) and of the TCP, projected on the
 direction to the worker. Outside the protective distance of a standing robot, a step that moves
 away is not limited and a step towards the worker is scaled down to the safe speed; inside it
-(allowed speed below ``stop_speed_mps``) the robot is held whatever it was told (a protective
-stop: a robot that backs off from a worker who is faster than it still moves into the contact). A stale or
+(allowed speed below ``stop_speed_mps``) the robot is held (a protective stop: a robot that backs
+off from a worker who is faster than it still moves into the contact). With per-capsule speeds in
+the state (:attr:`HRCState.human_capsule_speeds`) this is done for each of the worker's capsules
+with its own gap and speed, the tightest deciding, and a step that backs off a slow capsule is let
+through from inside its protective distance (:attr:`SSMConfig.retreat_human_speed_mps`). A stale or
 missing skeleton counts as a worker at the closest point of the worker zone (by default the
 whole workspace: a protective stop).
 
@@ -312,6 +315,7 @@ class SeparationLimit:
             if (scale, allowed) < (worst[1], worst[0]):
                 worst = (allowed, scale, gap, v_h, v_r)
         allowed, scale, gap, v_h, v_r = worst
+        v_r = max(v_r, 0.0)  # reported as the approach speed: moving away approaches at 0
         s_p = protective_distance(cfg, v_r, v_h)
         if scale == 0.0:
             return SafetyDecision(gap, v_h, v_r, allowed, s_p, 0.0, True, "stop",
