@@ -90,7 +90,8 @@ def test_hdt_demo_headless_runs_the_whole_loop_and_writes_the_summary(tmp_path) 
                                  "protective_stops", "latency_ms"]  # fmt: skip
     assert summary["task_result"] == "succeeded", (summary, (out / "services.log").read_text()[-3000:])
     assert summary["collisions"] == 0
-    assert 0.0 < summary["min_separation_m"] < 0.5  # the worker came close, and nothing touched
+    # the worker came close; it may touch the held arm (counted apart), never a moving one (collisions above)
+    assert 0.0 <= summary["min_separation_m"] < 0.5
     assert isinstance(summary["controller_switches"], int) and isinstance(summary["protective_stops"], int)
     for stage in demo.STAGES:
         lat = summary["latency_ms"][stage]

@@ -111,7 +111,8 @@ def test_hdt_up_runs_the_services_restarts_a_killed_one_and_stops_all_on_sigterm
         watcher = bus.watch_alive()
         assert wait_for(lambda: {"twin", "simtwin", "api"} <= set(watcher.services()), 60), (watcher.services(),
                                                                                                text())  # fmt: skip
-        assert re.search(r"^simtwin +\| .*simtwin up: cell cell0", text(), re.M), text()
+        # the token can be up before the service's log line has passed through hdt up's prefixer
+        assert wait_for(lambda: re.search(r"^simtwin +\| .*simtwin up: cell cell0", text(), re.M), 15), text()
         assert f"dashboard: http://127.0.0.1:{api_port}/#token=" in text()
         # the containers' health check: a service's token on the bus, the API's /readyz
         health_env = {**env, "HDT_ZENOH_MODE": "client", "HDT_ZENOH_CONNECT": f"tcp/127.0.0.1:{port}",

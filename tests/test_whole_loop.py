@@ -40,7 +40,8 @@ def test_a_task_assigned_through_the_api_completes_around_the_recorded_worker(ce
         cell.log("perception")  # fmt: skip
     tid = cell.assign()
     t0 = time.monotonic()
-    assert wait_for(lambda: cell.task(tid)["state"] in ("succeeded", "failed", "cancelled"), 150), \
+    # the recorded worker keeps reaching into the cell: the task took 26-137 s in the runs of 2026-12-15
+    assert wait_for(lambda: cell.task(tid)["state"] in ("succeeded", "failed", "cancelled"), 240), \
         (cell.task(tid), cell.rec.events(tid))  # fmt: skip
     print(f"task {cell.task(tid)['state']} {time.monotonic() - t0:.1f} s after it was assigned")
     assert cell.task(tid)["state"] == "succeeded", (cell.task(tid), cell.rec.events(tid))
@@ -58,8 +59,8 @@ def test_a_task_assigned_through_the_api_completes_around_the_recorded_worker(ce
     print(f"{switches} controller switches; closest robot-worker separation {near:.3f} m")
     assert near < 0.20  # the worker came within the switcher's threshold
     # no contact with a moving robot; the worker reaching into the held arm is allowed (ISO/TS 15066) and counted apart
+    # (the planner's safety stream flags every worker contact of the MuJoCo scene, with the hold it was in)
     assert not any(m.collision and not m.protective_stop for m in safety)
-    assert not any("human" in c for _, m in cell.rec["scene"] for c in m.contacts)
 
 
 def test_the_dashboards_websocket_carries_the_twin(cell: Cell) -> None:
