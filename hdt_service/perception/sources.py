@@ -35,6 +35,7 @@ import math
 import re
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -84,7 +85,7 @@ def natural_key(text: str) -> list[object]:
     return [int(c) if c.isdigit() else c.lower() for c in re.split(r"(\d+)", text)]
 
 
-class FrameSource:
+class FrameSource(ABC):
     """Base of every source: iterate it for :class:`SourceFrame` objects, in frame order.
 
     Attributes:
@@ -99,8 +100,9 @@ class FrameSource:
     def __init__(self) -> None:
         self.skipped: Counter[str] = Counter()
 
+    @abstractmethod
     def __iter__(self) -> Iterator[SourceFrame]:
-        raise NotImplementedError
+        """The source's frames, in order (a file source ends; a live one does not)."""
 
     def describe(self) -> str:
         """One line for the start-up log."""
