@@ -124,3 +124,12 @@ def test_latencies_pair_messages_by_arrival_time_not_by_handling_order() -> None
     assert lat["skeleton_to_command"].tolist() == [2.0]  # 104 -> the command at 106, not 95 or 130
     assert lat["keypoints_to_command"].tolist() == [6.0]
     assert lat["command_to_state"].tolist() == [15.0, 4.0]  # 95 -> 110, 106 -> 110; 130 has no state after it
+    # a skeleton before the planner's first command is not paired with it (no command was due yet)
+    m2 = demo.LoopMetrics()
+    m2.skeleton(20 * ms, sk)  # perception streams before the task: no command is due
+    for t_skel, t_cmd in ((60, 61), (104, 106)):
+        m2.command(t_cmd * ms, cmd)
+        m2.skeleton(t_skel * ms, sk)
+    lat2 = m2.latencies_ms()
+    assert lat2["skeleton_to_command"].tolist() == [2.0]  # 60 arrived before the first command (61) too
+    assert lat2["keypoints_to_skeleton"].tolist() == [-80.0, -40.0, 4.0]

@@ -164,7 +164,8 @@ class LoopMetrics:
 
     Latencies pair messages by their arrival times (stamped on Zenoh's thread when a sample arrives), not by
     the order the subscriptions' worker threads handle them in, which differs between streams on a busy
-    machine: a skeleton's arrival with the first command arriving at or after it, and so on.
+    machine: a skeleton's arrival with the first command arriving at or after it, and so on. The
+    command stages count the skeletons that arrive after the first command (the loop closed).
     """
 
     def __init__(self) -> None:
@@ -224,9 +225,12 @@ class LoopMetrics:
             return sorted_after[i[ok]], ok
 
         out = {"keypoints_to_skeleton": (skel - frame) / 1e6}
-        c_next, ok = next_after(skel, cmd)
-        out["skeleton_to_command"] = (c_next - skel[ok]) / 1e6
-        out["keypoints_to_command"] = (c_next - frame[ok]) / 1e6
+        # Only skeletons that arrive once the planner commands: before the task is assigned perception
+        # already streams but no command follows, and the first command would be paired with seconds-old skeletons.
+        live = skel >= cmd[0] if len(cmd) else np.zeros(len(skel), dtype=bool)
+        c_next, ok = next_after(skel[live], cmd)
+        out["skeleton_to_command"] = (c_next - skel[live][ok]) / 1e6
+        out["keypoints_to_command"] = (c_next - frame[live][ok]) / 1e6
         s_next, ok = next_after(cmd, state)
         out["command_to_state"] = (s_next - cmd[ok]) / 1e6
         return {k: out[k] for k in STAGES}
