@@ -22,8 +22,10 @@ the capsule's travel over the horizon), to the obstacle capsules and to the benc
 The first step ``dq_0`` is the decision; it is returned as eq 15's normalised TCP step. The
 gripper follows the task stage as the scripted reference does.
 
-Why OSQP: a sparse convex QP of ~70 variables, warm-started from the shifted last solution,
-solves in well under a millisecond (DEPENDENCIES.md: 0.11 ms median for N = 10).
+The QP is dense and small (6 variables per block, one slack per separation row, about a hundred
+constraint rows) and is solved exactly by a compiled dual active-set method
+(:func:`~hdt_service.planning.qp.solve_qp`, Goldfarb-Idnani): OSQP's ADMM needed 150-400 iterations
+to its 1e-4 tolerance here and stopped short of it at the iteration cap in one decision in 25.
 """
 
 from __future__ import annotations
@@ -31,11 +33,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import osqp
 import pinocchio as pin
-from scipy import sparse
+from numba import njit
 
 from hdt_service.planning.controller import Action
+from hdt_service.planning.qp import solve_qp
 from hdt_service.planning.reference import GRASP_FRACTION, REGRASP_FRACTION
 from hdt_service.planning.ssm import SSMConfig, protective_distance
 from hdt_service.sim.distance import capsule_distance_matrix
@@ -156,8 +158,8 @@ class MPCController:
         self.closed = False
         self._R_cmd: np.ndarray | None = None  # the orientation the robot is commanded to (see _keep_clear)
         self._last_dq = np.zeros(6)
-        self._warm: np.ndarray | None = None
-        self._solver = None  # a new episode: no warm start from the last one
+        self._warm: np.ndarray | None = None  # the last solution (the predicted path)
+        self._d_ro_now: float | None = None  # d_ro at the decision's joints, from its separation rows
         self._prev_target: np.ndarray | None = None
         self._prev_t: float | None = None
         self.last_solve_status = ""
@@ -214,53 +216,43 @@ class MPCController:
         J6 = r.tcp_jacobian()
         return r.tcp_pos.copy(), r.tcp_rot.copy(), J6[:3].copy(), J6[3:].copy(), r.segments.copy()
 
-    def _separation_rows(self, state: HRCState, segs: np.ndarray) -> list[tuple[np.ndarray, float, float]]:
-        """Linearised separation rows ``(a (6,), gap, growth per step)``: gap + a.(q_k - q) >= margin + (k-1) growth."""
-        r, cfg = self.robot, self.cfg
-        rad = r.capsule_radii
-        rows: list[tuple[np.ndarray, float, float]] = []
-        n_obs = len(self.obstacles.radii)
-        groups = [(self.obstacles.segments, self.obstacles.radii, np.full(n_obs, cfg.obstacle_margin_m),
-                   np.zeros(n_obs))]
+    def _separation_rows(self, state: HRCState, segs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """Linearised separation rows: ``gap + a.(q_k - q) >= margin + (k-1) growth``.
+
+        Returns ``(a (r, 6), gap - margin (r,), growth (r,), d_ro)``: per row the joint Jacobian of the
+        pair's unit normal (at the last ``forward``, which is at ``q``), the gap beyond the margin
+        (metres) and the margin's growth per step, for the closest ``max_pairs`` robot capsules to the
+        obstacles, to the worker and (both ends) to the bench, pairs within ``influence_m`` (plus the
+        worker capsule's travel over the horizon); and the robot's gap to the obstacles and the bench at
+        ``q`` (``measure_separations``' d_ro without a worker), for :meth:`_keep_clear`. The pairs are
+        chosen and their rows built in one compiled pass per kind: a dozen numpy calls per pair cost
+        more than the QP's solve.
+        """
+        r, cfg, obst = self.robot, self.cfg, self.obstacles
+        rad, J, cols = r.capsule_radii, r.data.J, self._capsule_cols  # data.J: Jacobians at q, world frame
+        m = self._m_max
+        a, gap, grow = np.empty((m, 6)), np.empty(m), np.empty(m)
+        gaps, s_, t_ = capsule_distance_matrix(segs, rad, obst.segments, obst.radii)
+        d_ro = float(gaps.min()) if gaps.size else np.inf
+        count = _pair_rows(segs, obst.segments, gaps, s_, t_, self._obstacle_margins, np.zeros(len(obst.radii)),
+                           cfg.max_pairs, cfg.influence_m, cfg.horizon, J, cols, a, gap, grow, 0)
         if state.human_fresh and state.human_capsules is not None and len(state.human_capsules):
-            caps = state.human_capsules
+            caps = np.ascontiguousarray(state.human_capsules, dtype=np.float64)
             # each capsule's tracked speed plus the limit's margin; where untracked (NaN) the default speed:
             # the limit holds the arm then anyway, and ISO 13855's 2 m/s would send the plan off the bench
-            v_cap = self._capsule_speeds(state, len(caps))
-            v_h = np.where(np.isfinite(v_cap), np.nan_to_num(v_cap) + cfg.ssm.speed_margin_mps, cfg.human_speed_mps)
-            margin = np.array([protective_distance(cfg.ssm, 0.0, float(v)) for v in v_h])
+            v_h = self._capsule_speeds(state, len(caps)) + cfg.ssm.speed_margin_mps
+            v_h[~np.isfinite(v_h)] = cfg.human_speed_mps
+            margin = protective_distance(cfg.ssm, 0.0, v_h) + cfg.human_margin_m
             growth = v_h * self.dt  # the travel per step beyond the first (S_p(0) holds the reaction time's)
-            groups.append((caps, np.tile(HUMAN_RADII, len(caps) // len(HUMAN_RADII)), margin + cfg.human_margin_m,
-                           growth))
-        for other, orad, margins, growths in groups:
-            gaps, s_, t_ = capsule_distance_matrix(segs, rad, other, orad)
-            best = gaps.min(axis=1)
-            for i in np.argsort(best)[: cfg.max_pairs]:
-                j = int(np.argmin(gaps[i]))
-                margin, growth = float(margins[j]), float(growths[j])
-                if gaps[i, j] > cfg.influence_m + growth * cfg.horizon:
-                    continue
-                pa = segs[i, 0] + s_[i, j] * (segs[i, 1] - segs[i, 0])
-                pb = other[j, 0] + t_[i, j] * (other[j, 1] - other[j, 0])
-                n = pa - pb
-                norm = float(np.linalg.norm(n))
-                if norm < 1e-9:
-                    continue
-                n /= norm
-                rows.append((n @ self.robot.point_jacobian(int(i), pa), float(gaps[i, j]) - margin, growth))
-        plane = self.obstacles.plane_z
-        if plane is not None:
+            gaps, s_, t_ = capsule_distance_matrix(segs, rad, caps, np.tile(HUMAN_RADII, len(caps) // len(HUMAN_RADII)))
+            count = _pair_rows(segs, caps, gaps, s_, t_, margin, growth, cfg.max_pairs, cfg.influence_m, cfg.horizon,
+                               J, cols, a, gap, grow, count)
+        if obst.plane_z is not None:
             # both ends of every low capsule: a capsule turning about its middle lowers one end
-            low = r.plane_capsules
-            zs = segs[low, :, 2] - rad[low, None] - plane
-            for k in np.argsort(zs.min(axis=1))[: cfg.max_pairs]:
-                i = int(low[k])
-                for e in range(2):
-                    if zs[k, e] > cfg.influence_m:
-                        continue
-                    rows.append((self.robot.point_jacobian(i, segs[i, e])[2], float(zs[k, e]) - cfg.obstacle_margin_m,
-                                 0.0))
-        return rows
+            count, d_plane = _plane_rows(segs, rad, r.plane_capsules, float(obst.plane_z), cfg.obstacle_margin_m,
+                                         cfg.max_pairs, cfg.influence_m, J, cols, a, gap, grow, count)
+            d_ro = min(d_ro, d_plane)
+        return a[:count], gap[:count], grow[:count], d_ro
 
     @staticmethod
     def _capsule_speeds(state: HRCState, n: int) -> np.ndarray:
@@ -287,7 +279,8 @@ class MPCController:
         p, R, Jp, Jw, segs = self._kinematics(q)
         e_rot = pin.log3(_DOWN @ R.T)
         rows = self._separation_rows(state, segs)
-        dq = self._solve(q, p, Jp, Jw, e_rot, goal, v_goal, rows, n, dt)
+        self._d_ro_now = rows[3]
+        dq = self._solve(q, p, Jp, Jw, e_rot, goal, v_goal, rows[:3], n, dt)
         self._last_dq = dq
         self.predicted_tcp = self._predict(p, Jp)
         dp, dw = Jp @ dq, Jw @ dq
@@ -308,7 +301,8 @@ class MPCController:
         if self._R_cmd is None:
             self._R_cmd = R.copy()  # the env starts its commanded orientation at the pose reached
         self._R_before = self._R_cmd
-        now = measure_separations(r, q, (), self.obstacles).d_ro
+        now = self._d_ro_now if self._d_ro_now is not None else measure_separations(r, q, (), self.obstacles).d_ro
+        self._d_ro_now = None  # a reclear's q is not the decision's
         need = min(now, KEEP_CLEAR_M)  # never closer than this, and never closer than now once inside it
         for scale in (1.0, 0.5, 0.25, 0.0):
             d = delta * scale
@@ -342,96 +336,155 @@ class MPCController:
         return p + dq_k @ Jp.T
 
     def _setup_qp(self) -> None:
-        """The QP's fixed sparsity pattern, so one OSQP solver is set up once and only updated per decision.
+        """The parts of the QP that do not change between decisions (move blocking and the constant rows).
 
-        OSQP's ``update`` keeps the factorisation's symbolic part and the warm start (primal and dual),
-        but only for an unchanged pattern: the separation rows are therefore padded to
-        :attr:`_m_max` (unused rows get a zero row and no lower bound, and their slack settles at 0).
-        A fresh ``setup`` per decision cost more than the solve itself.
+        With ``C`` the step counts of :meth:`_setup_blocks` ((N, nb): steps of block b before step k),
+        ``q_k - q = (C_k kron I_6) z``, so the TCP rows are ``C kron J_p`` and the position cost's
+        Hessian ``(C^T C) kron (J_p^T J_p)``: built from 6 x 6 blocks, never from the (6N, 6nb) map.
         """
         nb, kc = len(self._blocks), len(self._checks)
         nz = 6 * nb
-        m = self._m_max = 4 * self.cfg.max_pairs  # obstacles, worker, and both ends of the bench's capsules
-        nv = nz + m
-        P_mask = np.zeros((nv, nv), dtype=bool)
-        P_mask[:nz, :nz] = np.triu(np.ones((nz, nz), dtype=bool))
-        P_mask[nz:, nz:] = np.eye(m, dtype=bool)
-        top = np.vstack([self._Sk_check, np.eye(nz), self._Db])
-        n_top = len(top)
-        self._row_jp = slice(n_top, n_top + 3 * kc)
-        self._row_sep = slice(n_top + 3 * kc, n_top + 3 * kc + kc * m)
-        A = np.zeros((n_top + 3 * kc + kc * m + m, nv))
-        A[:n_top, :nz] = top
-        A[self._row_sep, nz:] = np.tile(np.eye(m), (kc, 1))
-        A[self._row_sep.stop:, nz:] = np.eye(m)
-        A_mask = A != 0
-        A_mask[self._row_jp, :nz] = True
-        A_mask[self._row_sep, :nz] = True
-        self._A = A  # the constant blocks stay; the kinematic rows are written per decision
-
-        def index(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            csc = sparse.csc_matrix(mask.astype(np.float64))
-            return csc.indices.copy(), np.repeat(np.arange(mask.shape[1]), np.diff(csc.indptr))
-
-        self._P_idx, self._A_idx = index(P_mask), index(A_mask)
-        self._P_mask, self._A_mask = P_mask, A_mask
-        self._solver: osqp.OSQP | None = None
+        counts = self._Sk[::6, ::6]  # (N, nb)
+        self._counts = counts
+        self._counts_check = counts[self._checks - 1]  # (kc, nb)
+        self._CtC = counts.T @ counts
+        self._count_sum = counts.sum(axis=0)  # (nb,)
+        self._top = np.vstack([self._Sk_check, np.eye(nz), self._Db])  # joint limits, speed, acceleration
+        r, dt = self.robot, self.dt
+        self._v_step = np.tile(r.v_max * dt, nb)  # |z_b| per block step, rad
+        self._a_step = self.cfg.a_max_rad_s2 * dt * dt * self._block_len_rep  # |z_b - z_(b-1)|, rad
+        self._R_diag = 2.0 * self.cfg.r_joint * np.diag(self._block_len_rep)
+        # which joints move each capsule (those up to the one it rides on; none for the base): (K, 6) 0/1
+        cap_joint = np.asarray(r._cap_joint)
+        self._capsule_cols = (np.arange(6)[None, :] < cap_joint[:, None]).astype(np.float64)
+        self._m_max = 4 * self.cfg.max_pairs  # obstacles, worker, and both ends of the bench's capsules
+        self._obstacle_margins = np.full(len(self.obstacles.radii), self.cfg.obstacle_margin_m)
+        self._n_top, self._kc, self._nz = len(self._top), kc, nz
 
     def _solve(self, q, p, Jp, Jw, e_rot, goal, v_goal, rows, n, dt) -> np.ndarray:
+        """The QP of the module docstring at joints ``q``; returns the first joint step (6,) radians."""
         cfg, r = self.cfg, self.robot
-        nb, m = len(self._blocks), self._m_max
-        rows = rows[:m]
-        used = len(rows)
-        nz = 6 * nb
-        S, Sc = self._Sk, self._Sk_check  # (6N, 6nb) and the rows of the checked steps
-        JpS = np.einsum("ij,kjl->kil", Jp, S.reshape(n, 6, nz)).reshape(3 * n, nz)
-        JwS = np.einsum("ij,kjl->kil", Jw, S.reshape(n, 6, nz)).reshape(3 * n, nz)
+        a_rows, gap, growth = rows
+        m = len(gap)  # separation rows, one slack each
+        kc, nz, n_top = self._kc, self._nz, self._n_top
+        C, Cc = self._counts, self._counts_check
+        nv = nz + m
+        H = np.zeros((nv, nv))
+        K = 2.0 * (cfg.q_pos * Jp.T @ Jp + cfg.w_rot * Jw.T @ Jw)
+        H[:nz, :nz] = np.kron(self._CtC, K) + self._R_diag
+        H[nz:, nz:] = 2.0 * cfg.slack_weight * np.eye(m)
         steps = np.arange(1, n + 1)[:, None]
-        ref = (goal - p + v_goal * steps * dt).ravel()
-        P = np.zeros((nz + m, nz + m))
-        P[:nz, :nz] = 2.0 * (cfg.q_pos * JpS.T @ JpS + cfg.w_rot * JwS.T @ JwS
-                             + cfg.r_joint * np.diag(np.repeat(self._block_len, 6)))
-        P[nz:, nz:] = 2.0 * cfg.slack_weight * np.eye(m)
-        c = np.concatenate([-2.0 * (cfg.q_pos * JpS.T @ ref + cfg.w_rot * JwS.T @ np.tile(e_rot, n)),
-                            np.full(m, cfg.slack_weight)])
-        kc = len(self._checks)
-        A = self._A
-        A[self._row_jp, :nz] = np.einsum("ij,kjl->kil", Jp, Sc.reshape(kc, 6, nz)).reshape(3 * kc, nz)
-        a_rows = np.zeros((m, 6))
-        need = np.full((kc, m), -np.inf)  # padded rows: no lower bound
-        if used:
-            a_rows[:used] = [a for a, _, _ in rows]
-            gap = np.array([g for _, g, _ in rows])
-            growth = np.array([gr for _, _, gr in rows])
-            need[:, :used] = -gap[None, :] + growth[None, :] * (self._checks[:, None] - 1)
-        A[self._row_sep, :nz] = np.einsum("ij,kjl->kil", a_rows, Sc.reshape(kc, 6, nz)).reshape(kc * m, nz)
-        a_step = cfg.a_max_rad_s2 * dt * dt
+        ref = goal - p + v_goal * steps * dt  # (N, 3) the target relative to the TCP now
+        c = np.empty(nv)
+        c[:nz] = -2.0 * (cfg.q_pos * (C.T @ ref) @ Jp + cfg.w_rot * np.outer(self._count_sum, e_rot @ Jw)).ravel()
+        c[nz:] = cfg.slack_weight
+        # rows: joint limits, speed, acceleration (constant); TCP box; separations (+ slack); slack >= 0
+        A = np.zeros((n_top + 3 * kc + kc * m + m, nv))
+        A[:n_top, :nz] = self._top
+        A[n_top:n_top + 3 * kc, :nz] = (Cc[:, None, :, None] * Jp[None, :, None, :]).reshape(3 * kc, nz)
+        sep = n_top + 3 * kc
+        A[sep:sep + kc * m, :nz] = (Cc[:, None, :, None] * a_rows[None, :, None, :]).reshape(kc * m, nz)
+        A[sep:sep + kc * m, nz:] = np.tile(np.eye(m), (kc, 1))
+        A[sep + kc * m:, nz:] = np.eye(m)
+        need = -gap[None, :] + growth[None, :] * (self._checks[:, None] - 1)  # (kc, m)
         first = np.zeros(nz)
         first[:6] = self._last_dq
         ws_lo, ws_hi = np.asarray(self.env.workspace_lo), np.asarray(self.env.workspace_hi)
-        lo = np.concatenate([np.tile(r.q_lower - q, kc), -np.tile(r.v_max * dt, nb),
-                             first - a_step * self._block_len_rep, np.tile(ws_lo - p, kc), need.ravel(), np.zeros(m)])
-        hi = np.concatenate([np.tile(r.q_upper - q, kc), np.tile(r.v_max * dt, nb),
-                             first + a_step * self._block_len_rep, np.tile(ws_hi - p, kc), np.full(kc * m, np.inf),
-                             np.full(m, np.inf)])
-        Px, Ax = P[self._P_idx], A[self._A_idx]
-        solver = self._solver
-        if solver is None:
-            solver = self._solver = osqp.OSQP()
-            shape_P, shape_A = self._P_mask.shape, self._A_mask.shape
-            solver.setup(P=sparse.csc_matrix((Px, self._P_idx), shape=shape_P),
-                         q=c, A=sparse.csc_matrix((Ax, self._A_idx), shape=shape_A), l=lo, u=hi, verbose=False,
-                         warm_starting=True, polishing=False, eps_abs=1e-4, eps_rel=1e-4, max_iter=400)
-        else:
-            solver.update(q=c, l=lo, u=hi, Px=Px, Ax=Ax)
-        res = solver.solve(raise_error=False)  # an unsolved QP is handled below (stand still)
-        self.last_solve_status = str(res.info.status)
-        x = res.x
-        if x is None or not np.all(np.isfinite(x)):
+        lo = np.concatenate([np.tile(r.q_lower - q, kc), -self._v_step, first - self._a_step, np.tile(ws_lo - p, kc),
+                             need.ravel(), np.zeros(m)])
+        hi = np.concatenate([np.tile(r.q_upper - q, kc), self._v_step, first + self._a_step, np.tile(ws_hi - p, kc),
+                             np.full(kc * m + m, np.inf)])
+        res = solve_qp(H, c, A, lo, hi)
+        self.last_solve_status = res.status
+        if not res.solved:
             self._warm = None
-            self._solver = None  # start the next decision from a fresh solver, not from this failure
             return np.zeros(6)  # no solution: stand still (the separation limit decides the rest)
-        self._warm = x.copy()
-        # the solver meets its bounds to its tolerance (1e-4): clip the step onto the hard limits
+        x = res.x
+        self._warm = x
+        # the step meets its bounds to the solver's feasibility tolerance: clip it onto the hard limits
         step = np.clip(x[:6], -r.v_max * dt, r.v_max * dt)
         return np.clip(q + step, r.q_lower, r.q_upper) - q
+
+
+@njit(cache=True)
+def _normal_row(n, p, J, cols, out):  # pragma: no cover - compiled
+    """``out (6,) = n^T J(p)``: a point's velocity is ``v_O + omega x p`` (world-frame joint Jacobians J (6, 6),
+    linear part at the world origin), so the row is ``n^T J_v + (p x n)^T J_omega`` on the joints ``cols``."""
+    cx = p[1] * n[2] - p[2] * n[1]
+    cy = p[2] * n[0] - p[0] * n[2]
+    cz = p[0] * n[1] - p[1] * n[0]
+    for c in range(6):
+        out[c] = (n[0] * J[0, c] + n[1] * J[1, c] + n[2] * J[2, c] + cx * J[3, c] + cy * J[4, c]
+                  + cz * J[5, c]) * cols[c]
+
+
+@njit(cache=True)
+def _pair_rows(segs, other, gaps, s_, t_, margins, growths, max_pairs, reach, horizon, J, cols, a, gap, grow,
+               count):  # pragma: no cover - compiled
+    """Rows for the ``max_pairs`` robot capsules closest to ``other`` (each against its closest capsule there).
+
+    ``gaps, s_, t_`` (K, M): :func:`~hdt_service.sim.distance.capsule_distance_matrix` of ``segs``
+    (K, 2, 3) and ``other`` (M, 2, 3). A pair beyond ``reach + growth * horizon`` metres is left out.
+    Writes rows ``count..`` of ``a, gap, grow``; returns the new count.
+    """
+    K, M = gaps.shape
+    if M == 0:
+        return count
+    best = np.empty(K)
+    arg = np.empty(K, dtype=np.int64)
+    for i in range(K):
+        jb = 0
+        for j in range(1, M):
+            if gaps[i, j] < gaps[i, jb]:
+                jb = j
+        arg[i], best[i] = jb, gaps[i, jb]
+    order = np.argsort(best)
+    n, pa = np.empty(3), np.empty(3)
+    for k in range(min(max_pairs, K)):
+        i = order[k]
+        j = arg[i]
+        if gaps[i, j] > reach + growths[j] * horizon:
+            continue
+        norm = 0.0
+        for c in range(3):
+            pa[c] = segs[i, 0, c] + s_[i, j] * (segs[i, 1, c] - segs[i, 0, c])
+            n[c] = pa[c] - (other[j, 0, c] + t_[i, j] * (other[j, 1, c] - other[j, 0, c]))
+            norm += n[c] * n[c]
+        norm = np.sqrt(norm)
+        if norm < 1e-9:  # axes touching: no direction to push along
+            continue
+        n /= norm
+        _normal_row(n, pa, J, cols[i], a[count])
+        gap[count], grow[count] = gaps[i, j] - margins[j], growths[j]
+        count += 1
+    return count
+
+
+@njit(cache=True)
+def _plane_rows(segs, rad, low, plane_z, margin, max_pairs, reach, J, cols, a, gap, grow,
+                count):  # pragma: no cover - compiled
+    """Rows for both ends of the ``max_pairs`` capsules of ``low`` lowest over the plane z = ``plane_z``.
+
+    An end higher than ``reach`` over the plane is left out. Writes rows ``count..``; returns the new
+    count and the lowest capsule's gap to the plane, metres.
+    """
+    L = low.shape[0]
+    zs = np.empty((L, 2))
+    zmin = np.empty(L)
+    for k in range(L):
+        i = low[k]
+        for e in range(2):
+            zs[k, e] = segs[i, e, 2] - rad[i] - plane_z
+        zmin[k] = min(zs[k, 0], zs[k, 1])
+    order = np.argsort(zmin)
+    up = np.array([0.0, 0.0, 1.0])
+    for kk in range(min(max_pairs, L)):
+        k = order[kk]
+        i = low[k]
+        for e in range(2):
+            if zs[k, e] > reach:
+                continue
+            _normal_row(up, segs[i, e], J, cols[i], a[count])
+            gap[count], grow[count] = zs[k, e] - margin, 0.0
+            count += 1
+    return count, zmin.min() if L else np.inf
