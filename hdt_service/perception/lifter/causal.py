@@ -123,6 +123,7 @@ class CausalStream:
         self._v = [torch.zeros(shape) for _ in range(2 * len(self.net.blocks))]
         self._slots = torch.arange(self.F)
         self.scale = dh**-0.5
+        self._zero = torch.zeros(1, 1, 1)  # the additive mask of the one-clip slice: nothing masked
         self._w = stream_weights(self.net)
         self.reset()
 
@@ -144,7 +145,9 @@ class CausalStream:
         # ignores key order (positions live in the tokens), so clip k only needs to know which slots
         # hold frames of its current run: those of age (t - frame) <= pos[k].
         ring = self.t % self.F
-        bias = self._bias(ring, pos)
+        # One clip (the default): it restarts with the ring, so its frames are exactly slots 0..ring and
+        # attention reads that slice, with no mask (the masked slots' weights were exact zeros).
+        bias = None if self.K == 1 else self._bias(ring, pos)
         net, w = self.net, self._w
         # Tokens of the new frame in each running clip: (A, J, C).
         h = fn.linear(kp, *w["embed"])[None] + w["pos_joint"] + w["pos_time"][pos]
@@ -182,7 +185,7 @@ class CausalStream:
         return x + fn.linear(m, *blk["fc2"])
 
     def _temporal_step(self, blk: dict[str, tuple[torch.Tensor, ...]], x: torch.Tensor, i: int, active: int,
-                       ring: int, bias: torch.Tensor) -> torch.Tensor:
+                       ring: int, bias: torch.Tensor | None) -> torch.Tensor:
         """One temporal AxisBlock for the new frame's tokens ``x (A, J, C)``, attending to cache ``i``."""
         A, J, C = x.shape
         H, F, dh = self.H, self.F, C // self.H
@@ -192,10 +195,12 @@ class CausalStream:
         vals = self._v[i][:active].view(A * J, H, F, dh)
         keys[:, :, ring] = k
         vals[:, :, ring] = v
+        keys, vals = keys.view(A * J * H, F, dh), vals.view(A * J * H, F, dh)
+        if bias is None:  # one clip: its frames are slots 0..ring
+            keys, vals, bias = keys[:, : ring + 1], vals[:, : ring + 1], self._zero
         # One query per row: mask, scale and q.k in one baddbmm beat the CPU SDPA kernel here (~5x).
-        logits = torch.baddbmm(bias, q.reshape(A * J * H, 1, dh), keys.view(A * J * H, F, dh).transpose(1, 2),
-                               alpha=self.scale)
-        a = torch.bmm(logits.softmax(dim=-1), vals.view(A * J * H, F, dh))  # (A*J*H, 1, dh)
+        logits = torch.baddbmm(bias, q.reshape(A * J * H, 1, dh), keys.transpose(1, 2), alpha=self.scale)
+        a = torch.bmm(logits.softmax(dim=-1), vals)  # (A*J*H, 1, dh)
         seq = seq + fn.linear(a.view(A * J, C), *blk["proj"])
         m = fn.gelu(fn.linear(fn.layer_norm(seq, (C,), *blk["norm2"]), *blk["fc1"]))
         seq = seq + fn.linear(m, *blk["fc2"])
