@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from hdt_service.sim.robot import ARM_LINKS, load_ur3, robot_spec
+from hdt_service.sim.robot import ARM_LINKS, _place_points, load_ur3, robot_spec
 
 
 @pytest.fixture(scope="module")
@@ -91,3 +91,29 @@ def test_position_servos_hold_the_home_pose_without_blowing_up(ur3, mj):
         mujoco.mj_step(model, data)
     assert np.isfinite(data.qpos).all()
     assert np.abs(data.qpos[:6] - ur3.home_q).max() < 0.01
+
+
+def test_compiled_chain_is_bit_identical_to_pinocchios_joint_poses(ur3):
+    # the env's observations (and the shipped policies trained on them) rest on these exact numbers
+    import pinocchio as pin
+
+    assert ur3._fk_chain is not None  # the UR3 is a chain of revolute joints about frame axes
+    rng = np.random.default_rng(0)
+    data = ur3.model.createData()
+    for q in rng.uniform(ur3.q_lower, ur3.q_upper, (200, 6)):
+        pin.forwardKinematics(ur3.model, data, q)
+        H = np.array([data.oMi[j].homogeneous for j in range(ur3.model.njoints)])
+        ur3.forward(q)
+        assert np.array_equal(ur3.segments, _place_points(H, ur3._cap_joint, ur3._cap_local))
+        Ht = H[ur3._tcp_joint]
+        assert np.array_equal(ur3.tcp_pos, Ht[:3, :3] @ ur3._tcp_p + Ht[:3, 3])
+        assert np.array_equal(ur3.tcp_rot, Ht[:3, :3] @ ur3._tcp_R)
+
+
+def test_ik_step_reuses_forward_only_at_the_same_joint_values(ur3):
+    target, down = np.array([0.30, 0.10, 0.12]), np.diag([1.0, -1.0, -1.0])
+    q = ur3.home_q + 0.1
+    ur3.forward(q)
+    fresh = ur3.ik_step(q.copy(), target, down, dt=0.1)  # a copy: equal values reuse the Jacobians
+    ur3.forward(ur3.home_q)  # another configuration in between: ik_step must recompute at q
+    assert np.array_equal(ur3.ik_step(q, target, down, dt=0.1), fresh)

@@ -139,7 +139,7 @@ class UR3:
         self._tcp_joint = tcp.parentJoint
         self._tcp_R, self._tcp_p = tcp.placement.rotation.copy(), tcp.placement.translation.copy()
         self._q_last: np.ndarray | None = None
-        self._q_ref: np.ndarray | None = None
+        self._fk_chain = _revolute_chain(self.model)
         self.plane_capsules = self._capsules_that_reach_the_bench()
         self.capsule_radii = np.array([c.radius for c in self.capsules])
         self.data = self.model.createData()
@@ -211,13 +211,18 @@ class UR3:
         """
         q = np.asarray(q, dtype=np.float64)
         self._pin.computeJointJacobians(self.model, self.data, q)
-        oMi = self.data.oMi
-        H = np.array([oMi[j].homogeneous for j in range(self.model.njoints)])
-        self.segments = _place_points(H, self._cap_joint, self._cap_local)
+        if self._fk_chain is not None:
+            # the same chain of placements in one compiled call, bit-identical to Pinocchio's data.oMi
+            # (checked in tests/test_sim_robot.py); reading oMi back joint by joint costs ~10x more
+            H, self.segments = _chain_forward(q, *self._fk_chain, self._cap_joint, self._cap_local)
+        else:
+            oMi = self.data.oMi
+            H = np.array([oMi[j].homogeneous for j in range(self.model.njoints)])
+            self.segments = _place_points(H, self._cap_joint, self._cap_local)
         Ht = H[self._tcp_joint]
         self.tcp_pos = Ht[:3, :3] @ self._tcp_p + Ht[:3, 3]
         self.tcp_rot = Ht[:3, :3] @ self._tcp_R
-        self._q_last, self._q_ref = q.copy(), q
+        self._q_last = q.copy()
 
     def tcp(self, q: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """TCP ``(position (3,) world metres, rotation (3, 3) tool->world)``; ``q=None`` reuses :meth:`forward`."""
@@ -269,8 +274,9 @@ class UR3:
         Joint limits are enforced by clipping. Reuses :meth:`forward` when it was last called at ``q``.
         """
         pin = self._pin
-        fresh = q is self._q_ref and self._q_last is not None and bool((self._q_last == q).all())
-        if not fresh:
+        # the last forward's Jacobians are those of q when it ran at the same joint values (the env's
+        # measurement at the end of one step is the IK's linearisation point of the next)
+        if self._q_last is None or not bool((self._q_last == q).all()):
             self.forward(q)
         J = pin.getFrameJacobian(self.model, self.data, self.tcp_frame, pin.LOCAL_WORLD_ALIGNED)
         e_p = p_target - self.tcp_pos
@@ -280,6 +286,74 @@ class UR3:
             err = np.concatenate([e_p, pin.log3(R_target @ self.tcp_rot.T)])
         return _dls_step(q, J, err, damping, self.v_max * (dt if dt is not None else np.inf), self.q_lower,
                          self.q_upper)
+
+
+_REVOLUTE_AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
+
+
+def _revolute_chain(model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(rotations (n, 3, 3), translations (n, 3), axis (n,), parent (n,))`` of joints 1..n, or None.
+
+    The joint placements (parent frame -> joint frame at q = 0) and each joint's rotation axis (0 x,
+    1 y, 2 z) for :func:`_chain_forward`; None when a joint is not a revolute joint about one of its
+    frame's axes (then :meth:`UR3.forward` reads Pinocchio's placements back instead).
+    """
+    n = model.njoints - 1
+    axes = [_REVOLUTE_AXES.get(model.joints[j].shortname(), -1) for j in range(1, n + 1)]
+    if min(axes, default=-1) < 0:
+        return None
+    rot = np.array([model.jointPlacements[j].rotation for j in range(1, n + 1)])
+    trans = np.array([model.jointPlacements[j].translation for j in range(1, n + 1)])
+    return rot, trans, np.array(axes, dtype=np.int64), np.array([model.parents[j] for j in range(1, n + 1)],
+                                                                 dtype=np.int64)
+
+
+@njit(cache=True)
+def _chain_forward(q, rot, trans, axis, parent, cap_joint, cap_local):  # pragma: no cover - compiled
+    """Joint poses ``H (n + 1, 4, 4)`` (0: the base) and capsule end points ``(K, 2, 3)`` world metres at ``q``.
+
+    Pinocchio's forward kinematics operation for operation: the joint placement times the joint's
+    rotation (column by column, as pinocchio's revolute transform product does), then the parent's
+    pose times that (Eigen's 3x3 products sum in index order), so the results are bit-identical.
+    """
+    n = q.shape[0]
+    H = np.zeros((n + 1, 4, 4))
+    for r in range(4):
+        H[0, r, r] = 1.0
+    R = np.empty((3, 3))
+    for i in range(n):
+        c, s = np.cos(q[i]), np.sin(q[i])
+        P = rot[i]
+        ax = axis[i]
+        for r in range(3):
+            if ax == 0:
+                R[r, 0] = P[r, 0]
+                R[r, 1] = c * P[r, 1] + s * P[r, 2]
+                R[r, 2] = c * P[r, 2] - s * P[r, 1]
+            elif ax == 1:
+                R[r, 0] = c * P[r, 0] - s * P[r, 2]
+                R[r, 1] = P[r, 1]
+                R[r, 2] = s * P[r, 0] + c * P[r, 2]
+            else:
+                R[r, 0] = c * P[r, 0] + s * P[r, 1]
+                R[r, 1] = c * P[r, 1] - s * P[r, 0]
+                R[r, 2] = P[r, 2]
+        t = trans[i]
+        out = H[i + 1]
+        out[3, 3] = 1.0
+        p = parent[i]
+        if p == 0:
+            for r in range(3):
+                for k in range(3):
+                    out[r, k] = R[r, k]
+                out[r, 3] = t[r]
+        else:
+            A = H[p]
+            for r in range(3):
+                for k in range(3):
+                    out[r, k] = A[r, 0] * R[0, k] + A[r, 1] * R[1, k] + A[r, 2] * R[2, k]
+                out[r, 3] = A[r, 3] + (A[r, 0] * t[0] + A[r, 1] * t[1] + A[r, 2] * t[2])
+    return H, _place_points(H, cap_joint, cap_local)
 
 
 @njit(cache=True)
