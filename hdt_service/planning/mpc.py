@@ -342,7 +342,7 @@ class MPCController:
         ``q_k - q = (C_k kron I_6) z``, so the TCP rows are ``C kron J_p`` and the position cost's
         Hessian ``(C^T C) kron (J_p^T J_p)``: built from 6 x 6 blocks, never from the (6N, 6nb) map.
         """
-        nb, kc = len(self._blocks), len(self._checks)
+        nb = len(self._blocks)
         nz = 6 * nb
         counts = self._Sk[::6, ::6]  # (N, nb)
         self._counts = counts
@@ -353,47 +353,23 @@ class MPCController:
         r, dt = self.robot, self.dt
         self._v_step = np.tile(r.v_max * dt, nb)  # |z_b| per block step, rad
         self._a_step = self.cfg.a_max_rad_s2 * dt * dt * self._block_len_rep  # |z_b - z_(b-1)|, rad
-        self._R_diag = 2.0 * self.cfg.r_joint * np.diag(self._block_len_rep)
+        self._r_diag = 2.0 * self.cfg.r_joint * self._block_len_rep  # R, per block variable (a block is L steps)
         # which joints move each capsule (those up to the one it rides on; none for the base): (K, 6) 0/1
         cap_joint = np.asarray(r._cap_joint)
         self._capsule_cols = (np.arange(6)[None, :] < cap_joint[:, None]).astype(np.float64)
         self._m_max = 4 * self.cfg.max_pairs  # obstacles, worker, and both ends of the bench's capsules
         self._obstacle_margins = np.full(len(self.obstacles.radii), self.cfg.obstacle_margin_m)
-        self._n_top, self._kc, self._nz = len(self._top), kc, nz
 
     def _solve(self, q, p, Jp, Jw, e_rot, goal, v_goal, rows, n, dt) -> np.ndarray:
         """The QP of the module docstring at joints ``q``; returns the first joint step (6,) radians."""
         cfg, r = self.cfg, self.robot
         a_rows, gap, growth = rows
-        m = len(gap)  # separation rows, one slack each
-        kc, nz, n_top = self._kc, self._nz, self._n_top
-        C, Cc = self._counts, self._counts_check
-        nv = nz + m
-        H = np.zeros((nv, nv))
-        K = 2.0 * (cfg.q_pos * Jp.T @ Jp + cfg.w_rot * Jw.T @ Jw)
-        H[:nz, :nz] = np.kron(self._CtC, K) + self._R_diag
-        H[nz:, nz:] = 2.0 * cfg.slack_weight * np.eye(m)
-        steps = np.arange(1, n + 1)[:, None]
-        ref = goal - p + v_goal * steps * dt  # (N, 3) the target relative to the TCP now
-        c = np.empty(nv)
-        c[:nz] = -2.0 * (cfg.q_pos * (C.T @ ref) @ Jp + cfg.w_rot * np.outer(self._count_sum, e_rot @ Jw)).ravel()
-        c[nz:] = cfg.slack_weight
-        # rows: joint limits, speed, acceleration (constant); TCP box; separations (+ slack); slack >= 0
-        A = np.zeros((n_top + 3 * kc + kc * m + m, nv))
-        A[:n_top, :nz] = self._top
-        A[n_top:n_top + 3 * kc, :nz] = (Cc[:, None, :, None] * Jp[None, :, None, :]).reshape(3 * kc, nz)
-        sep = n_top + 3 * kc
-        A[sep:sep + kc * m, :nz] = (Cc[:, None, :, None] * a_rows[None, :, None, :]).reshape(kc * m, nz)
-        A[sep:sep + kc * m, nz:] = np.tile(np.eye(m), (kc, 1))
-        A[sep + kc * m:, nz:] = np.eye(m)
-        need = -gap[None, :] + growth[None, :] * (self._checks[:, None] - 1)  # (kc, m)
-        first = np.zeros(nz)
-        first[:6] = self._last_dq
-        ws_lo, ws_hi = np.asarray(self.env.workspace_lo), np.asarray(self.env.workspace_hi)
-        lo = np.concatenate([np.tile(r.q_lower - q, kc), -self._v_step, first - self._a_step, np.tile(ws_lo - p, kc),
-                             need.ravel(), np.zeros(m)])
-        hi = np.concatenate([np.tile(r.q_upper - q, kc), self._v_step, first + self._a_step, np.tile(ws_hi - p, kc),
-                             np.full(kc * m + m, np.inf)])
+        ref = goal - p + v_goal * np.arange(1, n + 1)[:, None] * dt  # (N, 3) the target relative to the TCP now
+        H, c, A, lo, hi = _assemble_qp(
+            Jp, Jw, e_rot, ref, a_rows, gap, growth, self._last_dq, r.q_lower - q, r.q_upper - q,
+            np.asarray(self.env.workspace_lo) - p, np.asarray(self.env.workspace_hi) - p, self._counts,
+            self._counts_check, self._CtC, self._count_sum, self._r_diag, self._top, self._v_step, self._a_step,
+            self._checks.astype(np.float64), cfg.q_pos, cfg.w_rot, cfg.slack_weight)
         res = solve_qp(H, c, A, lo, hi)
         self.last_solve_status = res.status
         if not res.solved:
@@ -488,3 +464,72 @@ def _plane_rows(segs, rad, low, plane_z, margin, max_pairs, reach, J, cols, a, g
             gap[count], grow[count] = zs[k, e] - margin, 0.0
             count += 1
     return count, zmin.min() if L else np.inf
+
+
+@njit(cache=True)
+def _assemble_qp(Jp, Jw, e_rot, ref, a_rows, gap, growth, last_dq, dq_lo, dq_hi, tcp_lo, tcp_hi, C, Cc, CtC,
+                 count_sum, r_diag, top, v_step, a_step, checks, q_pos, w_rot, slack_weight):  # pragma: no cover
+    """The MPC's QP ``(H, c, A, lo, hi)`` for :func:`~hdt_service.planning.qp.solve_qp` (module docstring).
+
+    Variables: the block steps z (6 nb) and one slack per separation row (m). Rows: joint limits at
+    the checked steps (``dq_lo <= C_check z <= dq_hi``, relative to q), speed and acceleration
+    (``top``, constant), the TCP box (``tcp_lo/hi`` relative to the TCP), the separations
+    (``a.(q_k - q) + slack >= -gap + growth (k - 1)``) and ``slack >= 0``. ``C`` (N, nb) counts the steps
+    of each block before step k; ``CtC = C^T C``; ``ref`` (N, 3) the target relative to the TCP.
+    """
+    nb, kc, m = C.shape[1], Cc.shape[0], gap.shape[0]
+    nz = 6 * nb
+    nv, n_top = nz + m, top.shape[0]
+    K = 2.0 * (q_pos * Jp.T @ Jp + w_rot * Jw.T @ Jw)
+    H = np.zeros((nv, nv))
+    for a in range(nb):  # (C^T C) kron K: the TCP path's Hessian
+        for b in range(nb):
+            w = CtC[a, b]
+            for i in range(6):
+                for j in range(6):
+                    H[6 * a + i, 6 * b + j] = w * K[i, j]
+    for i in range(nz):
+        H[i, i] += r_diag[i]
+    for i in range(m):
+        H[nz + i, nz + i] = 2.0 * slack_weight
+    CtR = np.ascontiguousarray(C.T) @ ref  # (nb, 3)
+    eJw = e_rot @ Jw  # (6,)
+    c = np.empty(nv)
+    for b in range(nb):
+        for j in range(6):
+            c[6 * b + j] = -2.0 * (q_pos * (CtR[b, 0] * Jp[0, j] + CtR[b, 1] * Jp[1, j] + CtR[b, 2] * Jp[2, j])
+                                   + w_rot * count_sum[b] * eJw[j])
+    c[nz:] = slack_weight
+    rows = n_top + 3 * kc + kc * m + m
+    A = np.zeros((rows, nv))
+    lo, hi = np.empty(rows), np.full(rows, np.inf)
+    A[:n_top, :nz] = top
+    for k in range(kc):  # joint limits at the checked steps
+        lo[6 * k:6 * k + 6], hi[6 * k:6 * k + 6] = dq_lo, dq_hi
+    e = 6 * kc
+    lo[e:e + nz], hi[e:e + nz] = -v_step, v_step
+    e += nz
+    lo[e:e + nz], hi[e:e + nz] = -a_step, a_step  # the first block against the last applied step
+    lo[e:e + 6] += last_dq
+    hi[e:e + 6] += last_dq
+    e += nz
+    for k in range(kc):  # the TCP box at the checked steps
+        for d in range(3):
+            for b in range(nb):
+                for j in range(6):
+                    A[e, 6 * b + j] = Cc[k, b] * Jp[d, j]
+            lo[e], hi[e] = tcp_lo[d], tcp_hi[d]
+            e += 1
+    for k in range(kc):  # the separations at the checked steps, each with its slack
+        for i in range(m):
+            for b in range(nb):
+                for j in range(6):
+                    A[e, 6 * b + j] = Cc[k, b] * a_rows[i, j]
+            A[e, nz + i] = 1.0
+            lo[e] = -gap[i] + growth[i] * (checks[k] - 1.0)
+            e += 1
+    for i in range(m):
+        A[e, nz + i] = 1.0
+        lo[e] = 0.0
+        e += 1
+    return H, c, A, lo, hi

@@ -67,15 +67,37 @@ def _goldfarb_idnani(H, c, A, lo, hi, tol, max_iter, x):  # pragma: no cover - c
     """The dual active-set iteration; writes the optimum into ``x``, returns ``(status, iterations)``.
 
     A constraint side ``k`` is row ``k`` of ``A`` from below (``k < m``: ``a_k x - lo_k >= 0``) or
-    row ``k - m`` from above (``hi - a x >= 0``, normal ``-a``).
+    row ``k - m`` from above (``hi - a x >= 0``, normal ``-a``). ``A`` is read through its nonzeros
+    (the MPC's rows are mostly zeros), and ``J`` is kept transposed (``Jt``) so that the rotations
+    and products run along rows.
     """
     n, m = H.shape[0], A.shape[0]
     for i in range(n):  # positive pivots, or not strictly convex (the Cholesky would fail)
         if not H[i, i] > 0.0:
             return NOT_CONVEX, 0
-    L = np.linalg.cholesky(H)
-    J = np.linalg.inv(L).T  # J = L^-T: J J^T = H^-1
-    x[:] = -(J @ (J.T @ c))  # the unconstrained minimum
+    # the rows' nonzeros (CSR), which the violation scan and the products with a normal read
+    ptr = np.zeros(m + 1, dtype=np.int64)
+    for k in range(m):
+        cnt = 0
+        for j in range(n):
+            if A[k, j] != 0.0:
+                cnt += 1
+        ptr[k + 1] = ptr[k] + cnt
+    col = np.empty(ptr[m], dtype=np.int64)
+    val = np.empty(ptr[m])
+    for k in range(m):
+        e = ptr[k]
+        for j in range(n):
+            if A[k, j] != 0.0:
+                col[e], val[e] = j, A[k, j]
+                e += 1
+    Jt = np.linalg.inv(np.linalg.cholesky(H))  # J = L^-T (J J^T = H^-1), stored as its transpose L^-1
+    w = Jt @ c
+    for i in range(n):  # the unconstrained minimum -J J^T c
+        s = 0.0
+        for j in range(n):
+            s += Jt[j, i] * w[j]
+        x[i] = -s
     R = np.zeros((n, n))
     u = np.zeros(n)  # multipliers of the active sides
     active = np.full(n, -1)
@@ -83,7 +105,6 @@ def _goldfarb_idnani(H, c, A, lo, hi, tol, max_iter, x):  # pragma: no cover - c
     d = np.empty(n)
     z = np.empty(n)
     r = np.empty(n)
-    normal = np.empty(n)
     q = 0
     it = 0
     while True:
@@ -91,8 +112,8 @@ def _goldfarb_idnani(H, c, A, lo, hi, tol, max_iter, x):  # pragma: no cover - c
         worst, ip = -tol, -1
         for k in range(m):
             s = 0.0
-            for j in range(n):
-                s += A[k, j] * x[j]
+            for e in range(ptr[k], ptr[k + 1]):
+                s += val[e] * x[col[e]]
             if not is_active[k] and s - lo[k] < worst:
                 worst, ip = s - lo[k], k
             if not is_active[m + k] and hi[k] - s < worst:
@@ -101,28 +122,25 @@ def _goldfarb_idnani(H, c, A, lo, hi, tol, max_iter, x):  # pragma: no cover - c
             return SOLVED, it
         row = ip if ip < m else ip - m
         sign = 1.0 if ip < m else -1.0
-        for j in range(n):
-            normal[j] = sign * A[row, j]
         viol = worst
         u_new = 0.0
         while True:  # step towards meeting side ip, dropping sides whose multiplier reaches 0
             it += 1
             if it > max_iter:
                 return MAX_ITER, it
-            for i in range(n):
+            for i in range(n):  # d = J^T normal
                 s = 0.0
-                for j in range(n):
-                    s += J[j, i] * normal[j]
-                d[i] = s
-            zn = 0.0
-            for i in range(n):
-                s = 0.0
-                for j in range(q, n):
-                    s += J[i, j] * d[j]
-                z[i] = s
+                for e in range(ptr[row], ptr[row + 1]):
+                    s += Jt[i, col[e]] * val[e]
+                d[i] = sign * s
+            z[:] = 0.0  # z = J[:, q:] d[q:], the primal step direction
+            zn = 0.0  # z . normal = |d[q:]|^2
             for j in range(q, n):
-                zn += d[j] * d[j]  # z . normal = |d[q:]|^2
-            for i in range(q - 1, -1, -1):  # R[:q, :q] r = d[:q]
+                dj = d[j]
+                zn += dj * dj
+                for i in range(n):
+                    z[i] += Jt[j, i] * dj
+            for i in range(q - 1, -1, -1):  # R[:q, :q] r = d[:q], the dual step direction
                 s = d[i]
                 for j in range(i + 1, q):
                     s -= R[i, j] * r[j]
@@ -149,8 +167,8 @@ def _goldfarb_idnani(H, c, A, lo, hi, tol, max_iter, x):  # pragma: no cover - c
                     cc, ss = d[j - 1] / h, d[j] / h
                     d[j - 1], d[j] = h, 0.0
                     for k in range(n):
-                        a, b = J[k, j - 1], J[k, j]
-                        J[k, j - 1], J[k, j] = cc * a + ss * b, ss * a - cc * b
+                        a, b = Jt[j - 1, k], Jt[j, k]
+                        Jt[j - 1, k], Jt[j, k] = cc * a + ss * b, ss * a - cc * b
                 for i in range(q + 1):
                     R[i, q] = d[i]
                 if abs(d[q]) < 1e-12:  # dependent on the active normals: cannot happen with zn > 0
@@ -179,9 +197,9 @@ def _goldfarb_idnani(H, c, A, lo, hi, tol, max_iter, x):  # pragma: no cover - c
                     a, b = R[j, k], R[j + 1, k]
                     R[j, k], R[j + 1, k] = cc * a + ss * b, ss * a - cc * b
                 for k in range(n):
-                    a, b = J[k, j], J[k, j + 1]
-                    J[k, j], J[k, j + 1] = cc * a + ss * b, ss * a - cc * b
+                    a, b = Jt[j, k], Jt[j + 1, k]
+                    Jt[j, k], Jt[j + 1, k] = cc * a + ss * b, ss * a - cc * b
             s = 0.0
-            for j in range(n):
-                s += normal[j] * x[j]
-            viol = s - (lo[row] if ip < m else -hi[row])
+            for e in range(ptr[row], ptr[row + 1]):
+                s += val[e] * x[col[e]]
+            viol = sign * s - (lo[row] if ip < m else -hi[row])
