@@ -114,3 +114,18 @@ def test_the_switcher_on_a_residual_policy_solves_one_qp_per_decision(tmp_path) 
     for _ in range(5):
         env.step(sw.act(env.state).to_array())
     assert len(calls) == 5
+
+
+@pytest.mark.parametrize("residual", ["none", "mpc"])
+def test_the_direct_network_call_gives_sb3s_deterministic_action(tmp_path, residual) -> None:
+    cfg = PolicyConfig(task="pick_place", residual=residual, human="none")
+    ctrl = PolicyController(_folder(tmp_path, cfg))
+    assert ctrl._mean_action is not None  # the fast path, not predict
+    shipped = Path(__file__).resolve().parents[1] / "models" / "policies" / "pick_place" / "ppo"
+    ctrls = [ctrl] + ([PolicyController(shipped)] if residual == "none" and shipped.is_dir() else [])
+    rng = np.random.default_rng(0)
+    for c in ctrls:
+        for _ in range(20):
+            obs = rng.normal(0.0, 3.0, c.cfg.obs_size).astype(np.float32)
+            expected, _ = c.model.predict(obs, deterministic=True)
+            np.testing.assert_allclose(c._deterministic_action(obs), expected, rtol=0, atol=1e-6)

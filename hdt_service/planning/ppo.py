@@ -179,6 +179,7 @@ class PolicyController:
             raise PolicyError(f"{folder}: observation statistics of shape {self._mean.shape}, the card says "
                               f"({self.cfg.obs_size},)")
         self.model = PPO.load(folder / "policy.zip", device="cpu")
+        self._mean_action = _mean_action_network(self.model)
         self.base = base_controller(self.cfg, env_config or EnvConfig())
         self.name = name or ("hybrid" if self.cfg.residual != "none" else "ppo")
         self.folder = folder
@@ -192,12 +193,50 @@ class PolicyController:
         base = self.last_base = self.base.act(state) if self.base is not None else None
         obs = np.clip(observation(state, base), -10.0, 10.0)
         obs = np.clip((obs - self._mean) / np.sqrt(self._var + 1e-8), -self._clip, self._clip)
-        a, _ = self.model.predict(obs.astype(np.float32), deterministic=True)
+        a = self._deterministic_action(obs.astype(np.float32))
         action = compose(base, np.asarray(a, dtype=np.float64), self.cfg, self.name)
         if base is not None and hasattr(self.base, "reclear"):
             # the correction is not the step the MPC checked against the obstacles: check what is executed
             action = Action(self.base.reclear(state, action.delta), action.gripper, controller=self.name)
         return action
+
+
+    def _deterministic_action(self, obs: np.ndarray) -> np.ndarray:
+        """The policy's deterministic action for one normalised observation (float32), clipped to the action space.
+
+        ``model.predict(obs, deterministic=True)`` gives the same numbers, but its checks, the
+        conversion to a batch and back and the distribution object cost more than the network
+        (about two thirds of a 0.15 ms decision); the mean of a diagonal Gaussian policy is its
+        action network's output, which is called directly, without autograd.
+        """
+        if self._mean_action is None:
+            a, _ = self.model.predict(obs, deterministic=True)
+            return np.asarray(a)
+        import torch
+
+        with torch.inference_mode():
+            out = self._mean_action(torch.from_numpy(obs).unsqueeze(0))
+        space = self.model.action_space
+        return np.clip(out[0].numpy(), space.low, space.high)
+
+
+def _mean_action_network(model: Any):
+    """``obs (1, n) -> mean action (1, 6)`` of an SB3 PPO policy with a diagonal Gaussian head (no squashing,
+    no state-dependent noise), put in eval mode; None for any other policy (then ``predict`` is used)."""
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+    from stable_baselines3.common.policies import ActorCriticPolicy, BaseModel
+
+    policy = model.policy
+    if (type(policy) is not ActorCriticPolicy or not isinstance(policy.action_dist, DiagGaussianDistribution)
+            or policy.squash_output):
+        return None
+    policy.set_training_mode(False)
+
+    def mean_action(obs):
+        features = BaseModel.extract_features(policy, obs, policy.pi_features_extractor)
+        return policy.action_net(policy.mlp_extractor.forward_actor(features))
+
+    return mean_action
 
 
 def save_obs_norm(path: Path, mean: np.ndarray, var: np.ndarray, clip: float) -> None:
