@@ -18,11 +18,13 @@ from hdt_service.sim.human import (
     LiveHuman,
     StaticHuman,
     WorkerHMM,
+    default_reach_clips,
     heading,
     place_clip,
     reach_clip,
     skeleton_capsules,
     standing_skeleton,
+    two_link_elbow,
 )
 
 
@@ -186,3 +188,36 @@ def test_stop_and_go_worker_pauses_mid_motion(hmm):
 def test_predictability_outside_unit_interval_is_rejected(hmm):
     with pytest.raises(HumanModelError, match="predictability"):
         HMMHuman(hmm, HMMHumanConfig(predictability=1.5))
+
+
+def test_compiled_capsule_and_joint_speeds_equal_numpys_bit_for_bit():
+    from hdt_service.sim.human import capsule_speeds_between
+    from hdt_service.sim.state import fastest_joint_speed, joint_speeds
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        a = standing_skeleton() + rng.normal(0.0, 0.05, (17, 3))
+        b = a + rng.normal(0.0, 0.02, (17, 3))
+        d = skeleton_capsules(b) - skeleton_capsules(a)
+        assert np.array_equal(capsule_speeds_between(skeleton_capsules(a), skeleton_capsules(b), 0.1),
+                              np.sqrt(np.einsum("kij,kij->ki", d, d)).max(axis=1) / 0.1)
+        assert fastest_joint_speed(a, b, 0.1) == float(joint_speeds(a, b, 0.1).max())
+
+
+def test_compiled_wrist_move_and_arm_pose_equal_the_numpy_expressions():
+    from hdt_service.sim.human.models import _pose_arms, _wrist_move
+
+    rng = np.random.default_rng(4)
+    human = HMMHuman(WorkerHMM.fit(default_reach_clips(), n_states=4, n_iter=5))
+    for _ in range(200):
+        target, wrists = rng.normal(0.0, 0.3, (2, 3)), rng.normal(0.0, 0.3, (2, 3))
+        delta = target - wrists
+        dist = np.sqrt((delta * delta).sum(axis=1))
+        moving, moved = _wrist_move(target, wrists, 0.015)
+        assert moving == (dist.max() > 1e-3)
+        assert np.array_equal(moved, wrists + delta * (np.minimum(dist, 0.015) / np.maximum(dist, 1e-9))[:, None])
+        sk = human.base.copy()
+        for i, (s, e, w, upper, fore) in enumerate(human._arm):
+            sk[e], sk[w] = two_link_elbow(human.base[s], moved[i], upper, fore, human._poles[i])
+        assert np.array_equal(_pose_arms(human.base, moved, human._arm_joints, human._arm_lengths,
+                                         human._pole_array), sk)

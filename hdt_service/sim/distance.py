@@ -154,6 +154,17 @@ def min_separation(seg_a: np.ndarray, rad_a: np.ndarray, seg_b: np.ndarray, rad_
     return min_separations(seg_a, rad_a, seg_b, rad_b, np.zeros(len(seg_b), dtype=np.int64), 1)[0]
 
 
+@njit(cache=True)
+def _plane_gap(seg, rad, index, height):  # pragma: no cover - compiled
+    """min over capsules ``index`` of (lower end z - radius) - height, as numpy's min/subtract give it."""
+    m = np.inf
+    for k in index:
+        v = min(seg[k, 0, 2], seg[k, 1, 2]) - rad[k]
+        if v < m:
+            m = v
+    return m - height
+
+
 def capsule_plane_gap(seg: np.ndarray, rad: np.ndarray, height: float) -> tuple[float, int]:
     """Smallest gap between capsules ``(K, 2, 3)`` and the horizontal plane z = ``height`` (from above).
 

@@ -44,13 +44,20 @@ from hdt_service.sim.human import (
     HumanModel,
     StaticHuman,
     WorkerHMM,
-    capsule_speeds,
+    capsule_speeds_between,
     default_reach_clips,
     place_clip,
     standing_skeleton,
 )
 from hdt_service.sim.robot import load_ur3
-from hdt_service.sim.state import VECTOR_SIZE, HRCState, cell_obstacles, joint_speeds, measure_separations, observe
+from hdt_service.sim.state import (
+    VECTOR_SIZE,
+    HRCState,
+    cell_obstacles,
+    fastest_joint_speed,
+    measure_separations,
+    observe,
+)
 from hdt_service.sim.tasks import STAGES, TASKS, Board, EpisodeMetrics
 
 STANDSTILL_RAD = 1e-6
@@ -214,6 +221,7 @@ class HRCEnv(gym.Env):
         self.obstacles = cell_obstacles()
         self.q = self.robot.home_q.copy()
         self._dist = (0.0, 0.0)
+        self._caps = self._prev_caps = None
         self.t_s = 0.0
 
     # -- gymnasium API ---------------------------------------------------
@@ -227,7 +235,7 @@ class HRCEnv(gym.Env):
         self.closed = False
         self.board.reset(rng)
         self.skeleton = self.human.reset(rng) if self.human is not None else None
-        self._prev_skeleton = None
+        self._prev_skeleton = self._prev_caps = None
         self.status = self.task.reset(rng, self.board)
         self.metrics = EpisodeMetrics()
         self._terms = (0.0, 0.0, 0.0, 0.0)
@@ -248,7 +256,7 @@ class HRCEnv(gym.Env):
         moving = bool(np.abs(self.q - q_before).max() > STANDSTILL_RAD)
         self.board_dy = self.board.step(self.dt)
         if self.human is not None:
-            self._prev_skeleton = self.skeleton
+            self._prev_skeleton, self._prev_caps = self.skeleton, self._caps
             self.skeleton = self.human.step(self.dt)
         self.status = self.task.update(self.tcp, self.closed, self.board_dy)
         self.t_s += self.dt
@@ -310,12 +318,15 @@ class HRCEnv(gym.Env):
         else:
             measured = None
         st = self.status
-        v = joint_speeds(self._prev_skeleton, self.skeleton, self.dt)
+        self._caps = sep.human_segments  # this skeleton's capsules: the next step's previous ones
+        if self._prev_skeleton is None or self.skeleton is None or self.dt <= 0:
+            speed = capsule_v = None
+        else:  # = joint_speeds(...).max() and capsule_speeds(...), from the capsules already at hand
+            speed = fastest_joint_speed(self._prev_skeleton, self.skeleton, self.dt)
+            capsule_v = capsule_speeds_between(self._prev_caps, sep.human_segments, self.dt)
         self.state: HRCState = observe(sep, st.target, st.place, st.stage, self.closed, measured=measured,
                                        cap_m=self.cfg.obs_distance_cap_m, q=self.q, t_s=self.t_s,
-                                       human_speed_mps=None if v is None else float(v.max()),
-                                       human_capsule_speeds=None if v is None
-                                       else capsule_speeds(self._prev_skeleton, self.skeleton, self.dt))
+                                       human_speed_mps=speed, human_capsule_speeds=capsule_v)
         self.d_ro_meas, self.d_rh_meas = self.state.d_ro, self.state.d_rh
         self._dist = (self.state.d_gt, self.state.d_gp)
 

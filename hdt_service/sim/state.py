@@ -21,8 +21,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
-from hdt_service.sim.distance import min_separations
+from hdt_service.sim.distance import _plane_gap, min_separations
 from hdt_service.sim.human import HUMAN_RADII, skeleton_capsules
 from hdt_service.sim.robot import UR3
 from hdt_service.sim.tasks import PILLAR, STAGES
@@ -113,26 +114,53 @@ def measure_separations(robot: UR3, q: np.ndarray, humans: Sequence[np.ndarray],
     robot.forward(q)
     seg, rad = robot.segments, robot.capsule_radii
     n_obs, n_h = len(obstacles.radii), len(humans)
+    if n_h == 1:  # the common case (one worker): one compiled call builds the worker's capsules
+        others = _obstacles_and_worker(obstacles.segments, np.ascontiguousarray(humans[0], dtype=np.float64))
+    elif n_h:
+        others = np.concatenate([obstacles.segments, *(skeleton_capsules(h) for h in humans)])
     if n_h:
-        caps = [obstacles.segments, *(skeleton_capsules(h) for h in humans)]
-        others = np.concatenate(caps)
-        radii = np.concatenate([obstacles.radii, np.tile(HUMAN_RADII, n_h)])
-        groups = np.zeros(len(radii), dtype=np.int64)
-        groups[n_obs:] = 1
+        radii, groups = _radii_and_groups(obstacles.radii, n_h)
         obst, hum = min_separations(seg, rad, others, radii, groups, 2)
         d_rh, p_human, p_robot = hum.distance, hum.point_b, hum.point_a
         index = (hum.index_b - n_obs) // HUMAN_CAPSULES
         human_segments = others[n_obs:]
         robot_capsule = hum.index_a
     else:
-        (obst,) = min_separations(seg, rad, obstacles.segments, obstacles.radii, np.zeros(n_obs, dtype=np.int64), 1)
+        (obst,) = min_separations(seg, rad, obstacles.segments, obstacles.radii, _zeros_int(n_obs), 1)
         d_rh, p_human, p_robot, index, human_segments, robot_capsule = math.inf, None, None, -1, None, -1
     d_ro = obst.distance
-    if obstacles.plane_z is not None:
-        low = robot.plane_capsules  # those that can reach the bench top at all
-        d_ro = min(d_ro, float((seg[low, :, 2].min(axis=1) - rad[low]).min() - obstacles.plane_z))
+    if obstacles.plane_z is not None and len(robot.plane_capsules):
+        # those that can reach the bench top at all
+        d_ro = min(d_ro, _plane_gap(seg, rad, robot.plane_capsules, obstacles.plane_z))
     return Separations(robot.tcp_pos, float(d_rh), float(d_ro), float(obst.distance), p_human, p_robot,
                        obst.point_b, int(index), human_segments, int(robot_capsule))
+
+
+def _obstacles_and_worker(obstacle_segments: np.ndarray, skeleton: np.ndarray) -> np.ndarray:
+    """``(M + 8, 2, 3)``: the obstacle capsules, then the worker's (:func:`skeleton_capsules` of ``skeleton``)."""
+    return np.concatenate([obstacle_segments, skeleton_capsules(skeleton)])
+
+
+_GROUPS: dict[tuple[bytes, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _radii_and_groups(obstacle_radii: np.ndarray, n_humans: int) -> tuple[np.ndarray, np.ndarray]:
+    """Radii and group (0 obstacle, 1 worker) of the obstacle capsules followed by ``n_humans`` workers' (cached)."""
+    key = (obstacle_radii.tobytes(), n_humans)
+    hit = _GROUPS.get(key)
+    if hit is None:
+        radii = np.concatenate([obstacle_radii, np.tile(HUMAN_RADII, n_humans)])
+        groups = np.zeros(len(radii), dtype=np.int64)
+        groups[len(obstacle_radii):] = 1
+        radii.flags.writeable = groups.flags.writeable = False  # shared between calls
+        if len(_GROUPS) > 64:
+            _GROUPS.clear()
+        hit = _GROUPS[key] = (radii, groups)
+    return hit
+
+
+def _zeros_int(n: int) -> np.ndarray:
+    return np.zeros(n, dtype=np.int64)
 
 
 # --------------------------------------------------------------- state --
@@ -262,6 +290,24 @@ def joint_speeds(previous: np.ndarray | None, current: np.ndarray | None, dt: fl
         return None
     d = current - previous
     return np.sqrt(np.einsum("ij,ij->i", d, d)) / dt
+
+
+def fastest_joint_speed(previous: np.ndarray, current: np.ndarray, dt: float) -> float:
+    """``float(joint_speeds(previous, current, dt).max())`` in one compiled call (both skeletons known, dt > 0)."""
+    return _fastest_joint(np.ascontiguousarray(previous, dtype=np.float64),
+                          np.ascontiguousarray(current, dtype=np.float64), float(dt))
+
+
+@njit(cache=True)
+def _fastest_joint(previous, current, dt):  # pragma: no cover - compiled
+    # (x^2 + z^2) + y^2: numpy's einsum order for three squares, so this equals joint_speeds bit for bit
+    best = -np.inf
+    for i in range(current.shape[0]):
+        dx, dy, dz = current[i, 0] - previous[i, 0], current[i, 1] - previous[i, 1], current[i, 2] - previous[i, 2]
+        v = np.sqrt((dx * dx + dz * dz) + dy * dy) / dt
+        if v > best:
+            best = v
+    return best
 
 
 def joint_speed(previous: np.ndarray | None, current: np.ndarray | None, dt: float) -> float | None:

@@ -30,6 +30,7 @@ from hdt_service.sim.human.body import (
     HUMAN_RADII,
     J,
     capsule_speeds,
+    capsule_speeds_between,
     check_skeleton,
     skeleton_capsules,
 )
@@ -80,6 +81,7 @@ __all__ = [
     "body_frame_wrists",
     "body_to_world",
     "capsule_speeds",
+    "capsule_speeds_between",
     "check_skeleton",
     "default_reach_clips",
     "heading",

@@ -71,8 +71,31 @@ def capsule_speeds(previous: np.ndarray, current: np.ndarray, dt: float) -> np.n
     """
     if dt <= 0:
         raise ValueError(f"dt must be > 0 s, got {dt}")
-    d = skeleton_capsules(current) - skeleton_capsules(previous)  # (8, 2, 3)
-    return np.sqrt(np.einsum("kij,kij->ki", d, d)).max(axis=1) / dt
+    return capsule_speeds_between(skeleton_capsules(previous), skeleton_capsules(current), dt)
+
+
+def capsule_speeds_between(previous: np.ndarray, current: np.ndarray, dt: float) -> np.ndarray:
+    """:func:`capsule_speeds` from the two skeletons' :func:`skeleton_capsules` ``(8, 2, 3)`` (already at hand)."""
+    return _end_speeds(np.ascontiguousarray(previous, dtype=np.float64),
+                       np.ascontiguousarray(current, dtype=np.float64), float(dt))
+
+
+@njit(cache=True)
+def _end_speeds(previous, current, dt):  # pragma: no cover - compiled
+    # (x^2 + z^2) + y^2: the order numpy's einsum sums three squares in, so results match it bit for bit
+    n = current.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        best = 0.0
+        for e in range(2):
+            dx = current[k, e, 0] - previous[k, e, 0]
+            dy = current[k, e, 1] - previous[k, e, 1]
+            dz = current[k, e, 2] - previous[k, e, 2]
+            v = np.sqrt((dx * dx + dz * dz) + dy * dy)
+            if e == 0 or v > best:
+                best = v
+        out[k] = best / dt
+    return out
 
 
 def skeleton_capsules(joints: np.ndarray) -> np.ndarray:

@@ -18,12 +18,13 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
 from hdt_service.sim.human.body import J, check_skeleton
 from hdt_service.sim.human.errors import HumanModelError
 from hdt_service.sim.human.hmm import WorkerHMM
 from hdt_service.sim.human.placement import FPS_CLIP, heading, standing_skeleton
-from hdt_service.sim.human.reach import two_link_elbow
+from hdt_service.sim.human.reach import _two_link, two_link_elbow
 
 
 class HumanModel(Protocol):
@@ -159,6 +160,10 @@ class HMMHuman:
         # elbows bend outwards, down and a little back, as people reaching over a bench do
         self._poles = [-front * 0.2 + (self.base[s] - self.base[J["thorax"]]) * 2.0 + np.array([0.0, 0.0, -1.0])
                        for s, *_ in self._arm]
+        # the same arms as arrays, for the compiled pose (_pose_arms)
+        self._arm_joints = np.array([a[:3] for a in self._arm], dtype=np.int64)
+        self._arm_lengths = np.array([a[3:] for a in self._arm], dtype=np.float64)
+        self._pole_array = np.array(self._poles, dtype=np.float64)
         self._rng = np.random.default_rng(0)
         self.skeleton = self.base.copy()
         self._posed: np.ndarray | None = None
@@ -195,15 +200,13 @@ class HMMHuman:
         if self._pause > 0:
             self._pause -= dt
             return self._pose()
-        delta = self._target - self._wrists
-        dist = np.sqrt((delta * delta).sum(axis=1))
-        moving = dist.max() > 1e-3
+        # the straight-line move towards the target, computed up front in one compiled call
+        moving, moved = _wrist_move(self._target, self._wrists, self._speed * dt)
         if moving:
             if cfg.stop_and_go and rng.random() < cfg.pause_rate_hz * dt:
                 self._pause = float(rng.uniform(*cfg.pause_s))
                 return self._pose()
-            step = np.minimum(dist, self._speed * dt)
-            self._wrists = self._wrists + delta * (step / np.maximum(dist, 1e-9))[:, None]
+            self._wrists = moved
             # erratic workers change their mind mid-motion
             if rng.random() < (1 - cfg.predictability) * 0.5 * dt:
                 self._advance()
@@ -220,12 +223,45 @@ class HMMHuman:
     def _pose(self) -> np.ndarray:
         if self._posed is not None and np.array_equal(self._posed, self._wrists):
             return self.skeleton  # standing still: same pose as last step
-        sk = self.base.copy()
-        for i, (s, e, w, upper, fore) in enumerate(self._arm):
-            sk[e], sk[w] = two_link_elbow(self.base[s], self._wrists[i], upper, fore, self._poles[i])
+        sk = _pose_arms(self.base, self._wrists, self._arm_joints, self._arm_lengths, self._pole_array)
         self.skeleton, self._posed = sk, self._wrists.copy()
         return sk
 
+
+
+@njit(cache=True)
+def _wrist_move(target, wrists, max_step):  # pragma: no cover - compiled
+    """(whether a wrist is over 1 mm from its target, the wrists ``(2, 3)`` moved up to ``max_step`` m towards it).
+
+    numpy's operation order (a row sum adds x, y, z in turn), so the motion is bit-identical to the
+    vectorised expressions it replaces.
+    """
+    n = wrists.shape[0]
+    dist = np.empty(n)
+    moving = False
+    for i in range(n):
+        dx, dy, dz = target[i, 0] - wrists[i, 0], target[i, 1] - wrists[i, 1], target[i, 2] - wrists[i, 2]
+        dist[i] = np.sqrt((dx * dx + dy * dy) + dz * dz)
+        if dist[i] > 1e-3:
+            moving = True
+    out = np.empty_like(wrists)
+    for i in range(n):
+        f = min(dist[i], max_step) / max(dist[i], 1e-9)
+        for k in range(3):
+            out[i, k] = wrists[i, k] + (target[i, k] - wrists[i, k]) * f
+    return moving, out
+
+
+@njit(cache=True)
+def _pose_arms(base, wrists, joints, lengths, poles):  # pragma: no cover - compiled
+    """``base`` with each arm's elbow and wrist placed by :func:`two_link_elbow` (shoulder, elbow, wrist rows)."""
+    sk = base.copy()
+    for i in range(joints.shape[0]):
+        s, e, w = joints[i, 0], joints[i, 1], joints[i, 2]
+        elbow, wrist = _two_link(base[s].copy(), wrists[i].copy(), lengths[i, 0], lengths[i, 1], poles[i].copy())
+        sk[e] = elbow
+        sk[w] = wrist
+    return sk
 
 
 @dataclass(frozen=True)
