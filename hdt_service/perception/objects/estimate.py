@@ -14,7 +14,12 @@ regions :func:`.segment.object_regions` finds), :meth:`Estimator.estimate`:
    camera saw farther, or object pixels it does not explain, against; pixels seen in front of the
    render are occlusions and do not count);
 6. refines the best candidates with point-to-plane ICP (:mod:`.icp`) and keeps the best verified pose,
-   refined or not (an ICP that slid into another basin lowers the agreement and is dropped).
+   refined or not (an ICP that slid into another basin lowers the agreement and is dropped);
+7. when that pose verifies below ``ppf_below`` (an occluder hid part of the object: the visible
+   silhouette's descriptor and centroid no longer match the right template, which then ranks far
+   outside the top-k), adds point-pair-feature hypotheses (:mod:`.ppf`: local votes that the hidden
+   part does not change), each moved by a few ICP steps, verified, the best refined, and keeps the
+   best verified pose of all.
 
 :meth:`Estimator.track` refines from the last pose instead (ICP on the pixels around its rendered
 silhouette); the tracker falls back to :meth:`estimate` when the agreement drops (the object is lost).
@@ -36,6 +41,7 @@ from hdt_service.perception.objects.encoder import Encoder
 from hdt_service.perception.objects.geometry import backproject, rot_z, rotation_between
 from hdt_service.perception.objects.icp import icp_point_to_plane, icp_projective
 from hdt_service.perception.objects.model import ObjectModel
+from hdt_service.perception.objects.ppf import PpfModel, ppf_hypotheses, scene_points
 from hdt_service.perception.objects.render import Intrinsics, render_depth
 from hdt_service.perception.objects.segment import object_regions
 
@@ -59,6 +65,12 @@ class EstimatorConfig:
         tol_fraction, tol_min_m: depth agreement tolerance = max(tol_min_m, tol_fraction x diameter).
         max_points: observed points used by ICP (a fixed subsample).
         lost_score: a tracking update scoring below this counts as lost (full estimation next).
+        ppf: add point-pair-feature hypotheses (:mod:`.ppf`) when the best retrieved, refined pose
+            verifies below ``ppf_below`` (partial occlusion: retrieval's whole-silhouette descriptor fails).
+        ppf_ref_step: every this many thinned scene points is a voting reference; ppf_keep: pose
+            clusters verified; ppf_cap: the model table's buckets are thinned to this many pairs (the
+            features of flat faces fill huge buckets that cost time and say little); ppf_pre_iterations:
+            ICP steps on every point-pair hypothesis before they are ranked (with ``icp``).
     """
 
     top_k: int = 8
@@ -72,6 +84,12 @@ class EstimatorConfig:
     tol_min_m: float = 0.006
     max_points: int = 600
     lost_score: float = 0.5
+    ppf: bool = True
+    ppf_below: float = 0.9
+    ppf_ref_step: int = 5
+    ppf_keep: int = 8
+    ppf_cap: int = 100
+    ppf_pre_iterations: int = 5
 
 
 @dataclass(frozen=True)
@@ -133,6 +151,8 @@ class Estimator:
         lo, hi = model.vertices.min(0), model.vertices.max(0)
         self._corners = lo + corners * (hi - lo)
         self._sym_points = model.samples[:: max(1, len(model.samples) // 32)]
+        self._ppf = (PpfModel.build(model.samples, model.normals, model.diameter, cap=self.cfg.ppf_cap)
+                     if self.cfg.ppf else None)
 
     # -- full estimation --------------------------------------------------------
     def estimate(self, depth: np.ndarray, K: Intrinsics, mask: np.ndarray | None = None) -> PoseEstimate:
@@ -190,6 +210,35 @@ class Estimator:
             t, score = self._verify(depth, mask, K, R, t, window, correct_depth=True)
             scored.append((score, R, t))
         scored.sort(key=lambda s: -s[0])
+        best = self._refine(scored, depth, mask, K, window)
+        if cfg.ppf and self._ppf is not None and best[2] < cfg.ppf_below:
+            # retrieval describes the whole silhouette, which an occluder changes; point pairs are local
+            u0, v0, w, h = window
+            pts, nrm = scene_points(depth[v0:v0 + h, u0:u0 + w], mask[v0:v0 + h, u0:u0 + w], K.fx, K.fy, K.cx,
+                                    K.cy, m.diameter, u0, v0)
+            hyps = ppf_hypotheses(self._ppf, pts, nrm, ref_step=cfg.ppf_ref_step, keep=cfg.ppf_keep)
+            extra = []
+            sub = np.where(mask[v0:v0 + h, u0:u0 + w], depth[v0:v0 + h, u0:u0 + w], 0.0)
+            for R, t, _votes in hyps:
+                if cfg.icp and cfg.ppf_pre_iterations > 0:
+                    # a vote's pose is quantised (12 degree bins): a few ICP steps before it is ranked, so
+                    # that the right one is not outranked by a wrong one that happens to sit closer
+                    res = icp_projective(sub, K.fx, K.fy, K.cx, K.cy, m, R, t, cfg.ppf_pre_iterations,
+                                         max_dist=0.1 * m.diameter, u0=u0, v0=v0)
+                    R, t = res.R, res.t
+                _, score = self._verify(depth, mask, K, R, t, window, correct_depth=False)
+                extra.append((score, R, t))
+            extra.sort(key=lambda s: -s[0])
+            if extra:
+                alt = self._refine(extra, depth, mask, K, window)
+                if alt[2] > best[2]:
+                    best = alt
+        return best
+
+    def _refine(self, scored: list, depth: np.ndarray, mask: np.ndarray, K: Intrinsics,
+                window: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray, float]:
+        """The best of the verified candidates ``scored`` ((score, R, t), best first), its top ones refined by ICP."""
+        cfg, m = self.cfg, self.model
         if not cfg.icp:
             score, R, t = scored[0]
             return R, t, score
@@ -209,7 +258,7 @@ class Estimator:
                                      max_dist=max(0.008, 0.04 * m.diameter), u0=u0, v0=v0,
                                      start_dist=0.1 * m.diameter)
             _, score = self._verify(depth, mask, K, res.R, res.t, window, correct_depth=False)
-            if best is None or score > best[2]:
+            if score > best[2]:
                 best = (res.R, res.t, score)
         return best
 
