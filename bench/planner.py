@@ -52,7 +52,8 @@ class Snapshot:
     """What the env held when a controller decided: enough to redo the step's distances, state and IK.
 
     ``first``: the episode's first state; ``q`` joints (6,) rad; ``skeleton``, ``prev_skeleton``
-    the worker (17, 3) world metres now and one step before; ``status`` the task status;
+    the worker (17, 3) world metres now and one step before, ``prev_caps`` the worker's capsules one
+    step before (an env that keeps them for the capsule speeds; else None); ``status`` the task status;
     ``closed`` gripper; ``t_s`` episode time; ``R_cmd`` the commanded tool orientation;
     ``state`` the :class:`~hdt_service.sim.state.HRCState` the controller saw.
     """
@@ -61,6 +62,7 @@ class Snapshot:
     q: np.ndarray
     skeleton: np.ndarray | None
     prev_skeleton: np.ndarray | None
+    prev_caps: np.ndarray | None
     status: Any
     closed: bool
     t_s: float
@@ -88,6 +90,7 @@ def collect(task: str, episodes: int, max_states: int) -> list[Snapshot]:
         while not done and len(out) < max_states:
             st = env.status
             out.append(Snapshot(first, env.q.copy(), _copy(env.skeleton), _copy(env._prev_skeleton),
+                                _copy(getattr(env, "_prev_caps", None)),
                                 replace(st, target=st.target.copy(), place=st.place.copy(), events=[]),
                                 env.closed, env.t_s, env.R_cmd.copy(), env.state))
             first = False
@@ -154,6 +157,8 @@ def time_steps(env, limited, snaps: list[Snapshot], repeats: int) -> dict[str, n
     """
     def timed(s: Snapshot) -> tuple[int, int, int, int]:
         env.q, env.skeleton, env._prev_skeleton = s.q, s.skeleton, s.prev_skeleton
+        if hasattr(env, "_prev_caps"):
+            env._prev_caps = s.prev_caps
         env.status, env.closed, env.t_s, env.R_cmd = s.status, s.closed, s.t_s, s.R_cmd
         t0 = time.perf_counter_ns()
         env._measure()

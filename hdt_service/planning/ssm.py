@@ -244,24 +244,44 @@ class SeparationLimit:
         seg = r.segments.copy()
         hrad = np.tile(HUMAN_RADII, len(caps) // len(HUMAN_RADII))
         gaps, s_, t_ = capsule_distance_matrix(seg, r.capsule_radii, caps, hrad)
-        step = action.delta[:3] * self.beta_pos_m
-        dq = None
-        terms = []
-        for j in range(len(caps)):
-            i = int(np.argmin(gaps[:, j]))
-            gap = float(gaps[i, j])
-            v_h = max(float(speeds[j]), 0.0) + cfg.speed_margin_mps
-            if gap >= protective_distance(cfg, CAPSULE_SKIP_SPEED_MPS, v_h):
-                continue
-            v_r = 0.0
-            if not action.stop:
-                if dq is None:
-                    dq = self._twist_dq(state, action)  # leaves the arm's kinematics at state.q
-                pa = seg[i, 0] + s_[i, j] * (seg[i, 1] - seg[i, 0])
-                pb = caps[j, 0] + t_[i, j] * (caps[j, 1] - caps[j, 0])
-                v_r = self._directed(step, dq, pb, pa, i)
-            terms.append((gap, v_h, v_r))
-        return terms
+        j = np.arange(len(caps))
+        i = np.argmin(gaps, axis=0)  # each worker capsule's closest robot capsule
+        gap = gaps[i, j]
+        v_h = np.maximum(np.asarray(speeds, dtype=np.float64), 0.0) + cfg.speed_margin_mps
+        keep = ~(gap >= protective_distance(cfg, CAPSULE_SKIP_SPEED_MPS, v_h))  # an untracked (NaN) speed stays
+        i, j, gap, v_h = i[keep], j[keep], gap[keep], v_h[keep]
+        v_r = np.zeros(len(j))
+        if len(j) and not action.stop:
+            dq = self._twist_dq(state, action)  # leaves the arm's kinematics at state.q
+            pa = seg[i, 0] + s_[i, j, None] * (seg[i, 1] - seg[i, 0])
+            pb = caps[j, 0] + t_[i, j, None] * (caps[j, 1] - caps[j, 0])
+            v_r = self._directed_points(action.delta[:3] * self.beta_pos_m, dq, pb, pa, i)
+        return list(zip(gap.tolist(), v_h.tolist(), v_r.tolist(), strict=True))
+
+    def _directed_points(self, step: np.ndarray, dq: np.ndarray, p_human: np.ndarray, p_robot: np.ndarray,
+                         capsules: np.ndarray) -> np.ndarray:
+        """:meth:`_directed` for many pairs at once: ``p_human``, ``p_robot`` (k, 3) world metres, robot
+        ``capsules`` (k,); returns (k,) m/s.
+
+        The robot point's velocity is ``J_v dq + (J_omega dq) x p`` over the joints up to its
+        capsule's joint (Pinocchio's world-frame joint Jacobians at the last ``forward``), what
+        ``UR3.point_jacobian(capsule, p) @ dq`` gives pair by pair.
+        """
+        r = self.robot
+        moves = np.arange(6)[None, :] < np.asarray(r._cap_joint)[capsules, None]  # the joints that move each point
+        dqs = np.where(moves, dq[None, :], 0.0)  # (k, 6)
+        J = r.data.J
+        lin, w = dqs @ J[:3].T, dqs @ J[3:].T
+        p = p_robot
+        jv = lin + np.stack([w[:, 1] * p[:, 2] - w[:, 2] * p[:, 1], w[:, 2] * p[:, 0] - w[:, 0] * p[:, 2],
+                             w[:, 0] * p[:, 1] - w[:, 1] * p[:, 0]], axis=1)
+        n = p_human - p_robot
+        norm = np.linalg.norm(n, axis=1)
+        touching = norm < 1e-6  # no direction to tell away from towards: the full speed
+        n = n / np.where(touching, 1.0, norm)[:, None]
+        v = np.where(touching, np.linalg.norm(step), n @ step)
+        v_jac = np.where(touching, np.linalg.norm(jv, axis=1), np.einsum("ij,ij->i", n, jv))
+        return np.maximum(v, v_jac) / self.control_dt_s
 
     def decide(self, state: HRCState, action: Action) -> SafetyDecision:
         """The decision for ``action`` in ``state`` (see the module docstring)."""
