@@ -27,6 +27,7 @@ the optional physics mode (``EnvConfig(physics=True)``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, replace
 from functools import cache
 from pathlib import Path
@@ -34,6 +35,7 @@ from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
+from numba import njit
 
 from hdt_service.sim.human import (
     HUMAN_STAND_XY,
@@ -222,6 +224,7 @@ class HRCEnv(gym.Env):
         self.q = self.robot.home_q.copy()
         self._dist = (0.0, 0.0)
         self._caps = self._prev_caps = None
+        self._tilt_cache: tuple[float, Any] = (math.nan, math.nan)
         self.t_s = 0.0
 
     # -- gymnasium API ---------------------------------------------------
@@ -248,12 +251,12 @@ class HRCEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (7,):
             raise ValueError(f"action must have shape (7,) = (dx, dy, dz, dRx, dRy, dRz, gripper), got {a.shape}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        a = np.clip(a, -1.0, 1.0)
+        finite, a = _clipped_action(a)  # = np.isfinite(a).all(), np.clip(a, -1, 1) in one compiled call
+        if not finite:
+            raise ValueError(f"action must be finite, got {np.asarray(action, dtype=np.float64).tolist()}")
         q_before = self.q
         self._command(a)
-        moving = bool(np.abs(self.q - q_before).max() > STANDSTILL_RAD)
+        moving = _moved(self.q, q_before, STANDSTILL_RAD)
         self.board_dy = self.board.step(self.dt)
         if self.human is not None:
             self._prev_skeleton, self._prev_caps = self.skeleton, self._caps
@@ -281,9 +284,9 @@ class HRCEnv(gym.Env):
             q_target = self.q
         else:
             # relative to the pose reached, not to the last command: no wind-up at the edge of reach
-            self.p_cmd = np.minimum(np.maximum(self.tcp + cfg.beta_pos_m * a[:3], self._lo), self._hi)
+            self.p_cmd = _boxed_step(self.tcp, float(cfg.beta_pos_m), a, self._lo, self._hi)
             R_new = pin.exp3(cfg.beta_rot_rad * a[3:6]) @ self.R_cmd
-            if -R_new[2, 2] >= np.cos(cfg.max_tilt_rad):  # tool z stays near straight down
+            if -R_new[2, 2] >= self._cos_tilt(cfg.max_tilt_rad):  # tool z stays near straight down
                 self.R_cmd = R_new
             q_target = self.robot.ik_step(self.q, self.p_cmd, self.R_cmd, dt=self.dt)
         if cfg.physics:
@@ -296,6 +299,12 @@ class HRCEnv(gym.Env):
             sc.step_physics(q_target, self.closed, self.dt)
             q_target = sc.arm_q
         self.q = q_target
+
+    def _cos_tilt(self, tilt_rad: float) -> float:
+        """np.cos(tilt_rad), kept while the configured tilt stays the same."""
+        if self._tilt_cache[0] != tilt_rad:
+            self._tilt_cache = (tilt_rad, np.cos(tilt_rad))
+        return self._tilt_cache[1]
 
     def _mujoco(self):
         """The MuJoCo scene of this env (physics mode, rendering), built on first use."""
@@ -381,3 +390,33 @@ class HRCEnv(gym.Env):
     def config_dict(self) -> dict[str, Any]:
         """The effective configuration (for saving next to trained policies)."""
         return {"task": self.task_name, "max_steps": self.max_steps, **asdict(self.cfg)}
+
+
+@njit(cache=True)
+def _clipped_action(a):  # pragma: no cover - compiled
+    """(all entries finite, ``np.clip(a, -1, 1)``)."""
+    out = np.empty_like(a)
+    finite = True
+    for i in range(a.shape[0]):
+        if not np.isfinite(a[i]):
+            finite = False
+        out[i] = min(max(a[i], -1.0), 1.0)
+    return finite, out
+
+
+@njit(cache=True)
+def _moved(q, q_before, tol):  # pragma: no cover - compiled
+    """``np.abs(q - q_before).max() > tol``."""
+    m = 0.0
+    for i in range(q.shape[0]):
+        m = max(m, abs(q[i] - q_before[i]))
+    return m > tol
+
+
+@njit(cache=True)
+def _boxed_step(tcp, beta, a, lo, hi):  # pragma: no cover - compiled
+    """``np.minimum(np.maximum(tcp + beta * a[:3], lo), hi)``: the TCP command in the workspace box."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = min(max(tcp[i] + beta * a[i], lo[i]), hi[i])
+    return out

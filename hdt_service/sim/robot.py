@@ -279,13 +279,12 @@ class UR3:
         if self._q_last is None or not bool((self._q_last == q).all()):
             self.forward(q)
         J = pin.getFrameJacobian(self.model, self.data, self.tcp_frame, pin.LOCAL_WORLD_ALIGNED)
-        e_p = p_target - self.tcp_pos
         if R_target is None:
-            J, err = J[:3], e_p
-        else:
-            err = np.concatenate([e_p, pin.log3(R_target @ self.tcp_rot.T)])
-        return _dls_step(q, J, err, damping, self.v_max * (dt if dt is not None else np.inf), self.q_lower,
-                         self.q_upper)
+            return _dls_step(q, J[:3], p_target - self.tcp_pos, damping,
+                             self.v_max * (dt if dt is not None else np.inf), self.q_lower, self.q_upper)
+        return _dls_pose_step(q, J, np.asarray(p_target, dtype=np.float64), self.tcp_pos,
+                              pin.log3(R_target @ self.tcp_rot.T), damping, self.v_max,
+                              np.inf if dt is None else float(dt), self.q_lower, self.q_upper)
 
 
 _REVOLUTE_AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
@@ -365,6 +364,15 @@ def _dls_step(q, J, err, damping, dq_max, lo, hi):  # pragma: no cover - compile
     if scale > 1.0:
         dq = dq / scale
     return np.minimum(np.maximum(q + dq, lo), hi)
+
+
+@njit(cache=True)
+def _dls_pose_step(q, J, p_target, p_now, rot_err, damping, v_max, dt, lo, hi):  # pragma: no cover - compiled
+    """:func:`_dls_step` with err = (p_target - p_now, rot_err) and dq_max = v_max * dt built here."""
+    err = np.empty(6)
+    err[:3] = p_target - p_now
+    err[3:] = rot_err
+    return _dls_step(q, J, err, damping, v_max * dt, lo, hi)
 
 
 @njit(cache=True)

@@ -23,8 +23,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from hdt_service.sim.distance import _plane_gap, min_separations
-from hdt_service.sim.human import HUMAN_RADII, skeleton_capsules
+from hdt_service.sim.distance import Separation, _group_minima, _plane_gap, min_separations
+from hdt_service.sim.human import HAND_LENGTH_M, HUMAN_RADII, skeleton_capsules
+from hdt_service.sim.human.body import _A as _BODY_A
+from hdt_service.sim.human.body import _B as _BODY_B
+from hdt_service.sim.human.body import _ELBOW_OF_HAND as _BODY_ELBOWS
+from hdt_service.sim.human.body import _HANDS as _BODY_HANDS
+from hdt_service.sim.human.body import _skeleton_capsules
 from hdt_service.sim.robot import UR3
 from hdt_service.sim.tasks import PILLAR, STAGES
 
@@ -32,6 +37,7 @@ BENCH_TOP_Z = 0.0
 """Height of the bench top, the plane every robot capsule that can reach down must stay above, metres."""
 HUMAN_CAPSULES = len(HUMAN_RADII)
 """Capsules per worker (torso, head, upper arms, forearms, hands)."""
+_HUMAN_RADII = np.ascontiguousarray(HUMAN_RADII, dtype=np.float64)  # a compile-time constant of the kernel
 
 
 class StateError(ValueError):
@@ -114,11 +120,18 @@ def measure_separations(robot: UR3, q: np.ndarray, humans: Sequence[np.ndarray],
     robot.forward(q)
     seg, rad = robot.segments, robot.capsule_radii
     n_obs, n_h = len(obstacles.radii), len(humans)
-    if n_h == 1:  # the common case (one worker): one compiled call builds the worker's capsules
-        others = _obstacles_and_worker(obstacles.segments, np.ascontiguousarray(humans[0], dtype=np.float64))
-    elif n_h:
-        others = np.concatenate([obstacles.segments, *(skeleton_capsules(h) for h in humans)])
+    plane = obstacles.plane_z is not None and len(robot.plane_capsules) > 0
+    if n_h == 1 and len(seg):  # the env's case: one compiled call for the worker's capsules and every gap
+        others, gap, pa, pb, ia, ib, d_plane = _one_worker_gaps(
+            seg, rad, obstacles.segments, obstacles.radii, np.ascontiguousarray(humans[0], dtype=np.float64),
+            _BODY_A, _BODY_B, _BODY_HANDS, _BODY_ELBOWS, HAND_LENGTH_M, robot.plane_capsules,
+            0.0 if obstacles.plane_z is None else float(obstacles.plane_z))
+        obst = Separation(float(gap[0]), pa[0], pb[0], int(ia[0]), int(ib[0]))
+        d_ro = min(obst.distance, d_plane) if plane else obst.distance
+        return Separations(robot.tcp_pos, float(gap[1]), float(d_ro), obst.distance, pb[1], pa[1], pb[0],
+                           int((ib[1] - n_obs) // HUMAN_CAPSULES), others[n_obs:], int(ia[1]))
     if n_h:
+        others = np.concatenate([obstacles.segments, *(skeleton_capsules(h) for h in humans)])
         radii, groups = _radii_and_groups(obstacles.radii, n_h)
         obst, hum = min_separations(seg, rad, others, radii, groups, 2)
         d_rh, p_human, p_robot = hum.distance, hum.point_b, hum.point_a
@@ -129,16 +142,33 @@ def measure_separations(robot: UR3, q: np.ndarray, humans: Sequence[np.ndarray],
         (obst,) = min_separations(seg, rad, obstacles.segments, obstacles.radii, _zeros_int(n_obs), 1)
         d_rh, p_human, p_robot, index, human_segments, robot_capsule = math.inf, None, None, -1, None, -1
     d_ro = obst.distance
-    if obstacles.plane_z is not None and len(robot.plane_capsules):
-        # those that can reach the bench top at all
+    if plane:  # the capsules that can reach the bench top at all
         d_ro = min(d_ro, _plane_gap(seg, rad, robot.plane_capsules, obstacles.plane_z))
     return Separations(robot.tcp_pos, float(d_rh), float(d_ro), float(obst.distance), p_human, p_robot,
                        obst.point_b, int(index), human_segments, int(robot_capsule))
 
 
-def _obstacles_and_worker(obstacle_segments: np.ndarray, skeleton: np.ndarray) -> np.ndarray:
-    """``(M + 8, 2, 3)``: the obstacle capsules, then the worker's (:func:`skeleton_capsules` of ``skeleton``)."""
-    return np.concatenate([obstacle_segments, skeleton_capsules(skeleton)])
+@njit(cache=True)
+def _one_worker_gaps(seg, rad, obs_seg, obs_rad, skeleton, body_a, body_b, hands, elbows, hand_length, plane_idx,
+                     plane_z):  # pragma: no cover - compiled
+    """The obstacles' and one worker's capsules, the closest pair per group (0 obstacles, 1 worker) and the
+    bench gap: what :func:`min_separations` and :func:`_plane_gap` give, by the same compiled kernels."""
+    n_obs = obs_seg.shape[0]
+    human = _skeleton_capsules(skeleton, body_a, body_b, hands, elbows, hand_length)
+    m = n_obs + human.shape[0]
+    others = np.empty((m, 2, 3))
+    others[:n_obs] = obs_seg
+    others[n_obs:] = human
+    radii = np.empty(m)
+    radii[:n_obs] = obs_rad
+    radii[n_obs:] = _HUMAN_RADII
+    groups = np.zeros(m, dtype=np.int64)
+    groups[n_obs:] = 1
+    gap, pa, pb = np.empty(2), np.empty((2, 3)), np.empty((2, 3))
+    ia, ib = np.empty(2, dtype=np.int64), np.empty(2, dtype=np.int64)
+    _group_minima(seg, rad, others, radii, groups, gap, pa, pb, ia, ib)
+    d_plane = _plane_gap(seg, rad, plane_idx, plane_z) if plane_idx.shape[0] else np.inf
+    return others, gap, pa, pb, ia, ib, d_plane
 
 
 _GROUPS: dict[tuple[bytes, int], tuple[np.ndarray, np.ndarray]] = {}
