@@ -1,12 +1,21 @@
-"""Ground-plane placement of lifted skeletons."""
+"""World placement of lifted skeletons: ground plane, reprojection, reprojection scaled by the floor contact."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from hdt_service.perception.placement import PlacementError, pixel_ray, place_by_reprojection, place_on_ground
+from hdt_service.perception.placement import (
+    ANKLES,
+    FloorScale,
+    PlacementError,
+    pixel_ray,
+    place_by_reprojection,
+    place_on_ground,
+)
 from hdt_service.skeleton import h36m_cameras
+from hdt_service.skeleton.camera import Camera
+from hdt_service.skeleton.layouts import H36M17
 
 
 def _standing_person(frames: int = 4) -> np.ndarray:
@@ -94,3 +103,80 @@ def test_reprojection_needs_two_joints() -> None:
     conf[0, 0] = 1.0
     with pytest.raises(PlacementError, match="frame 0: fewer than 2"):
         place_by_reprojection(np.zeros((1, 17, 3)), np.zeros((1, 17, 2)), cam, confidence=conf)
+
+
+# ------------------------------------------------------------- floor-scale --
+def _look_at(eye: np.ndarray, target: np.ndarray) -> Camera:
+    """A 1000 x 1000 px camera (f = 1145 px, no distortion) at ``eye`` looking at ``target``, world z up."""
+    fwd = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    return Camera(id="c", res_w=1000, res_h=1000, focal_length=np.array([1145.0, 1145.0]),
+                  center=np.array([500.0, 500.0]), R_world_to_cam=np.stack([right, np.cross(fwd, right), fwd]),
+                  translation=np.asarray(eye, dtype=np.float64))  # fmt: skip
+
+
+def _upright_person(ankle_z: float = 0.09, lift_right: float = 0.0) -> np.ndarray:
+    """An upright skeleton facing +x, every joint in the plane x = 0 (pelvis above the feet), ankles at ``ankle_z``."""
+    y = {"pelvis": 0.0, "r_hip": -0.1, "r_knee": -0.1, "r_ankle": -0.1, "l_hip": 0.1, "l_knee": 0.1, "l_ankle": 0.1,
+         "spine": 0.0, "thorax": 0.0, "neck": 0.0, "head": 0.0, "l_shoulder": 0.18, "l_elbow": 0.25,
+         "l_wrist": 0.28, "r_shoulder": -0.18, "r_elbow": -0.25, "r_wrist": -0.28}  # fmt: skip
+    z = {"pelvis": 0.95, "r_hip": 0.93, "r_knee": 0.5, "r_ankle": ankle_z, "l_hip": 0.93, "l_knee": 0.5,
+         "l_ankle": ankle_z, "spine": 1.2, "thorax": 1.45, "neck": 1.55, "head": 1.7, "l_shoulder": 1.42,
+         "l_elbow": 1.15, "l_wrist": 0.9, "r_shoulder": 1.42, "r_elbow": 1.15, "r_wrist": 0.9}  # fmt: skip
+    world = np.array([[0.0, y[n], z[n]] for n in H36M17.joints])
+    world[H36M17.index("r_ankle"), 2] += lift_right
+    world[H36M17.index("r_knee"), 2] += lift_right / 2
+    return world
+
+
+@pytest.mark.parametrize("contact", ["ankle", "over-foot"])
+def test_floor_scale_corrects_the_lifters_size(contact) -> None:
+    cam = _look_at(np.array([3.0, 0.0, 1.3]), np.array([0.0, 0.0, 1.0]))
+    world = _upright_person()
+    X = cam.world_to_camera(world)
+    px, conf = cam.project(X), np.ones(17)
+    lifted = 1.1 * (X - X[0])  # the lifter's pose 10 % too large
+    plain = place_by_reprojection(lifted[None], px[None], cam)[0]
+    assert np.linalg.norm(plain[0] - world[0]) > 0.25  # 10 % of 3 m
+    floor = FloorScale(cam, ankle_height_m=0.09, contact=contact)
+    placed = floor.place(lifted, px, conf)
+    np.testing.assert_allclose(placed, world, atol=1e-6)  # the root, and the pose scaled to its true size
+    assert floor.scale() == pytest.approx(1 / 1.1)
+
+
+def test_floor_scale_without_feet_is_reprojection_then_keeps_the_factor() -> None:
+    cam = _look_at(np.array([3.0, 0.5, 1.3]), np.array([0.0, 0.0, 1.0]))
+    world = _upright_person()
+    X = cam.world_to_camera(world)
+    px, lifted = cam.project(X), 1.1 * (X - X[0])
+    hidden = np.ones(17)
+    hidden[list(ANKLES)] = 0.1  # feet behind a bench: low confidence
+    floor = FloorScale(cam, ankle_height_m=0.09, contact="ankle")  # exact here, off the camera's axis
+    plain = place_by_reprojection(lifted[None], px[None], cam, confidence=hidden[None])[0]
+    np.testing.assert_allclose(floor.place(lifted, px, hidden), plain, atol=1e-9)
+    assert floor.scale() is None
+    floor.place(lifted, px, np.ones(17))  # the feet seen once
+    np.testing.assert_allclose(floor.place(lifted, px, hidden)[0], world[0], atol=1e-6)
+
+
+def test_floor_scale_ignores_a_raised_foot_and_a_short_jump() -> None:
+    cam = _look_at(np.array([3.0, 0.0, 1.3]), np.array([0.0, 0.0, 1.0]))
+    floor = FloorScale(cam, ankle_height_m=0.09, contact="over-foot", window=5)
+
+    def frame(world: np.ndarray, conf: np.ndarray | None = None) -> np.ndarray:
+        X = cam.world_to_camera(world)
+        return floor.place(1.1 * (X - X[0]), cam.project(X), np.ones(17) if conf is None else conf)
+
+    for _ in range(3):
+        frame(_upright_person())
+    s = floor.scale()
+    only_right = np.ones(17)
+    only_right[H36M17.index("l_ankle")] = 0.0
+    frame(_upright_person(lift_right=0.3), only_right)  # the one ankle seen is 30 cm up: no sample
+    assert len(floor.factors) == 3
+    for _ in range(2):  # both feet 30 cm off the floor: too-large factors, outvoted by the window's median
+        jump = _upright_person() + np.array([0.0, 0.0, 0.3])
+        placed = frame(jump)
+    assert floor.scale() == pytest.approx(s)
+    np.testing.assert_allclose(placed[0], jump[0], atol=1e-6)

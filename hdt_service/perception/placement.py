@@ -1,13 +1,16 @@
 """World placement of a lifted skeleton: root-relative camera-frame pose -> world frame.
 
 A lifter returns the pose relative to the pelvis, in the camera frame. Its
-absolute position needs more. Two closed-form solutions, per frame:
+absolute position needs more:
 
-* :func:`place_by_reprojection` (default): the root translation that makes the
+* :func:`place_by_reprojection`: the root translation that makes the
   metric 3D pose reproject onto all its detected 2D joints (confidence-weighted
   linear least squares, the translation-only PnP of VideoPose3D-style
   trajectory recovery). Its depth error is the lifter's scale error times the
   distance, so it suits the near-horizontal views of a cell's cameras.
+* :class:`FloorScale` (per track): reprojection of the pose scaled so that the root stands above
+  the foot seen on the floor (the feet's pixel rays meet the floor at metric points); the running
+  factor carries a track through frames without a foot on the floor or with hidden feet.
 * :func:`place_on_ground`: the pelvis on the ray through its detected pixel, at
   the depth that puts the lowest ankle on the floor. Cheap and scale-free, but
   ill-conditioned when the camera looks nearly horizontally: at 5 m from a
@@ -16,6 +19,8 @@ absolute position needs more. Two closed-form solutions, per frame:
 """
 
 from __future__ import annotations
+
+from collections import deque
 
 import numpy as np
 
@@ -122,6 +127,17 @@ def place_by_reprojection(
     px = np.asarray(keypoints_px, dtype=np.float64)[..., :2]
     if px.shape != rel.shape[:2] + (2,):
         raise ValueError(f"keypoints_px must be {rel.shape[:2] + (2,)}, got {px.shape}")
+    root = _reprojection_root(rel, px, camera, confidence)
+    bad = ~np.isfinite(root).all(axis=1) | (root[:, 2] < min_depth)
+    if bad.any():
+        f = int(np.flatnonzero(bad)[0])
+        raise PlacementError(f"frame {f}: reprojection puts the pose {root[f, 2]:.2f} m from the camera")
+    return camera.camera_to_world(root[:, None, :] + rel)
+
+
+def _reprojection_root(rel: np.ndarray, px: np.ndarray, camera: Camera, confidence: np.ndarray | None) -> np.ndarray:
+    """``(T, 3)`` camera-frame roots of :func:`place_by_reprojection` (unchecked depth); PlacementError
+    naming the first frame with fewer than 2 usable joints."""
     w = np.ones(rel.shape[:2]) if confidence is None else np.asarray(confidence, dtype=np.float64)
     w = np.where(np.isfinite(px).all(-1) & np.isfinite(w), np.clip(w, 0.0, 1.0), 0.0)
     few = (w > 0).sum(axis=1) < 2
@@ -141,9 +157,131 @@ def place_by_reprojection(
     b = (b * sw[..., 0]).reshape(T_, 2 * J)
     AtA = np.einsum("tki,tkj->tij", A, A)
     Atb = np.einsum("tki,tk->ti", A, b)
-    root = np.linalg.solve(AtA, Atb[..., None])[..., 0]  # (T, 3) camera frame
-    bad = ~np.isfinite(root).all(axis=1) | (root[:, 2] < min_depth)
-    if bad.any():
-        f = int(np.flatnonzero(bad)[0])
-        raise PlacementError(f"frame {f}: reprojection puts the pose {root[f, 2]:.2f} m from the camera")
-    return camera.camera_to_world(root[:, None, :] + rel)
+    return np.linalg.solve(AtA, Atb[..., None])[..., 0]  # (T, 3) camera frame
+
+
+class FloorScale:
+    """Per-track placement without depth: reprojection of the lifted pose scaled to the person's metric size.
+
+    Reprojection (:func:`place_by_reprojection`) is linear in the pose's scale: the pose ``s * rel``
+    reprojects with the root ``s * T0``, ``T0`` the root of ``rel`` itself. A lifter's size is off by
+    several per cent (it follows the person's size in the image), so the root's distance is off by
+    that fraction of the distance. The floor fixes ``s``: a detected ankle's undistorted pixel ray
+    meets the plane ``floor_z + ankle_height_m`` at a metric point ``A``. Where the camera looks down
+    on the feet (the ray descends ``d`` metres per metre of depth), 1 cm of ankle-height error moves
+    ``A`` by ``1 / d`` cm along the ray (2.5 cm at 3 m from a camera 1.3 m high), far less than
+    :func:`place_on_ground`'s nearly horizontal pelvis ray. Two ways to turn ``A`` into ``s``
+    (``contact``):
+
+    * ``"ankle"``: ``s = A_z / (T0 + rel_ankle)_z`` (camera-frame depths: the lifted ankle's depth
+      offset from the pelvis is trusted);
+    * ``"over-foot"``: ``s`` puts the root, on its reprojection ray, at the same horizontal distance from the
+      camera as ``A`` (the pelvis above the foot on the floor; the lifted pose's depth offsets, which
+      a lifter gets wrong under a camera's unknown pitch, are not used).
+
+    A frame gives a factor when one of its ankles is detected with ``min_confidence`` and is the
+    pose's lower ankle (within ``foot_tolerance_m``: the foot on the floor; with both ankles
+    detected, the one with the smaller factor, as a raised foot's ray meets the floor beyond it).
+    The factor that places a frame is the median of the track's last ``window`` factors (the
+    lifter's size drifts with the pose and the distance, so the window is short; it also outvotes a
+    frame or two with no foot on the floor). Feet hidden behind a bench (low confidence) give none,
+    and the last factors stay; a track with no factor yet is placed by plain reprojection (``s = 1``).
+
+    The defaults were chosen on the validation views of ``bench/placement_validation.py`` (the
+    lifter's validation subjects T05, T08 and T03's jumps, through the detector-noise model, 2-4 m
+    from cameras 1.3 and 2.2 m high; none of ``bench/perception.py``'s clips): mean root error
+    25.9 cm by plain reprojection, 18.7 ``over-foot`` and 19.3 ``ankle`` (window 5, ankle 0.09 m),
+    19.7 / 20.2 ``over-foot`` with windows of 15 / 45, 17.6 with the ankle at 0.07 m (0.11: 20.6).
+
+    Args:
+        camera: the camera that sees the track (intrinsics, distortion and extrinsics are used).
+        floor_z: world height of the floor, metres (z-up).
+        ankle_height_m: height of the ankle *joint* above the floor when the foot is on it, metres.
+        contact: ``"over-foot"`` (default) or ``"ankle"`` (above).
+        min_confidence: ankles detected with less are not used for the floor contact.
+        min_descent: rays that descend less than this many metres per metre of depth are not used
+            (the floor's depth along them is ill-conditioned: a camera at foot height).
+        foot_tolerance_m: a single detected ankle gives a factor only if it is at most this much
+            above the pose's other ankle (in the lifted pose's world vertical).
+        window: factors kept per track.
+        scale_range: factors outside this are refused and the factor used is clipped into it.
+        min_depth: reprojection solutions nearer than this are refused (:class:`PlacementError`).
+    """
+
+    def __init__(self, camera: Camera, floor_z: float = 0.0, ankle_height_m: float = 0.07,
+                 contact: str = "over-foot", min_confidence: float = 0.5, min_descent: float = 0.1,
+                 foot_tolerance_m: float = 0.05, window: int = 5, scale_range: tuple[float, float] = (0.6, 1.6),
+                 min_depth: float = 0.3) -> None:  # fmt: skip
+        if contact not in ("ankle", "over-foot"):
+            raise ValueError(f"contact must be 'ankle' or 'over-foot', got {contact!r}")
+        self.camera, self.contact = camera, contact
+        self.floor_z, self.ankle_height_m = float(floor_z), float(ankle_height_m)
+        self.min_confidence, self.min_descent = float(min_confidence), float(min_descent)
+        self.foot_tolerance_m = float(foot_tolerance_m)
+        self.scale_range, self.min_depth = scale_range, float(min_depth)
+        self.factors: deque[float] = deque(maxlen=int(window))
+        self._up_cam = camera.R_world_to_cam[:, 2]  # world z axis in camera coordinates
+
+    def scale(self) -> float | None:
+        """The factor that places the next frame without a floor contact: the window's median; None if empty."""
+        return float(np.median(self.factors)) if self.factors else None
+
+    def frame_factor(self, root_unit: np.ndarray, rel: np.ndarray, px: np.ndarray, conf: np.ndarray) -> float | None:
+        """This frame's size factor from its floor contact, or None (no usable ankle on the floor).
+
+        Args:
+            root_unit: ``(3,)`` camera-frame root that reprojects ``rel`` unscaled.
+            rel: ``(17, 3)`` lifted pose, camera frame, pelvis at the origin.
+            px: ``(17, 2)`` detected pixels; conf: ``(17,)`` their confidences.
+        """
+        heights = rel[list(ANKLES)] @ self._up_cam  # the lifted ankles' world heights (up to the root's)
+        found = []
+        for k, j in enumerate(ANKLES):
+            if not (conf[j] >= self.min_confidence and np.isfinite(px[j]).all()):
+                continue
+            ray = pixel_ray(self.camera, px[j])
+            descent = -float(ray @ self._up_cam)  # metres down per metre of depth
+            if descent < self.min_descent:
+                continue
+            z_floor = (self.camera.translation[2] - self.floor_z - self.ankle_height_m) / descent
+            if self.contact == "ankle":
+                z_unit = float(root_unit[2] + rel[j, 2])
+                s = z_floor / z_unit if z_unit > 0 else np.nan
+            else:
+                # horizontal (world) distances: the root's along its ray = the floor point's
+                R = self.camera.R_world_to_cam
+                foot_h = (z_floor * ray) @ R[:, :2]
+                root_h = root_unit @ R[:, :2]
+                s = float(foot_h @ root_h) / float(root_h @ root_h) if root_h @ root_h > 0 else np.nan
+            if z_floor > 0 and np.isfinite(s):
+                found.append((s, heights[k] - heights[1 - k]))
+        if not found:
+            return None
+        if len(found) == 1 and found[0][1] > self.foot_tolerance_m:
+            return None  # the only ankle seen is the raised one
+        s = min(f for f, _ in found)
+        lo, hi = self.scale_range
+        return s if lo <= s <= hi else None
+
+    def place(self, pose_rel_cam: np.ndarray, keypoints_px: np.ndarray, confidence: np.ndarray) -> np.ndarray:
+        """World joints ``(17, 3)`` (metres, z-up) of one frame, the pose scaled; updates the track's factors.
+
+        Args:
+            pose_rel_cam: ``(17, 3)`` metres, camera frame, pelvis at the origin.
+            keypoints_px: ``(17, 2)`` detected (distorted) pixels.
+            confidence: ``(17,)`` in [0, 1]; 0 leaves a joint out.
+
+        Raises:
+            PlacementError: as :func:`place_by_reprojection` (fewer than 2 joints, the pose behind the camera).
+        """
+        rel = np.asarray(pose_rel_cam, dtype=np.float64)
+        px = np.asarray(keypoints_px, dtype=np.float64)[:, :2]
+        conf = np.nan_to_num(np.asarray(confidence, dtype=np.float64), nan=0.0)
+        root_unit = _reprojection_root(rel[None], px[None], self.camera, conf[None])[0]
+        s = self.frame_factor(root_unit, rel, px, conf)
+        if s is not None:
+            self.factors.append(s)
+        s = float(np.clip(self.scale() or 1.0, *self.scale_range))
+        if not (np.isfinite(root_unit).all() and s * root_unit[2] >= self.min_depth):
+            raise PlacementError(f"reprojection puts the pose {s * root_unit[2]:.2f} m from the camera")
+        return self.camera.camera_to_world(s * (root_unit[None, :] + rel))
