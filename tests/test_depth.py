@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import struct
+import zlib
+
 import cv2
 import numpy as np
 import pytest
 from depth_scene import STANDING, body_to_world, looking_camera, render_depth, sensor, working_pose
 
 from hdt_service.perception.depth import (
+    TORSO,
     DepthError,
+    _png_rows,
     depth_files,
     load_depth,
     place_by_depth,
@@ -72,6 +77,60 @@ def test_unreadable_and_unknown_files_are_refused(tmp_path) -> None:
         load_depth(tmp_path / "missing.png")
 
 
+def _png(path, img: np.ndarray, filters: list[int]) -> None:
+    """Write ``img`` (uint16, H x W) as a greyscale 16-bit PNG, row r filtered with ``filters[r % len]``
+    (0 None, 1 Sub, 2 Up, 4 Paeth), the way other PNG writers than OpenCV choose per row."""
+    raw = [np.frombuffer(r.astype(">u2").tobytes(), np.uint8).astype(np.int32) for r in img]
+    out = b""
+    for i, row in enumerate(raw):
+        f = filters[i % len(filters)]
+        up = raw[i - 1] if i else np.zeros_like(row)
+        left = np.concatenate([[0, 0], row[:-2]])
+        upleft = np.concatenate([[0, 0], up[:-2]])
+        if f == 0:
+            pred = np.zeros_like(row)
+        elif f == 1:
+            pred = left
+        elif f == 2:
+            pred = up
+        else:
+            p = left + up - upleft
+            pa, pb, pc = np.abs(p - left), np.abs(p - up), np.abs(p - upleft)
+            pred = np.where((pa <= pb) & (pa <= pc), left, np.where(pb <= pc, up, upleft))
+        out += bytes([f]) + ((row - pred) % 256).astype(np.uint8).tobytes()
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    ihdr = struct.pack(">IIBBBBB", img.shape[1], img.shape[0], 16, 0, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(out))
+                     + chunk(b"IEND", b""))  # fmt: skip
+
+
+@pytest.mark.parametrize("filters", [[1], [0, 2, 2, 1], [1, 4]], ids=["opencv-sub", "none-up-sub", "paeth"])
+def test_reading_only_some_rows_matches_the_whole_image(tmp_path, filters) -> None:
+    rng = np.random.default_rng(0)
+    mm = rng.integers(0, 65536, (30, 23), dtype=np.uint16)
+    path = tmp_path / "d.png"
+    if filters == [1]:
+        cv2.imwrite(str(path), mm)  # OpenCV's own writer (Sub on every row)
+    else:
+        _png(path, mm, filters)
+    whole = load_depth(path)
+    np.testing.assert_array_equal(whole, mm.astype(np.float32) / 1000.0)  # the hand-made file is a valid PNG
+    # the partial decoder handles None / Sub / Up rows; Paeth rows go to OpenCV's whole decode
+    assert (_png_rows(path, 5, 17) is None) == (4 in filters)
+    for first, last in ((0, 0), (5, 17), (12, 29), (-4, 60)):
+        part = load_depth(path, rows=(first, last))
+        lo, hi = max(first, 0), min(last, 29)
+        np.testing.assert_array_equal(part[lo : hi + 1], whole[lo : hi + 1])
+        assert not part[:lo].any() and not part[hi + 1 :].any()
+    np.save(tmp_path / "d.npy", whole)
+    part = load_depth(tmp_path / "d.npy", rows=(5, 17))
+    np.testing.assert_array_equal(part[5:18], whole[5:18])
+    assert not part[:5].any() and not part[18:].any()
+
+
 def test_depth_folder_lists_frames_in_natural_order(tmp_path) -> None:
     for i in (10, 2, 1):
         np.save(tmp_path / f"frame_{i}.npy", np.ones((2, 2)))
@@ -118,14 +177,14 @@ def _scene(rng: np.random.Generator, dist: float, yaw: float, pose_body: np.ndar
     return cam, world, X_cam, depth, kp, rel
 
 
-def _errors(seed: int, n: int, girth: float = 1.0) -> np.ndarray:
+def _errors(seed: int, n: int, girth: float = 1.0, **kwargs) -> np.ndarray:
     rng = np.random.default_rng(seed)
     errors = []
     for k in range(n):
         pose = STANDING if k % 2 == 0 else working_pose()
         cam, _, X_cam, depth, kp, rel = _scene(rng, 2.0 + 2.0 * k / (n - 1), rng.uniform(0, 2 * np.pi), pose,
                                                girth=girth)  # fmt: skip
-        root = root_from_depth(kp, depth, cam, rel)
+        root = root_from_depth(kp, depth, cam, rel, **kwargs)
         assert root is not None
         errors.append(np.linalg.norm(root - X_cam[0]))
     return np.array(errors)
@@ -139,9 +198,14 @@ def test_root_within_5_cm_at_2_to_4_m_with_noise_and_holes() -> None:
 
 
 def test_a_heavier_person_than_the_model_still_places_within_5_cm() -> None:
-    errors = _errors(8, 6, girth=1.2)  # trunk 20 % wider and deeper than the rendered default
+    # trunk 20 % wider and deeper than the rendered default. With a nearly exact pose (2 cm of noise) the
+    # whole torso's seven samples average the body model's mismatch out; the default, the pelvis and hips
+    # only (chosen for a real lifter's pose, whose upper-torso offsets are wrong by more), does worse here:
+    # median 4.7 cm, max 6.2 cm on these six scenes (3.8 cm median over 20 scenes of bench/depth_placement.py).
+    errors = _errors(8, 6, girth=1.2, joints=TORSO)
     assert np.median(errors) < 0.035, errors
     assert errors.max() <= 0.05, errors
+    assert np.median(_errors(8, 6, girth=1.2)) < 0.05
 
 
 def test_forearms_covering_the_belly_are_accounted_for() -> None:

@@ -14,7 +14,7 @@ camera's resolution.
 
 How the root is found (:func:`root_from_depth`):
 
-1. **Samples.** At each torso joint (pelvis, hips, spine, thorax, shoulders)
+1. **Samples.** At each sampled joint (by default the pelvis and hips, :data:`HIPS`)
    detected with enough confidence, the median of the valid depths in a small
    window around its pixel (``window_px``): holes are skipped, and the median
    keeps an edge pixel's background out while less than half the window sees it.
@@ -41,6 +41,8 @@ the floor of this method's error.
 from __future__ import annotations
 
 import re
+import struct
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -56,7 +58,14 @@ MAX_DEPTH_M = 100.0
 """Depths above this (metres) are refused: a float file in millimetres, not a scene a camera measures."""
 
 TORSO = tuple(H36M17.index(n) for n in ("pelvis", "r_hip", "l_hip", "spine", "thorax", "l_shoulder", "r_shoulder"))
-"""H36M-17 joints whose depth places the root: they sit on the rigid trunk, close to the pelvis."""
+"""H36M-17 joints on the rigid trunk, close to the pelvis: the most that :func:`root_from_depth` samples."""
+
+HIPS = tuple(H36M17.index(n) for n in ("pelvis", "r_hip", "l_hip"))
+"""The joints sampled by default: the lower trunk. A lifted pose's depth offsets of the spine, thorax and
+shoulders from the pelvis carry its lean and size errors (several cm at 0.3-0.5 m from the pelvis);
+the hips' (0.1 m) hardly do. On the validation views of ``bench/placement_validation.py`` (other clips,
+detector noise, 2-4 m, cameras 1.3 and 2.2 m high) the root error fell from a mean of 8.3 cm with all of
+:data:`TORSO` to 5.7 cm with these three."""
 
 _J = H36M17.index
 # (from, to, radius m). A point is a blend ((joint, weight), ...) of H36M-17 joints. Sizes are an
@@ -90,8 +99,14 @@ class DepthError(ValueError):
 
 
 # ------------------------------------------------------------------ files --
-def load_depth(path: str | Path) -> np.ndarray:
+def load_depth(path: str | Path, rows: tuple[int, int] | None = None) -> np.ndarray:
     """Read one depth image as ``(H, W)`` float32 camera-frame z in metres, 0 where missing.
+
+    ``rows = (first, last)`` (inclusive, clipped to the image) reads only those rows; the others
+    are 0 (missing). Placement needs the rows around the torso joints, and a PNG's cost is its
+    decompression, which can stop after the last row needed: see :func:`_png_rows` (a 16-bit
+    greyscale PNG whose rows use the None, Sub or Up filters, as OpenCV writes them; any other PNG
+    is decoded whole). A ``.npy`` is memory-mapped and only the rows are read and checked.
 
     * ``.png``: 16-bit single-channel, millimetres (0 = missing). An 8-bit or
       colour PNG is refused (it is not a depth image).
@@ -111,16 +126,20 @@ def load_depth(path: str | Path) -> np.ndarray:
     if not path.is_file():
         raise DepthError(f"{path}: no such depth file")
     if suffix == ".png":
+        if rows is not None:
+            part = _png_rows(path, *rows)
+            if part is not None:
+                return part
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if img is None:
             raise DepthError(f"{path}: not a readable PNG image")
         img = _one_channel(img, path)
         if img.dtype != np.uint16:
             raise DepthError(f"{path}: a depth PNG must be 16-bit millimetres, got {img.dtype} pixels")
-        return img.astype(np.float32) / 1000.0
+        return _keep_rows(img.astype(np.float32) / 1000.0, rows)
     if suffix == ".npy":
         try:
-            arr = np.load(path, allow_pickle=False)
+            arr = np.load(path, allow_pickle=False, mmap_mode="r")
         except (ValueError, OSError, EOFError) as e:
             raise DepthError(f"{path}: not a readable .npy array ({e})") from None
         arr = _one_channel(arr, path)
@@ -128,7 +147,15 @@ def load_depth(path: str | Path) -> np.ndarray:
             raise DepthError(
                 f"{path}: a depth .npy must hold float metres, got {arr.dtype} (write millimetres as a 16-bit PNG)"
             )
-        depth = np.where(np.isfinite(arr), arr, 0.0).astype(np.float32)
+        if rows is not None:
+            r0, r1 = max(int(rows[0]), 0), min(int(rows[1]), arr.shape[0] - 1)
+            depth = np.zeros(arr.shape, dtype=np.float32)
+            if r0 <= r1:
+                part = np.asarray(arr[r0 : r1 + 1])
+                depth[r0 : r1 + 1] = np.where(np.isfinite(part), part, 0.0)
+        else:
+            arr = np.asarray(arr)
+            depth = np.where(np.isfinite(arr), arr, 0.0).astype(np.float32)
         if (depth < 0).any():
             raise DepthError(f"{path}: negative depth ({float(depth.min()):.3f} m); depth is camera-frame z >= 0")
         if (depth > MAX_DEPTH_M).any():
@@ -137,6 +164,81 @@ def load_depth(path: str | Path) -> np.ndarray:
             )
         return depth
     raise DepthError(f"{path}: a depth image is a 16-bit .png (millimetres) or a float .npy (metres), not {suffix!r}")
+
+
+def _keep_rows(depth: np.ndarray, rows: tuple[int, int] | None) -> np.ndarray:
+    """``depth`` with every row outside ``rows`` (inclusive) set to 0, as a partial read returns it."""
+    if rows is not None:
+        depth[: max(int(rows[0]), 0)] = 0.0
+        depth[max(int(rows[1]) + 1, 0) :] = 0.0
+    return depth
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_rows(path: Path, first: int, last: int) -> np.ndarray | None:
+    """Rows ``first..last`` of a 16-bit greyscale, non-interlaced PNG as :func:`load_depth` returns them
+    (``(H, W)`` float32 metres, other rows 0), inflating the image data only up to row ``last``; None
+    for any PNG this does not handle (another format, the Average or Paeth filter in the rows needed,
+    a damaged stream), which the caller then decodes whole with OpenCV (and its errors).
+
+    PNG rows are filtered one by one (the first byte of each names its filter). None and Sub
+    depend only on the row itself (Sub: each byte plus the one two bytes left of it, for 2-byte
+    pixels), so a block of such rows is reconstructed at once by a cumulative sum modulo 256;
+    Up adds the row above, so the rows are rebuilt from the last preceding None/Sub row on.
+    """
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    if data[:8] != _PNG_SIGNATURE:
+        return None
+    pos, ihdr, idat = 8, None, []
+    while pos + 8 <= len(data):
+        (n,) = struct.unpack(">I", data[pos : pos + 4])
+        kind = data[pos + 4 : pos + 8]
+        if kind == b"IHDR" and n == 13:
+            ihdr = struct.unpack(">IIBBBBB", data[pos + 8 : pos + 21])
+        elif kind == b"IDAT":
+            idat.append(data[pos + 8 : pos + 8 + n])
+        elif kind == b"IEND":
+            break
+        pos += 12 + n
+    if ihdr is None or not idat:
+        return None
+    W, H, bits, colour, compression, filtering, interlace = ihdr
+    if (bits, colour, compression, filtering, interlace) != (16, 0, 0, 0, 0) or W == 0 or H == 0:
+        return None
+    first, last = max(int(first), 0), min(int(last), H - 1)
+    out = np.zeros((H, W), dtype=np.float32)
+    if first > last:
+        return out
+    stride = 1 + 2 * W
+    need = (last + 1) * stride
+    try:
+        raw = zlib.decompressobj().decompress(b"".join(idat), need)
+    except zlib.error:
+        return None
+    if len(raw) < need:
+        return None
+    lines = np.frombuffer(raw, dtype=np.uint8).reshape(last + 1, stride)
+    kinds = lines[:, 0]
+    start = first
+    while start > 0 and kinds[start] == 2:  # Up: needs the row above, back to a self-contained row
+        start -= 1
+    if kinds[start] == 2 or (kinds[start:] > 2).any():
+        return None
+    body = lines[start:, 1:].reshape(-1, W, 2)
+    rec = np.empty_like(body)
+    sub = kinds[start:] == 1
+    rec[sub] = np.cumsum(body[sub], axis=1, dtype=np.uint8)
+    rec[~sub] = body[~sub]
+    for i in np.flatnonzero(kinds[start:] == 2):  # Up rows, in order (the row above is rebuilt first)
+        rec[i] = body[i] + rec[i - 1]
+    depth_mm = rec.reshape(-1, 2 * W).view(">u2")[first - start :]
+    out[first : last + 1] = depth_mm.astype(np.float32) / 1000.0
+    return out
 
 
 def _one_channel(img: np.ndarray, path: Path) -> np.ndarray:
@@ -258,6 +360,8 @@ def root_from_depth(
     outlier_m: float = 0.08,
     iterations: int = 3,
     body_model: bool = True,
+    joints: tuple[int, ...] = HIPS,
+    xy_from_pelvis: bool = False,
 ) -> np.ndarray | None:
     """The root (pelvis) position ``(3,)`` in the camera frame, metres, from a depth image; None without one.
 
@@ -275,6 +379,11 @@ def root_from_depth(
         iterations: rounds of (ray cast, vote, re-place).
         body_model: False puts every joint a fixed :data:`DEFAULT_SURFACE_OFFSET_M` behind the surface
             its pixel sees, without the body model's ray casting (the ablation of ``bench/depth_placement.py``).
+        joints: the H36M-17 joints sampled (default :data:`HIPS`; :data:`TORSO` was the default before).
+        xy_from_pelvis: True: with the pelvis detected, the root's x, y come from its own pixel ray at
+            the found depth (no lifted offsets); False (default): from the confidence-weighted mean over
+            the sampled joints' rays and lifted offsets (with the hips' small offsets, this averages the
+            detection noise of three pixels: 5.7 vs 6.0 cm on the validation views).
 
     Returns:
         ``(3,)`` camera-frame metres, or None when the torso has no usable depth.
@@ -294,7 +403,7 @@ def root_from_depth(
             f"depth image is {depth.shape[1] if depth.ndim == 2 else '?'}x{depth.shape[0]} "
             f"(shape {depth.shape}), camera {camera.id} is {camera.res_w}x{camera.res_h}: not aligned"
         )
-    torso = np.array(TORSO)
+    torso = np.array(joints)
     conf = np.nan_to_num(px[torso, 2], nan=0.0)
     ok = (conf >= min_confidence) & np.isfinite(px[torso, :2]).all(1)
     if not np.isfinite(rel[torso]).all():
@@ -310,7 +419,14 @@ def root_from_depth(
     rays = pixel_ray(camera, px[joints, :2])  # (n, 3), z = 1
     units = rays / np.linalg.norm(rays, axis=1, keepdims=True)
 
+    pelvis = _J("pelvis")
+    pelvis_ray = None
+    if xy_from_pelvis and np.nan_to_num(px[pelvis, 2]) >= min_confidence and np.isfinite(px[pelvis, :2]).all():
+        pelvis_ray = pixel_ray(camera, px[pelvis, :2])
+
     def root_xy(z: float) -> np.ndarray:
+        if pelvis_ray is not None:
+            return pelvis_ray * z
         # pinhole: x_i (T_z + Z_i) = T_x + X_i for each sampled joint; confidence-weighted mean
         xy = rays[:, :2] * (z + rel[joints, 2:3]) - rel[joints, :2]
         return np.array([*np.average(xy, axis=0, weights=conf), z])
