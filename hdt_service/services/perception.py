@@ -21,9 +21,9 @@ for up to ``fill_limit_s`` (:class:`~hdt_service.perception.tracking.JointFiller
 masked for the lifter and reported missing (``missing`` flags, confidence 0); one
 :class:`~hdt_service.perception.lifter.streaming.StreamingLifter` per track (``lookahead`` frames
 late; 0 = causal, the shipped DSTformer with cached keys/values). The root-relative pose is placed
-in the world with the camera's calibration: from the depth image at the torso (``--depth DIR``,
-:mod:`hdt_service.perception.depth`), else by reprojection (default) or the ground plane
-(:mod:`hdt_service.perception.placement`).
+in the world with the camera's calibration: from the depth image at the pelvis and hips (``--depth DIR``,
+:mod:`hdt_service.perception.depth`), else by reprojection scaled per track by the floor contact
+(``floor-scale``, default), plain reprojection or the ground plane (:mod:`hdt_service.perception.placement`).
 
 What it refuses, counted per reason (``stats()``) and logged once per reason, never raised:
 keypoints from a camera it has no calibration for, frames out of order or with a timestamp it
@@ -54,7 +54,7 @@ from hdt_service.config import Settings
 from hdt_service.perception.lifter.lifter import Lifter
 from hdt_service.perception.lifter.masking import mask_missing
 from hdt_service.perception.lifter.streaming import StreamingLifter
-from hdt_service.perception.placement import PlacementError, place_by_reprojection, place_on_ground
+from hdt_service.perception.placement import FloorScale, PlacementError, place_by_reprojection, place_on_ground
 from hdt_service.perception.sources import FrameSource, SourceError, SourceFrame, paced
 from hdt_service.perception.tracking import JointFiller, Tracker, TrackerConfig
 from hdt_service.services.base import serve
@@ -85,9 +85,11 @@ class PerceptionConfig(BaseModel):
         depth_dir: folder of depth images aligned with the colour camera (16-bit PNG millimetres or
             float ``.npy`` metres), matched to the frames by name stem, else by sorted order.
         lookahead: frames of delay of the streaming lifter (0 = causal).
-        placement: ``reprojection`` (default) or ``ground`` (see :mod:`~hdt_service.perception.placement`).
-        floor_z: world height of the floor, metres (``ground``).
-        ankle_height_m: ankle joint height above the floor when standing, metres (``ground``).
+        placement: ``floor-scale`` (default: reprojection of the pose scaled per track by the feet's
+            floor contact; 17.6 vs 25.9 cm mean root error on ``bench/placement_validation.py``'s views),
+            ``reprojection`` or ``ground`` (see :mod:`~hdt_service.perception.placement`).
+        floor_z: world height of the floor, metres (``ground``, ``floor-scale``).
+        ankle_height_m: ankle joint height above the floor when standing, metres (``ground``, ``floor-scale``).
         fill_limit_s: a missing joint is held at its last observed position (confidence halved) for
             up to this many seconds, then reported missing (0 = never held).
         gate: largest tracking cost (mean joint distance / person image size).
@@ -117,7 +119,7 @@ class PerceptionConfig(BaseModel):
     fps: float = Field(50.0, gt=0.0, le=1000.0)
     depth_dir: Path | None = None
     lookahead: int = Field(0, ge=0)
-    placement: Literal["reprojection", "ground"] = "reprojection"
+    placement: Literal["reprojection", "ground", "floor-scale"] = "floor-scale"
     floor_z: float = 0.0
     ankle_height_m: float = 0.07
     fill_limit_s: float = Field(0.1, ge=0.0)
@@ -237,14 +239,31 @@ def _sim_source(config: PerceptionConfig, cam: Camera) -> FrameSource:
 
 
 class DepthFrames:
-    """Depth images of a folder matched to source frames: by name stem, else by sorted order."""
+    """Depth images of a folder matched to source frames: by name stem, else by sorted order.
 
-    def __init__(self, folder: str | Path) -> None:
+    :meth:`load` reads only the rows that the frame's pelvis and hip joints (all its people) fall in, plus
+    ``margin_px`` (the sampling window and joints held from earlier frames): a PNG's cost is its
+    decompression, which stops after the last row needed (:func:`~hdt_service.perception.depth.load_depth`).
+    """
+
+    def __init__(self, folder: str | Path, margin_px: int = 24) -> None:
         from hdt_service.perception import depth
 
         self._depth = depth
         self.files = depth.depth_files(folder)
         self.by_stem = {p.stem: p for p in self.files}
+        self.margin_px = int(margin_px)
+
+    def rows_for(self, frame: SourceFrame) -> tuple[int, int] | None:
+        """Image rows ``(first, last)`` spanning the frame's detected pelvis and hips (+ margin); None: all rows."""
+        people = np.asarray(frame.people, dtype=np.float64)
+        if people.ndim != 3 or not len(people):
+            return None
+        torso = people[:, list(self._depth.HIPS)]  # the joints root_from_depth samples by default
+        v = torso[..., 1][(torso[..., 2] > 0) & np.isfinite(torso[..., :2]).all(-1)]
+        if not v.size:
+            return None
+        return int(np.floor(v.min())) - self.margin_px, int(np.ceil(v.max())) + self.margin_px
 
     def path_for(self, frame: SourceFrame) -> Path | None:
         stem = Path(frame.name).name.removesuffix(".json").removesuffix("_keypoints")
@@ -254,7 +273,7 @@ class DepthFrames:
 
     def load(self, frame: SourceFrame) -> np.ndarray | None:
         path = self.path_for(frame)
-        return None if path is None else self._depth.load_depth(path)
+        return None if path is None else self._depth.load_depth(path, rows=self.rows_for(frame))
 
 
 def _latency(t_ns: int) -> float | None:
@@ -333,6 +352,7 @@ class PerceptionService:
         self.trackers: dict[str, Tracker] = {}
         self.last_frame_t: dict[str, int] = {}
         self._depth_ahead: dict[int, Future] = {}  # frame index -> its depth image, loading
+        self._floor: dict[tuple[str, str], FloorScale] = {}  # (track, camera) -> its size factor (floor-scale)
         self.counts: Counter[str] = Counter()
         self.latencies: deque[float] = deque(maxlen=1000)
         self._seq = 0
@@ -403,6 +423,7 @@ class PerceptionService:
         poses = st.lifter.flush()
         for pose in poses:
             self._publish(key[0], cam, pose, st.pending.popleft())
+        self._floor.pop(key, None)
         self.counts["flushed"] += len(poses)
         return len(poses)
 
@@ -507,6 +528,12 @@ class PerceptionService:
                     return None
                 return place_on_ground(pose[None], px[None, PELVIS], cam, floor_z=self.floor_z,
                                        ankle_height_m=self.ankle_height_m)[0]  # fmt: skip
+            if self.placement == "floor-scale":
+                floor = self._floor.get((track, cam.id))
+                if floor is None:
+                    floor = self._floor[(track, cam.id)] = FloorScale(cam, floor_z=self.floor_z,
+                                                                      ankle_height_m=self.ankle_height_m)
+                return floor.place(pose, px, conf)
             return place_by_reprojection(pose[None], px[None], cam, confidence=conf[None])[0]
         except PlacementError as err:
             self._refuse("placement", f"track {track}: {err}")
