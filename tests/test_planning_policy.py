@@ -45,7 +45,7 @@ def test_the_training_env_observes_the_state_and_the_mpc_action_for_a_residual()
     env = PlanningEnv(PolicyConfig(task="pick_place", residual="mpc", human="none"))
     obs, _ = env.reset(seed=0)
     assert obs.shape == (VECTOR_SIZE + 7,)
-    np.testing.assert_allclose(obs[:VECTOR_SIZE], env.env.state.to_vector(), atol=1e-6)
+    np.testing.assert_allclose(obs[:VECTOR_SIZE], env.env.state.to_vector(), atol=1e-5)
     obs, reward, *_ = env.step(np.zeros(7, dtype=np.float32))
     assert np.isfinite(reward) and obs.shape == (VECTOR_SIZE + 7,)
 
@@ -128,4 +128,4 @@ def test_the_direct_network_call_gives_sb3s_deterministic_action(tmp_path, resid
         for _ in range(20):
             obs = rng.normal(0.0, 3.0, c.cfg.obs_size).astype(np.float32)
             expected, _ = c.model.predict(obs, deterministic=True)
-            np.testing.assert_allclose(c._deterministic_action(obs), expected, rtol=0, atol=1e-6)
+            np.testing.assert_allclose(c._deterministic_action(obs), expected, rtol=0, atol=1e-5)

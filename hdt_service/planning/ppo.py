@@ -204,37 +204,52 @@ class PolicyController:
     def _deterministic_action(self, obs: np.ndarray) -> np.ndarray:
         """The policy's deterministic action for one normalised observation (float32), clipped to the action space.
 
-        ``model.predict(obs, deterministic=True)`` gives the same numbers, but its checks, the
-        conversion to a batch and back and the distribution object cost more than the network
-        (about two thirds of a 0.15 ms decision); the mean of a diagonal Gaussian policy is its
-        action network's output, which is called directly, without autograd.
+        ``model.predict(obs, deterministic=True)`` gives the same numbers (to float32 rounding), but
+        its checks, the conversion to a batch and back and the distribution object cost more than
+        the network (two thirds of a 0.15 ms decision), and so do torch's per-layer calls on one
+        observation: the mean of a diagonal Gaussian policy is its action network's output, run here
+        as the few float32 matrix products it is.
         """
         if self._mean_action is None:
             a, _ = self.model.predict(obs, deterministic=True)
             return np.asarray(a)
-        import torch
-
-        with torch.inference_mode():
-            out = self._mean_action(torch.from_numpy(obs).unsqueeze(0))
         space = self.model.action_space
-        return np.clip(out[0].numpy(), space.low, space.high)
+        return np.clip(self._mean_action(obs), space.low, space.high)
+
+
+_ACTIVATIONS = {"Tanh": np.tanh, "ReLU": lambda x: np.maximum(x, 0.0), "Identity": lambda x: x}
 
 
 def _mean_action_network(model: Any):
-    """``obs (1, n) -> mean action (1, 6)`` of an SB3 PPO policy with a diagonal Gaussian head (no squashing,
-    no state-dependent noise), put in eval mode; None for any other policy (then ``predict`` is used)."""
+    """``obs (n,) float32 -> mean action`` of an SB3 PPO policy with a diagonal Gaussian head on an MLP
+    (flattened observation, Linear layers and Tanh / ReLU), as numpy float32 products; None for any
+    other policy (squashed, state-dependent noise, another extractor or layer: ``predict`` is used)."""
+    import torch
     from stable_baselines3.common.distributions import DiagGaussianDistribution
-    from stable_baselines3.common.policies import ActorCriticPolicy, BaseModel
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.torch_layers import FlattenExtractor
 
     policy = model.policy
     if (type(policy) is not ActorCriticPolicy or not isinstance(policy.action_dist, DiagGaussianDistribution)
-            or policy.squash_output):
+            or policy.squash_output or type(policy.pi_features_extractor) is not FlattenExtractor):
         return None
-    policy.set_training_mode(False)
+    layers: list = []
+    for module in [*policy.mlp_extractor.policy_net, policy.action_net]:
+        if isinstance(module, torch.nn.Linear):
+            weight = module.weight.detach().cpu().numpy().astype(np.float32)
+            bias = (module.bias.detach().cpu().numpy().astype(np.float32) if module.bias is not None
+                    else np.zeros(len(weight), dtype=np.float32))
+            layers.append((weight, bias))
+        elif type(module).__name__ in _ACTIVATIONS:
+            layers.append(_ACTIVATIONS[type(module).__name__])
+        else:
+            return None
 
-    def mean_action(obs):
-        features = BaseModel.extract_features(policy, obs, policy.pi_features_extractor)
-        return policy.action_net(policy.mlp_extractor.forward_actor(features))
+    def mean_action(obs: np.ndarray) -> np.ndarray:
+        x = obs.astype(np.float32, copy=False)
+        for layer in layers:
+            x = layer(x) if callable(layer) else layer[0] @ x + layer[1]
+        return x
 
     return mean_action
 
