@@ -13,6 +13,13 @@ edge dropout, 1 mm quantisation). Occlusion 30 %: a plate 5 cm in front of the o
 part of it beyond a random straight line, 30 % of its pixels; the estimator gets the visible mask
 (as from an instance segmenter); one extra row gives it no mask (plane removal and clustering).
 
+Estimator: viewpoint retrieval (learned or classical descriptor), in-plane rotation, verification by
+rendering, ICP; when the best verified agreement is below 0.9 (typically an occluded object, whose
+visible silhouette no longer matches its viewpoint's template) point-pair-feature hypotheses
+(:mod:`hdt_service.perception.objects.ppf`) are verified and refined as well (column ``ppf``; the
+``ppf False`` row is the estimator without them). The estimator was developed on scenes from other
+seeds (the benchmark's seed + 7777), not on these.
+
 Scored: ADD(-S) < 0.1 diameter recall, median rotation / translation error, milliseconds per object
 (the estimator's own timing), for the learned and the classical descriptor, with and without ICP.
 Tracking: from the true pose moved by 3 degrees and 5 mm (what 10 Hz of a hand-carried part gives),
@@ -115,43 +122,54 @@ def run(quick: bool) -> dict[str, Any]:
     encoders = {"classical": ClassicalEncoder()}
     if DEFAULT_WEIGHTS.is_file():
         encoders["learned"] = LearnedEncoder()
-    configs = [(e, icp) for e in encoders for icp in (True, False)]
     main_encoder = load_encoder("auto").name  # what hdt uses by default: the no-mask and tracking rows
+    # (encoder, icp, ppf): both descriptors with and without ICP, and the default without point pairs
+    configs = [(e, icp, True) for e in encoders for icp in (True, False)] + [(main_encoder, True, False)]
     records = []
     for name, mesh, sym, unseen in tqdm(objects(quick), desc="objects", unit="object"):
         model = ObjectModel.from_trimesh(mesh, name)
         ests = {}
-        for e, icp in configs:
+        for e, icp, ppf in configs:
             cb = get_codebook(model, encoders[e], n_views)
-            ests[(e, icp)] = Estimator(model, cb, encoders[e], EstimatorConfig(icp=icp), symmetric=sym)
+            ests[(e, icp, ppf)] = Estimator(model, cb, encoders[e], EstimatorConfig(icp=icp, ppf=ppf), symmetric=sym)
         rng = np.random.default_rng(sum(map(ord, name)))
         for occ in (0.0, 0.3):
             for _ in range(n_scenes):
                 depth, mask, R, t = make_scene(model, mesh, rng, occ)
                 base = {"object": name, "unseen": unseen, "symmetric": sym, "occlusion": occ,
                         "diameter": model.diameter}
-                for (e, icp), est in ests.items():
+                for (e, icp, ppf), est in ests.items():
+                    c0 = time.process_time()
                     r = est.estimate(depth, K, mask)
-                    records.append({**base, "mode": "full", "encoder": e, "icp": icp, "ms": r.ms,
+                    cpu = 1e3 * (time.process_time() - c0)
+                    records.append({**base, "mode": "full", "encoder": e, "icp": icp, "ppf": ppf, "ms": r.ms,
+                                    "cpu_ms": cpu,
                                     "err": add_or_s(r.R, r.t, R, t, model.samples, sym),
                                     "rot_deg": np.degrees(rotation_error(r.R, R)),
                                     "trans_mm": 1e3 * translation_error(r.t, t), "score": r.score})
-                main = ests[(main_encoder, True)]
+                main = ests[(main_encoder, True, True)]
                 if occ == 0.0:
                     try:
+                        c0 = time.process_time()
                         r = main.estimate(depth, K, None)
                         rec = {"err": add_or_s(r.R, r.t, R, t, model.samples, sym), "ms": r.ms,
+                               "cpu_ms": 1e3 * (time.process_time() - c0),
                                "rot_deg": np.degrees(rotation_error(r.R, R)),
                                "trans_mm": 1e3 * translation_error(r.t, t), "score": r.score}
                     except ValueError:
-                        rec = {"err": np.inf, "ms": np.nan, "rot_deg": np.nan, "trans_mm": np.nan, "score": 0.0}
-                    records.append({**base, "mode": "nomask", "encoder": main.encoder.name, "icp": True, **rec})
+                        rec = {"err": np.inf, "ms": np.nan, "cpu_ms": np.nan, "rot_deg": np.nan, "trans_mm": np.nan,
+                               "score": 0.0}
+                    records.append({**base, "mode": "nomask", "encoder": main.encoder.name, "icp": True, "ppf": True,
+                                    **rec})
                 axis = rng.standard_normal(3)
                 R0 = exp_so3(np.radians(3.0) * axis / np.linalg.norm(axis)) @ R
                 d = rng.standard_normal(3)
                 t0 = t + 0.005 * d / np.linalg.norm(d)
+                c0 = time.process_time()
                 r = main.track(depth, K, R0, t0)
-                records.append({**base, "mode": "track", "encoder": "-", "icp": True, "ms": r.ms,
+                cpu = 1e3 * (time.process_time() - c0)
+                records.append({**base, "mode": "track", "encoder": "-", "icp": True, "ppf": "-", "ms": r.ms,
+                                "cpu_ms": cpu,
                                 "err": add_or_s(r.R, r.t, R, t, model.samples, sym),
                                 "rot_deg": np.degrees(rotation_error(r.R, R)),
                                 "trans_mm": 1e3 * translation_error(r.t, t), "score": r.score})
@@ -167,11 +185,13 @@ def summarise(records: list[dict], keys: tuple[str, ...]) -> list[dict]:
         err = np.array([r["err"] for r in rs])
         diam = np.array([r["diameter"] for r in rs])
         ms = np.array([r["ms"] for r in rs], dtype=float)
+        cpu = np.array([r["cpu_ms"] for r in rs], dtype=float)
         rows.append({**dict(zip(keys, key, strict=True)), "n": len(rs),
                      "recall_0.1d": float(np.mean(err < 0.1 * diam)),
                      "median_rot_deg": float(np.nanmedian([r["rot_deg"] for r in rs])),
                      "median_trans_mm": float(np.nanmedian([r["trans_mm"] for r in rs])),
-                     "median_ms": float(np.nanmedian(ms)), "p90_ms": float(np.nanpercentile(ms, 90))})
+                     "median_ms": float(np.nanmedian(ms)), "p90_ms": float(np.nanpercentile(ms, 90)),
+                     "median_cpu_ms": float(np.nanmedian(cpu)), "p90_cpu_ms": float(np.nanpercentile(cpu, 90))})
     return rows
 
 
@@ -182,7 +202,8 @@ def plot(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     full = [r for r in rows if r["mode"] == "full" and r["unseen"]]
-    labels = [f"{r['encoder']}{'+icp' if r['icp'] else ''}\nocc {int(100 * r['occlusion'])}%" for r in full]
+    labels = [f"{r['encoder']}{'+icp' if r['icp'] else ''}{'' if r['ppf'] else '-ppf'}\n"
+              f"occ {int(100 * r['occlusion'])}%" for r in full]
     fig, ax = plt.subplots(1, 2, figsize=(11, 3.8))
     ax[0].bar(range(len(full)), [100 * r["recall_0.1d"] for r in full], color="tab:blue")
     ax[0].axhline(95, color="tab:green", ls="--", label="target 95 % (unoccluded)")
@@ -207,21 +228,24 @@ def main() -> None:
     t0 = time.time()
     res = run(args.quick)
     recs = res["records"]
-    table = summarise(recs, ("mode", "unseen", "occlusion", "encoder", "icp"))
-    table.sort(key=lambda r: (r["mode"] != "full", not r["unseen"], r["occlusion"], r["encoder"], not r["icp"]))
-    cols = ["mode", "unseen", "occlusion", "encoder", "icp", "n", "recall_0.1d", "median_rot_deg",
-            "median_trans_mm", "median_ms", "p90_ms"]
+    table = summarise(recs, ("mode", "unseen", "occlusion", "encoder", "icp", "ppf"))
+    table.sort(key=lambda r: (r["mode"] != "full", not r["unseen"], r["occlusion"], r["encoder"], not r["icp"],
+                              r["ppf"] is not True))
+    cols = ["mode", "unseen", "occlusion", "encoder", "icp", "ppf", "n", "recall_0.1d", "median_rot_deg",
+            "median_trans_mm", "median_ms", "p90_ms", "median_cpu_ms", "p90_cpu_ms"]
     print(markdown_table(table, cols))
     from hdt_service.perception.objects.encoder import load_encoder
 
     main_enc = load_encoder("auto").name
-    per_obj = summarise([r for r in recs if r["mode"] == "full" and r["encoder"] == main_enc and r["icp"]],
+    per_obj = summarise([r for r in recs if r["mode"] == "full" and r["encoder"] == main_enc and r["icp"]
+                         and r["ppf"] is True],
                         ("object", "occlusion"))
     per_obj.sort(key=lambda r: (r["occlusion"], r["object"]))
     print(markdown_table(per_obj))
     def row(mode: str, occ: float, enc: str = main_enc, icp: bool = True) -> dict:
         return next(r for r in table if r["mode"] == mode and r["unseen"] and r["occlusion"] == occ
-                    and r["encoder"] == (enc if mode != "track" else "-") and r["icp"] == icp)
+                    and r["encoder"] == (enc if mode != "track" else "-") and r["icp"] == icp
+                    and r["ppf"] == (True if mode != "track" else "-"))
 
     full0, full3, trk = row("full", 0.0), row("full", 0.3), row("track", 0.0)
     targets = [
@@ -229,12 +253,17 @@ def main() -> None:
          full0["recall_0.1d"] >= 0.95),
         ("ADD(-S) 0.1 d recall, unseen, 30 % occluded", ">= 80 %", f"{100 * full3['recall_0.1d']:.1f} %",
          full3["recall_0.1d"] >= 0.80),
-        ("full estimation per object, median (p90)", "<= 50 ms", f"{full0['median_ms']:.1f} ms "
-         f"({full0['p90_ms']:.1f})", full0["median_ms"] <= 50),
-        ("tracking update per object, median (p90)", "<= 10 ms", f"{trk['median_ms']:.2f} ms "
-         f"({trk['p90_ms']:.1f})", trk["median_ms"] <= 10),
+        ("full estimation per object, CPU median (p90); wall median", "<= 50 ms",
+         f"{full0['median_cpu_ms']:.1f} ms ({full0['p90_cpu_ms']:.1f}); wall {full0['median_ms']:.1f} ms",
+         full0["median_cpu_ms"] <= 50),
+        ("full estimation per object, 30 % occluded, CPU median (p90); wall median", "<= 50 ms",
+         f"{full3['median_cpu_ms']:.1f} ms ({full3['p90_cpu_ms']:.1f}); wall {full3['median_ms']:.1f} ms",
+         full3["median_cpu_ms"] <= 50),
+        ("tracking update per object, CPU median (p90); wall median", "<= 10 ms",
+         f"{trk['median_cpu_ms']:.2f} ms ({trk['p90_cpu_ms']:.1f}); wall {trk['median_ms']:.2f} ms",
+         trk["median_cpu_ms"] <= 10),
     ]
-    target_md = (f"## Targets (the default: {main_enc} descriptor, ICP, visible mask given)\n\n"
+    target_md = (f"## Targets (the default: {main_enc} descriptor, point pairs, ICP, visible mask given)\n\n"
                  "| target | wanted | measured | met |\n|---|---|---|---|\n"
                  + "".join(f"| {a} | {b} | {c} | {'yes' if ok else '**no**'} |\n" for a, b, c, ok in targets))
     print(target_md)
@@ -244,11 +273,15 @@ def main() -> None:
     body = (__doc__.split("\n", 2)[2].split("Scored:")[0] + "\n"
             f"{res['n_scenes']} scenes per object and occlusion level; codebooks of {res['n_views']} views; "
             f"run took {elapsed:.0f} s; load average at the end {load[0]:.1f} / {load[1]:.1f} (1 / 5 min) on a "
-            "machine shared with other jobs, so times are upper bounds of a quiet core.\n\n"
+            "machine shared with other jobs, so wall times (``ms``: the estimator's own perf_counter timing) "
+            "include waiting for the CPU; ``cpu_ms`` is the process's CPU time over the same call (one "
+            "thread), what one quiet core would take (cache sharing aside). The time targets are judged on it.\n\n"
             + target_md + "\n"
-            "## Summary (mode full = retrieval + in-plane + verification (+ ICP); nomask = no mask given; "
-            "track = one tracking update)\n\n" + markdown_table(table, cols) +
-            f"\n## Per object ({main_enc} descriptor, the default of `auto`, ICP)\n\n" + markdown_table(per_obj) +
+            "## Summary (mode full = retrieval + in-plane + verification (+ point-pair hypotheses when the best "
+            "verified agreement is below 0.9) (+ ICP); nomask = no mask given; track = one tracking update)\n\n"
+            + markdown_table(table, cols)
+            + f"\n## Per object ({main_enc} descriptor, the default of `auto`, point pairs, ICP)\n\n"
+            + markdown_table(per_obj) +
             "\n![recall and time](objects.png)\n")
     results = {"summary": table, "per_object": per_obj, "records": recs, "elapsed_s": elapsed, "load": load}
     path = write_outputs("objects", args, results, body, machine)
