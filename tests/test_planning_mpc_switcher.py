@@ -42,6 +42,33 @@ def test_mpc_steps_stay_within_the_joint_speed_limits() -> None:
         env.step(mpc.act(env.state).to_array())
 
 
+def test_mpc_lifts_a_sideways_step_it_would_otherwise_refuse_at_the_bench() -> None:
+    """The live demo's deadlock: the arm low over the bench (4.9 mm), every sideways step lowering a link.
+
+    The step was refused at every length and the arm stood still while the worker stayed; lifted it goes.
+    """
+    from hdt_service.sim.state import measure_separations
+
+    env = HRCEnv("pick_place", human="none")
+    env.reset(seed=0)
+    mpc = MPCController(env.cfg, task="pick_place")
+    q = np.array([-1.30991, -2.48995, 3.02496, -2.10994, -1.30180, -2.96094])  # the demo's, from the bus
+    p, R = mpc.robot.tcp(q)
+    now = measure_separations(mpc.robot, q, (), mpc.obstacles).d_ro
+    assert now < 0.006
+    away = np.array([-1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    step = mpc._keep_clear(q, p, R, away)
+    assert step[0] == -1.0 and step[2] > 0  # the sideways part kept, lifted
+    q_next = mpc.robot.ik_step(q, p + env.cfg.beta_pos_m * step[:3], R, dt=mpc.dt)
+    assert measure_separations(mpc.robot, q_next, (), mpc.obstacles).d_ro >= now
+    mpc._R_cmd = None
+    down = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])  # nowhere to go but into the bench: held, not lifted
+    assert not mpc._keep_clear(q, p, R, down).any()
+    mpc._R_cmd = None
+    fine = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # a step that keeps the clearance is not changed
+    assert mpc._keep_clear(q, p, R, fine).tolist() == fine.tolist()
+
+
 def test_mpc_needs_the_joint_angles() -> None:
     env = HRCEnv("pick_place", human="none")
     env.reset(seed=0)

@@ -52,6 +52,13 @@ KEEP_CLEAR_M = 0.006
 """Gap to the obstacles and the bench that an executed step must keep, metres. The grasp of the cube
 brings the lowest capsule to 6-7 mm above the bench; the robot's IK realises a step up to ~4 mm
 lower than one predicted IK step (it tracks its own commanded orientation), hence not less."""
+ESCAPE_LIFT = 0.5
+"""Upward part (fraction of a full TCP step) of the lifted steps :meth:`MPCController._keep_clear` tries when
+no shortened step keeps the clearance."""
+ESCAPE_MIN_LATERAL = 0.1
+"""Horizontal part (fraction of a full step) from which a refused step is retried lifted."""
+ESCAPE_STEP = np.array([0.0, 0.0, ESCAPE_LIFT, 0.0, 0.0, 0.0])
+"""The last step tried: straight up, orientation held."""
 PLACE_LIFT_M = 0.01
 """The carried object is brought this much above P_p before release (the place tolerance is 3 cm):
 the straight path to P_p otherwise runs the fingers along the bench."""
@@ -304,12 +311,18 @@ class MPCController:
         now = self._d_ro_now if self._d_ro_now is not None else measure_separations(r, q, (), self.obstacles).d_ro
         self._d_ro_now = None  # a reclear's q is not the decision's
         need = min(now, KEEP_CLEAR_M)  # never closer than this, and never closer than now once inside it
-        for scale in (1.0, 0.5, 0.25, 0.0):
-            d = delta * scale
+        if not delta.any():
+            return delta  # a standstill: the env holds the arm, no IK step
+        # The step, shortened; then, inside the clearance (a retreat from the worker had lowered the arm
+        # onto the bench), the same steps lifting the tool: without them every step the QP wants there
+        # can lower some link, and the arm stood still as long as the worker stayed (a live deadlock).
+        # A step mostly down (the grasp, at the clearance) has nowhere to go but stays held, as before.
+        lateral = float(np.hypot(delta[0], delta[1])) >= ESCAPE_MIN_LATERAL
+        lifted = [np.concatenate([d[:2], [max(d[2], ESCAPE_LIFT)], d[3:]]) for d in (delta, 0.5 * delta)] + \
+            [ESCAPE_STEP] if lateral else []
+        for d in (delta, 0.5 * delta, 0.25 * delta, *lifted):
             R_new = pin.exp3(env.beta_rot_rad * d[3:]) @ self._R_cmd
             R_next = R_new if -R_new[2, 2] >= np.cos(env.max_tilt_rad) else self._R_cmd
-            if not d.any():
-                return d  # a standstill: the env holds the arm, no IK step
             q_next = r.ik_step(q, p + env.beta_pos_m * d[:3], R_next, dt=self.dt)
             if measure_separations(r, q_next, (), self.obstacles).d_ro >= need:
                 self._R_cmd = R_next
