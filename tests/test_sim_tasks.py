@@ -113,3 +113,19 @@ def test_metrics_count_collisions_separation_and_completion():
     m.update(np.zeros(3), TaskStatus(3, target, target), -0.01, 0.25, 0.1)
     assert m.collision and m.collision_human and not m.collision_obstacle
     assert m.success and m.completion_time_s == pytest.approx(0.3) and m.steps == 3
+
+
+def test_compiled_distances_equal_the_numpy_expressions_bit_for_bit():
+    import math
+
+    from hdt_service.sim.tasks import _dist, _point_segment, point_segment_distance
+
+    rng = np.random.default_rng(5)
+    for _ in range(500):
+        p, a, b = rng.normal(0.0, 0.3, (3, 3))
+        d = p - a
+        assert _dist(p, a) == math.sqrt(d @ d)
+        ab = b - a
+        t = min(max(float((p - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0), 1.0)
+        e = p - (a + t * ab)
+        assert _point_segment(p, a, b) == point_segment_distance(p, a, b) == math.sqrt(e @ e)

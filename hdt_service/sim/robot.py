@@ -214,14 +214,15 @@ class UR3:
         if self._fk_chain is not None:
             # the same chain of placements in one compiled call, bit-identical to Pinocchio's data.oMi
             # (checked in tests/test_sim_robot.py); reading oMi back joint by joint costs ~10x more
-            H, self.segments = _chain_forward(q, *self._fk_chain, self._cap_joint, self._cap_local)
+            self.segments, self.tcp_pos, self.tcp_rot = _chain_forward(
+                q, *self._fk_chain, self._cap_joint, self._cap_local, self._tcp_joint, self._tcp_p, self._tcp_R)
         else:
             oMi = self.data.oMi
             H = np.array([oMi[j].homogeneous for j in range(self.model.njoints)])
             self.segments = _place_points(H, self._cap_joint, self._cap_local)
-        Ht = H[self._tcp_joint]
-        self.tcp_pos = Ht[:3, :3] @ self._tcp_p + Ht[:3, 3]
-        self.tcp_rot = Ht[:3, :3] @ self._tcp_R
+            Ht = H[self._tcp_joint]
+            self.tcp_pos = Ht[:3, :3] @ self._tcp_p + Ht[:3, 3]
+            self.tcp_rot = Ht[:3, :3] @ self._tcp_R
         self._q_last = q.copy()
 
     def tcp(self, q: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -308,12 +309,15 @@ def _revolute_chain(model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
 
 
 @njit(cache=True)
-def _chain_forward(q, rot, trans, axis, parent, cap_joint, cap_local):  # pragma: no cover - compiled
-    """Joint poses ``H (n + 1, 4, 4)`` (0: the base) and capsule end points ``(K, 2, 3)`` world metres at ``q``.
+def _chain_forward(q, rot, trans, axis, parent, cap_joint, cap_local, tcp_joint, tcp_p, tcp_R
+                   ):  # pragma: no cover - compiled
+    """Capsule end points ``(K, 2, 3)``, TCP position ``(3,)`` and rotation ``(3, 3)``, world, at ``q``.
 
     Pinocchio's forward kinematics operation for operation: the joint placement times the joint's
     rotation (column by column, as pinocchio's revolute transform product does), then the parent's
-    pose times that (Eigen's 3x3 products sum in index order), so the results are bit-identical.
+    pose times that (Eigen's 3x3 products sum in index order), so the joint poses are bit-identical.
+    The TCP goes through BLAS (np.dot) as numpy's ``@`` does, which gives numpy's numbers
+    (tests/test_sim_robot.py checks all three against the Pinocchio + numpy path).
     """
     n = q.shape[0]
     H = np.zeros((n + 1, 4, 4))
@@ -352,7 +356,9 @@ def _chain_forward(q, rot, trans, axis, parent, cap_joint, cap_local):  # pragma
                 for k in range(3):
                     out[r, k] = A[r, 0] * R[0, k] + A[r, 1] * R[1, k] + A[r, 2] * R[2, k]
                 out[r, 3] = A[r, 3] + (A[r, 0] * t[0] + A[r, 1] * t[1] + A[r, 2] * t[2])
-    return H, _place_points(H, cap_joint, cap_local)
+    Ht = H[tcp_joint]
+    A = np.ascontiguousarray(Ht[:3, :3])
+    return _place_points(H, cap_joint, cap_local), np.dot(A, tcp_p) + Ht[:3, 3], np.dot(A, tcp_R)
 
 
 @njit(cache=True)

@@ -31,7 +31,7 @@ from hdt_service.sim.human.body import _ELBOW_OF_HAND as _BODY_ELBOWS
 from hdt_service.sim.human.body import _HANDS as _BODY_HANDS
 from hdt_service.sim.human.body import _skeleton_capsules
 from hdt_service.sim.robot import UR3
-from hdt_service.sim.tasks import PILLAR, STAGES
+from hdt_service.sim.tasks import PILLAR, STAGES, _dist
 
 BENCH_TOP_Z = 0.0
 """Height of the bench top, the plane every robot capsule that can reach down must stay above, metres."""
@@ -300,10 +300,15 @@ def observe(sep: Separations, target: np.ndarray, place: np.ndarray, stage: int,
     """
     d_ro, d_rh = (sep.d_ro, sep.d_rh) if measured is None else measured
     tcp = sep.tcp
-    dt, dp = tcp - target, tcp - place
-    return HRCState(tcp.copy(), np.asarray(target, dtype=np.float64).copy(), sep.hazard_point.copy(),
-                    np.asarray(place, dtype=np.float64).copy(), min(d_ro, cap_m), min(d_rh, cap_m),
-                    math.sqrt(dt @ dt), math.sqrt(dp @ dp), int(stage), bool(gripper_closed), bool(human_fresh),
+    target, place = np.array(target, dtype=np.float64), np.array(place, dtype=np.float64)  # copies
+    if tcp.dtype == np.float64:
+        d_gt, d_gp = _dist(tcp, target), _dist(tcp, place)  # compiled math.sqrt(d @ d), the same numbers
+    else:
+        dt, dp = tcp - target, tcp - place
+        d_gt, d_gp = math.sqrt(dt @ dt), math.sqrt(dp @ dp)
+    return HRCState(tcp.copy(), target, sep.hazard_point.copy(),
+                    place, min(d_ro, cap_m), min(d_rh, cap_m),
+                    float(d_gt), float(d_gp), int(stage), bool(gripper_closed), bool(human_fresh),
                     q=None if q is None else np.asarray(q, dtype=np.float64).copy(),
                     human_capsules=sep.human_segments if human_capsules is None else human_capsules,
                     d_rh_true=sep.d_rh, d_ro_true=sep.d_ro, human_speed_mps=human_speed_mps,

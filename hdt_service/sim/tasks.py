@@ -22,6 +22,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 BOARD_X = 0.33
 """Track line of the moving board, world x metres."""
@@ -265,15 +266,34 @@ TASKS: dict[str, type[Task]] = {t.name: t for t in (ButtonPress, DrawerOpen, Pic
 
 def dist(u: np.ndarray, v: np.ndarray) -> float:
     """Euclidean distance between two (3,) points, metres (math.sqrt: numpy's norm costs 5x on 3-vectors)."""
+    if type(u) is np.ndarray and type(v) is np.ndarray and u.dtype == v.dtype == np.float64:
+        return _dist(u, v)  # the same operations compiled (a step calls this a few times)
     d = u - v
     return math.sqrt(d @ d)
 
 
 def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     """Distance from point ``p`` to segment a-b (metres)."""
+    if type(p) is type(a) is type(b) is np.ndarray and p.dtype == a.dtype == b.dtype == np.float64:
+        return _point_segment(p, a, b)
     ab = b - a
     t = min(max(float((p - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0), 1.0)
     return dist(p, a + t * ab)
+
+
+# Compiled twins of the two functions above. np.dot goes to the same BLAS dot as numpy's ``@`` on
+# vectors, so they return numpy's numbers bit for bit (tests/test_sim_tasks.py).
+@njit(cache=True)
+def _dist(u, v):  # pragma: no cover - compiled
+    d = u - v
+    return np.sqrt(np.dot(d, d))
+
+
+@njit(cache=True)
+def _point_segment(p, a, b):  # pragma: no cover - compiled
+    ab = b - a
+    t = min(max(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0), 1.0)
+    return _dist(p, a + t * ab)
 
 
 @dataclass

@@ -221,7 +221,7 @@ class HMMHuman:
         self._new_segment()
 
     def _pose(self) -> np.ndarray:
-        if self._posed is not None and np.array_equal(self._posed, self._wrists):
+        if self._posed is not None and bool((self._posed == self._wrists).all()):  # array_equal, cheaper
             return self.skeleton  # standing still: same pose as last step
         sk = _pose_arms(self.base, self._wrists, self._arm_joints, self._arm_lengths, self._pole_array)
         self.skeleton, self._posed = sk, self._wrists.copy()
