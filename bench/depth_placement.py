@@ -14,8 +14,10 @@ the depth-edge pixels lost and the rest "flying". The 2D detections are the true
 0.95-1.05 (a lifter's size error) plus 2 cm of noise per coordinate. ``girth`` scales the rendered
 trunk's width and depth (0.85 / 1.2: a slimmer and a heavier person than the model).
 
-Methods on the same inputs: ``depth`` (:func:`root_from_depth`), ``depth, no body model`` (its
-ablation: every joint a fixed 8 cm behind the surface its pixel sees) and ``reprojection``
+Methods on the same inputs: ``depth`` (:func:`root_from_depth` with its defaults: the pelvis and hips
+sampled), ``depth, whole torso`` (all seven torso joints sampled, the default before; better with these
+nearly exact poses, worse with a real lifter's: ``bench/placement_validation.py``), ``depth, no body
+model`` (the ablation: every joint a fixed 8 cm behind the surface its pixel sees) and ``reprojection``
 (:func:`~hdt_service.perception.placement.place_by_reprojection`, the placement without depth: its
 depth error is the pose's size error times the distance).
 """
@@ -33,11 +35,11 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import DOCS, machine_info, markdown_table, parse_args, write_outputs
-from hdt_service.perception.depth import root_from_depth
+from hdt_service.perception.depth import TORSO, root_from_depth
 from hdt_service.perception.placement import place_by_reprojection
 from tests.depth_scene import STANDING, body_to_world, looking_camera, render_depth, sensor, working_pose
 
-METHODS = ("depth", "depth, no body model", "reprojection")
+METHODS = ("depth", "depth, whole torso", "depth, no body model", "reprojection")
 
 
 def scene(rng: np.random.Generator, dist: float, girth: float) -> dict[str, Any]:
@@ -62,14 +64,15 @@ def run(n_per_cell: int, seed: int = 0) -> list[dict[str, Any]]:
             sc = scene(rng, dist + rng.uniform(-0.25, 0.25), girth)
             true_root = sc["X"][0]
             for method in METHODS:
-                t = time.perf_counter()
+                t = time.process_time()
                 if method == "reprojection":
                     world = place_by_reprojection(sc["rel"][None], sc["kp"][None, :, :2], sc["cam"])[0]
                     root = sc["cam"].world_to_camera(world[0])
                 else:
+                    kw = {"joints": TORSO} if method == "depth, whole torso" else {}
                     root = root_from_depth(sc["kp"], sc["depth"], sc["cam"], sc["rel"],
-                                           body_model=method == "depth")  # fmt: skip
-                ms = (time.perf_counter() - t) * 1e3
+                                           body_model=method != "depth, no body model", **kw)  # fmt: skip
+                ms = (time.process_time() - t) * 1e3
                 err = float(np.linalg.norm(root - true_root)) if root is not None else float("nan")
                 rows.append({"dist": dist, "girth": girth, "method": method, "err_cm": err * 100, "ms": ms})
     return rows
@@ -115,8 +118,8 @@ def main() -> None:
     by_dist = summarise([r for r in rows if r["girth"] == 1.0], "dist")
     by_girth = summarise(rows, "girth")
     ms = np.array([r["ms"] for r in rows if r["method"] == "depth"])
-    timing = (f"root_from_depth: p50 {np.median(ms):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms per call "
-              f"({len(ms)} calls)")  # fmt: skip
+    timing = (f"root_from_depth: p50 {np.median(ms):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms of CPU time "
+              f"(``time.process_time``) per call ({len(ms)} calls)")  # fmt: skip
     print(markdown_table(by_dist))
     print(markdown_table(by_girth))
     print(timing)

@@ -57,6 +57,7 @@ NS = 1_000_000_000
 FPS_DATA = 50.0
 FPS_LIVE = 30.0
 DISTANCE_M = 3.0
+ANKLE_HEIGHT_M = 0.07  # the service's default ``ankle_height_m`` (floor-scale and ground placement)
 LATERAL_3 = (-0.8, 0.0, 0.8)  # where the three people stand, metres left/right of the optical axis
 
 # bones as (from, to, radius m) in H36M-17 indices; hip-shoulder sides give the trunk its width
@@ -119,6 +120,15 @@ def render_depth(cam: Camera, people: np.ndarray, rng: np.random.Generator) -> n
     return np.clip(np.round(z * 1000.0), 0, 65535).astype(np.uint16)
 
 
+def render_all(cam: Camera, people: np.ndarray, depth_dir: Path) -> None:
+    """Every frame's depth image of ``people (T, P, 17, 3)`` as ``depth_dir/<frame:012d>.png`` (seeded)."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    for k in range(len(people)):
+        cv2.imwrite(str(depth_dir / f"{k:012d}.png"), render_depth(cam, people[k], rng))
+
+
 # -------------------------------------------------------------------- live --
 def _zenoh_listener(port: int, inbox: list, lock: threading.Lock):
     import zenoh
@@ -139,7 +149,7 @@ def _zenoh_listener(port: int, inbox: list, lock: threading.Lock):
 
 
 def run_live(work: Path, cam: Camera, people_world: np.ndarray, depth_dir: Path | None, model: str,
-             timeout_s: float, nice: int = 0) -> dict[str, Any]:
+             timeout_s: float, nice: int = 0, placement: str = "reprojection") -> dict[str, Any]:
     """Stream one OpenPose folder through ``hdt serve perception`` in its own process; measure at the subscriber."""
     import psutil
 
@@ -159,7 +169,8 @@ def run_live(work: Path, cam: Camera, people_world: np.ndarray, depth_dir: Path 
     lock = threading.Lock()
     session = _zenoh_listener(port, inbox, lock)
     args = [sys.executable, "-m", "hdt_service.cli", "serve", "perception", "--source", f"openpose:{folder}",
-            "--cameras-file", str(cams), "--fps", str(FPS_LIVE), "--model", model]  # fmt: skip
+            "--cameras-file", str(cams), "--fps", str(FPS_LIVE), "--model", model,
+            "--placement", placement]  # fmt: skip
     if depth_dir is not None:
         args += ["--depth", str(depth_dir)]
     env = child_env(port, listen=False, extra={"OMP_NUM_THREADS": "1"})
@@ -214,7 +225,7 @@ def run_live(work: Path, cam: Camera, people_world: np.ndarray, depth_dir: Path 
         p1.append(np.linalg.norm((est - est[:1]) - (truth[j] - truth[j, :1]), axis=-1).mean())
     cam_dist = np.linalg.norm(cam.world_to_camera(people_world[:, :, 0]), axis=-1)
     return {
-        "people": P, "frames": T, "depth": depth_dir is not None, "nice": nice,
+        "people": P, "frames": T, "depth": depth_dir is not None, "nice": nice, "placement": placement,
         "load_avg_1min": round((load_before + os.getloadavg()[0]) / 2, 1), "skeletons": len(msgs), "expected": T * P,
         "tracks": len({m["track"] for _, m in msgs}),
         "latency_ms": lat.tolist(),
@@ -249,9 +260,30 @@ def depth_cost(depth_dir: Path, cam: Camera, people: np.ndarray, n: int = 30) ->
         pc = cam.world_to_camera(people[k, 0])
         root_from_depth(np.concatenate([cam.project(pc), np.ones((17, 1))], 1), d, cam, pc - pc[:1])
     root = (time.process_time() - t0) / len(files)
-    return [{"part": f"load_depth, 16-bit PNG {cam.res_w}x{cam.res_h}", "CPU ms / frame": 1000 * png},
-            {"part": f"load_depth, float32 .npy {cam.res_w}x{cam.res_h}", "CPU ms / frame": 1000 * npy_ms},
-            {"part": "root_from_depth (torso samples, body model, 3 rounds)", "CPU ms / frame": 1000 * root}]
+    # what the service reads: the rows of the frame's torso joints (DepthFrames.rows_for)
+    from hdt_service.perception.depth import HIPS
+
+    def rows(k: int) -> tuple[int, int]:
+        v = cam.project_world(people[k, 0])[list(HIPS), 1]
+        return int(v.min()) - 24, int(np.ceil(v.max())) + 24
+
+    t0 = time.process_time()
+    for k, f in enumerate(files):
+        load_depth(f, rows=rows(k))
+    png_rows = (time.process_time() - t0) / len(files)
+    t0 = time.process_time()
+    for k, _ in enumerate(files):
+        load_depth(npy, rows=rows(k))
+    npy_rows = (time.process_time() - t0) / len(files)
+    r0, r1 = rows(0)
+    return [{"part": f"load_depth, 16-bit PNG {cam.res_w}x{cam.res_h}, whole image", "CPU ms / frame": 1000 * png},
+            {"part": f"load_depth, 16-bit PNG, pelvis and hip rows only ({r0}-{r1} in frame 0: the service's read)",
+             "CPU ms / frame": 1000 * png_rows},
+            {"part": f"load_depth, float32 .npy {cam.res_w}x{cam.res_h}, whole image",
+             "CPU ms / frame": 1000 * npy_ms},
+            {"part": "load_depth, float32 .npy, rows of the pelvis and hips only (memory-mapped)",
+             "CPU ms / frame": 1000 * npy_rows},
+            {"part": "root_from_depth (pelvis and hip samples, body model, 3 rounds)", "CPU ms / frame": 1000 * root}]
 
 
 # ---------------------------------------------------------------- accuracy --
@@ -339,7 +371,7 @@ def placement_vs_distance(model: str, frames: int) -> list[dict[str, Any]]:
 
     from hdt_service.data.body import bone_lengths
     from hdt_service.perception.lifter.registry import load_lifter
-    from hdt_service.perception.placement import place_by_reprojection
+    from hdt_service.perception.placement import FloorScale, place_by_reprojection
 
     torch.set_num_threads(1)
     lifter = load_lifter(model)
@@ -351,12 +383,18 @@ def placement_vs_distance(model: str, frames: int) -> list[dict[str, Any]]:
         px = np.concatenate([cam.project_world(w), np.ones((frames, 17, 1))], -1)
         pose = lift_like_the_service(lifter, cam, px, 0.1)
         est = cam.world_to_camera(place_by_reprojection(pose, px[..., :2], cam)[:, 0])
+        floor = FloorScale(cam, ankle_height_m=ANKLE_HEIGHT_M)
+        placed = [floor.place(p, k[:, :2], k[:, 2])[0] for p, k in zip(pose, px, strict=True)]
+        est_fs = cam.world_to_camera(np.stack(placed))
         true = cam.world_to_camera(w[:, 0])
         size = bone_lengths(pose).sum(-1).mean() / bone_lengths(w).sum(-1).mean()
         err = np.linalg.norm(est - true, axis=-1)
-        rows.append({"camera distance m": dist, "root error cm": 100 * float(err.mean()),
+        err_fs = np.linalg.norm(est_fs - true, axis=-1)
+        rows.append({"camera distance m": dist, "reprojection: root error cm": 100 * float(err.mean()),
                      "along the optical axis cm": 100 * float((est[:, 2] - true[:, 2]).mean()),
-                     "lifted size / true size": float(size)})  # fmt: skip
+                     "lifted size / true size": float(size),
+                     "floor-scale: root error cm": 100 * float(err_fs.mean()),
+                     "floor-scale: along axis cm": 100 * float((est_fs[:, 2] - true[:, 2]).mean())})  # fmt: skip
     return rows
 
 
@@ -368,7 +406,7 @@ def plot(live: list[dict[str, Any]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
-    for r in live:
+    for r in [r for r in live if r["placement"] == "reprojection"]:
         lat = np.sort(r["latency_ms"])
         a1.plot(lat, np.arange(1, len(lat) + 1) / len(lat), ls="-" if not r["nice"] else ":",
                 label=f"{r['people']} person(s){', depth' if r['depth'] else ''}"
@@ -380,7 +418,7 @@ def plot(live: list[dict[str, Any]], path: Path) -> None:
     for r in live:
         if r["people"] == 1 and not r["nice"]:
             e = np.sort(np.asarray(r["root_err_m"]) * 100)
-            a2.plot(e, np.arange(1, len(e) + 1) / len(e), label="with depth" if r["depth"] else "reprojection")
+            a2.plot(e, np.arange(1, len(e) + 1) / len(e), label="with depth" if r["depth"] else r["placement"])
     a2.axvline(5, color="g", ls="--", lw=0.8, label="target 5 cm (depth)")
     a2.axvline(15, color="r", ls="--", lw=0.8, label="target 15 cm (no depth)")
     a2.set(xlabel=f"root (pelvis) error, cm, camera {DISTANCE_M:.0f} m away", ylabel="fraction of frames",
@@ -392,8 +430,6 @@ def plot(live: list[dict[str, Any]], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(__doc__.splitlines()[0], argv)
-    import cv2
-    from tqdm import tqdm
 
     model = os.environ.get("HDT_BENCH_MODEL", "ac-hpe")
     # HDT_BENCH_SERVICE_NICE=-10: the live runs once more with the service at that priority (root only)
@@ -410,20 +446,26 @@ def main(argv: list[str] | None = None) -> int:
         work = Path(tmp)
         depth_dir = work / "depth"
         depth_dir.mkdir()
-        rng = np.random.default_rng(0)
-        for k in tqdm(range(frames), desc="rendering depth", disable=not sys.stderr.isatty()):
-            cv2.imwrite(str(depth_dir / f"{k:012d}.png"), render_depth(cam, one[k], rng))
+        # the rendering is minutes of CPU: in a child at the lowest priority (the live runs stay at nice 0)
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=1, initializer=os.nice, initargs=(19,)) as pool:
+            pool.submit(render_all, cam, one, depth_dir).result()
         dcost = depth_cost(depth_dir, cam, one)
         print(markdown_table(dcost))
         timeout = 120 + frames / FPS_LIVE * 3
-        for nice in nices:
-            for people, depth in ((one, None), (one, depth_dir), (three, None)):
-                r = run_live(work, cam, people, depth, model, timeout, nice)
-                live.append(r)
-                print(f"live {r['people']}p depth={r['depth']} nice={nice}: p50 {r['e2e_p50_ms']:.1f} ms, "
-                      f"p99 {r['e2e_p99_ms']:.1f} ms, cpu {r['cpu_cores']:.2f}, root {r['root_mean_cm']:.1f} cm",
-                      flush=True)  # fmt: skip
-    os.nice(10)  # the long offline part: measured in ms/frame only as a side note, so it yields to others
+        runs = [(nice, people, depth, "reprojection") for nice in nices
+                for people, depth in ((one, None), (one, depth_dir), (three, None))]
+        runs += [(0, one, None, "floor-scale"), (0, three, None, "floor-scale")]  # the placement without depth
+        for nice, people, depth, placement in runs:
+            r = run_live(work, cam, people, depth, model, timeout, nice, placement)
+            live.append(r)
+            print(f"live {r['people']}p depth={r['depth']} nice={nice} placement={placement}: p50 "
+                  f"{r['e2e_p50_ms']:.1f} ms, p99 {r['e2e_p99_ms']:.1f} ms, cpu {r['cpu_cores']:.2f}, "
+                  f"root {r['root_mean_cm']:.1f} cm", flush=True)  # fmt: skip
+        placed = [r for r in live if r["nice"] == 0]
+        live = [r for r in live if r["placement"] == "reprojection"]
+    os.nice(19)  # the long offline part: measured in ms/frame only as a side note, so it yields to others
     sweep = placement_vs_distance(model, 60 if args.quick else 300)
     print(markdown_table(sweep))
     acc = accuracy(model, args.quick)
@@ -433,26 +475,28 @@ def main(argv: list[str] | None = None) -> int:
                   "e2e p50 ms": r["e2e_p50_ms"], "e2e p99 ms": r["e2e_p99_ms"], "e2e max ms": r["e2e_max_ms"],
                   "in-service p99 ms": r["svc_p99_ms"], "CPU (cores)": r["cpu_cores"],
                   "CPU ms / frame": r["cpu_ms_per_frame"]} for r in live]  # fmt: skip
-    place_rows = [{"people": r["people"], "placement": "depth (--depth)" if r["depth"] else "reprojection",
+    place_rows = [{"people": r["people"], "placement": "depth (--depth)" if r["depth"] else r["placement"],
                    "camera distance m": f"{r['distance_m'][0]:.2f}-{r['distance_m'][1]:.2f}",
                    "root mean cm": r["root_mean_cm"], "root median cm": r["root_median_cm"],
-                   "root p95 cm": r["root_p95_cm"], "P1 of published mm": r["p1_mm"]} for r in live[:3]]  # fmt: skip
+                   "root p95 cm": r["root_p95_cm"], "P1 of published mm": r["p1_mm"],
+                   "CPU ms / frame": r["cpu_ms_per_frame"], "skeletons": f"{r['skeletons']} / {r['expected']}"}
+                  for r in placed]  # fmt: skip
     print(markdown_table(live_rows))
     print(markdown_table(place_rows))
     print(markdown_table(acc))
     machine = machine_info(("torch", "eclipse-zenoh", "numpy"))
     machine["load_average_1min_at_end"] = round(os.getloadavg()[0], 2)
-    body = body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machine, dcost)
-    results = {"live": [{k: v for k, v in r.items() if k not in ("latency_ms", "root_err_m")} for r in live],
+    body = body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machine, dcost, placed)
+    results = {"live": [{k: v for k, v in r.items() if k not in ("latency_ms", "root_err_m")} for r in placed],
                "placement_vs_distance": sweep, "accuracy": acc, "depth_cost": dcost}  # fmt: skip
     out = write_outputs("perception", args, results, body, machine)
     if out is not None:
-        plot(live, DOCS / "perception.png")
+        plot(placed, DOCS / "perception.png")
         print(f"wrote {out}")
     return 0
 
 
-def body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machine, dcost) -> str:
+def body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machine, dcost, placed) -> str:
     clean, iid = acc[0]["P1 mm"], acc[1]["P1 mm"]
     met = lambda ok: "met" if ok else "**not met**"  # noqa: E731
     rise = 100 * (iid / clean - 1)
@@ -471,6 +515,7 @@ def body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machin
                       f"{three_p['cpu_cores']:.2f} cores, {three_p['cpu_ms_per_frame']:.1f} ms CPU per frame | "
                       f"{met(ok3)} |")
     one_p = live[0]
+    floor_p = next(r for r in placed if r["placement"] == "floor-scale" and r["people"] == 1)
     timing_rows = "\n".join(timing)
     return f"""Lifter: `{model}` (shipped, causal stream). Load average (1 min) at the end of the run:
 {machine['load_average_1min_at_end']} on this shared 2-core machine (others' jobs ran at the same time).
@@ -497,22 +542,29 @@ needs 6 ms of CPU can wait tens of milliseconds for a core.
 What the depth path costs per frame, on this machine (CPU time, `time.process_time`):
 
 {markdown_table(dcost)}
-With `--depth` a frame costs the lifter's few ms plus these. At 30 Hz a 1000 x 1000 PNG alone is
-{dcost[0]['CPU ms / frame'] * 30 / 1000:.2f} of a core: where the machine cannot give the perception
+With `--depth` a frame costs the lifter's few ms plus these. The service reads only the rows of the
+frame's pelvis and hips (decompression stops after the last one; `DepthFrames.rows_for`). At 30 Hz a
+1000 x 1000 PNG read whole is {dcost[0]['CPU ms / frame'] * 30 / 1000:.2f} of a core, those rows
+{dcost[1]['CPU ms / frame'] * 30 / 1000:.2f}: where the machine cannot give the perception
 process that much (the load average is in the first table), the depth run falls behind, and its
 latency grows through the run to seconds. A camera driver hands the image over in memory, without the
-decode; `.npy` files cost what the second row says.
+decode; `.npy` files cost what the fourth row says.
 
 Depth images are rendered from the true 3D (a body of spheres along the bones, a wall at 7 m, noise of
 sigma 0.0015 z^2 and 1 % holes; the docstring has the radii), 16-bit PNG millimetres, read by the
 service through `--depth DIR` (files matched to frames by name).
 
-Reprojection against distance (offline, the same lifting path, T04 `WalkStop 131_01` in place, no depth):
+Placement without depth against distance (offline, the same lifting path, T04 `WalkStop 131_01` in place,
+clean 2D; `floor-scale` with the service's defaults):
 
 {markdown_table(sweep)}
 Reprojection can only be as right as the lifted pose's metric size: the root depth error is the size
 error times the distance. The lifter's size follows the person's size in the image (too large near
 the camera, too small at Human3.6M's 5.5 m), so the error does not shrink as the camera comes closer.
+`floor-scale` (`hdt_service.perception.placement.FloorScale`) scales the pose per track so that the
+root, on its reprojection ray, stands above the foot seen on the floor (the ankle's pixel ray meets
+the plane `ankle_height_m` above the floor); its parameters were chosen on other clips and cameras
+(`bench/placement_validation.py`, `placement_validation.md`), not on these.
 
 ## Accuracy with clean and noisy 2D (held-out T03, T04; four cameras; P1 = MPJPE, mean over actions)
 
@@ -525,7 +577,10 @@ the causal `StreamingLifter`; 2D noise seeded (`numpy` generator 0).
 | target | measured | |
 |---|---|---|
 {timing_rows}
-| root error <= 15 cm without depth (3 m) | mean {one_p['root_mean_cm']:.1f} cm | {met(one_p['root_mean_cm'] <= 15)} |
+| root error <= 15 cm without depth (3 m), `--placement reprojection` | mean {one_p['root_mean_cm']:.1f} cm \
+| {met(one_p['root_mean_cm'] <= 15)} |
+| root error <= 15 cm without depth (3 m), `--placement floor-scale` | mean {floor_p['root_mean_cm']:.1f} cm \
+(other clips and cameras: `placement_validation.md`) | {met(floor_p['root_mean_cm'] <= 15)} |
 | root error <= 5 cm with depth (3 m) | mean {depth_p['root_mean_cm']:.1f} cm | {met(depth_p['root_mean_cm'] <= 5)} |
 | 20 % dropped + 3 px: P1 <= +15 % over clean | {rise:+.1f} % ({clean:.1f} -> {iid:.1f} mm) | {met(rise <= 15)} |
 """
