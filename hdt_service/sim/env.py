@@ -356,13 +356,20 @@ class HRCEnv(gym.Env):
             r_a, r_p = 0.0, rc.lambda_place * (prev_p - d_gp)
         r_o = -rc.lambda_obstacle * max(0.0, 1.0 - self.d_ro_meas / rc.d_safety_m) \
             - rc.lambda_human * max(0.0, 1.0 - self.d_rh_meas / rc.d_safety_m)
-        r_s = sum(getattr(rc, e) for e in st.events) + (rc.collide if self.metrics.collision else 0.0)
+        r_s = 0
+        for e in st.events:  # = sum(getattr(rc, e) for e in st.events), without the generator
+            r_s += getattr(rc, e)
+        r_s += rc.collide if self.metrics.collision else 0.0
         self._terms = (r_a, r_o, r_p, r_s)
         return float(r_a + r_o + r_p + r_s)
 
     def _obs(self) -> np.ndarray:
-        obs = self.state.to_vector()
-        return np.minimum(np.maximum(obs, self._obs_lo), self._obs_hi)
+        st = self.state
+        if type(st) is HRCState:  # = np.minimum(np.maximum(st.to_vector(), lo), hi) in one compiled call
+            return _clamped_vector(st.p_gripper, st.p_target, st.p_hazard, st.p_place, st.d_ro, st.d_rh, st.d_gt,
+                                   st.d_gp, float(st.stage), float(st.gripper_closed), float(st.human_fresh),
+                                   self._obs_lo, self._obs_hi)
+        return np.minimum(np.maximum(st.to_vector(), self._obs_lo), self._obs_hi)
 
     def _info(self, reward: float) -> dict[str, Any]:
         info = self.metrics.as_info()
@@ -420,3 +427,20 @@ def _boxed_step(tcp, beta, a, lo, hi):  # pragma: no cover - compiled
     for i in range(3):
         out[i] = min(max(tcp[i] + beta * a[i], lo[i]), hi[i])
     return out
+
+
+@njit(cache=True)
+def _clamped_vector(p_g, p_t, p_o, p_p, d_ro, d_rh, d_gt, d_gp, stage, closed, fresh, lo, hi
+                    ):  # pragma: no cover - compiled
+    """:meth:`HRCState.to_vector` (float32) clamped to [lo, hi] (NaN passes through, as np.maximum's)."""
+    v = np.empty(19, dtype=np.float32)
+    for i in range(3):
+        v[i], v[3 + i], v[6 + i], v[9 + i] = p_g[i], p_t[i], p_o[i], p_p[i]
+    v[12], v[13], v[14], v[15] = d_ro, d_rh, d_gt, d_gp
+    v[16], v[17], v[18] = stage, closed, fresh
+    for i in range(19):
+        if v[i] < lo[i]:
+            v[i] = lo[i]
+        if v[i] > hi[i]:
+            v[i] = hi[i]
+    return v

@@ -139,6 +139,7 @@ class UR3:
         self._tcp_joint = tcp.parentJoint
         self._tcp_R, self._tcp_p = tcp.placement.rotation.copy(), tcp.placement.translation.copy()
         self._q_last: np.ndarray | None = None
+        self._q_bytes = b""
         self._fk_chain = _revolute_chain(self.model)
         self.plane_capsules = self._capsules_that_reach_the_bench()
         self.capsule_radii = np.array([c.radius for c in self.capsules])
@@ -223,7 +224,7 @@ class UR3:
             Ht = H[self._tcp_joint]
             self.tcp_pos = Ht[:3, :3] @ self._tcp_p + Ht[:3, 3]
             self.tcp_rot = Ht[:3, :3] @ self._tcp_R
-        self._q_last = q.copy()
+        self._q_last, self._q_bytes = q.copy(), q.tobytes()
 
     def tcp(self, q: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """TCP ``(position (3,) world metres, rotation (3, 3) tool->world)``; ``q=None`` reuses :meth:`forward`."""
@@ -277,7 +278,8 @@ class UR3:
         pin = self._pin
         # the last forward's Jacobians are those of q when it ran at the same joint values (the env's
         # measurement at the end of one step is the IK's linearisation point of the next)
-        if self._q_last is None or not bool((self._q_last == q).all()):
+        # (compared as bytes: equal bytes are equal values; a mismatch only costs a recomputation)
+        if self._q_last is None or self._q_bytes != np.asarray(q, dtype=np.float64).tobytes():
             self.forward(q)
         J = pin.getFrameJacobian(self.model, self.data, self.tcp_frame, pin.LOCAL_WORLD_ALIGNED)
         if R_target is None:

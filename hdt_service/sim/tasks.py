@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from numba import njit
@@ -356,4 +356,11 @@ class EpisodeMetrics:
 
     def as_info(self) -> dict[str, float | bool | int]:
         """The public fields, for ``info``."""
-        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+        d = self.__dict__
+        if len(d) == len(_METRIC_FIELDS):  # the dataclass's own attributes: its public fields, in order
+            return {k: d[k] for k in _PUBLIC_METRICS}
+        return {k: v for k, v in d.items() if not k.startswith("_")}
+
+
+_METRIC_FIELDS = tuple(f.name for f in fields(EpisodeMetrics))
+_PUBLIC_METRICS = tuple(k for k in _METRIC_FIELDS if not k.startswith("_"))
