@@ -136,7 +136,7 @@ def test_lookahead_delays_each_pose_by_that_many_frames_and_keeps_its_timestamp(
         assert sorted(m.t_ns for m in got) == [t0 + i * 20_000_000 for i in range(5)]
         assert svc.stats()["flushed"] == 2
         assert all(np.isfinite(m.joints_array()).all() for m in got)
-        assert svc.placement == "floor-scale"
+        assert svc.placement == "reprojection"
 
 
 def test_a_frame_that_waited_too_long_in_the_queue_is_dropped_to_catch_up(buses) -> None:

@@ -22,8 +22,8 @@ masked for the lifter and reported missing (``missing`` flags, confidence 0); on
 :class:`~hdt_service.perception.lifter.streaming.StreamingLifter` per track (``lookahead`` frames
 late; 0 = causal, the shipped DSTformer with cached keys/values). The root-relative pose is placed
 in the world with the camera's calibration: from the depth image at the pelvis and hips (``--depth DIR``,
-:mod:`hdt_service.perception.depth`), else by reprojection scaled per track by the floor contact
-(``floor-scale``, default), plain reprojection or the ground plane (:mod:`hdt_service.perception.placement`).
+:mod:`hdt_service.perception.depth`), else by reprojection (default), reprojection scaled per track by
+the floor contact (``floor-scale``) or the ground plane (:mod:`hdt_service.perception.placement`).
 
 What it refuses, counted per reason (``stats()``) and logged once per reason, never raised:
 keypoints from a camera it has no calibration for, frames out of order or with a timestamp it
@@ -85,9 +85,11 @@ class PerceptionConfig(BaseModel):
         depth_dir: folder of depth images aligned with the colour camera (16-bit PNG millimetres or
             float ``.npy`` metres), matched to the frames by name stem, else by sorted order.
         lookahead: frames of delay of the streaming lifter (0 = causal).
-        placement: ``floor-scale`` (default: reprojection of the pose scaled per track by the feet's
-            floor contact; 17.6 vs 25.9 cm mean root error on ``bench/placement_validation.py``'s views),
-            ``reprojection`` or ``ground`` (see :mod:`~hdt_service.perception.placement`).
+        placement: ``reprojection`` (default), ``floor-scale`` (reprojection of the pose scaled per
+            track by the feet's floor contact: 17.6 vs 25.9 cm mean root error on
+            ``bench/placement_validation.py``'s views, but only with the right ``floor_z``, which the
+            default does not know: the simulation twin's floor is at -0.80 m) or ``ground`` (see
+            :mod:`~hdt_service.perception.placement`).
         floor_z: world height of the floor, metres (``ground``, ``floor-scale``).
         ankle_height_m: ankle joint height above the floor when standing, metres (``ground``, ``floor-scale``).
         fill_limit_s: a missing joint is held at its last observed position (confidence halved) for
@@ -119,7 +121,7 @@ class PerceptionConfig(BaseModel):
     fps: float = Field(50.0, gt=0.0, le=1000.0)
     depth_dir: Path | None = None
     lookahead: int = Field(0, ge=0)
-    placement: Literal["reprojection", "ground", "floor-scale"] = "floor-scale"
+    placement: Literal["reprojection", "ground", "floor-scale"] = "reprojection"
     floor_z: float = 0.0
     ankle_height_m: float = 0.07
     fill_limit_s: float = Field(0.1, ge=0.0)

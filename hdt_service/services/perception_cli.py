@@ -34,9 +34,9 @@ def serve_perception(
                           "keys/values for a causally trained DSTformer; >0: a DSTformer recomputes its window "
                           "and serves lookahead+1 frames per forward pass)")
     ] = 0,
-    placement: Annotated[str, typer.Option(help="world placement without depth: floor-scale (reprojection "
-                                           "of the pose scaled per track so that it stands on the floor), "
-                                           "reprojection or ground")] = "floor-scale",
+    placement: Annotated[str, typer.Option(help="world placement without depth: reprojection, floor-scale "
+                                           "(reprojection of the pose scaled per track so that it stands on "
+                                           "the floor at --floor-z) or ground")] = "reprojection",
     floor_z: Annotated[float, typer.Option(help="ground / floor-scale placement: world height of the floor, "
                                            "metres")] = 0.0,
     fill_limit: Annotated[float, typer.Option(min=0.0, help="seconds a missing joint is held at its last position "
