@@ -295,3 +295,19 @@ def test_a_missing_openpose_folder_is_one_error_line(tmp_path) -> None:
     assert res.exit_code == 2
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: openpose source") and "no *_keypoints.json" in lines[0]
+
+
+def test_floor_scale_placement_stands_the_person_on_the_cells_floor(tmp_path, mlp) -> None:
+    from hdt_service.sim.human.placement import FLOOR_Z
+
+    truth = standing_skeleton(stand_xy=np.array([0.3, 0.0]))[0]
+    frames = [_person_px(0.3)[None]] * 10
+    errors = {}
+    for placement in ("reprojection", "floor-scale"):
+        _, got = _serve_source(tmp_path / placement, mlp, frames, placement=placement, floor_z=FLOOR_Z,
+                               ankle_height_m=0.039 * 1.70)  # standing_skeleton's ankle joint height  # fmt: skip
+        roots = np.array([m.joints[0] for m in got.skeletons["0"]])
+        assert len(roots) == 10
+        errors[placement] = float(np.linalg.norm(roots - truth, axis=1).max())
+    # the MLP's size is off (0.95 m of root error by reprojection); the floor contact fixes the scale
+    assert errors["floor-scale"] < 0.15 and errors["floor-scale"] < errors["reprojection"] / 3, errors
