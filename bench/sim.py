@@ -9,8 +9,8 @@ resets included, after a warm-up (numba kernels loaded, the default worker HMM
 fitted). A step is: action -> TCP command -> damped-least-squares IK
 (Pinocchio Jacobian) -> forward kinematics of 12 robot capsules -> board and
 worker update -> task state machine -> d_rh / d_ro over all capsule pairs ->
-reward, observation, info. The target is >= 5,000 steps/s, so that the paper's
-5 M training steps take well under an hour on one core.
+reward, observation, info. The target is >= 20,000 steps/s (issue 11), so that the
+paper's 5 M training steps take about four minutes of env time on one core.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ HRC_CLIPS = REPO.parent / "shared" / "data" / "hrc_motions" / "data_3d_h36m.npz"
 """Recorded HRC task motions (Human3.6M format), used when present (never in tests)."""
 HRC_HMM = REPO / "models" / "worker_hmm" / "hrc_worker_hmm.npz"
 """The worker HMM fitted on them (``hdt train worker-hmm``, see its model card)."""
-TARGET_STEPS_PER_S = 5000.0
+TARGET_STEPS_PER_S = 20000.0
 TRAINING_STEPS = 5_000_000
 
 CASES: list[dict[str, Any]] = [
@@ -121,7 +121,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     labels = [f"{r['task']}\n{r['worker']}" for r in rows]
     fig, ax = plt.subplots(figsize=(10, 4.5))
     ax.barh(range(len(rows)), [r["steps_per_s"] for r in rows], color="#4a7bb7")
-    ax.axvline(TARGET_STEPS_PER_S, color="#c0392b", ls="--", label="target 5,000 steps/s")
+    ax.axvline(TARGET_STEPS_PER_S, color="#c0392b", ls="--", label=f"target {TARGET_STEPS_PER_S:,.0f} steps/s")
     ax.set_yticks(range(len(rows)), labels, fontsize=7)
     ax.invert_yaxis()
     ax.set_xlabel("env steps per second, one core")
@@ -159,8 +159,8 @@ def main(argv: list[str] | None = None) -> int:
         "A step runs the worker model, the TCP command and damped-least-squares IK, forward kinematics of the "
         "robot's 12 capsules, the task state machine, d_rh / d_ro over every robot-worker/obstacle capsule pair, "
         "and builds the reward, observation and info (see `bench/sim.py`).\n\n"
-        f"Target: >= {TARGET_STEPS_PER_S:,.0f} steps/s (ratio_to_target >= 1), so that the paper's 5 M "
-        "training steps fit well under an hour (minutes_for_5M).\n\n"
+        f"Target: >= {TARGET_STEPS_PER_S:,.0f} steps/s (ratio_to_target >= 1; issue 11), so that the paper's "
+        "5 M training steps take minutes of env time (minutes_for_5M).\n\n"
         + table
         + "\nWorkers: `procedural` = fitted on / replaying the procedural reach clips of "
         "`hdt_service.sim.human.default_reach_clips` (the env's default); `recorded HRC` = replaying the 62 "

@@ -20,9 +20,11 @@
 * **Episode end**: success or collision terminate; the step limit truncates
   (``overtime``).
 
-The step is kinematic (Pinocchio + capsule distances, no physics), which is what
-makes ~5,000 steps/s per core possible; MuJoCo is used for ``render()`` and for
-the optional physics mode (``EnvConfig(physics=True)``).
+The step is kinematic (Pinocchio + capsule distances, no physics) and its small-array work runs
+in a few compiled (numba) calls that repeat numpy's and Pinocchio's operation order, so the
+numbers are bit-identical to the plain numpy expressions (``docs/benchmarks/sim.md`` has the
+rate; issue 11 asks for 20,000 steps/s per core); MuJoCo is used for ``render()`` and for the
+optional physics mode (``EnvConfig(physics=True)``).
 """
 
 from __future__ import annotations
