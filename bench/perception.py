@@ -564,7 +564,7 @@ the camera, too small at Human3.6M's 5.5 m), so the error does not shrink as the
 `floor-scale` (`hdt_service.perception.placement.FloorScale`) scales the pose per track so that the
 root, on its reprojection ray, stands above the foot seen on the floor (the ankle's pixel ray meets
 the plane `ankle_height_m` above the floor); its parameters were chosen on other clips and cameras
-(`bench/placement_validation.py`, `placement_validation.md`), not on these.
+(`bench/placement_validation.py`), not on these.
 
 ## Accuracy with clean and noisy 2D (held-out T03, T04; four cameras; P1 = MPJPE, mean over actions)
 
@@ -580,7 +580,7 @@ the causal `StreamingLifter`; 2D noise seeded (`numpy` generator 0).
 | root error <= 15 cm without depth (3 m), `--placement reprojection` | mean {one_p['root_mean_cm']:.1f} cm \
 | {met(one_p['root_mean_cm'] <= 15)} |
 | root error <= 15 cm without depth (3 m), `--placement floor-scale` | mean {floor_p['root_mean_cm']:.1f} cm \
-(other clips and cameras: `placement_validation.md`) | {met(floor_p['root_mean_cm'] <= 15)} |
+(other clips and cameras: `bench/placement_validation.py`) | {met(floor_p['root_mean_cm'] <= 15)} |
 | root error <= 5 cm with depth (3 m) | mean {depth_p['root_mean_cm']:.1f} cm | {met(depth_p['root_mean_cm'] <= 5)} |
 | 20 % dropped + 3 px: P1 <= +15 % over clean | {rise:+.1f} % ({clean:.1f} -> {iid:.1f} mm) | {met(rise <= 15)} |
 """
