@@ -1,4 +1,4 @@
-"""The dense active-set QP solver (planning.qp) and the MPC's compiled separation rows."""
+"""The MPC's dense QP (planning.qp, DAQP) and the MPC's compiled separation rows."""
 
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def test_no_constraint_active_gives_the_unconstrained_minimum() -> None:
     H, c = np.diag([2.0, 4.0]), np.array([-2.0, 4.0])
     res = solve_qp(H, c, np.eye(2), np.full(2, -10.0), np.full(2, 10.0))
     np.testing.assert_allclose(res.x, [1.0, -1.0])
-    assert res.iterations == 0
+    assert res.iterations <= 1  # the unconstrained minimum is feasible: no constraint ever enters
 
 
 def test_box_bounds_clip_a_separable_problem() -> None:

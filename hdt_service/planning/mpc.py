@@ -23,9 +23,9 @@ The first step ``dq_0`` is the decision; it is returned as eq 15's normalised TC
 gripper follows the task stage as the scripted reference does.
 
 The QP is dense and small (6 variables per block, one slack per separation row, about a hundred
-constraint rows) and is solved exactly by a compiled dual active-set method
-(:func:`~hdt_service.planning.qp.solve_qp`, Goldfarb-Idnani): OSQP's ADMM needed 150-400 iterations
-to its 1e-4 tolerance here and stopped short of it at the iteration cap in one decision in 25.
+constraint rows) and is solved exactly by DAQP's dual active-set method
+(:func:`~hdt_service.planning.qp.solve_qp`): OSQP's ADMM needed 150-400 iterations to its 1e-4
+tolerance here and stopped short of it at the iteration cap in one decision in 25.
 """
 
 from __future__ import annotations
