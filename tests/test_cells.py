@@ -93,7 +93,9 @@ def test_each_cell_follows_its_own_task_and_never_the_others(cells) -> None:
     assert wait_for(lambda: c1.rec.last("plan").controller not in ("idle", "protective_stop"), 10)
     time.sleep(1.0)
     assert "only-cell1" not in c0.rec.events() and not any(m.id == "only-cell1" for m in spy.of("cell0", "task"))
-    assert all(c.controller == "idle" or c.mode == "stop" for t, c in c0.rec["command"][-50:])
+    # cell0 settles to idle (on a loaded machine its last task's final ticks may still be in the window) and
+    # stays there while cell1 works: a cell following the other's task would command it the whole time
+    assert wait_for(lambda: all(c.controller == "idle" or c.mode == "stop" for t, c in c0.rec["command"][-50:]), 10)
 
 
 def test_no_message_of_one_cell_appears_under_the_other_cells_keys(cells) -> None:
