@@ -317,10 +317,18 @@ class MPCController:
         # onto the bench), the same steps lifting the tool: without them every step the QP wants there
         # can lower some link, and the arm stood still as long as the worker stayed (a live deadlock).
         # A step mostly down (the grasp, at the clearance) has nowhere to go but stays held, as before.
+        # Last, the lifts turning the commanded orientation back towards the one reached: the command
+        # keeps steering the tool towards it, and when it is out of reach there (the arm folded over the
+        # bench) every step's IK turns a link down, whatever the translation (the live demo stood 100 s so).
         lateral = float(np.hypot(delta[0], delta[1])) >= ESCAPE_MIN_LATERAL
-        lifted = [np.concatenate([d[:2], [max(d[2], ESCAPE_LIFT)], d[3:]]) for d in (delta, 0.5 * delta)] + \
-            [ESCAPE_STEP] if lateral else []
-        for d in (delta, 0.5 * delta, 0.25 * delta, *lifted):
+        escapes: list[np.ndarray] = []
+        if lateral:
+            back = np.clip(pin.log3(R @ self._R_cmd.T) / env.beta_rot_rad, -1.0, 1.0)
+            for rot in (None, back):
+                escapes += [np.concatenate([d[:2], [max(d[2], ESCAPE_LIFT)], d[3:] if rot is None else rot])
+                            for d in (delta, 0.5 * delta)]
+                escapes.append(ESCAPE_STEP if rot is None else np.concatenate([ESCAPE_STEP[:3], rot]))
+        for d in (delta, 0.5 * delta, 0.25 * delta, *escapes):
             R_new = pin.exp3(env.beta_rot_rad * d[3:]) @ self._R_cmd
             R_next = R_new if -R_new[2, 2] >= np.cos(env.max_tilt_rad) else self._R_cmd
             q_next = r.ik_step(q, p + env.beta_pos_m * d[:3], R_next, dt=self.dt)
