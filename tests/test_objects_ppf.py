@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import trimesh
 
 from hdt_service.metrics import objects as mo
 from hdt_service.perception.objects.codebook import build_codebook
@@ -16,20 +15,9 @@ from hdt_service.perception.objects.meshes import random_rotation
 from hdt_service.perception.objects.model import ObjectModel
 from hdt_service.perception.objects.ppf import PpfModel, _align_x, ppf_hypotheses, scene_points, voxel_subsample
 from hdt_service.perception.objects.render import Intrinsics, SensorNoise, render_depth
+from tests.test_objects import l_part  # the asymmetric part of the estimator's tests
 
 K = Intrinsics(500.0, 500.0, 159.5, 119.5, 320, 240)
-
-
-def l_part() -> trimesh.Trimesh:
-    """An asymmetric part (as in test_objects): a bar, an upright at one end, a stub on its side."""
-    a = trimesh.creation.box((0.1, 0.03, 0.02))
-    b = trimesh.creation.box((0.02, 0.03, 0.06))
-    b.apply_translation((-0.04, 0.0, 0.04))
-    c = trimesh.creation.box((0.03, 0.03, 0.02))
-    c.apply_translation((0.02, 0.03, 0.0))
-    m = trimesh.util.concatenate([a, b, c])
-    m.apply_translation(-(m.bounds[0] + m.bounds[1]) / 2)
-    return m
 
 
 @pytest.fixture(autouse=True)
