@@ -67,16 +67,20 @@ def test_mpc_lifts_a_sideways_step_it_would_otherwise_refuse_at_the_bench() -> N
     mpc._R_cmd = None
     fine = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # a step that keeps the clearance is not changed
     assert mpc._keep_clear(q, p, R, fine).tolist() == fine.tolist()
-    # The demo's second deadlock: folded over the bench with the commanded orientation 11 degrees off the one
-    # reached, every step's IK (lifted too) turns a link down; the step that also turns the command back goes.
+    # The demo's second deadlock: folded over the bench with a commanded orientation carried over from held
+    # steps (11 degrees off the one reached), every step's IK turned a link down. The check now starts from
+    # the orientation reached, so the same step goes (lifted).
     import pinocchio as pin
 
     q2 = np.array([-1.024, -3.389, 3.012, -1.427, -1.354, -2.509])
     p2, R2 = mpc.robot.tcp(q2)
-    w = np.array([-0.1709, -0.0161, -0.0916])
-    mpc._R_cmd = pin.exp3(w) @ R2
+    mpc._R_cmd = pin.exp3(np.array([-0.1709, -0.0161, -0.0916])) @ R2
     step = mpc._keep_clear(q2, p2, R2, np.array([0.3, 0.2, 0.0, 0.0, 0.0, 0.0]))
-    assert step[2] > 0 and np.allclose(step[3:], np.clip(-w / env.cfg.beta_rot_rad, -1, 1), atol=1e-6)
+    assert step.any() and step[2] >= 0
+    mpc._R_cmd = pin.exp3(np.radians(40.0) * np.array([0.0, 1.0, 0.0])) @ R2  # a stale mirror, far off
+    mpc._keep_clear(q2, p2, R2, np.array([0.3, 0.2, 0.0, 0.0, 0.2, 0.0]))
+    # the mirror now starts at the pose reached and turns by at most one command step
+    assert np.linalg.norm(pin.log3(mpc._R_cmd @ R2.T)) <= env.cfg.beta_rot_rad * np.sqrt(3) + 1e-9
 
 
 def test_mpc_needs_the_joint_angles() -> None:

@@ -305,8 +305,11 @@ class MPCController:
         commanded orientation, which the rotation steps turn (within the env's tilt limit).
         """
         r, env = self.robot, self.env
-        if self._R_cmd is None:
-            self._R_cmd = R.copy()  # the env starts its commanded orientation at the pose reached
+        # The commanded orientation is taken as the one reached, not carried over between decisions: a step
+        # the separation limit held or scaled never turned the robot's command, and a carried-over copy
+        # drifted up to 69 degrees from it in 12 HMM-worker episodes (then every predicted IK step turned a
+        # link down). The arm tracks its command within a step, so the pose reached is its best estimate.
+        self._R_cmd = R.copy()
         self._R_before = self._R_cmd
         now = self._d_ro_now if self._d_ro_now is not None else measure_separations(r, q, (), self.obstacles).d_ro
         self._d_ro_now = None  # a reclear's q is not the decision's
@@ -317,14 +320,11 @@ class MPCController:
         # onto the bench), the same steps lifting the tool: without them every step the QP wants there
         # can lower some link, and the arm stood still as long as the worker stayed (a live deadlock).
         # A step mostly down (the grasp, at the clearance) has nowhere to go but stays held, as before.
-        # Last, the lifts turning the commanded orientation back towards the one reached: the command
-        # keeps steering the tool towards it, and when it is out of reach there (the arm folded over the
-        # bench) every step's IK turns a link down, whatever the translation (the live demo stood 100 s so).
+        # Last, the same lifts without turning the tool (a turn can lower the wrist).
         lateral = float(np.hypot(delta[0], delta[1])) >= ESCAPE_MIN_LATERAL
         escapes: list[np.ndarray] = []
         if lateral:
-            back = np.clip(pin.log3(R @ self._R_cmd.T) / env.beta_rot_rad, -1.0, 1.0)
-            for rot in (None, back):
+            for rot in (None, np.zeros(3)):
                 escapes += [np.concatenate([d[:2], [max(d[2], ESCAPE_LIFT)], d[3:] if rot is None else rot])
                             for d in (delta, 0.5 * delta)]
                 escapes.append(ESCAPE_STEP if rot is None else np.concatenate([ESCAPE_STEP[:3], rot]))
