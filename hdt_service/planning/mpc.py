@@ -310,7 +310,6 @@ class MPCController:
         # drifted up to 69 degrees from it in 12 HMM-worker episodes (then every predicted IK step turned a
         # link down). The arm tracks its command within a step, so the pose reached is its best estimate.
         self._R_cmd = R.copy()
-        self._R_before = self._R_cmd
         now = self._d_ro_now if self._d_ro_now is not None else measure_separations(r, q, (), self.obstacles).d_ro
         self._d_ro_now = None  # a reclear's q is not the decision's
         need = min(now, KEEP_CLEAR_M)  # never closer than this, and never closer than now once inside it
@@ -324,10 +323,10 @@ class MPCController:
         lateral = float(np.hypot(delta[0], delta[1])) >= ESCAPE_MIN_LATERAL
         escapes: list[np.ndarray] = []
         if lateral:
-            for rot in (None, np.zeros(3)):
-                escapes += [np.concatenate([d[:2], [max(d[2], ESCAPE_LIFT)], d[3:] if rot is None else rot])
-                            for d in (delta, 0.5 * delta)]
-                escapes.append(ESCAPE_STEP if rot is None else np.concatenate([ESCAPE_STEP[:3], rot]))
+            for rot in (delta[3:], np.zeros(3)):
+                escapes += [np.concatenate([d[:2], [max(d[2], ESCAPE_LIFT)], s * rot])
+                            for d, s in ((delta, 1.0), (0.5 * delta, 0.5))]
+            escapes.append(ESCAPE_STEP)  # straight up, the tool not turned
         for d in (delta, 0.5 * delta, 0.25 * delta, *escapes):
             R_new = pin.exp3(env.beta_rot_rad * d[3:]) @ self._R_cmd
             R_next = R_new if -R_new[2, 2] >= np.cos(env.max_tilt_rad) else self._R_cmd
@@ -340,12 +339,11 @@ class MPCController:
     def reclear(self, state: HRCState, delta: np.ndarray) -> np.ndarray:
         """The obstacle check of :meth:`_keep_clear` for a step that replaces this decision's (a residual's).
 
-        The last decision's commanded-orientation update is undone first, so the step that is
-        finally executed is the one the controller tracks.
+        The check starts from the orientation reached, as every check does, so the decision's own
+        check leaves nothing to undo.
         """
         if state.q is None:
             raise ValueError("the MPC needs the joint angles: HRCState.q is None")
-        self._R_cmd = getattr(self, "_R_before", self._R_cmd)
         p, R = self.robot.tcp(np.asarray(state.q, dtype=np.float64))
         return self._keep_clear(np.asarray(state.q, dtype=np.float64), p, R, np.asarray(delta, dtype=np.float64))
 
