@@ -83,6 +83,45 @@ def test_mpc_lifts_a_sideways_step_it_would_otherwise_refuse_at_the_bench() -> N
     assert np.linalg.norm(pin.log3(mpc._R_cmd @ R2.T)) <= env.cfg.beta_rot_rad * np.sqrt(3) + 1e-9
 
 
+def _reach_with_a_jittering_worker(cfg: MPCConfig, steps: int = 60) -> tuple[float, float]:
+    """Closest approach to the cube (m) and the gap to the worker kept (m), the worker standing still 0.75 m
+    from the robot but read at 0.8 m/s per capsule (a lifted skeleton's jitter, as in the live demo)."""
+    import pinocchio as pin
+
+    from hdt_service.sim.state import measure_separations, observe
+
+    env = HRCEnv("pick_place", human="none")
+    env.reset(seed=0)
+    worker = standing_skeleton(stand_xy=np.array([0.75, 0.0]))
+    mpc = MPCController(env.cfg, cfg, task="pick_place")
+    r, q = mpc.robot, env.q.copy()
+    target, place = np.array([0.33, 0.0, 0.04]), np.array([0.16, -0.3, 0.02])
+    closest, gap = np.inf, np.inf
+    for _ in range(steps):
+        sep = measure_separations(r, q, (worker,), mpc.obstacles)
+        gap = min(gap, sep.d_rh)
+        state = observe(sep, target, place, 0, False, q=q, human_speed_mps=0.8,
+                        human_capsule_speeds=np.full(8, 0.8))
+        closest = min(closest, state.d_gt)
+        d = mpc.act(state).delta
+        if d.any():  # the env's step: the TCP pose reached plus the step, one IK step
+            p, R = r.tcp(q)
+            q = r.ik_step(q, p + env.cfg.beta_pos_m * d[:3], pin.exp3(env.cfg.beta_rot_rad * d[3:]) @ R, dt=env.dt)
+    return closest, gap
+
+
+def test_a_jittering_worker_at_a_distance_does_not_wall_the_cube_off() -> None:
+    """The live demo's timeouts: margins grown by the worker's read speed over the whole horizon.
+
+    A worker 0.75 m away, standing still but read at 0.8 m/s, grew the margin by 0.72 m at the horizon's
+    end; the arm never reached the cube. Without that growth (the default) it does, and keeps its margin.
+    """
+    closest, gap = _reach_with_a_jittering_worker(MPCConfig())
+    assert closest < 0.01 and gap > 0.2
+    closest_grown, _ = _reach_with_a_jittering_worker(MPCConfig(worker_travel_s=0.9))
+    assert closest_grown > 0.1
+
+
 def test_mpc_needs_the_joint_angles() -> None:
     env = HRCEnv("pick_place", human="none")
     env.reset(seed=0)
@@ -125,6 +164,34 @@ def test_switcher_smooths_the_step_across_a_switch() -> None:
     sw.act(_at(1.0))
     a = sw.act(_at(0.1))
     assert a.delta[0] == pytest.approx(0.0)  # mean of +1 (mpc) and -1 (ppo)
+
+
+def test_switcher_passes_the_smoothed_step_through_the_mpcs_bench_check() -> None:
+    """The mean of the buffer's steps was sent unchecked: in replayed demo-worker episodes it put a link 1 mm
+    into the bench 4 times in 20. The arm here is folded low over the bench (the demo's joints)."""
+    from hdt_service.sim.state import measure_separations, observe
+
+    env = HRCEnv("pick_place", human="none")
+    mpc = MPCController(env.cfg, task="pick_place")
+    q = np.array([-1.30991, -2.48995, 3.02496, -2.10994, -1.30180, -2.96094])
+    sep = measure_separations(mpc.robot, q, (), mpc.obstacles)
+    assert sep.d_ro < 0.006
+    state = observe(sep, np.array([0.33, 0.0, 0.04]), np.array([0.16, -0.3, 0.02]), 0, False, q=q, cap_m=2.0)
+    p, R = mpc.robot.tcp(q)
+
+    def d_ro_after(step: np.ndarray) -> float:
+        q_next = mpc.robot.ik_step(q, p + env.cfg.beta_pos_m * step[:3], R, dt=mpc.dt)
+        return measure_separations(mpc.robot, q_next, (), mpc.obstacles).d_ro
+
+    class Down(_Fixed):  # decisions the check has not seen: down and sideways, towards the bench
+        def act(self, state):
+            return Action(np.array([-0.5, 0.0, -1.0, 0.0, 0.0, 0.0]), -1.0, controller=self.name)
+
+    assert d_ro_after(Down("far", 0.0).act(state).delta) < sep.d_ro
+    sw = Switcher(Down("far", 0.0), _Fixed("near", -1.0), SwitchConfig(smoothing=2))
+    sw.far.reclear = mpc.reclear  # the far side's check is the MPC's (the switcher's far side is an MPC)
+    sw.act(state)
+    assert d_ro_after(sw.act(state).delta) >= sep.d_ro
 
 
 def test_a_lost_worker_counts_as_close_for_the_switcher() -> None:

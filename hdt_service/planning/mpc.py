@@ -17,8 +17,9 @@ env's workspace box for the TCP, and linearised separations
     d + n^T J_r (q_k - q) + slack >= d_safe(k)
 
 for the closest robot-capsule points to the worker's capsules (``d_safe`` is the separation
-limit's stop distance S_p(0) for that capsule's tracked speed plus ``human_margin_m``, and grows with
-the capsule's travel over the horizon), to the obstacle capsules and to the bench top.
+limit's stop distance S_p(0) for that capsule's tracked speed plus ``human_margin_m``, growing with the
+capsule's travel over at most ``worker_travel_s`` of the horizon, by default none), to the obstacle
+capsules and to the bench top.
 The first step ``dq_0`` is the decision; it is returned as eq 15's normalised TCP step. The
 gripper follows the task stage as the scripted reference does.
 
@@ -88,6 +89,13 @@ class MPCConfig:
             QP feasible when the worker is already too close; the limit then stops the robot).
         target_speed_cap_mps: the estimated target velocity is capped at this, m/s (the board is
             at most 10 cm/s; a jump of the target between stages is not a velocity).
+        worker_travel_s: the margin to a worker capsule at step k grows by the capsule's speed times
+            ``min((k - 1) dt, worker_travel_s)``, seconds. Default 0: the plan is solved again every period
+            and the separation limit checks every executed step at the speeds measured then, so a worst
+            case that the worker keeps coming for the whole horizon is not needed; it was costly. With
+            0.9 s (all of it) a perceived worker (lifted skeletons, whose capsule speeds read 0.4-0.8 m/s
+            median) grew the margins to 0.4-1.8 m at the horizon's end and walled the cube off: 45 % of 40
+            replayed demo-worker episodes succeeded against 100 % with 0 (docs/planning.md).
     """
 
     horizon: int = 10
@@ -102,6 +110,7 @@ class MPCConfig:
     max_pairs: int = 4
     slack_weight: float = 1e3
     target_speed_cap_mps: float = 0.15
+    worker_travel_s: float = 0.0
     ssm: SSMConfig = field(default_factory=SSMConfig)
 
 
@@ -157,6 +166,8 @@ class MPCController:
             start += L
         self._Sk = np.kron(counts, np.eye(6))
         self._checks = ends
+        # steps of the worker's travel added to the margin at each check: (k - 1), capped at worker_travel_s
+        self._growth_steps = np.minimum(ends - 1.0, self.cfg.worker_travel_s * self.env.control_hz)
         self._Sk_check = np.kron(counts[ends - 1], np.eye(6))
         nb = len(lengths)
         self._Db = np.kron(np.eye(nb) - np.eye(nb, k=-1), np.eye(6))
@@ -250,9 +261,10 @@ class MPCController:
             v_h = self._capsule_speeds(state, len(caps)) + cfg.ssm.speed_margin_mps
             v_h[~np.isfinite(v_h)] = cfg.human_speed_mps
             margin = protective_distance(cfg.ssm, 0.0, v_h) + cfg.human_margin_m
-            growth = v_h * self.dt  # the travel per step beyond the first (S_p(0) holds the reaction time's)
+            growth = v_h * self.dt  # travel per step beyond the first (S_p(0) holds the reaction time's), if any
             gaps, s_, t_ = capsule_distance_matrix(segs, rad, caps, np.tile(HUMAN_RADII, len(caps) // len(HUMAN_RADII)))
-            count = _pair_rows(segs, caps, gaps, s_, t_, margin, growth, cfg.max_pairs, cfg.influence_m, cfg.horizon,
+            count = _pair_rows(segs, caps, gaps, s_, t_, margin, growth, cfg.max_pairs, cfg.influence_m,
+                               float(self._growth_steps[-1]),
                                J, cols, a, gap, grow, count)
         if obst.plane_z is not None:
             # both ends of every low capsule: a capsule turning about its middle lowers one end
@@ -388,7 +400,7 @@ class MPCController:
             Jp, Jw, e_rot, ref, a_rows, gap, growth, self._last_dq, r.q_lower - q, r.q_upper - q,
             np.asarray(self.env.workspace_lo) - p, np.asarray(self.env.workspace_hi) - p, self._counts,
             self._counts_check, self._CtC, self._count_sum, self._r_diag, self._top, self._v_step, self._a_step,
-            self._checks.astype(np.float64), cfg.q_pos, cfg.w_rot, cfg.slack_weight)
+            self._growth_steps, cfg.q_pos, cfg.w_rot, cfg.slack_weight)
         res = solve_qp(H, c, A, lo, hi)
         self.last_solve_status = res.status
         if not res.solved:
@@ -414,12 +426,13 @@ def _normal_row(n, p, J, cols, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _pair_rows(segs, other, gaps, s_, t_, margins, growths, max_pairs, reach, horizon, J, cols, a, gap, grow,
+def _pair_rows(segs, other, gaps, s_, t_, margins, growths, max_pairs, reach, steps, J, cols, a, gap, grow,
                count):  # pragma: no cover - compiled
     """Rows for the ``max_pairs`` robot capsules closest to ``other`` (each against its closest capsule there).
 
     ``gaps, s_, t_`` (K, M): :func:`~hdt_service.sim.distance.capsule_distance_matrix` of ``segs``
-    (K, 2, 3) and ``other`` (M, 2, 3). A pair beyond ``reach + growth * horizon`` metres is left out.
+    (K, 2, 3) and ``other`` (M, 2, 3). A pair beyond ``reach + growth * steps`` metres is left out (``steps``:
+    the most steps of travel any check adds).
     Writes rows ``count..`` of ``a, gap, grow``; returns the new count.
     """
     K, M = gaps.shape
@@ -438,7 +451,7 @@ def _pair_rows(segs, other, gaps, s_, t_, margins, growths, max_pairs, reach, ho
     for k in range(min(max_pairs, K)):
         i = order[k]
         j = arg[i]
-        if gaps[i, j] > reach + growths[j] * horizon:
+        if gaps[i, j] > reach + growths[j] * steps:
             continue
         norm = 0.0
         for c in range(3):
@@ -487,14 +500,15 @@ def _plane_rows(segs, rad, low, plane_z, margin, max_pairs, reach, J, cols, a, g
 
 @njit(cache=True)
 def _assemble_qp(Jp, Jw, e_rot, ref, a_rows, gap, growth, last_dq, dq_lo, dq_hi, tcp_lo, tcp_hi, C, Cc, CtC,
-                 count_sum, r_diag, top, v_step, a_step, checks, q_pos, w_rot, slack_weight):  # pragma: no cover
+                 count_sum, r_diag, top, v_step, a_step, travel, q_pos, w_rot, slack_weight):  # pragma: no cover
     """The MPC's QP ``(H, c, A, lo, hi)`` for :func:`~hdt_service.planning.qp.solve_qp` (module docstring).
 
     Variables: the block steps z (6 nb) and one slack per separation row (m). Rows: joint limits at
     the checked steps (``dq_lo <= C_check z <= dq_hi``, relative to q), speed and acceleration
     (``top``, constant), the TCP box (``tcp_lo/hi`` relative to the TCP), the separations
-    (``a.(q_k - q) + slack >= -gap + growth (k - 1)``) and ``slack >= 0``. ``C`` (N, nb) counts the steps
-    of each block before step k; ``CtC = C^T C``; ``ref`` (N, 3) the target relative to the TCP.
+    (``a.(q_k - q) + slack >= -gap + growth travel[k]``, ``travel[k]`` the steps of the worker's travel
+    at check k) and ``slack >= 0``. ``C`` (N, nb) counts the steps of each block before step k;
+    ``CtC = C^T C``; ``ref`` (N, 3) the target relative to the TCP.
     """
     nb, kc, m = C.shape[1], Cc.shape[0], gap.shape[0]
     nz = 6 * nb
@@ -545,7 +559,7 @@ def _assemble_qp(Jp, Jw, e_rot, ref, a_rows, gap, growth, last_dq, dq_lo, dq_hi,
                 for j in range(6):
                     A[e, 6 * b + j] = Cc[k, b] * a_rows[i, j]
             A[e, nz + i] = 1.0
-            lo[e] = -gap[i] + growth[i] * (checks[k] - 1.0)
+            lo[e] = -gap[i] + growth[i] * travel[k]
             e += 1
     for i in range(m):
         A[e, nz + i] = 1.0

@@ -9,7 +9,9 @@ threshold and hands over to PPO inside it. Here:
 * hysteresis: the policy takes over below ``threshold_m`` and gives back above
   ``threshold_m + hysteresis_m``, so a worker hovering at the threshold does not make it chatter;
 * a smoothing buffer (the paper's): the TCP step is the mean of the last ``smoothing`` decisions,
-  so a switch does not jerk the arm; the gripper follows the newest decision.
+  so a switch does not jerk the arm; the gripper follows the newest decision. The mean passes the
+  far side's obstacle check (``reclear``, the MPC's) again: each decision's step was checked, their
+  mean was not.
 
 The switcher only chooses; it re-implements neither side.
 """
@@ -102,4 +104,10 @@ class Switcher:
             return chosen
         self._buffer.append(chosen.delta)
         delta = np.mean(self._buffer, axis=0)
+        reclear = getattr(self.far, "reclear", None)
+        if reclear is not None and len(self._buffer) > 1:
+            # the mean of two steps that each keep clear of the bench need not: the far side's own check
+            # (one predicted IK step) passes the step actually sent; without it the demo's perceived worker
+            # put a link 1 mm into the bench in 4 of 20 replayed episodes
+            delta = reclear(state, delta)
         return Action(delta, chosen.gripper, speed_scale=chosen.speed_scale, controller=f"switcher:{chosen.controller}")
