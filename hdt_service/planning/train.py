@@ -67,6 +67,7 @@ def train_policy(cfg: PolicyConfig, steps: int, envs: int, out: Path, *, resume:
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor, VecNormalize
 
     torch.set_num_threads(1)
@@ -87,6 +88,9 @@ def train_policy(cfg: PolicyConfig, steps: int, envs: int, out: Path, *, resume:
     else:
         model = PPO("MlpPolicy", venv, seed=cfg.seed, device="cpu", verbose=0,
                     policy_kwargs={"net_arch": NET_ARCH, "log_std_init": LOG_STD_INIT}, **PPO_KWARGS)
+    # SB3's own training log (losses, KL, clip fraction per update) goes beside the policy, as CSV; without a
+    # logger of ours every learn() made a fresh SB3-<date> folder under /tmp
+    model.set_logger(configure(str(out / "log"), ["csv"]))
     total = done_before + steps
     checkpoints: list[int] = []
 
