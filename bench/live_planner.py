@@ -406,7 +406,7 @@ def main() -> int:
             bus.close()
             svc.close()
     load_after = os.getloadavg()[0]
-    machine = machine_info(("eclipse-zenoh", "msgspec", "numpy", "osqp", "pin"))
+    machine = machine_info(("eclipse-zenoh", "msgspec", "numpy", "daqp", "pin"))
     body = report(results, perception, perception_status, load_before, load_after)
     print(body)
     path = write_outputs("live_planner", args, {"results": results, "perception_load": perception,

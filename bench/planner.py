@@ -247,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     write_outputs("planner", args, {"episodes": episodes, "repeats": repeats, "states": counts, "rows": rows,
                                     "parts": parts_rows, "notes": notes,
                                     "load_average_1min": [load_before, load_after]}, body,
-                  machine_info(("numpy", "pin", "osqp", "torch", "stable-baselines3")))
+                  machine_info(("numpy", "pin", "daqp", "torch", "stable-baselines3")))
     return 0
 
 
