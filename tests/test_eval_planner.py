@@ -119,6 +119,33 @@ def test_mocap_file_spec_names_its_file(tmp_path) -> None:
     assert pe.parse_human(f"mocap:{path}").clip_path == str(path)
 
 
+def test_a_recorded_worker_is_replayed_where_the_cameras_saw_it(tmp_path) -> None:
+    """Bus recording -> `hdt data from-recording` -> `--human recorded:FILE.npz`: the skeletons as they were."""
+    from hdt_service.sim.human import standing_skeleton
+    from hdt_service.twin import schema as s
+    from hdt_service.twin.recording import RecordLine, encode_line
+
+    seen = standing_skeleton(stand_xy=np.array([0.42, 0.17]))  # not the env's stand (0.55, 0), nor mocap's 0.8
+    rec = tmp_path / "cell.jsonl"
+    t0 = 1_700_000_000_000_000_000
+    with rec.open("wb") as f:
+        for i in range(120):  # 4 s at 30 Hz, the hand moving along y
+            joints = seen.copy()
+            joints[16, 1] += 0.002 * i
+            msg = s.skeleton_from_array(joints, track="0", t_ns=t0 + i * 33_333_333, seq=i)
+            f.write(encode_line(RecordLine.of("hdt/cell0/human/0/skeleton", msg.t_ns, s.encode(msg))))
+    out = tmp_path / "worker.npz"
+    assert CliRunner().invoke(app, ["data", "from-recording", str(rec), "--out", str(out)]).exit_code == 0
+    worker = pe.parse_human(f"recorded:{out}")
+    assert (worker.kind, worker.clip_path, worker.stand_x_m) == ("recorded", str(out), None)
+    env, _ = pe.PlannerEval("pick_place", ("mpc",), 1, 0, worker).build("mpc")
+    clip = env.human.clips[0]
+    assert np.abs(clip[0] - seen).max() < 1e-5  # not moved, not turned
+    assert clip[-1, 16, 1] - clip[0, 16, 1] == pytest.approx(0.002 * 119, abs=1e-3)
+    with pytest.raises(pe.PlannerEvalError, match="from-recording"):
+        pe.parse_human(f"recorded:{tmp_path / 'none.npz'}")
+
+
 @pytest.mark.parametrize(
     ("args", "words"),
     [

@@ -163,7 +163,9 @@ def planner(
                                     "reckless."),
     seed: int = typer.Option(0, "--seed", min=0, help="First episode seed: every controller runs seeds S..S+N-1."),
     human: str = typer.Option("hmm", "--human", help="Worker: hmm, mocap (recorded HRC motions, or the file in "
-                              "HDT_HRC_MOTIONS), mocap:FILE.npz (a Human3.6M-format 3D file) or erratic."),
+                              "HDT_HRC_MOTIONS), mocap:FILE.npz (a Human3.6M-format 3D file, placed at the bench), "
+                              "recorded:FILE.npz (world skeletons of this cell replayed where they were: "
+                              "hdt data from-recording of a bus recording) or erratic."),
     ssm: str = typer.Option("on", "--ssm", help="on: every controller's output passes the ISO/TS 15066 separation "
                             "limit last; off: the raw controllers."),
     workers: int = typer.Option(1, "--workers", min=1, help="Parallel processes running the episodes."),

@@ -42,7 +42,7 @@ from hdt_service.planning.factory import CONTROLLERS, make_controller
 from hdt_service.planning.ssm import SSMConfig
 from hdt_service.sim.env import HRCEnv
 
-HUMANS = ("hmm", "mocap", "erratic", "mocap:FILE.npz")
+HUMANS = ("hmm", "mocap", "erratic", "mocap:FILE.npz", "recorded:FILE.npz")
 """The worker specs ``--human`` takes."""
 HRC_MOTIONS_ENV = "HDT_HRC_MOTIONS"
 """Environment variable naming the recorded HRC motions file ``--human mocap`` replays."""
@@ -71,9 +71,9 @@ class Worker:
     """The worker of an evaluation, as ``--human`` named it.
 
     Attributes:
-        spec: what was asked (``hmm``, ``mocap``, ``erratic``, ``mocap:FILE.npz``).
+        spec: what was asked (``hmm``, ``mocap``, ``erratic``, ``mocap:FILE.npz``, ``recorded:FILE.npz``).
         kind: the env's worker kind (:func:`~hdt_service.sim.env.make_human`).
-        clip_path: the recorded motions file (``mocap`` only).
+        clip_path: the recorded motions file (``mocap`` and ``recorded``).
         stand_x_m: where the worker stands along x, metres (``None``: the env's default).
     """
 
@@ -108,6 +108,12 @@ def parse_human(spec: str) -> Worker:
             if not path.is_file():
                 raise PlannerEvalError(f"--human {spec}: no such file {path}")
         return Worker(spec, "clip", str(path), MOCAP_STAND_X_M)
+    if spec.startswith("recorded:"):
+        path = Path(spec.split(":", 1)[1])
+        if not path.is_file():
+            raise PlannerEvalError(f"--human {spec}: no such file {path} (make one from a bus recording with "
+                                   "`hdt data from-recording REC.jsonl OUT.npz`)")
+        return Worker(spec, "recorded", str(path))
     raise PlannerEvalError(f"--human must be one of {', '.join(HUMANS)}; got {spec!r}")
 
 

@@ -152,7 +152,12 @@ def default_worker_hmm() -> WorkerHMM:
 def make_human(kind: str, predictability: float = 0.7, stop_and_go: bool = False,
                hmm_path: str | Path | None = None, clip_path: str | Path | None = None,
                stand_x_m: float | None = None) -> HumanModel | None:
-    """A worker model: ``hmm`` (default), ``clip`` (a Human3.6M-format 3D file), ``static``, ``erratic``, ``none``.
+    """A worker model: ``hmm`` (default), ``clip`` (a Human3.6M-format 3D file), ``recorded``, ``static``,
+    ``erratic``, ``none``.
+
+    ``recorded`` replays a Human3.6M-format 3D file whose clips are already world skeletons of this cell
+    (``hdt data from-recording`` of a bus recording: the workers the cameras saw), where they were; ``clip``
+    places each clip at the worker's stand (:func:`~hdt_service.sim.human.place_clip`).
 
     ``stand_x_m`` moves the worker's pelvis along the robot-worker axis (default
     ``HUMAN_STAND_XY``, 0.55 m from the robot base): recorded HRC motions reach
@@ -176,7 +181,13 @@ def make_human(kind: str, predictability: float = 0.7, stop_and_go: bool = False
         from hdt_service.data.h36m import iter_clips, load_3d
 
         return ClipHuman([place_clip(c, stand_xy=stand) for _, _, c in iter_clips(load_3d(clip_path))])
-    raise ValueError(f"human must be one of hmm, clip, static, erratic, none; got {kind!r}")
+    if kind == "recorded":
+        if clip_path is None:
+            raise ValueError("human 'recorded' needs clip_path: a Human3.6M-format 3D file of world skeletons")
+        from hdt_service.data.h36m import iter_clips, load_3d
+
+        return ClipHuman([c for _, _, c in iter_clips(load_3d(clip_path))])
+    raise ValueError(f"human must be one of hmm, clip, recorded, static, erratic, none; got {kind!r}")
 
 
 class HRCEnv(gym.Env):
@@ -188,7 +199,7 @@ class HRCEnv(gym.Env):
         predictability: HMM worker knob, 1 habitual ... 0 erratic.
         stop_and_go: HMM worker pauses at random (the paper's stop-and-go worker).
         hmm_path: a worker HMM file (``hdt train worker-hmm``); default: fitted on procedural clips.
-        clip_path: a Human3.6M-format 3D npz for ``human="clip"``.
+        clip_path: a Human3.6M-format 3D npz for ``human="clip"`` or ``human="recorded"``.
         stand_x_m: where the worker's pelvis stands along x, metres (default 0.55; see :func:`make_human`).
         config: :class:`EnvConfig`; ``noise_sigma_m`` and ``max_steps`` override its fields.
         render_mode: ``rgb_array`` renders the MuJoCo twin from the overview camera.
