@@ -69,7 +69,9 @@ services:
     environment:
       <<: *hdt-env
       HDT_SERVICE: perception
-    command: ["serve", "perception", "--cameras-file", "pose_data/demo/cameras.json"]
+    # the bundled cell's floor is 0.8 m below the bench top: perception stands the worker on it
+    command: ["serve", "perception", "--cameras-file", "pose_data/demo/cameras.json", "--placement", "floor-scale",
+              "--floor-z", "-0.8"]
 
   # 6D pose of the task's cube from the simulation twin's depth camera (hdt serve objects; docs/objects.md).
   objects:

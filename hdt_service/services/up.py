@@ -230,8 +230,11 @@ def service_argv(name: str, clip: Path = DEMO_CLIP) -> list[str]:
     """The ``hdt`` command line of service ``name`` (perception and the camera use the bundled clip's camera, the
     object estimator the bundled cell's objects, ``<clip>/objects/objects.toml``)."""
     cams = str(clip / "cameras.json")
-    if name == "perception":
-        return hdt_argv("serve", "perception", "--cameras-file", cams)
+    if name == "perception":  # the clip's cell has its floor at FLOOR_Z: perception stands the worker on it
+        from hdt_service.sim.human import FLOOR_Z
+
+        return hdt_argv("serve", "perception", "--cameras-file", cams, "--placement", "floor-scale", "--floor-z",
+                        str(FLOOR_Z))  # fmt: skip
     if name == "objects":  # the simulated cell's cube, seen in the simulation twin's depth camera
         return hdt_argv("serve", "objects", "--objects", str(clip / "objects" / "objects.toml"), "--source",
                         "simtwin:top", "--rate", str(OBJECTS_RATE_HZ))  # fmt: skip
