@@ -216,3 +216,23 @@ def test_inside_a_moving_capsules_protective_distance_the_arm_is_held_even_backi
     state, _, out = _capsule_state(0.05, torso_speed=0.5, hand_speed=0.0)  # walking in, faster than the arm
     back, d = _limit_for_arm().limit(state, _step(-out))
     assert back.stop and d.protective_stop
+
+
+def test_a_capsule_that_moved_fast_a_moment_ago_counts_as_fast_for_speed_hold_s() -> None:
+    """The torso 8 cm from the arm: free at rest (S_p(0) 0.06 m), held at 0.6 m/s (0.15 m). After the fast step
+    the limit keeps the fast speed for ``speed_hold_s`` (0.3 s): a limb that just moved fast can again."""
+    limit, step = _limit_for_arm(), _step(np.array([0.0, 1.0, 0.0]))
+    fast, _, _ = _capsule_state(0.08, torso_speed=0.6, hand_speed=0.0)
+    rest, _, _ = _capsule_state(0.08, torso_speed=0.0, hand_speed=0.0)
+    decisions = [limit.limit(replace(s, t_s=t), step)[1].protective_stop
+                 for s, t in ((fast, 0.0), (rest, 0.1), (rest, 0.2), (rest, 0.3), (rest, 0.4))]
+    assert decisions == [True, True, True, True, False]  # held until the fast speed is 0.4 s old
+    assert limit.limit(replace(fast, t_s=0.5), step)[1].protective_stop
+    # an earlier time is a new episode, and a second call at the same time replaces the first: no memory
+    assert not limit.limit(replace(rest, t_s=0.0), step)[1].protective_stop
+    limit.limit(replace(fast, t_s=1.0), step)
+    assert not limit.limit(replace(rest, t_s=1.0), step)[1].protective_stop
+    # without the hold only the latest speed counts
+    no_hold = SeparationLimit(SSMConfig(speed_hold_s=0.0), beta_pos_m=0.02, control_dt_s=0.1, robot=limit.robot)
+    no_hold.limit(replace(fast, t_s=0.0), step)
+    assert not no_hold.limit(replace(rest, t_s=0.1), step)[1].protective_stop

@@ -31,6 +31,7 @@ Pure computation: no I/O. Units: metres, seconds, m/s.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -69,6 +70,14 @@ class SSMConfig:
         tracked: use the tracked worker speed (plus ``speed_margin_mps``) instead of ISO 13855's
             1.6 / 2.0 m/s, when the state carries one.
         speed_margin_mps: added to a tracked speed (a tracker lags a sudden start).
+        speed_hold_s: a tracked speed is the fastest the worker (each capsule) moved over the last this
+            many seconds (0: the latest speed alone). A limb that moved fast a moment ago can again: with
+            the latest speed alone, the demo's perceived worker (``hdt eval planner --human recorded:``, 100
+            episodes, seeds 100-199) touched the moving arm in 2 episodes, once with a hand that sped up from
+            0.45 to 1.9 m/s within one 0.1 s period after moving at up to 2.7 m/s (its fastest joint) in the
+            0.3 s before; held over 0.3 s,
+            1 (a limb slow until it jumped 0.29 m in one period, faster than any hold foresees). The cost on
+            the HMM worker: 7 % more steps for the MPC, 6 % for the switcher (200 episodes, seeds 1000-1199).
         stop_speed_mps: below this allowed speed the robot is held (protective stop), m/s.
         warning_factor: an alert ``warning`` when the gap is within this factor of S_p at full speed.
         retreat_human_speed_mps: inside a worker capsule's protective distance, a step that does not
@@ -90,6 +99,7 @@ class SSMConfig:
     robot_uncertainty_m: float = 0.005
     tracked: bool = True
     speed_margin_mps: float = 0.1
+    speed_hold_s: float = 0.3
     stop_speed_mps: float = 0.005
     warning_factor: float = 2.0
     retreat_human_speed_mps: float = 0.1
@@ -101,7 +111,7 @@ class SSMConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"SSMConfig.{name} must be > 0, got {getattr(self, name)}")
         for name in ("intrusion_m", "human_uncertainty_m", "robot_uncertainty_m", "speed_margin_mps",
-                     "stop_speed_mps", "retreat_human_speed_mps"):
+                     "speed_hold_s", "stop_speed_mps", "retreat_human_speed_mps"):
             if getattr(self, name) < 0:
                 raise ValueError(f"SSMConfig.{name} must be >= 0, got {getattr(self, name)}")
 
@@ -185,6 +195,38 @@ class SeparationLimit:
     control_dt_s: float = 0.1
     beta_rot_rad: float = 0.1
     robot: UR3 | None = None
+    _speeds: deque = field(default_factory=deque, init=False, repr=False)  # (t_s, fastest joint, capsules)
+
+    def _held(self, state: HRCState) -> HRCState:
+        """``state`` with its tracked speeds raised to the fastest of the last ``speed_hold_s`` (see SSMConfig).
+
+        Keyed on ``state.t_s``: a state of the same time replaces the last one (the live planner limits
+        every tick; tests limit unrelated states at t = 0), an earlier time starts afresh (a new
+        episode), and so does another worker count. An untracked speed (None, NaN) stays untracked.
+        """
+        hold = self.config.speed_hold_s
+        if hold <= 0 or not state.human_fresh or state.human_speed_mps is None:
+            self._speeds.clear()
+            return state
+        caps = None if state.human_capsule_speeds is None else np.asarray(state.human_capsule_speeds, np.float64)
+        mem, t = self._speeds, state.t_s
+        if mem and (t < mem[-1][0] or (mem[-1][2] is None) != (caps is None)
+                    or (caps is not None and mem[-1][2].shape != caps.shape)):
+            mem.clear()
+        if mem and t == mem[-1][0]:
+            mem.pop()
+        mem.append((t, float(state.human_speed_mps), caps))
+        while mem[0][0] < t - hold - 1e-6:  # a speed exactly speed_hold_s old still counts (t_s sums 0.1 s steps)
+            mem.popleft()
+        if len(mem) == 1:
+            return state
+        speed = state.human_speed_mps
+        if math.isfinite(speed):  # an untracked speed now stays untracked
+            speed = max(m[1] for m in mem if math.isfinite(m[1]))
+        held_caps = None
+        if caps is not None:  # fmax skips NaN (untracked then) unless all are; NaN now stays NaN
+            held_caps = np.where(np.isfinite(caps), np.fmax.reduce([m[2] for m in mem], axis=0), caps)
+        return replace(state, human_speed_mps=speed, human_capsule_speeds=held_caps)
 
     def _twist_dq(self, state: HRCState, action: Action) -> np.ndarray | None:
         """The joint step (6,) the IK's damped least squares makes of ``action`` at ``state.q`` (None: no arm model)."""
@@ -350,8 +392,12 @@ class SeparationLimit:
         return SafetyDecision(gap, v_h, v_r, allowed, s_p, scale, False, alert)
 
     def limit(self, state: HRCState, action: Action) -> tuple[Action, SafetyDecision]:
-        """``action`` with its step scaled to the safe speed, or a hold; and the decision."""
-        d = self.decide(state, action)
+        """``action`` with its step scaled to the safe speed, or a hold; and the decision.
+
+        The worker's tracked speeds are held over ``speed_hold_s`` first (:meth:`_held`): ``limit`` is
+        called once per control step (or tick) of one cell, in time order.
+        """
+        d = self.decide(self._held(state), action)
         if d.protective_stop:
             return Action.hold(action.controller, closed=action.closes), d
         if d.speed_scale >= 1.0:
