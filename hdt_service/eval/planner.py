@@ -112,7 +112,7 @@ def parse_human(spec: str) -> Worker:
         path = Path(spec.split(":", 1)[1])
         if not path.is_file():
             raise PlannerEvalError(f"--human {spec}: no such file {path} (make one from a bus recording with "
-                                   "`hdt data from-recording REC.jsonl OUT.npz`)")
+                                   "`hdt data from-recording REC.jsonl --out OUT.npz`)")
         return Worker(spec, "recorded", str(path))
     raise PlannerEvalError(f"--human must be one of {', '.join(HUMANS)}; got {spec!r}")
 

@@ -75,9 +75,9 @@ class SSMConfig:
             the latest speed alone, the demo's perceived worker (``hdt eval planner --human recorded:``, 100
             episodes, seeds 100-199) touched the moving arm in 2 episodes, once with a hand that sped up from
             0.45 to 1.9 m/s within one 0.1 s period after moving at up to 2.7 m/s (its fastest joint) in the
-            0.3 s before; held over 0.3 s,
-            1 (a limb slow until it jumped 0.29 m in one period, faster than any hold foresees). The cost on
-            the HMM worker: 7 % more steps for the MPC, 6 % for the switcher (200 episodes, seeds 1000-1199).
+            0.3 s before; held over 0.3 s, in 1 (a limb slow until it jumped 0.29 m in one period, faster
+            than any hold foresees). The cost on the HMM worker: 7 % more steps for the MPC, 6 % for the
+            switcher (200 episodes, seeds 1000-1199).
         stop_speed_mps: below this allowed speed the robot is held (protective stop), m/s.
         warning_factor: an alert ``warning`` when the gap is within this factor of S_p at full speed.
         retreat_human_speed_mps: inside a worker capsule's protective distance, a step that does not
