@@ -467,8 +467,8 @@ def report(results: list[dict[str, Any]], perception: bool, perception_status: l
         *[f"- {r['config']}: {r['planner']}" for r in results],
         *([f"- perception (load): {perception_status[0].split('status: ', 1)[-1]}"] if perception_status else []),
         "",
-        f"Load average (1 min) before / after: {load_before:.2f} / {load_after:.2f} (the machine is shared: a PPO "
-        "training and other people's tests ran beside this benchmark).\n",
+        f"Load average (1 min) before / after: {load_before:.2f} / {load_after:.2f} (2 cores; the benchmark's own "
+        "services and the perception load count).\n",
     ]
     return "\n".join(parts)
 

@@ -518,7 +518,8 @@ def body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machin
     floor_p = next(r for r in placed if r["placement"] == "floor-scale" and r["people"] == 1)
     timing_rows = "\n".join(timing)
     return f"""Lifter: `{model}` (shipped, causal stream). Load average (1 min) at the end of the run:
-{machine['load_average_1min_at_end']} on this shared 2-core machine (others' jobs ran at the same time).
+{machine['load_average_1min_at_end']} on this 2-core machine (the benchmark's own processes count: a load near 1
+means nothing else ran).
 
 How it is measured: see the docstring of `bench/perception.py`. In short: held-out real motion capture
 (T03/T04) played in place 3 m from a bench camera, written as OpenPose BODY_25 JSON, streamed by

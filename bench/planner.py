@@ -241,9 +241,10 @@ def main(argv: list[str] | None = None) -> int:
             "times in milliseconds, one process on one core.\n\n" + __doc__.split("\n\n", 2)[2] + "\n"
             + "## Decision and whole step\n\n" + table + "\n## Parts of the whole step\n\n" + parts_table
             + ("\n## Skipped\n\n" + "\n".join(f"- {n}" for n in notes) + "\n" if notes else "")
-            + f"\nThe machine is shared with other jobs: the 1-minute load average was {load_before:.2f} before and "
-            f"{load_after:.2f} after this run (on {os.cpu_count()} cores); a p99 well above the p50 for the scripted "
-            "controller (no planning) is a state preempted in every pass, not the code.\n")
+            + "\nThe 1-minute load average (this benchmark included; other jobs raise it) was "
+            f"{load_before:.2f} before and {load_after:.2f} after this run (on {os.cpu_count()} cores); a p99 well "
+            "above the p50 for the scripted controller (no planning) is a state preempted in every pass, not the "
+            "code.\n")
     write_outputs("planner", args, {"episodes": episodes, "repeats": repeats, "states": counts, "rows": rows,
                                     "parts": parts_rows, "notes": notes,
                                     "load_average_1min": [load_before, load_after]}, body,

@@ -168,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
         "(`models/worker_hmm/hrc_worker_hmm.npz`).\n"
         + "\nThe `gymnasium.make` row adds the standard wrappers (order enforcing, passive env checker) "
         "that `gymnasium.make` and SB3's `make_vec_env` put around the env.\n\n"
-        f"The machine is shared with other jobs: the 1-minute load average was {load_before:.2f} before and "
+        f"The 1-minute load average (this benchmark included; other jobs raise it) was {load_before:.2f} before and "
         f"{load_after:.2f} after this run (on {os.cpu_count()} cores); the per-run rates are in the JSON "
         "(`--json`).\n\n![steps per second](sim.png)\n"
     )
