@@ -113,8 +113,9 @@ def _reach_with_a_jittering_worker(cfg: MPCConfig, steps: int = 60) -> tuple[flo
 def test_a_jittering_worker_at_a_distance_does_not_wall_the_cube_off() -> None:
     """The live demo's timeouts: margins grown by the worker's read speed over the whole horizon.
 
-    A worker 0.75 m away, standing still but read at 0.8 m/s, grew the margin by 0.72 m at the horizon's
-    end; the arm never reached the cube. Without that growth (the default) it does, and keeps its margin.
+    A worker 0.75 m away, standing still but read at 0.8 m/s (0.9 with the limit's margin), grew the margin by
+    0.81 m at the horizon's end; the arm never reached the cube. Without that growth (the default) it does, and
+    keeps its margin.
     """
     closest, gap = _reach_with_a_jittering_worker(MPCConfig())
     assert closest < 0.01 and gap > 0.2
