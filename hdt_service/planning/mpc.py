@@ -94,7 +94,7 @@ class MPCConfig:
             and the separation limit checks every executed step at the speeds measured then, so a worst
             case that the worker keeps coming for the whole horizon is not needed; it was costly. With
             0.9 s (all of it) a perceived worker (lifted skeletons, whose capsule speeds read 0.4-0.8 m/s
-            median) grew the margins to 0.4-1.8 m at the horizon's end and walled the cube off: 45 % of 40
+            median) grew the margins to 0.45-1.9 m at the horizon's end and walled the cube off: 45 % of 40
             replayed demo-worker episodes succeeded against 100 % with 0 (docs/planning.md).
     """
 
