@@ -34,7 +34,7 @@ def test_active_set_solution_matches_a_tightly_converged_osqp(seed) -> None:
     ref = osqp.OSQP()
     ref.setup(P=sparse.csc_matrix(np.triu(H)), q=c, A=sparse.csc_matrix(A), l=lo, u=hi, verbose=False,
               eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True)
-    x_ref = ref.solve().x
+    x_ref = ref.solve(raise_error=True).x  # a reference that did not converge fails the test, not the solver
     np.testing.assert_allclose(res.x, x_ref, atol=1e-6)
     Ax = A @ res.x
     assert np.all(Ax >= lo - 1e-9) and np.all(Ax <= hi + 1e-9)

@@ -232,6 +232,10 @@ def test_a_capsule_that_moved_fast_a_moment_ago_counts_as_fast_for_speed_hold_s(
     assert not limit.limit(replace(rest, t_s=0.0), step)[1].protective_stop
     limit.limit(replace(fast, t_s=1.0), step)
     assert not limit.limit(replace(rest, t_s=1.0), step)[1].protective_stop
+    # a state without a finite time is weighed on its own speed, and starts the memory afresh
+    limit.limit(replace(fast, t_s=2.0), step)
+    assert not limit.limit(replace(rest, t_s=float("nan")), step)[1].protective_stop
+    assert not limit.limit(replace(rest, t_s=2.1), step)[1].protective_stop
     # without the hold only the latest speed counts
     no_hold = SeparationLimit(SSMConfig(speed_hold_s=0.0), beta_pos_m=0.02, control_dt_s=0.1, robot=limit.robot)
     no_hold.limit(replace(fast, t_s=0.0), step)

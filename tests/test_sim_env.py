@@ -139,14 +139,16 @@ def test_vectorised_envs_step_together():
     envs.close()
 
 
-def test_stock_ppo_trains_a_few_hundred_steps():
+def test_stock_ppo_trains_a_few_hundred_steps(tmp_path):
     torch = pytest.importorskip("torch")
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import configure
 
     torch.set_num_threads(1)
     venv = make_vec_env("hdt/DrawerOpen-v0", n_envs=2, seed=0, env_kwargs={"human": "hmm"})
     model = PPO("MlpPolicy", venv, n_steps=128, batch_size=64, n_epochs=2, seed=0, device="cpu")
+    model.set_logger(configure(str(tmp_path), ["csv"]))  # SB3's default logger leaves a folder in /tmp
     model.learn(total_timesteps=512)
     action, _ = model.predict(venv.reset(), deterministic=True)
     assert action.shape == (2, 7)

@@ -25,7 +25,6 @@ import numpy as np
 _INF = 1e30  # DAQP's infinity: bounds at or beyond it are absent
 _STATUS = {1: "solved", 2: "solved", -1: "primal infeasible", -2: "cycling", -3: "unbounded",
            -4: "maximum iterations reached", -5: "not strictly convex", -6: "overdetermined working set"}
-_NO_SENSE: dict[int, np.ndarray] = {}  # the constraint-type array of each row count (all plain inequalities)
 
 
 @dataclass(frozen=True)
@@ -54,14 +53,11 @@ def solve_qp(H: np.ndarray, c: np.ndarray, A: np.ndarray, lo: np.ndarray, hi: np
     Returns:
         :class:`QPResult`; ``x`` is None when the QP is infeasible or the solver stopped.
     """
-    m = A.shape[0]
-    sense = _NO_SENSE.get(m)
-    if sense is None:
-        sense = _NO_SENSE[m] = np.zeros(m, dtype=np.int32)
+    sense = np.zeros(A.shape[0], dtype=np.int32)  # every row a plain two-sided inequality (DAQP writes into it)
     hi = np.where(np.isfinite(hi), hi, _INF)
     lo = np.where(np.isfinite(lo), lo, -_INF)
     x, _, flag, info = daqp.solve(np.ascontiguousarray(H, dtype=np.float64), np.ascontiguousarray(c, dtype=np.float64),
-                                  np.ascontiguousarray(A, dtype=np.float64), hi, lo, sense.copy(), primal_tol=tol,
+                                  np.ascontiguousarray(A, dtype=np.float64), hi, lo, sense, primal_tol=tol,
                                   iter_limit=max_iter)
     status = _STATUS.get(int(flag), f"daqp exit flag {int(flag)}")
     iterations = int(info.get("iterations", 0))

@@ -202,10 +202,11 @@ class SeparationLimit:
 
         Keyed on ``state.t_s``: a state of the same time replaces the last one (the live planner limits
         every tick; tests limit unrelated states at t = 0), an earlier time starts afresh (a new
-        episode), and so does another worker count. An untracked speed (None, NaN) stays untracked.
+        episode), and so does another worker count; a state without a finite time is weighed alone (and
+        clears the memory: nothing could ever age out of it). An untracked speed (None, NaN) stays untracked.
         """
         hold = self.config.speed_hold_s
-        if hold <= 0 or not state.human_fresh or state.human_speed_mps is None:
+        if hold <= 0 or not state.human_fresh or state.human_speed_mps is None or not math.isfinite(state.t_s):
             self._speeds.clear()
             return state
         caps = None if state.human_capsule_speeds is None else np.asarray(state.human_capsule_speeds, np.float64)

@@ -88,9 +88,10 @@ def train_policy(cfg: PolicyConfig, steps: int, envs: int, out: Path, *, resume:
     else:
         model = PPO("MlpPolicy", venv, seed=cfg.seed, device="cpu", verbose=0,
                     policy_kwargs={"net_arch": NET_ARCH, "log_std_init": LOG_STD_INIT}, **PPO_KWARGS)
-    # SB3's own training log (losses, KL, clip fraction per update) goes beside the policy, as CSV; without a
-    # logger of ours every learn() made a fresh SB3-<date> folder under /tmp
-    model.set_logger(configure(str(out / "log"), ["csv"]))
+    # SB3's own training log (losses, KL, clip fraction per update) goes beside the policy, as CSV, one folder
+    # per run (a resumed run would otherwise overwrite the log before it); without a logger of ours every
+    # learn() made a fresh SB3-<date> folder under /tmp
+    model.set_logger(configure(str(out / "log" / f"from_step_{done_before}"), ["csv"]))
     total = done_before + steps
     checkpoints: list[int] = []
 
