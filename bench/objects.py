@@ -46,12 +46,17 @@ CAMERA = dict(fx=600.0, fy=600.0, cx=319.5, cy=239.5, width=640, height=480)
 
 
 def _one_core() -> None:
+    """One core, one thread: numpy's BLAS pool too (it was started, two threads, when numpy loaded)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     with contextlib.suppress(AttributeError, OSError):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
     import torch
 
     torch.set_num_threads(1)
+    with contextlib.suppress(ImportError):  # only a speed knob; the CPU times below say what ran
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
 
 
 def objects(quick: bool) -> list[tuple[str, Any, bool, bool]]:
@@ -117,7 +122,7 @@ def run(quick: bool) -> dict[str, Any]:
     from hdt_service.perception.objects.render import Intrinsics
 
     K = Intrinsics(**CAMERA)
-    n_scenes = 4 if quick else 12
+    n_scenes = 4 if quick else 40
     n_views = 600 if quick else 2000
     encoders = {"classical": ClassicalEncoder()}
     if DEFAULT_WEIGHTS.is_file():
@@ -133,15 +138,19 @@ def run(quick: bool) -> dict[str, Any]:
             cb = get_codebook(model, encoders[e], n_views)
             ests[(e, icp, ppf)] = Estimator(model, cb, encoders[e], EstimatorConfig(icp=icp, ppf=ppf), symmetric=sym)
         rng = np.random.default_rng(sum(map(ord, name)))
+        if not records:  # numba's compiled kernels load on the first call: not timed
+            depth, mask, _, _ = make_scene(model, mesh, np.random.default_rng(1), 0.0)
+            for est in ests.values():
+                est.estimate(depth, K, mask)
         for occ in (0.0, 0.3):
             for _ in range(n_scenes):
                 depth, mask, R, t = make_scene(model, mesh, rng, occ)
                 base = {"object": name, "unseen": unseen, "symmetric": sym, "occlusion": occ,
                         "diameter": model.diameter}
                 for (e, icp, ppf), est in ests.items():
-                    c0 = time.process_time()
+                    c0 = time.thread_time()
                     r = est.estimate(depth, K, mask)
-                    cpu = 1e3 * (time.process_time() - c0)
+                    cpu = 1e3 * (time.thread_time() - c0)
                     records.append({**base, "mode": "full", "encoder": e, "icp": icp, "ppf": ppf, "ms": r.ms,
                                     "cpu_ms": cpu,
                                     "err": add_or_s(r.R, r.t, R, t, model.samples, sym),
@@ -150,10 +159,10 @@ def run(quick: bool) -> dict[str, Any]:
                 main = ests[(main_encoder, True, True)]
                 if occ == 0.0:
                     try:
-                        c0 = time.process_time()
+                        c0 = time.thread_time()
                         r = main.estimate(depth, K, None)
                         rec = {"err": add_or_s(r.R, r.t, R, t, model.samples, sym), "ms": r.ms,
-                               "cpu_ms": 1e3 * (time.process_time() - c0),
+                               "cpu_ms": 1e3 * (time.thread_time() - c0),
                                "rot_deg": np.degrees(rotation_error(r.R, R)),
                                "trans_mm": 1e3 * translation_error(r.t, t), "score": r.score}
                     except ValueError:
@@ -165,9 +174,9 @@ def run(quick: bool) -> dict[str, Any]:
                 R0 = exp_so3(np.radians(3.0) * axis / np.linalg.norm(axis)) @ R
                 d = rng.standard_normal(3)
                 t0 = t + 0.005 * d / np.linalg.norm(d)
-                c0 = time.process_time()
+                c0 = time.thread_time()
                 r = main.track(depth, K, R0, t0)
-                cpu = 1e3 * (time.process_time() - c0)
+                cpu = 1e3 * (time.thread_time() - c0)
                 records.append({**base, "mode": "track", "encoder": "-", "icp": True, "ppf": "-", "ms": r.ms,
                                 "cpu_ms": cpu,
                                 "err": add_or_s(r.R, r.t, R, t, model.samples, sym),
@@ -272,10 +281,13 @@ def main() -> None:
     elapsed = time.time() - t0
     body = (__doc__.split("\n", 2)[2].split("Scored:")[0] + "\n"
             f"{res['n_scenes']} scenes per object and occlusion level; codebooks of {res['n_views']} views; "
-            f"run took {elapsed:.0f} s; load average at the end {load[0]:.1f} / {load[1]:.1f} (1 / 5 min) on a "
-            "machine shared with other jobs, so wall times (``ms``: the estimator's own perf_counter timing) "
-            "include waiting for the CPU; ``cpu_ms`` is the process's CPU time over the same call (one "
-            "thread), what one quiet core would take (cache sharing aside). The time targets are judged on it.\n\n"
+            f"run took {elapsed:.0f} s; load average at the end {load[0]:.1f} / {load[1]:.1f} (1 / 5 min; 2 "
+            "would be both cores busy). Wall times (``ms``: the estimator's own perf_counter timing) include "
+            "any waiting for the CPU; ``cpu_ms`` is the calling thread's CPU time (``time.thread_time``) over "
+            "the same call, with numpy's BLAS and torch on one thread: what one quiet core would take (cache "
+            "sharing aside). The time targets are judged on its median; p90 in brackets. (Runs before "
+            "2026-12-24 took the process's CPU time with numpy's BLAS pool left at two threads: that also "
+            "counted the second BLAS thread's spinning, about twice the work actually done.)\n\n"
             + target_md + "\n"
             "## Summary (mode full = retrieval + in-plane + verification (+ point-pair hypotheses when the best "
             "verified agreement is below 0.9) (+ ICP); nomask = no mask given; track = one tracking update)\n\n"

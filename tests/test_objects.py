@@ -185,6 +185,22 @@ def test_a_symmetric_cylinder_is_right_by_add_s() -> None:
     assert max(errs) < 0.1 * model.diameter
 
 
+def test_candidates_are_deduplicated_by_rotation_or_by_visible_shape(part) -> None:
+    model, enc, cb = part
+    R, t = pose(3)
+    near, far = exp_so3(np.radians([0.0, 0.0, 2.0])) @ R, exp_so3(np.radians([0.0, 0.0, 30.0])) @ R
+    est = Estimator(model, cb, enc)
+    kept = est._dedupe([(R, t), (near, t), (far, t), (R, t + 0.001)], keep=5)
+    assert [k[0] is far for k in kept] == [False, True]  # 2 degrees is the same pose, 30 is not; order kept
+    assert len(est._dedupe([(R, t), (far, t), (near, t)], keep=1)) == 1
+    cyl = ObjectModel.from_trimesh(trimesh.creation.cylinder(radius=0.03, height=0.1, sections=48), "cyl48")
+    cyl_est = Estimator(cyl, get_codebook(cyl, enc, 100), enc, symmetric=True)
+    spun = exp_so3(np.radians([0.0, 0.0, 90.0]))  # about the cylinder's axis: the same visible shape
+    tipped = exp_so3(np.radians([90.0, 0.0, 0.0]))
+    kept = cyl_est._dedupe([(np.eye(3), t), (spun, t), (tipped, t), (np.eye(3), t + [0.02, 0.0, 0.0])], keep=5)
+    assert [k[0] is spun for k in kept] == [False, False, False] and len(kept) == 3
+
+
 def test_tracking_pulls_a_perturbed_pose_back_fast(part) -> None:
     model, enc, cb = part
     R, t = pose(7)

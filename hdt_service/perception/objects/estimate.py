@@ -264,24 +264,31 @@ class Estimator:
 
     def _dedupe(self, cands: list, keep: int) -> list:
         """Drop candidates that are the same pose as a better one (by rotation, or by ADD-S when symmetric)."""
-        out: list = []
-        for R, t in cands:
-            same = False
-            for R2, t2 in out:
+        if not cands:
+            return []
+        Rs = np.stack([R for R, _ in cands])
+        ts = np.stack([t for _, t in cands])
+        if self.symmetric:  # each candidate's sparse points, to be looked up on the dense model surface
+            pts = np.einsum("pj,nij->npi", self._sym_points, Rs) + ts[:, None, :]
+            tree, limit = self.model.tree, 0.03 * self.model.diameter
+        cos_limit = np.cos(np.radians(4.0))
+        kept: list[int] = []
+        for i in range(len(cands)):
+            if kept:
                 if self.symmetric:
-                    a = self._sym_points @ R.T + t
-                    b = self._sym_points @ R2.T + t2
-                    d2 = ((a[:, None, :] - b[None, :, :]) ** 2).sum(-1).min(1)
-                    same = float(np.sqrt(d2).mean()) < 0.03 * self.model.diameter
-                else:
-                    same = (np.trace(R.T @ R2) - 1) / 2 > np.cos(np.radians(4.0))
+                    # ADD-S of this candidate against each kept one: its points in the kept pose's model
+                    # frame, to the nearest of the model's surface samples (a symmetric twin lies on them)
+                    local = np.einsum("kpj,kji->kpi", pts[i][None] - ts[kept][:, None, :], Rs[kept])
+                    dist = tree.query(local.reshape(-1, 3))[0].reshape(len(kept), -1)
+                    same = bool((dist.mean(1) < limit).any())
+                else:  # trace(R^T R2) of each kept R2: the cosine of the angle between them, x2 + 1
+                    same = bool((((Rs[kept] * Rs[i]).sum((1, 2)) - 1) / 2 > cos_limit).any())
                 if same:
-                    break
-            if not same:
-                out.append((R, t))
-            if len(out) >= keep:
+                    continue
+            kept.append(i)
+            if len(kept) >= keep:
                 break
-        return out
+        return [cands[i] for i in kept]
 
     # -- tracking -----------------------------------------------------------------
     def track(self, depth: np.ndarray, K: Intrinsics, R: np.ndarray, t: np.ndarray) -> PoseEstimate:
