@@ -79,7 +79,7 @@ services:
     environment:
       <<: *hdt-env
       HDT_SERVICE: objects
-    command: ["serve", "objects", "--objects", "pose_data/demo/objects/objects.toml", "--source", "simtwin:top",
+    command: ["serve", "objects", "--objects", "pose_data/demo/objects/objects.toml", "--source", "simtwin:bench",
               "--rate", "5"]
     depends_on:
       <<: *on-router

@@ -168,6 +168,18 @@ def test_estimate_without_a_mask_finds_the_part_in_front_of_a_wall(part) -> None
     assert mo.add(est.R, est.t, R, t, model.samples) < 0.1 * model.diameter
 
 
+def test_an_object_face_with_a_far_speck_in_its_plane_is_not_taken_for_a_support_plane() -> None:
+    from hdt_service.perception.objects.segment import object_regions
+
+    depth = np.zeros((K.height, K.width), dtype=np.float32)  # a depth image cut to a region: little is left
+    depth[100:134, 140:174] = 0.6  # a 4 cm cube's face, 0.6 m in front of the camera
+    depth[10:15, 10:15] = 0.6  # a speck of something else in the same plane, 0.3 m away
+    regions = object_regions(depth, K.fx, K.fy, K.cx, K.cy, diameter=0.04 * 3**0.5)
+    assert len(regions) == 1 and regions[0][100:134, 140:174].all() and regions[0].sum() == 34 * 34
+    depth[:, :] = 0.6  # a wall: a support plane, removed, and nothing stands in front of it
+    assert object_regions(depth, K.fx, K.fy, K.cx, K.cy, diameter=0.04 * 3**0.5) == []
+
+
 def test_a_symmetric_cylinder_is_right_by_add_s() -> None:
     cyl = trimesh.creation.cylinder(radius=0.03, height=0.1, sections=24)
     model = ObjectModel.from_trimesh(cyl, "cyl")

@@ -77,6 +77,60 @@ def test_objects_file_errors_name_the_problem(tmp_path: Path) -> None:
     bad.write_text('[[object]]\nid = "a"\nmesh = "x.stl"\n[camera]\nfx = 1\n')
     with pytest.raises(ObjectsFileError, match="camera"):
         load_objects_file(bad)
+    for region in ("[[0, 0, 0], [1, 1]]", "[[0, 0, 0], [1, 0, 1]]", '"box"', "[[0, 0, 0], [1, 1, nan]]"):
+        bad.write_text(f'[[object]]\nid = "a"\nmesh = "x.stl"\nregion = {region}\n')
+        with pytest.raises(ObjectsFileError, match="region must be"):
+            load_objects_file(bad)
+
+
+def test_a_region_keeps_the_depth_pixels_whose_world_point_is_inside(tmp_path: Path) -> None:
+    from hdt_service.services.objects_config import CameraSpec
+
+    toml = _objects_file(tmp_path)
+    toml.write_text(toml.read_text().replace('mesh = "part.stl"', 'mesh = "part.stl"\nregion = [[0.2, -0.1, 0.05], '
+                                             '[0.4, 0.1, 0.3]]'))
+    (spec,), cam = load_objects_file(toml)
+    assert spec.region == ((0.2, -0.1, 0.05), (0.4, 0.1, 0.3))
+    depth = np.full((K.height, K.width), 0.8, dtype=np.float32)  # the bench, z = 0: outside (below 0.05)
+    depth[100:140, 150:170] = 0.7  # a block 0.1 m high under the camera centre: inside
+    depth[10:20, 10:20] = 0.7  # as high, but at x = 0.3 - 149.5 px * 0.7 m / 500 px = 0.09 m: outside
+    depth[120, 160] = 0.0  # missing stays missing
+    seen = spec.in_region(depth, cam)
+    inside = np.zeros(depth.shape, dtype=bool)
+    inside[100:140, 150:170] = True
+    inside[120, 160] = False
+    assert np.array_equal(seen > 0, inside) and np.all(seen[inside] == 0.7) and seen.dtype == depth.dtype
+    # by hand, pixel (u, v) = (160, 100) at 0.7 m: x_cam = 0.5 * 0.7 / 500, y_cam = -19.5 * 0.7 / 500
+    x_world = CENTRE + R_WC.T @ np.array([(160 - K.cx) * 0.7 / K.fx, (100 - K.cy) * 0.7 / K.fy, 0.7])
+    assert spec.contains(x_world) and not spec.contains(x_world + [0.0, 0.0, 0.3])
+    assert isinstance(cam, CameraSpec)
+
+
+def test_an_object_outside_its_region_is_not_published(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setenv("HDT_OBJECTS_CACHE", str(tmp_path / "cache"))
+    toml = _objects_file(tmp_path)
+    model = ObjectModel.from_trimesh(l_part(), "part")
+    t_world = np.array([0.32, 0.03, -model.vertices[:, 2].min()])
+    folder = _frames(tmp_path, model, np.eye(3), t_world, 2)
+    frames = sorted(folder.glob("*.npy"))
+    for region, published in (("[[0.2, -0.1, -0.01], [0.45, 0.15, 0.2]]", True),  # holds the part
+                              ("[[0.2, 0.1, -0.01], [0.45, 0.3, 0.2]]", False)):  # beside it
+        toml.write_text(_objects_file(tmp_path).read_text().replace('mesh = "part.stl"',
+                                                                    f'mesh = "part.stl"\nregion = {region}'))
+        cfg = ObjectsConfig(objects_file=toml, source=f"folder:{folder}", encoder="classical", views=400)
+        port = free_tcp_port()
+        settings = node_settings(port).extend(ObjectsSettings, objects=cfg)
+        with Bus(hub_settings(port), service="test", hub=True), Bus(settings, service="objects") as bus:
+            svc = ObjectsService(settings, bus)
+            try:
+                out = [svc.process(np.load(f), i) for i, f in enumerate(frames)]
+            finally:
+                svc.close()
+        assert all(bool(o) == published for o in out), region
+        if published:
+            assert np.linalg.norm(np.asarray(out[-1][0].position) - t_world) < 0.01
+        else:
+            assert svc.tracks[0].lost == len(frames)
 
 
 def test_service_publishes_tracked_world_poses_with_confidence(tmp_path: Path, monkeypatch) -> None:

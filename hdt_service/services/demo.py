@@ -307,7 +307,8 @@ class LoopOptions:
         task_timeout_s: the task counts as ``timeout`` if not finished this long after it was assigned.
         up_timeout_s: how long the services get to come up (model loading on a busy machine).
         objects: also run the object estimator (``hdt serve objects`` on the simulation twin's depth camera,
-            :data:`~hdt_service.services.up.OBJECTS_RATE_HZ`); its poses go to the twin and the dashboard.
+            :data:`~hdt_service.services.up.OBJECTS_RATE_HZ`), and run the simulation twin and the planner with
+            ``objects = "estimated"``: the task's target is the estimated cube, not the simulation's truth.
         screenshots: folder for ``dashboard.png``, taken while the task runs with the worker close
             (:mod:`~hdt_service.services.demo_shots`); None: no picture.
     """
@@ -352,6 +353,8 @@ def run_loop(out: Path, opts: LoopOptions, stop: threading.Event, say: Callable[
     token = secrets.token_urlsafe(24)
     (out / "api.db").unlink(missing_ok=True)  # a fresh store: no task of an earlier run is offered again
     env = {"HDT_API__DB": str(out / "api.db"), "HDT_API__PORT": str(api_port), "HDT_CELL": hub.cell}
+    if opts.objects:  # the loop on perception alone: the task's target from the estimated cube, not the sim's truth
+        env |= {"HDT_SIMTWIN__OBJECTS": "estimated", "HDT_PLANNER__OBJECTS": "estimated"}
     names = ["twin", "simtwin", "perception", "planner", "api", "camera", *(["objects"] if opts.objects else [])]
     children = u.plan(names, port, api_token=token, extra_env=env)
     viz = ["viz", "--save", str(out / "live.rrd")]

@@ -6,6 +6,7 @@ Objects come from an ``OBJECTS.toml``::
     id = "board"              # key chunk: the pose goes to hdt/<cell>/object/board/pose
     mesh = "board.stl"        # .ply / .obj / .stl in metres, relative to the TOML file
     symmetric = true          # optional (default false)
+    region = [[0.1, -0.4, 0.0], [0.6, 0.4, 0.3]]   # optional: world box (metres) the object stays in
 
     [camera]                  # the depth camera (folder and OpenCV sources; the simtwin source
     fx = 600.0                # takes the scene camera's own)
@@ -25,7 +26,9 @@ Depth frames (:mod:`hdt_service.services.objects_sources`): ``folder:DIR`` (``.n
 Per frame and object: a tracked object is refined from its last pose (projective ICP, verified by
 rendering); an object never seen, or whose update scored below ``lost_score``, gets a full
 estimation (plane removal and clustering, viewpoint retrieval, in-plane rotation, verification,
-ICP). Every published :class:`~hdt_service.twin.schema.ObjectPose` is in the world frame with the
+ICP). With a ``region``, both see only the depth pixels whose world point lies in it, and a pose
+centred outside it counts as lost (a worker's hand or a robot link is not taken for the object).
+Every published :class:`~hdt_service.twin.schema.ObjectPose` is in the world frame with the
 estimator's verified agreement as ``confidence``; a pose under ``min_confidence`` is not published
 (the object is counted as lost).
 """
@@ -69,7 +72,7 @@ class ObjectsConfig(BaseModel):
     """
 
     objects_file: Path
-    source: str = "simtwin:top"
+    source: str = "simtwin:bench"
     rate_hz: float = Field(15.0, gt=0.0, le=1000.0)
     loop: bool = True
     encoder: str = "auto"
@@ -142,17 +145,18 @@ class ObjectsService:
         self.frames += 1
         for tr in self.tracks:
             est = None
+            seen = tr.spec.in_region(depth, cam)  # only the pixels where this object can be
             try:
                 if tr.R is not None:
-                    est = tr.estimator.track(depth, K, tr.R, tr.t)
+                    est = tr.estimator.track(seen, K, tr.R, tr.t)
                     tr.tracked += 1
-                if est is None or est.score < self.cfg.lost_score:
-                    est = tr.estimator.estimate(depth, K, None)
+                if est is None or est.score < self.cfg.lost_score or not self._inside(tr, est):
+                    est = tr.estimator.estimate(seen, K, None)
                     tr.full += 1
             except EstimationError as e:
                 log.debug("object %s not found: %s", tr.spec.id, e)
                 est = None
-            if est is None or est.score < self.cfg.min_confidence:
+            if est is None or est.score < self.cfg.min_confidence or not self._inside(tr, est):
                 tr.R = tr.t = None
                 tr.lost += 1
                 continue
@@ -166,6 +170,13 @@ class ObjectsService:
             self._pubs[tr.spec.id].put(msg)
             out.append(msg)
         return out
+
+    def _inside(self, tr: _Track, est) -> bool:
+        """Whether the estimate's model centre lies in the object's region (world frame)."""
+        if tr.spec.region is None:
+            return True
+        _, centre = self.source.camera.to_world(est.R, est.R @ tr.estimator.model.centre + est.t)
+        return tr.spec.contains(centre)
 
     def run(self, stop: threading.Event) -> None:
         """Process frames as the source gives them until ``stop`` is set (or a finite source ends)."""

@@ -16,7 +16,7 @@ def serve_objects(
                                                  "simulated cell's board and cube]")] = None,
     source: Annotated[str, typer.Option(help="depth frames: folder:DIR (.npy metres / 16-bit .png mm), "
                                         "opencv:N (OpenNI2 camera) or simtwin:CAMERA (the simulation twin's "
-                                        "depth render)")] = "simtwin:top",
+                                        "depth render)")] = "simtwin:bench",
     rate: Annotated[float, typer.Option(help="frames per second at most (folder, simtwin)")] = 15.0,
     loop: Annotated[bool, typer.Option(help="a folder source starts over at its end")] = True,
     encoder: Annotated[str, typer.Option(help="viewpoint descriptor: auto, learned, classical or a .pt")] = "auto",

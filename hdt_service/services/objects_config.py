@@ -17,11 +17,42 @@ class ObjectsFileError(ValueError):
 
 @dataclass(frozen=True)
 class ObjectSpec:
-    """One object of the cell: its key id, mesh file and whether it is symmetric."""
+    """One object of the cell: its key id, mesh file, whether it is symmetric, and where it can be.
+
+    ``region``: ``((x, y, z) min, (x, y, z) max)``, an axis-aligned world box (metres) that holds the
+    object's centre and every depth pixel of it (the bench area it is found in), or None (anywhere).
+    The estimator sees only the depth pixels inside it, and a pose whose centre lies outside is not
+    published: a worker's hand or the robot's links, which come in the object's size too, are not
+    taken for it.
+    """
 
     id: str
     mesh: Path
     symmetric: bool = False
+    region: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+
+    def in_region(self, depth: np.ndarray, camera: CameraSpec) -> np.ndarray:
+        """``depth`` with the pixels whose world point lies outside :attr:`region` set to 0 (missing)."""
+        if self.region is None:
+            return depth
+        K = camera.intrinsics
+        h, w = depth.shape
+        x = (np.arange(w, dtype=np.float32) - K.cx) / K.fx
+        y = (np.arange(h, dtype=np.float32) - K.cy) / K.fy
+        R, t = camera.R_world_to_cam.astype(np.float32), camera.translation.astype(np.float32)
+        inside = depth > 0
+        for axis in range(3):  # world = R^T x_cam + t, one world axis at a time (no (H, W, 3) temporaries)
+            a, b, c = R[0, axis], R[1, axis], R[2, axis]
+            world = depth * (a * x[None, :] + b * y[:, None] + c) + t[axis]
+            inside &= (world >= self.region[0][axis]) & (world <= self.region[1][axis])
+        return np.where(inside, depth, 0.0).astype(depth.dtype, copy=False)
+
+    def contains(self, position: np.ndarray) -> bool:
+        """Whether the world point ``position`` is in :attr:`region` (always, without one)."""
+        if self.region is None:
+            return True
+        p = np.asarray(position, dtype=np.float64)
+        return bool(np.all(p >= self.region[0]) and np.all(p <= self.region[1]))
 
 
 @dataclass(frozen=True)
@@ -57,8 +88,8 @@ def load_objects_file(path: str | Path) -> tuple[list[ObjectSpec], CameraSpec | 
         raise ObjectsFileError(f"{p}: no [[object]] entries")
     objects, seen = [], set()
     for i, e in enumerate(entries):
-        if not isinstance(e, dict) or not {"id", "mesh"} <= set(e) or set(e) - {"id", "mesh", "symmetric"}:
-            raise ObjectsFileError(f"{p}: object {i} must have id, mesh and optionally symmetric, got "
+        if not isinstance(e, dict) or not {"id", "mesh"} <= set(e) or set(e) - {"id", "mesh", "symmetric", "region"}:
+            raise ObjectsFileError(f"{p}: object {i} must have id, mesh and optionally symmetric and region, got "
                                    f"{sorted(e) if isinstance(e, dict) else e!r}")
         try:
             ident = check_chunk(e["id"], "object id")
@@ -70,7 +101,8 @@ def load_objects_file(path: str | Path) -> tuple[list[ObjectSpec], CameraSpec | 
         if not isinstance(e.get("symmetric", False), bool):
             raise ObjectsFileError(f"{p}: object {ident}: symmetric must be true or false")
         mesh = Path(e["mesh"])
-        objects.append(ObjectSpec(ident, mesh if mesh.is_absolute() else p.parent / mesh, e.get("symmetric", False)))
+        objects.append(ObjectSpec(ident, mesh if mesh.is_absolute() else p.parent / mesh, e.get("symmetric", False),
+                                  _region(e.get("region"), f"{p}: object {ident}")))
     camera = None
     if "camera" in data:
         c = data["camera"]
@@ -85,6 +117,21 @@ def load_objects_file(path: str | Path) -> tuple[list[ObjectSpec], CameraSpec | 
             raise ObjectsFileError(f"{p}: [camera] R_world_to_cam must be a 3x3 rotation, translation_m a 3-vector")
         camera = CameraSpec(K, R, t)
     return objects, camera
+
+
+def _region(value, where: str) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
+    """An object's ``region = [[x, y, z], [x, y, z]]`` (world min and max corners, metres), checked."""
+    if value is None:
+        return None
+    try:
+        box = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        box = np.zeros(0)
+    if box.shape != (2, 3) or not np.isfinite(box).all() or not (box[0] < box[1]).all():
+        raise ObjectsFileError(f"{where}: region must be [[xmin, ymin, zmin], [xmax, ymax, zmax]] in world metres, "
+                               f"min < max on every axis; got {value!r}")
+    lo, hi = (tuple(float(v) for v in row) for row in box)
+    return lo, hi
 
 
 def sim_cell_objects_file(directory: Path | None = None) -> Path:
@@ -104,6 +151,10 @@ def sim_cell_objects_file(directory: Path | None = None) -> Path:
     trimesh.creation.box((0.2, 0.2, BOARD_TOP_Z)).export(d / "board.stl")
     trimesh.creation.box((2 * h, 2 * h, 2 * h)).export(d / "pick_cube.stl")
     path = d / "objects.toml"
-    path.write_text('[[object]]\nid = "board"\nmesh = "board.stl"\nsymmetric = true\n\n'
-                    '[[object]]\nid = "pick_cube"\nmesh = "pick_cube.stl"\nsymmetric = true\n')
+    # the regions: above the board's track; the board's top face (z BOARD_TOP_Z) without the bench top
+    # (z 0) beneath it, the cube above the board's top
+    path.write_text('[[object]]\nid = "board"\nmesh = "board.stl"\nsymmetric = true\n'
+                    f'region = [[0.2, -0.23, 0.005], [0.46, 0.23, {BOARD_TOP_Z + 0.005}]]\n\n'
+                    '[[object]]\nid = "pick_cube"\nmesh = "pick_cube.stl"\nsymmetric = true\n'
+                    f'region = [[0.2, -0.23, {BOARD_TOP_Z + 0.005}], [0.46, 0.23, 0.08]]\n')
     return path

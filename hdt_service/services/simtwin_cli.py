@@ -15,15 +15,19 @@ from hdt_service.services.cli_options import Connect, Listen, endpoint_fields
 
 
 def serve_simtwin(
-    task: Annotated[str, typer.Option(help="fixture on the board: pick_place, button_press, drawer_open or none")] = (
-        "pick_place"
-    ),
-    rate: Annotated[float, typer.Option(help="tick rate, Hz (execution, mirroring, robot state)")] = 50.0,
-    command_timeout: Annotated[float, typer.Option(help="seconds after which a command is stale: hold")] = 0.5,
-    physics: Annotated[bool, typer.Option("--physics", help="MuJoCo dynamics instead of kinematic mirroring")] = False,
-    seed: Annotated[int, typer.Option(min=0, help="seed of the task fixture (board start and speed)")] = 0,
-    objects: Annotated[str, typer.Option(help="truth (object poses on the bus move the sim's objects) or "
-                                         "estimated (they set the scene's target; the sim keeps its own)")] = "truth",
+    task: Annotated[str | None, typer.Option(help="fixture on the board: pick_place, button_press, drawer_open or "
+                                             "none [default: pick_place]")] = None,
+    rate: Annotated[float | None, typer.Option(help="tick rate, Hz (execution, mirroring, robot state) "
+                                               "[default: 50]")] = None,
+    command_timeout: Annotated[float | None, typer.Option(help="seconds after which a command is stale: hold "
+                                                          "[default: 0.5]")] = None,
+    physics: Annotated[bool | None, typer.Option("--physics", help="MuJoCo dynamics instead of kinematic "
+                                                 "mirroring")] = None,
+    seed: Annotated[int | None, typer.Option(min=0, help="seed of the task fixture (board start and speed) "
+                                             "[default: 0]")] = None,
+    objects: Annotated[str | None, typer.Option(help="truth (object poses on the bus move the sim's objects) or "
+                                                "estimated (they set the scene's target; the sim keeps its own) "
+                                                "[default: truth]")] = None,
     listen: Listen = None,
     connect: Connect = None,
 ) -> None:
@@ -36,11 +40,15 @@ def serve_simtwin(
     from hdt_service.config import validation_message
     from hdt_service.services import simtwin
 
+    given = {"rate_hz": rate, "command_timeout_s": command_timeout, "physics": physics, "seed": seed,
+             "objects": objects}
     try:
-        section = simtwin.SimTwinConfig(rate_hz=rate, command_timeout_s=command_timeout,
-                                        task=None if task == "none" else task, physics=physics, seed=seed,
-                                        objects=objects)
-        settings = simtwin.SimTwinSettings(simtwin=section, **endpoint_fields(listen, connect))
+        # options given override the environment's HDT_SIMTWIN__* settings, which override the defaults
+        settings = simtwin.SimTwinSettings(**endpoint_fields(listen, connect))
+        section = {**settings.simtwin.model_dump(), **{k: v for k, v in given.items() if v is not None}}
+        if task is not None:
+            section["task"] = None if task == "none" else task
+        settings = settings.model_copy(update={"simtwin": simtwin.SimTwinConfig.model_validate(section)})
     except ValueError as e:  # pydantic's ValidationError included
         raise typer.BadParameter(validation_message(e)) from None
     try:

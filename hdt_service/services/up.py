@@ -235,9 +235,9 @@ def service_argv(name: str, clip: Path = DEMO_CLIP) -> list[str]:
 
         return hdt_argv("serve", "perception", "--cameras-file", cams, "--placement", "floor-scale", "--floor-z",
                         str(FLOOR_Z))  # fmt: skip
-    if name == "objects":  # the simulated cell's cube, seen in the simulation twin's depth camera
+    if name == "objects":  # the simulated cell's cube, seen in the simulation twin's bench depth camera
         return hdt_argv("serve", "objects", "--objects", str(clip / "objects" / "objects.toml"), "--source",
-                        "simtwin:top", "--rate", str(OBJECTS_RATE_HZ))  # fmt: skip
+                        "simtwin:bench", "--rate", str(OBJECTS_RATE_HZ))  # fmt: skip
     if name == "camera":
         return hdt_argv("replay", f"h36m:{clip / 'data_3d_h36m.npz'}", "--subject", "W04", "--action",
                         "PickPlace 00", "--camera", "0", "--keypoints-only", "--cameras-file", cams, "--loop",

@@ -83,8 +83,11 @@ def look_at_camera(cam_id: str, eye: np.ndarray, target: np.ndarray, res_w: int 
 DEFAULT_CAMERAS = (
     look_at_camera("overview", np.array([0.9, -0.9, 0.9]), np.array([0.3, 0.0, 0.0])),
     look_at_camera("top", np.array([0.3, 0.0, 1.4]) + [0.0, -0.01, 0.0], np.array([0.3, 0.0, 0.0])),
+    look_at_camera("bench", np.array([0.40, 0.50, 0.50]), np.array([0.33, 0.0, 0.04]), 640, 480, 45.0),
 )
-"""Cameras of every scene: an oblique overview and a near-top-down view of the bench."""
+"""Cameras of every scene: an oblique overview, a near-top-down view of the bench, and ``bench``, the
+object estimator's depth camera (640x480, 0.7 m from the board, on the side away from the pillar and
+the worker): the top camera sees the 4 cm cube as about 6 x 6 pixels, too few to estimate it from."""
 
 
 def add_camera(spec, cam: Camera) -> None:

@@ -78,7 +78,10 @@ def object_regions(depth: np.ndarray, fx: float, fy: float, cx: float, cy: float
             break
         n, d, _ = plane
         on = pts[np.abs(pts @ n + d) < PLANE_TOL_M]
-        if len(on) == 0 or np.linalg.norm(on.max(0) - on.min(0)) < 2.0 * diameter:
+        # the inliers' 5-95 % spread, not min to max: a plane through one object's face also passes a few
+        # points of another one far away (in a depth image cut to a region, little else is left), and
+        # those alone would make a face look as wide as a support surface
+        if len(on) == 0 or np.linalg.norm(np.subtract(*np.percentile(on, [95, 5], axis=0))) < 2.0 * diameter:
             break  # a face of an object, not a support surface
         # signed distance of every pixel's point from the plane: z (n . ray) + d, the ray's z being 1
         dist = depth * (n[0] * ray_u + n[1] * ray_v + n[2]) + d
