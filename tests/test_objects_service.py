@@ -182,3 +182,46 @@ def test_the_default_objects_file_describes_the_simulated_cell(tmp_path: Path) -
     assert camera is None  # the simtwin source takes the scene camera's own
     cube = ObjectModel.from_trimesh(__import__("trimesh").load(objects[1].mesh), "cube")
     assert abs(cube.diameter - 0.04 * 3**0.5) < 1e-6
+
+
+def test_depth_on_a_workers_body_is_left_out(tmp_path: Path, monkeypatch) -> None:
+    from hdt_service.services.objects_config import clear_of_capsules
+
+    toml = _objects_file(tmp_path)
+    (_spec,), cam = load_objects_file(toml)
+    depth = np.full((K.height, K.width), 0.8, dtype=np.float32)  # the bench under the camera
+    # a capsule 0.05 m round lying on the bench along x under the image centre: world (0.25..0.35, 0, 0.05)
+    seg, r = np.array([[[0.25, 0.0, 0.05], [0.35, 0.0, 0.05]]]), np.array([0.06])
+    cleared = clear_of_capsules(depth, cam, seg, r)
+    assert cleared[119, 159] == 0.0 and cleared[119, 10] == 0.8 and cleared[10, 159] == 0.8
+    # by hand: the pixel at world x = 0.3 + 0.08 is 0.08 - 0.05 = 0.03 m from the segment's end in x and
+    # 0.05 below its axis: sqrt(0.03^2 + 0.05^2) = 0.058 < 0.06 (gone); at x = 0.3 + 0.09: 0.064 (kept)
+    u_in, u_out = round(K.cx + 0.08 * K.fx / 0.8), round(K.cx + 0.09 * K.fx / 0.8)
+    assert cleared[119, u_in] == 0.0 and cleared[119, u_out] == 0.8, (u_in, u_out)
+    assert clear_of_capsules(depth, cam, np.zeros((0, 2, 3)), np.zeros(0)) is depth
+
+    # the service: a worker's hand on the part hides it; gone, the part is found again
+    monkeypatch.setenv("HDT_OBJECTS_CACHE", str(tmp_path / "cache"))
+    model = ObjectModel.from_trimesh(l_part(), "part")
+    t_world = np.array([0.32, 0.03, -model.vertices[:, 2].min()])
+    folder = _frames(tmp_path, model, np.eye(3), t_world, 1)
+    frame = np.load(next(folder.glob("*.npy")))
+    joints = np.tile([2.0, 0.0, 1.0], (17, 1))  # far away
+    # the right forearm over the part, along its length: forearm and hand capsules cover it
+    joints[16] = t_world + [-0.01, 0.0, 0.04]  # wrist
+    joints[15] = t_world + [0.2, 0.0, 0.04]  # elbow
+    port = free_tcp_port()
+    cfg = ObjectsConfig(objects_file=toml, source=f"folder:{folder}", encoder="classical", views=400)
+    settings = node_settings(port).extend(ObjectsSettings, objects=cfg)
+    with Bus(hub_settings(port), service="test", hub=True) as hub, Bus(settings, service="objects") as bus:
+        svc = ObjectsService(settings, bus)
+        try:
+            assert hub.wait_connected(10)
+            pub = hub.publisher(hub.keys.skeleton("0"))
+            now = time.time_ns()
+            msg = s.Skeleton(t_ns=now, track="0", joints=tuple(map(tuple, joints.tolist())), confidence=(1.0,) * 17)
+            assert wait_for(lambda: (pub.put(msg), bool(svc._workers))[1], timeout=10)
+            assert svc.process(frame, now) == [] and svc.masked_pixels > 100
+            assert svc.process(frame, now + 2 * 10**9)  # the skeleton is 2 s older than this frame: ignored
+        finally:
+            svc.close()

@@ -47,7 +47,13 @@ from pydantic import BaseModel, Field
 
 from hdt_service.config import Settings
 from hdt_service.services.base import serve
-from hdt_service.services.objects_config import CameraSpec, ObjectsFileError, ObjectSpec, load_objects_file
+from hdt_service.services.objects_config import (
+    CameraSpec,
+    ObjectsFileError,
+    ObjectSpec,
+    clear_of_capsules,
+    load_objects_file,
+)
 from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus
 
@@ -68,6 +74,9 @@ class ObjectsConfig(BaseModel):
         encoder: viewpoint descriptor (auto, learned, classical, or a .pt file); views: codebook size.
         lost_score: a tracking update below this triggers a full estimation.
         min_confidence: poses below this are not published.
+        worker_clearance_m: depth pixels within this distance of a worker's body (the planner's capsules
+            on each skeleton of ``hdt/<cell>/human/*/skeleton`` at most ``worker_stale_s`` from the
+            frame) are left out, so a hand over the bench is not taken for an object; None: no masking.
         status_interval_s: seconds between status log lines.
     """
 
@@ -79,6 +88,8 @@ class ObjectsConfig(BaseModel):
     views: int = Field(2000, ge=50, le=50000)
     lost_score: float = Field(0.5, ge=0.0, le=1.0)
     min_confidence: float = Field(0.3, ge=0.0, le=1.0)
+    worker_clearance_m: float | None = Field(0.03, ge=0.0, le=1.0)
+    worker_stale_s: float = Field(0.5, gt=0.0)
     status_interval_s: float = Field(10.0, gt=0.0)
 
 
@@ -132,7 +143,32 @@ class ObjectsService:
                      spec.mesh, model.diameter, len(cb), encoder.name)
         self.source = source or open_source(self.cfg.source, bus, camera, self.cfg.rate_hz, self.cfg.loop)
         self.frames = 0
+        self.masked_pixels = 0
         self._pubs = {tr.spec.id: bus.publisher(bus.keys.object_pose(tr.spec.id)) for tr in self.tracks}
+        self._workers: dict[str, s.Skeleton] = {}
+        self._lock = threading.Lock()
+        if self.cfg.worker_clearance_m is not None:
+            bus.subscribe(bus.keys.skeletons, self._on_skeleton, expected=s.Skeleton, name="objects skeletons")
+
+    def _on_skeleton(self, d) -> None:
+        msg: s.Skeleton = d.message
+        if msg.frame != "world":
+            return
+        with self._lock:
+            self._workers[msg.track] = msg
+
+    def worker_capsules(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """The body capsules ``(S, 2, 3)`` and radii (+ clearance) ``(S,)`` of every worker seen near ``t_ns``."""
+        from hdt_service.sim.human.body import HUMAN_RADII, skeleton_capsules
+
+        with self._lock:
+            near = [m for m in self._workers.values() if abs(t_ns - m.t_ns) <= self.cfg.worker_stale_s * 1e9]
+        segs = [skeleton_capsules(np.asarray(m.joints, dtype=np.float64)) for m in near
+                if np.isfinite(np.asarray(m.joints, dtype=np.float64)).all()]
+        if not segs:
+            return np.zeros((0, 2, 3)), np.zeros(0)
+        radii = np.tile(HUMAN_RADII + (self.cfg.worker_clearance_m or 0.0), len(segs))
+        return np.concatenate(segs), radii
 
     def process(self, depth: np.ndarray, t_ns: int) -> list[s.ObjectPose]:
         """Estimate (or track) every object in one frame; publish and return the poses that passed."""
@@ -143,9 +179,14 @@ class ObjectsService:
         K = cam.intrinsics
         out = []
         self.frames += 1
+        segs, radii = self.worker_capsules(t_ns) if self.cfg.worker_clearance_m is not None else ((), ())
         for tr in self.tracks:
             est = None
             seen = tr.spec.in_region(depth, cam)  # only the pixels where this object can be
+            if len(segs):  # and none of a worker's body (a hand has an object's size)
+                cleared = clear_of_capsules(seen, cam, segs, radii)
+                self.masked_pixels += int((seen > 0).sum() - (cleared > 0).sum())
+                seen = cleared
             try:
                 if tr.R is not None:
                     est = tr.estimator.track(seen, K, tr.R, tr.t)
@@ -195,7 +236,7 @@ class ObjectsService:
                 log.warning("frame dropped: %s: %s", type(e).__name__, e)
             if time.monotonic() - last_status > self.cfg.status_interval_s:
                 last_status = time.monotonic()
-                log.info("frames %d; %s", self.frames, "; ".join(
+                log.info("frames %d, worker pixels left out %d; %s", self.frames, self.masked_pixels, "; ".join(
                     f"{tr.spec.id}: full {tr.full} tracked {tr.tracked} lost {tr.lost} last {tr.last_ms:.1f} ms"
                     for tr in self.tracks))
 

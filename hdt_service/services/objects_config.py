@@ -69,6 +69,41 @@ class CameraSpec:
         return Rt @ R, Rt @ t + self.translation
 
 
+def clear_of_capsules(depth: np.ndarray, camera: CameraSpec, segments: np.ndarray, radii: np.ndarray,
+                      chunk: int = 50_000) -> np.ndarray:
+    """``depth`` with the pixels whose world point lies inside any capsule set to 0 (missing).
+
+    ``segments``: ``(S, 2, 3)`` capsule end points and ``radii`` ``(S,)``, world metres (a worker's body,
+    :func:`hdt_service.sim.human.body.skeleton_capsules`). Only pixels with depth are tested, ``chunk``
+    at a time (a full 640x480 frame would need 60 MB at once).
+    """
+    seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
+    if len(seg) == 0:
+        return depth
+    v, u = np.nonzero(depth > 0)
+    if len(v) == 0:
+        return depth
+    K = camera.intrinsics
+    a, ab = seg[:, 0], seg[:, 1] - seg[:, 0]
+    length2 = np.maximum((ab * ab).sum(1), 1e-12)
+    r = np.asarray(radii, dtype=np.float64)
+    hit = np.zeros(len(v), dtype=bool)
+    for i in range(0, len(v), chunk):
+        vv, uu = v[i:i + chunk], u[i:i + chunk]
+        z = depth[vv, uu].astype(np.float64)
+        cam = np.stack([(uu - K.cx) / K.fx * z, (vv - K.cy) / K.fy * z, z], axis=1)
+        world = cam @ camera.R_world_to_cam + camera.translation  # R^T x + t, row by row
+        rel = world[:, None, :] - a[None]  # (N, S, 3)
+        t = np.clip((rel * ab[None]).sum(-1) / length2[None], 0.0, 1.0)
+        gap = np.linalg.norm(rel - t[..., None] * ab[None], axis=-1) - r[None]
+        hit[i:i + chunk] = (gap < 0).any(1)
+    if not hit.any():
+        return depth
+    out = depth.copy()
+    out[v[hit], u[hit]] = 0
+    return out
+
+
 def load_objects_file(path: str | Path) -> tuple[list[ObjectSpec], CameraSpec | None]:
     """Read ``OBJECTS.toml`` (see the module docstring); mesh paths resolved against its folder."""
     from hdt_service.perception.objects.render import Intrinsics, RenderError
