@@ -62,6 +62,7 @@ services:
     environment:
       <<: *hdt-env
       HDT_SERVICE: simtwin
+      HDT_SIMTWIN__OBJECTS: estimated  # the task's target from the object estimator (drop with the objects service)
     command: ["serve", "simtwin"]
 
   perception:
@@ -91,6 +92,7 @@ services:
     environment:
       <<: *hdt-env
       HDT_SERVICE: planner
+      HDT_PLANNER__OBJECTS: estimated  # as the simulation twin
     command: ["serve", "planner", "--controller", "switcher"]
     depends_on:
       <<: *on-router

@@ -97,6 +97,9 @@ def test_hdt_demo_headless_runs_the_whole_loop_and_writes_the_summary(tmp_path) 
         lat = summary["latency_ms"][stage]
         assert lat["n"] > 100 and 0 < lat["p50"] <= lat["p99"], (stage, lat)
     assert summary["loop"]["messages"]["skeletons"] > 500
+    # the loop on perception alone: the cube's pose from the estimator set the task's target
+    assert summary["loop"]["messages"]["object_poses"] > 10
+    assert summary["loop"]["approach_without_target"] < 0.5
     assert summary["run"]["version"] and summary["run"]["seconds"] > 0
     assert (out / "live.rrd").stat().st_size > 0 and (out / "services.log").stat().st_size > 0
     assert "dashboard: http://127.0.0.1:" in res.output and "API token: " in res.output

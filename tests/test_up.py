@@ -91,6 +91,14 @@ def test_the_plan_is_a_router_and_clients_of_it() -> None:
         assert c.env["HDT_ZENOH_MODE"] == "client" and c.env["HDT_ZENOH_CONNECT"] == "tcp/127.0.0.1:7999"
         assert c.env["HDT_CELL"] == "cell3"
     assert clients[-1].env["HDT_API_TOKEN"] == "t"
+    assert not any("HDT_PLANNER__OBJECTS" in c.env for c in clients)  # no estimator: the sim's own target
+
+
+def test_with_the_object_estimator_the_target_comes_from_its_estimates() -> None:
+    env = {c.name: c.env for c in u.plan(["twin", "simtwin", "objects", "planner"], 7999)}
+    assert env["simtwin"]["HDT_SIMTWIN__OBJECTS"] == "estimated"
+    assert env["planner"]["HDT_PLANNER__OBJECTS"] == "estimated"
+    assert "simtwin:bench" in u.service_argv("objects")
 
 
 @pytest.mark.slow

@@ -175,7 +175,8 @@ class LoopMetrics:
         self._cmd_recv: deque[int] = deque(maxlen=_KEEP)
         self._state_recv: deque[int] = deque(maxlen=_KEEP)
         self.counts: dict[str, int] = dict.fromkeys(("keypoints", "skeletons", "commands", "states", "plans",
-                                                     "safety"), 0)  # fmt: skip
+                                                     "safety", "object_poses"), 0)  # fmt: skip
+        self.approach_scenes = self.approach_without_target = 0
         self.first_skeleton_ns: int | None = None
         self.min_separation_m: float | None = None
         self.last_d_rh: float | None = None
@@ -258,8 +259,15 @@ class LoopMetrics:
             self.controller_switches += self._controller is not None and c != self._controller
             self._controller = c
 
+    def object_pose(self, t_recv: int, msg) -> None:
+        with self.lock:
+            self.counts["object_poses"] += 1
+
     def scene(self, t_recv: int, msg) -> None:
         with self.lock:
+            if msg.stage == "approach":  # with estimated objects, no fresh estimate means no target
+                self.approach_scenes += 1
+                self.approach_without_target += msg.target is None
             contact = any("human" in c for c in msg.contacts)
             self.human_contacts += contact and not self._contact
             self._contact = contact
@@ -279,7 +287,9 @@ class LoopMetrics:
                     "min_separation_m": None if self.min_separation_m is None
                     else round(float(self.min_separation_m), 4), "controller_switches": self.controller_switches,
                     "protective_stops": self.protective_stops, "latency_ms": lat, "human_contacts": self.human_contacts,
-                    "messages": dict(self.counts), "plan_controllers": dict(self.controllers)}  # fmt: skip
+                    "messages": dict(self.counts), "plan_controllers": dict(self.controllers),
+                    "approach_without_target": round(self.approach_without_target / self.approach_scenes, 4)
+                    if self.approach_scenes else None}  # fmt: skip
 
 
 def subscribe_metrics(bus, metrics: LoopMetrics) -> None:
@@ -291,7 +301,8 @@ def subscribe_metrics(bus, metrics: LoopMetrics) -> None:
                          (k.skeletons, s.Skeleton, metrics.skeleton),
                          (k.robot_command, s.RobotCommand, metrics.command),
                          (k.robot_state, s.RobotState, metrics.state), (k.safety, s.SafetyState, metrics.safety),
-                         (k.plan, s.Plan, metrics.plan), (k.scene, s.SceneState, metrics.scene)):  # fmt: skip
+                         (k.plan, s.Plan, metrics.plan), (k.scene, s.SceneState, metrics.scene),
+                         (k.objects, s.ObjectPose, metrics.object_pose)):  # fmt: skip
         bus.subscribe(key, lambda d, fn=fn: fn(d.t_recv_ns, d.message), expected=cls, name=f"demo {cls.short}")
 
 
@@ -306,9 +317,10 @@ class LoopOptions:
         live: keep running after the task until ``stop`` is set (Ctrl-C).
         task_timeout_s: the task counts as ``timeout`` if not finished this long after it was assigned.
         up_timeout_s: how long the services get to come up (model loading on a busy machine).
-        objects: also run the object estimator (``hdt serve objects`` on the simulation twin's depth camera,
-            :data:`~hdt_service.services.up.OBJECTS_RATE_HZ`), and run the simulation twin and the planner with
-            ``objects = "estimated"``: the task's target is the estimated cube, not the simulation's truth.
+        objects: run the object estimator (``hdt serve objects`` on the simulation twin's bench depth camera,
+            :data:`~hdt_service.services.up.OBJECTS_RATE_HZ`), and the simulation twin and the planner with
+            ``objects = "estimated"``: the task's target is the estimated cube, not the simulation's truth
+            (the loop on perception alone). False: no estimator, the target from the simulation.
         screenshots: folder for ``dashboard.png``, taken while the task runs with the worker close
             (:mod:`~hdt_service.services.demo_shots`); None: no picture.
     """
@@ -320,7 +332,7 @@ class LoopOptions:
     task_timeout_s: float = 150.0
     up_timeout_s: float = 180.0
     screenshots: Path | None = None
-    objects: bool = False
+    objects: bool = True
 
 
 SHOT_NEAR_M = 0.25
@@ -353,8 +365,6 @@ def run_loop(out: Path, opts: LoopOptions, stop: threading.Event, say: Callable[
     token = secrets.token_urlsafe(24)
     (out / "api.db").unlink(missing_ok=True)  # a fresh store: no task of an earlier run is offered again
     env = {"HDT_API__DB": str(out / "api.db"), "HDT_API__PORT": str(api_port), "HDT_CELL": hub.cell}
-    if opts.objects:  # the loop on perception alone: the task's target from the estimated cube, not the sim's truth
-        env |= {"HDT_SIMTWIN__OBJECTS": "estimated", "HDT_PLANNER__OBJECTS": "estimated"}
     names = ["twin", "simtwin", "perception", "planner", "api", "camera", *(["objects"] if opts.objects else [])]
     children = u.plan(names, port, api_token=token, extra_env=env)
     viz = ["viz", "--save", str(out / "live.rrd")]
@@ -463,6 +473,10 @@ def summary_markdown(res: DemoResult) -> str:
             f"protective stops: {lp.get('protective_stops')}; controller switches (MPC <-> PPO): "
             f"{lp.get('controller_switches')}",
             f"- messages heard: {', '.join(f'{k} {v}' for k, v in lp.get('messages', {}).items())}",
+            *([f"- the task's target came from the estimated cube; no fresh estimate (no target, the robot "
+               f"holds) in {100 * lp['approach_without_target']:.0f} % of the approach"]
+              if lp.get("messages", {}).get("object_poses") and lp.get("approach_without_target") is not None
+              else []),
             "", "| latency stage | p50 ms | p99 ms | samples |", "|---|---|---|---|",
             *[f"| {k} | {v['p50']} | {v['p99']} | {v['n']} |" for k, v in lat.items()],
             "", f"- Rerun recording: `{lp.get('rerun_recording')}` (open with `rerun {lp.get('rerun_recording')}`)",
@@ -497,7 +511,7 @@ def _dashboard_shot(url: str, folder: Path, say: Callable[[str], None]) -> None:
 
 def run(out: Path, port: int | None = None, sample: Path = SAMPLE, progress: bool = True, *, lifters: bool = False,
         headless: bool = True, live: bool = False, api_port: int | None = None, stop: threading.Event | None = None,
-        say: Callable[[str], None] = log.info, screenshots: Path | None = None, objects: bool = False
+        say: Callable[[str], None] = log.info, screenshots: Path | None = None, objects: bool = True
         ) -> DemoResult:  # fmt: skip
     """The loop (:func:`run_loop`), then with ``lifters`` the shipped lifters on the sample; writes
     ``summary.json`` and ``summary.md`` into ``out``; with ``screenshots``, ``dashboard.png`` (during the task)

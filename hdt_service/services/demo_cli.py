@@ -22,16 +22,18 @@ def demo(
     screenshots: Annotated[Path | None, typer.Option(metavar="DIR", help="write dashboard.png (taken during the "
                                                      "task, the worker close) and rerun.png (the recording) "
                                                      "here, with headless Chromium")] = None,
-    objects: Annotated[bool, typer.Option("--objects", help="also run the object estimator (hdt serve objects) on "
-                                          "the simulation twin's depth camera")] = False,
+    objects: Annotated[bool, typer.Option("--objects/--no-objects", help="run the object estimator (hdt serve "
+                                          "objects) on the simulation twin's depth camera, and take the task's "
+                                          "target from its estimate (--no-objects: from the simulation)")] = True,
     lifters: Annotated[bool, typer.Option("--lifters", help="also score every shipped lifter on the bundled "
                                           "synthetic sample, offline (eval/ in --out)")] = False,
 ) -> None:
     """The whole loop on this machine, each service its own process around a Zenoh router on loopback.
 
     Perception lifts the bundled recorded clip of a worker at a bench (pose_data/demo) while the robot does a
-    pick-and-place task assigned through the HTTP API; the planner, the MuJoCo twin and the API with its
-    dashboard run beside it. Prints the dashboard URL and token; writes OUT/summary.json (task result,
+    pick-and-place task assigned through the HTTP API; the planner, the MuJoCo twin, the object estimator
+    (the cube's pose from the twin's depth camera sets the task's target) and the API with its dashboard
+    run beside it. Prints the dashboard URL and token; writes OUT/summary.json (task result,
     collisions, minimum separation, controller switches, protective stops, latencies), a Rerun recording
     (OUT/live.rrd) and the services' logs. Stops after the task and one pass of the clip, or on Ctrl-C.
     """

@@ -254,8 +254,12 @@ def plan(services: Sequence[str], port: int, *, cell: str | None = None, api_tok
     children = [Child("router", hdt_argv("serve", "router"),
                       {**common, "HDT_ZENOH_LISTEN": endpoint, "HDT_ZENOH_CONNECT": ""}, last=True)]  # fmt: skip
     order = [n for n in ("twin", "simtwin", "perception", "objects", "planner", "api", "camera") if n in services]
+    # with the object estimator running, the task's target comes from its estimates (perception alone)
+    estimated = {"simtwin": {"HDT_SIMTWIN__OBJECTS": "estimated"}, "planner": {"HDT_PLANNER__OBJECTS": "estimated"}}
     for name in order:
         env = dict(client)
+        if "objects" in services:
+            env.update(estimated.get(name, {}))
         if name == "api" and api_token:
             env["HDT_API_TOKEN"] = api_token
         children.append(Child(name, service_argv(name), env))
