@@ -161,8 +161,11 @@ class ObjectsService:
         """The body capsules ``(S, 2, 3)`` and radii (+ clearance) ``(S,)`` of every worker seen near ``t_ns``."""
         from hdt_service.sim.human.body import HUMAN_RADII, skeleton_capsules
 
+        window = self.cfg.worker_stale_s * 1e9
         with self._lock:
-            near = [m for m in self._workers.values() if abs(t_ns - m.t_ns) <= self.cfg.worker_stale_s * 1e9]
+            near = [m for m in self._workers.values() if abs(t_ns - m.t_ns) <= window]
+            for track in [k for k, m in self._workers.items() if t_ns - m.t_ns > 10 * window]:
+                del self._workers[track]  # a track perception ended: its last skeleton is forgotten
         segs = [skeleton_capsules(np.asarray(m.joints, dtype=np.float64)) for m in near
                 if np.isfinite(np.asarray(m.joints, dtype=np.float64)).all()]
         if not segs:
