@@ -81,7 +81,7 @@ services:
       <<: *hdt-env
       HDT_SERVICE: objects
     command: ["serve", "objects", "--objects", "pose_data/demo/objects/objects.toml", "--source", "simtwin:bench",
-              "--rate", "5"]
+              "--rate", "10"]
     depends_on:
       <<: *on-router
       simtwin:

@@ -39,9 +39,11 @@ DEMO_CLIP = REPO / "pose_data" / "demo"
 SERVICES = ("twin", "perception", "planner", "simtwin", "api", "objects", "camera")
 """What ``--services`` accepts. ``camera`` publishes the bundled clip's 2D keypoints as a camera would
 (``hdt replay ... --keypoints-only --loop``), for perception to lift when no camera of your own does."""
-OBJECTS_RATE_HZ = 5.0
-"""Depth frames per second of the object estimator under ``hdt up`` (each a MuJoCo render plus an
-estimate or tracking update: on a 2-core machine, a rate that leaves CPU to the real-time loop)."""
+OBJECTS_RATE_HZ = 10.0
+"""Depth frames per second of the object estimator under ``hdt up`` and ``hdt demo`` (each a MuJoCo render
+plus an estimate or tracking update). Six demo runs each: at 5 Hz the task's target lagged the moving cube
+by 10.5-13.0 mm (median per run), at 10 Hz by 7.3-8.6 mm, with the keypoints-to-command p99 no worse
+(30-99 ms against 46-133 ms)."""
 DEFAULT_SERVICES = ("twin", "perception", "planner", "simtwin", "api")
 """What ``hdt up`` runs without ``--services`` (plus ``objects`` where ``hdt serve objects`` exists)."""
 
