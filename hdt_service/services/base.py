@@ -44,30 +44,37 @@ S = TypeVar("S", bound=Settings)
 V = TypeVar("V", bound=Service)
 
 
-def one_blas_thread() -> None:
-    """Limit numpy's BLAS pool (OpenBLAS) in this process to one thread.
+def limit_blas_threads(n: int | None) -> None:
+    """Limit numpy's BLAS pool (OpenBLAS) in this process to ``n`` threads (None: leave it as it is).
 
-    A service works on small arrays (a 6x6 ICP system, a 2000 x 64 descriptor product, a QP): a second
-    BLAS thread gains nothing there, but spins after each call and takes a core from the other services
-    (measured: the object estimator's wall time stayed at 32 ms per occluded object, its process CPU
-    time went from 63 ms to 32 ms; the live planner benchmark used 6 % less CPU at the same latency;
-    ``hdt demo`` 4 % less, 44.2 s against 46.1 s, mean of 5 runs each).
-    torch's own threads are set by each service (``torch_threads``).
+    ``HDT_BLAS_THREADS`` overrides ``n`` for any service (0: leave the pool as it is). Which services
+    gain is measured, not assumed: the object estimator works on small arrays (a 6x6 ICP system, a
+    2000 x 64 descriptor product), where a second BLAS thread only spins (its wall time stayed at
+    32 ms per occluded object, its process CPU time went from 63 to 32 ms with one thread); the
+    perception service's depth path got a far worse tail with one thread (p99 96-208 ms against
+    27-31 ms, same CPU, two runs each), so it keeps the default.
     """
+    import os
+
     from threadpoolctl import threadpool_limits
 
-    threadpool_limits(1, user_api="blas")
+    env = os.environ.get("HDT_BLAS_THREADS")
+    n = int(env) if env is not None else n
+    if n:
+        threadpool_limits(n, user_api="blas")
 
 
 def serve(service: Callable[[S, Bus], V], settings: S, *, name: str, hub: bool = False,
-          stop: threading.Event | None = None, on_ready: Callable[[V], None] | None = None) -> None:
+          stop: threading.Event | None = None, on_ready: Callable[[V], None] | None = None,
+          blas_threads: int | None = None) -> None:
     """Run ``service(settings, bus)`` on a bus of its own until ``stop`` is set (SIGINT / SIGTERM when None).
 
     Prints the effective settings first, declares ``hdt/<cell>/alive/<name>`` once the service is
     built, calls ``on_ready(service)`` (tests, the demo), and closes service then bus on the way out.
+    ``blas_threads``: :func:`limit_blas_threads` for this process (None: numpy's default pool).
     """
     log = setup_logging(name)
-    one_blas_thread()
+    limit_blas_threads(blas_threads)
     log.info("effective config:\n%s", settings.describe())
     stop = stop_event(stop)
     with Bus(settings, service=name, hub=hub) as bus:

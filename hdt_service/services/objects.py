@@ -249,4 +249,4 @@ class ObjectsService:
 
 def run(settings: ObjectsSettings, stop: threading.Event | None = None, on_ready=None) -> None:
     """Run the object estimator until ``stop`` is set (SIGINT / SIGTERM when None)."""
-    serve(ObjectsService, settings, name=SERVICE, stop=stop, on_ready=on_ready)
+    serve(ObjectsService, settings, name=SERVICE, stop=stop, on_ready=on_ready, blas_threads=1)
