@@ -162,10 +162,11 @@ def evaluate(views: list[dict[str, Any]], methods: dict[str, dict[str, Any]], oc
 METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "reprojection": ("reprojection", {}),
     "ground": ("ground", {}),
-    "floor-scale (default: over-foot, window 5, ankle 0.07 m)": ("floor-scale", {}),
-    "floor-scale, ankle 0.09 m": ("floor-scale", {"ankle_height_m": 0.09}),
-    "floor-scale, window 45": ("floor-scale", {"window": 45}),
-    "floor-scale, contact ankle": ("floor-scale", {"contact": "ankle"}),
+    "floor-scale (default: contact ankle, window 5, ankle 0.07 m)": ("floor-scale", {}),
+    "floor-scale, contact over-foot (the default until 2026-12-24)": ("floor-scale", {"contact": "over-foot"}),
+    "floor-scale, over-foot, ankle 0.09 m": ("floor-scale", {"contact": "over-foot", "ankle_height_m": 0.09}),
+    "floor-scale, over-foot, window 45": ("floor-scale", {"contact": "over-foot", "window": 45}),
+    "floor-scale, contact ankle, window 15": ("floor-scale", {"window": 15}),
 }
 
 

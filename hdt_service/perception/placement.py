@@ -189,15 +189,19 @@ class FloorScale:
 
     The defaults were chosen on the validation views of ``bench/placement_validation.py`` (the
     lifter's validation subjects T05, T08 and T03's jumps, through the detector-noise model, 2-4 m
-    from cameras 1.3 and 2.2 m high; none of ``bench/perception.py``'s clips): mean root error
-    25.9 cm by plain reprojection, 18.7 ``over-foot`` and 19.3 ``ankle`` (window 5, ankle 0.09 m),
-    19.7 / 20.2 ``over-foot`` with windows of 15 / 45, 17.6 with the ankle at 0.07 m (0.11: 20.6).
+    from cameras 1.3 and 2.2 m high; none of ``bench/perception.py``'s clips). With the lifter shipped
+    since 2026-12-23 (9774 frames; mean root error, feet seen / feet hidden 40 % of the time): plain
+    reprojection 19.5 / 20.0 cm, ``over-foot`` 17.6 / 18.6, ``ankle`` 15.9 / 17.6 (lower than
+    ``over-foot`` at 2, 3 and 4 m, seen and hidden: the default since 2026-12-24); ``over-foot`` with
+    the ankle at 0.09 m 18.8 / 20.0, with a window of 45 17.7 / 18.4; the mean of both feet's factors
+    when both are down, instead of the nearer foot's, 17.8 (tried, not kept). Earlier, with the lifter
+    before, ``over-foot`` had been the better one (18.7 against 19.3 cm, ankle 0.09 m).
 
     Args:
         camera: the camera that sees the track (intrinsics, distortion and extrinsics are used).
         floor_z: world height of the floor, metres (z-up).
         ankle_height_m: height of the ankle *joint* above the floor when the foot is on it, metres.
-        contact: ``"over-foot"`` (default) or ``"ankle"`` (above).
+        contact: ``"ankle"`` (default) or ``"over-foot"`` (above).
         min_confidence: ankles detected with less are not used for the floor contact.
         min_descent: rays that descend less than this many metres per metre of depth are not used
             (the floor's depth along them is ill-conditioned: a camera at foot height).
@@ -209,7 +213,7 @@ class FloorScale:
     """
 
     def __init__(self, camera: Camera, floor_z: float = 0.0, ankle_height_m: float = 0.07,
-                 contact: str = "over-foot", min_confidence: float = 0.5, min_descent: float = 0.1,
+                 contact: str = "ankle", min_confidence: float = 0.5, min_descent: float = 0.1,
                  foot_tolerance_m: float = 0.05, window: int = 5, scale_range: tuple[float, float] = (0.6, 1.6),
                  min_depth: float = 0.3) -> None:  # fmt: skip
         if contact not in ("ankle", "over-foot"):

@@ -86,7 +86,7 @@ class PerceptionConfig(BaseModel):
             float ``.npy`` metres), matched to the frames by name stem, else by sorted order.
         lookahead: frames of delay of the streaming lifter (0 = causal).
         placement: ``reprojection`` (default), ``floor-scale`` (reprojection of the pose scaled per
-            track by the feet's floor contact: 17.6 vs 25.9 cm mean root error on
+            track by the feet's floor contact: 15.9 vs 19.5 cm mean root error on
             ``bench/placement_validation.py``'s views, but only with the right ``floor_z``, which the
             default does not know: the simulation twin's floor is at -0.80 m) or ``ground`` (see
             :mod:`~hdt_service.perception.placement`).
