@@ -57,3 +57,25 @@ def test_serve_builds_the_service_on_its_bus_declares_it_alive_and_stops_on_the_
         stop.set()
         runner.join(timeout=10)
     assert not runner.is_alive()
+
+
+def test_the_blas_pool_follows_hdt_blas_threads_and_a_bad_value_says_so(monkeypatch) -> None:
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from hdt_service.services.base import limit_blas_threads
+
+    def counts() -> list[int]:
+        return [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+
+    original = counts()
+    with threadpool_limits(limits=None):  # whatever the test sets is put back
+        monkeypatch.setenv("HDT_BLAS_THREADS", "0")  # 0: the pool as it is, whatever the service asks
+        limit_blas_threads(1)
+        assert counts() == original
+        monkeypatch.delenv("HDT_BLAS_THREADS")
+        limit_blas_threads(1)
+        assert counts() and set(counts()) == {1}
+        monkeypatch.setenv("HDT_BLAS_THREADS", "two")
+        with pytest.raises(ValueError, match="HDT_BLAS_THREADS='two': not a whole number"):
+            limit_blas_threads(None)
+    assert counts() == original

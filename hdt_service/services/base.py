@@ -59,7 +59,11 @@ def limit_blas_threads(n: int | None) -> None:
     from threadpoolctl import threadpool_limits
 
     env = os.environ.get("HDT_BLAS_THREADS")
-    n = int(env) if env is not None else n
+    if env is not None:
+        try:
+            n = int(env)
+        except ValueError:
+            raise ValueError(f"HDT_BLAS_THREADS={env!r}: not a whole number of threads (0: numpy's default)") from None
     if n:
         threadpool_limits(n, user_api="blas")
 
