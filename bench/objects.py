@@ -53,10 +53,9 @@ def _one_core() -> None:
     import torch
 
     torch.set_num_threads(1)
-    with contextlib.suppress(ImportError):  # only a speed knob; the CPU times below say what ran
-        from threadpoolctl import threadpool_limits
+    from threadpoolctl import threadpool_limits
 
-        threadpool_limits(1)
+    threadpool_limits(1)
 
 
 def objects(quick: bool) -> list[tuple[str, Any, bool, bool]]:

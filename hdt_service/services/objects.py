@@ -166,8 +166,7 @@ class ObjectsService:
             near = [m for m in self._workers.values() if abs(t_ns - m.t_ns) <= window]
             for track in [k for k, m in self._workers.items() if t_ns - m.t_ns > 10 * window]:
                 del self._workers[track]  # a track perception ended: its last skeleton is forgotten
-        segs = [skeleton_capsules(np.asarray(m.joints, dtype=np.float64)) for m in near
-                if np.isfinite(np.asarray(m.joints, dtype=np.float64)).all()]
+        segs = [skeleton_capsules(j) for j in (m.joints_array() for m in near) if np.isfinite(j).all()]
         if not segs:
             return np.zeros((0, 2, 3)), np.zeros(0)
         radii = np.tile(HUMAN_RADII + (self.cfg.worker_clearance_m or 0.0), len(segs))
