@@ -49,10 +49,12 @@ def limit_blas_threads(n: int | None) -> None:
 
     ``HDT_BLAS_THREADS`` overrides ``n`` for any service (0: leave the pool as it is). Which services
     gain is measured, not assumed: the object estimator works on small arrays (a 6x6 ICP system, a
-    2000 x 64 descriptor product), where a second BLAS thread only spins (its wall time stayed at
-    32 ms per occluded object, its process CPU time went from 63 to 32 ms with one thread); the
-    perception service's depth path got a far worse tail with one thread (p99 96-208 ms against
-    27-31 ms, same CPU, two runs each), so it keeps the default.
+    2000 x 64 descriptor product), where a second BLAS thread only spins (on 84 occluded scenes its
+    wall time stayed at 32 ms per object, its process CPU time went from 63 to 32 ms with one thread:
+    the difference between ``bench/objects.py`` before and after 2026-12-24); the perception
+    service's depth path got a far worse tail with one thread (its live depth run of
+    ``bench/perception.py``, 600 frames, with ``HDT_BLAS_THREADS=1`` and without, two runs each: p99
+    96-208 ms against 27-31 ms at the same CPU), so it keeps the default.
     """
     import os
 

@@ -41,9 +41,9 @@ SERVICES = ("twin", "perception", "planner", "simtwin", "api", "objects", "camer
 (``hdt replay ... --keypoints-only --loop``), for perception to lift when no camera of your own does."""
 OBJECTS_RATE_HZ = 10.0
 """Depth frames per second of the object estimator under ``hdt up`` and ``hdt demo`` (each a MuJoCo render
-plus an estimate or tracking update). Six demo runs each: at 5 Hz the task's target lagged the moving cube
-by 10.5-13.0 mm (median per run), at 10 Hz by 7.3-8.6 mm, with the keypoints-to-command p99 no worse
-(30-99 ms against 46-133 ms)."""
+plus an estimate or tracking update). Six demo runs each, measured as docs/objects.md says: at 5 Hz the
+task's target lagged the moving cube by 10.5-13.0 mm (median per run), at 10 Hz by 7.3-8.6 mm, with the
+summaries' keypoints-to-command p99 no worse (30-99 ms against 46-133 ms)."""
 DEFAULT_SERVICES = ("twin", "perception", "planner", "simtwin", "api")
 """What ``hdt up`` runs without ``--services`` (plus ``objects`` where ``hdt serve objects`` exists)."""
 
