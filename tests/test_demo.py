@@ -99,7 +99,10 @@ def test_hdt_demo_headless_runs_the_whole_loop_and_writes_the_summary(tmp_path) 
     assert summary["loop"]["messages"]["skeletons"] > 500
     # the loop on perception alone: the cube's pose from the estimator set the task's target
     assert summary["loop"]["messages"]["object_poses"] > 10
-    assert summary["loop"]["approach_without_target"] < 0.5
+    # (a fresh install compiles the estimator's kernels: before it is up, not while the robot approaches)
+    log_lines = [ln for ln in (out / "services.log").read_text().splitlines()
+                 if ln.startswith(("objects", "planner")) and ("hdt.objects: " in ln or "warmed" in ln)]
+    assert summary["loop"]["approach_without_target"] < 0.5, (summary["loop"], log_lines[-12:])
     assert summary["run"]["version"] and summary["run"]["seconds"] > 0
     assert (out / "live.rrd").stat().st_size > 0 and (out / "services.log").stat().st_size > 0
     assert "dashboard: http://127.0.0.1:" in res.output and "API token: " in res.output

@@ -76,3 +76,37 @@ def make_controller(name: str, task: str, env_config: EnvConfig | None = None, *
 
     return Limited(ctrl, SeparationLimit(limit, env_config.beta_pos_m, 1.0 / env_config.control_hz,
                                          env_config.beta_rot_rad, load_ur3()))
+
+
+def warm_up(controller: Controller, task: str, env_config: EnvConfig | None = None, *, steps: int = 40,
+            limit: SeparationLimit | None = None, human: str = "erratic", seed: int = 0) -> float:
+    """Drive ``controller`` (and ``limit``, if given) through ``steps`` steps of a simulated episode, then reset it.
+
+    Returns the seconds it took. The compiled kernels (numba, ``cache=True``) compile on their first
+    call and are cached on disk after that; on a fresh install (a new container, a clean clone) the
+    MPC's first decision took 20 s. A live service calls this before it declares itself up, so
+    its first decision on the bus is not the one that compiles. The ``erratic`` worker comes close
+    within the first steps, which reaches the separation constraints' kernels too.
+    """
+    import time
+
+    from hdt_service.sim.env import HRCEnv
+
+    t0 = time.perf_counter()
+    env = HRCEnv(task, human=human, config=env_config or EnvConfig())
+    try:
+        env.reset(seed=seed)
+        controller.reset(seed)
+        for _ in range(steps):
+            action = controller.act(env.state)
+            if limit is not None:
+                action, _ = limit.limit(env.state, action)
+            _, _, terminated, truncated, _ = env.step(action.to_array())
+            if terminated or truncated:
+                env.reset(seed=seed + 1)
+                controller.reset(seed)
+    finally:
+        env.close()
+    controller.reset(0)
+    return time.perf_counter() - t0
+

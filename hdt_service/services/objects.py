@@ -139,8 +139,8 @@ class ObjectsService:
             est = Estimator(model, cb, encoder, EstimatorConfig(lost_score=self.cfg.lost_score),
                             symmetric=spec.symmetric)
             self.tracks.append(_Track(spec, est, model.name))
-            log.info("object %s: mesh %s (diameter %.3f m), codebook of %d views, %s descriptor", spec.id,
-                     spec.mesh, model.diameter, len(cb), encoder.name)
+            log.info("object %s: mesh %s (diameter %.3f m), codebook of %d views, %s descriptor; warmed up in "
+                     "%.1f s", spec.id, spec.mesh, model.diameter, len(cb), encoder.name, est.warm_up())
         self.source = source or open_source(self.cfg.source, bus, camera, self.cfg.rate_hz, self.cfg.loop)
         self.frames = 0
         self.masked_pixels = 0

@@ -91,6 +91,9 @@ class PlannerConfig(BaseModel):
         status_interval_s: seconds between status log lines.
         objects: ``scene`` (P_t as the scene says) or ``estimated`` (P_t from the object estimator's poses,
             :func:`hdt_service.services.objects_scene.estimated_scene`).
+        warm_up: before the planner declares itself up, drive the controller and the limit through a
+            short simulated episode (:func:`hdt_service.planning.factory.warm_up`): numba compiles their
+            kernels on first use, 20 s on a fresh install, which would otherwise be the first live decision.
     """
 
     controller: Literal["switcher", "mpc", "ppo", "hybrid"] = "switcher"
@@ -107,6 +110,7 @@ class PlannerConfig(BaseModel):
     hybrid_policy: Path | None = None
     status_interval_s: float = Field(10.0, gt=0.0)
     objects: Literal["scene", "estimated"] = "scene"
+    warm_up: bool = True
 
     @model_validator(mode="after")
     def _decisions_within_ticks(self) -> PlannerConfig:
@@ -188,6 +192,15 @@ class Planner:
         self.beta_tick = (speed[0] / cfg.rate_hz, speed[1] / cfg.rate_hz)  # metres, radians per tick at full scale
         self.limit = SeparationLimit(SSMConfig(), self.beta_tick[0], 1.0 / cfg.rate_hz, self.beta_tick[1], self.robot)
         self.limits = Limits(cfg.robot_stale_s, tuple(cfg.watch))
+        if cfg.warm_up:  # compile the kernels now, not in the first live decision
+            from hdt_service.planning.factory import warm_up
+
+            try:
+                log.info("controller %s warmed up in %.1f s", self.controller.name,
+                         warm_up(self.controller, cfg.task, self.env, limit=self.limit))
+            except Exception as e:  # a failing controller is the loop's to stop for (a protective stop), not fatal here
+                log.warning("controller %s failed while warming up: %s: %s", self.controller.name,
+                            type(e).__name__, e)
         self.tracker = TaskTracker(cfg.task, cfg.task_timeout_s)
         self.tracks = WorkerTracks(cfg.stale_after_s, cfg.track_forget_s)
         self._lock = threading.Lock()

@@ -309,6 +309,32 @@ class Estimator:
         score = depth_agreement(obs_s, rend, None, self.tol)
         return PoseEstimate(res.R, res.t, score, (time.perf_counter() - t0) * 1e3)
 
+    def warm_up(self) -> float:
+        """Run every compiled kernel once on a render of the model itself; the seconds it took.
+
+        numba compiles the renderer, ICP and point-pair kernels on their first call (cached on disk
+        after that); on a fresh install that first call took 3 s for tracking and 14 s for the first
+        occluded estimate. A live service calls this before it declares itself up. The synthetic
+        frame is the model 0.5 m in front of a 160 x 120 camera, a third of its pixels hidden; the
+        point-pair path runs whatever that pose scores.
+        """
+        t0 = time.perf_counter()
+        K = Intrinsics(150.0, 150.0, 79.5, 59.5, 160, 120)
+        R = rot_z(0.4) @ rotation_between(np.array([0.0, 0.0, 1.0]), np.array([0.3, -0.4, 1.0]))
+        t = np.array([0.0, 0.0, 0.5]) - R @ self.model.centre
+        depth = render_depth(self.model.vertices, self.model.faces, R, t, K)
+        mask = depth > 0
+        mask[:, : int(np.percentile(np.flatnonzero(mask.any(0)), 33)) + 1] = False
+        try:
+            self.estimate(depth, K, mask)
+            self.track(depth, K, R, t)
+            if self._ppf is not None:
+                pts, nrm = scene_points(depth, mask, K.fx, K.fy, K.cx, K.cy, self.model.diameter)
+                ppf_hypotheses(self._ppf, pts, nrm, ref_step=self.cfg.ppf_ref_step, keep=self.cfg.ppf_keep)
+        except EstimationError:  # a model too small to see at 0.5 m still compiled what it reached
+            pass
+        return time.perf_counter() - t0
+
     # -- helpers ------------------------------------------------------------------
     def _check(self, depth: np.ndarray, K: Intrinsics, mask: np.ndarray | None) -> np.ndarray:
         self._check_shape(depth, K, mask)
