@@ -103,6 +103,8 @@ def test_hdt_demo_headless_runs_the_whole_loop_and_writes_the_summary(tmp_path) 
     log_lines = [ln for ln in (out / "services.log").read_text().splitlines()
                  if ln.startswith(("objects", "planner")) and ("hdt.objects: " in ln or "warmed" in ln)]
     assert summary["loop"]["approach_without_target"] < 0.5, (summary["loop"], log_lines[-12:])
+    age = summary["loop"]["object_pose_age_ms"]
+    assert age["n"] > 10 and 0 < age["p50"] <= age["p99"], age
     assert summary["run"]["version"] and summary["run"]["seconds"] > 0
     assert (out / "live.rrd").stat().st_size > 0 and (out / "services.log").stat().st_size > 0
     assert "dashboard: http://127.0.0.1:" in res.output and "API token: " in res.output

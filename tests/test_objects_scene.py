@@ -32,6 +32,12 @@ def test_board_tasks_move_the_target_by_the_estimated_board_offset() -> None:
     poses = {"board": _pose("board", (0.4, 0.08, 0.02))}  # 3 cm further along the track than the sim says
     out = estimated_scene(_scene("button_press"), poses, NOW)
     assert out.target[0] == 0.4 and abs(out.target[1] - 0.08) < 1e-12 and out.target[2] == 0.07
+    assert out.board_y == 0.08  # the scene's board is where perception saw it
+    # applied again (the simulation twin, then a planner set to estimated): once, with the newer pose
+    assert estimated_scene(out, poses, NOW) == out
+    newer = {"board": _pose("board", (0.4, 0.09, 0.02))}
+    again = estimated_scene(out, newer, NOW)
+    assert abs(again.target[1] - 0.09) < 1e-12 and again.board_y == 0.09
 
 
 def test_no_fresh_confident_world_estimate_means_no_target_not_the_truth() -> None:
@@ -39,6 +45,9 @@ def test_no_fresh_confident_world_estimate_means_no_target_not_the_truth() -> No
     assert estimated_scene(sc, {}, NOW).target is None
     stale = {"pick_cube": _pose("pick_cube", (0.41, 0.06, 0.07), t_ns=NOW - 2_000_000_000)}
     assert estimated_scene(sc, stale, NOW, stale_s=0.5).target is None
+    assert estimated_scene(sc, stale, NOW, stale_s=2.5).target is not None
+    late = {"pick_cube": _pose("pick_cube", (0.41, 0.06, 0.07), t_ns=NOW - 2_100_000_000)}
+    assert estimated_scene(sc, late, NOW).target is None  # the default: the twin's 2 s for object poses
     unsure = {"pick_cube": _pose("pick_cube", (0.41, 0.06, 0.07), confidence=0.1)}
     assert estimated_scene(sc, unsure, NOW).target is None
     camera = {"pick_cube": _pose("pick_cube", (0.41, 0.06, 0.07), frame="camera:top")}
@@ -110,3 +119,12 @@ def test_the_simtwin_with_objects_estimated_publishes_the_estimate_and_keeps_its
             assert np.allclose(sim.task.obj[[0, 2]], cube[[0, 2]])  # the sim's cube was not moved to the estimate
         finally:
             sim.close()
+
+
+def test_object_poses_go_stale_when_the_twin_says() -> None:
+    from hdt_service.config import Settings
+    from hdt_service.services.objects_scene import object_stale_s
+
+    assert object_stale_s(Settings()) == 2.0
+    assert object_stale_s(Settings(stale_s=3.0)) == 3.0
+    assert object_stale_s(Settings(stale_limits={"object_pose": 0.7})) == 0.7

@@ -174,6 +174,7 @@ class LoopMetrics:
         self._skel_frame: deque[int] = deque(maxlen=_KEEP)
         self._cmd_recv: deque[int] = deque(maxlen=_KEEP)
         self._state_recv: deque[int] = deque(maxlen=_KEEP)
+        self._pose_age: deque[float] = deque(maxlen=_KEEP)
         self.counts: dict[str, int] = dict.fromkeys(("keypoints", "skeletons", "commands", "states", "plans",
                                                      "safety", "object_poses"), 0)  # fmt: skip
         self.approach_scenes = self.approach_without_target = 0
@@ -262,6 +263,7 @@ class LoopMetrics:
     def object_pose(self, t_recv: int, msg) -> None:
         with self.lock:
             self.counts["object_poses"] += 1
+            self._pose_age.append((t_recv - msg.t_ns) / 1e6)  # its depth frame's time to here: render + estimate
 
     def scene(self, t_recv: int, msg) -> None:
         with self.lock:
@@ -275,13 +277,7 @@ class LoopMetrics:
     def summary(self) -> dict[str, Any]:
         """``collisions``, ``min_separation_m``, ``controller_switches``, ``protective_stops``, ``latency_ms``
         per stage (``p50``, ``p99``, ``n``), plus the message counts and controller ticks."""
-        lat = {}
-        for stage, a in self.latencies_ms().items():
-            if len(a):
-                lat[stage] = {"p50": round(float(np.percentile(a, 50)), 2),
-                              "p99": round(float(np.percentile(a, 99)), 2), "n": len(a)}  # fmt: skip
-            else:
-                lat[stage] = {"p50": None, "p99": None, "n": 0}
+        lat = {stage: _percentiles(a) for stage, a in self.latencies_ms().items()}
         with self.lock:
             return {"collisions": self.collisions, "contacts_while_stopped": self.contacts_while_stopped,
                     "min_separation_m": None if self.min_separation_m is None
@@ -289,7 +285,15 @@ class LoopMetrics:
                     "protective_stops": self.protective_stops, "latency_ms": lat, "human_contacts": self.human_contacts,
                     "messages": dict(self.counts), "plan_controllers": dict(self.controllers),
                     "approach_without_target": round(self.approach_without_target / self.approach_scenes, 4)
-                    if self.approach_scenes else None}  # fmt: skip
+                    if self.approach_scenes else None, "object_pose_age_ms": _percentiles(self._pose_age)}  # fmt: skip
+
+
+def _percentiles(values) -> dict[str, Any]:
+    """``{"p50", "p99", "n"}`` of ``values`` (ms, 2 decimals; None without values)."""
+    a = np.asarray(values, dtype=np.float64)
+    if not len(a):
+        return {"p50": None, "p99": None, "n": 0}
+    return {"p50": round(float(np.percentile(a, 50)), 2), "p99": round(float(np.percentile(a, 99)), 2), "n": len(a)}
 
 
 def subscribe_metrics(bus, metrics: LoopMetrics) -> None:
@@ -474,7 +478,9 @@ def summary_markdown(res: DemoResult) -> str:
             f"{lp.get('controller_switches')}",
             f"- messages heard: {', '.join(f'{k} {v}' for k, v in lp.get('messages', {}).items())}",
             *([f"- the task's target came from the estimated cube; no fresh estimate (no target, the robot "
-               f"holds) in {100 * lp['approach_without_target']:.0f} % of the approach"]
+               f"holds) in {100 * lp['approach_without_target']:.0f} % of the approach; an estimate's age on "
+               f"arrival (depth frame to bus: render and estimate) p50 {lp['object_pose_age_ms']['p50']} ms, p99 "
+               f"{lp['object_pose_age_ms']['p99']} ms"]
               if lp.get("messages", {}).get("object_poses") and lp.get("approach_without_target") is not None
               else []),
             "", "| latency stage | p50 ms | p99 ms | samples |", "|---|---|---|---|",

@@ -56,7 +56,7 @@ from pydantic import BaseModel, Field, model_validator
 
 from hdt_service.config import Settings
 from hdt_service.services.base import serve
-from hdt_service.services.objects_scene import estimated_scene
+from hdt_service.services.objects_scene import estimated_scene, object_stale_s
 from hdt_service.services.planner_state import NS, Assessment, Limits, WorkerTracks, assess
 from hdt_service.services.planner_task import Event, TaskTracker
 from hdt_service.twin import schema as s
@@ -192,6 +192,7 @@ class Planner:
         self.beta_tick = (speed[0] / cfg.rate_hz, speed[1] / cfg.rate_hz)  # metres, radians per tick at full scale
         self.limit = SeparationLimit(SSMConfig(), self.beta_tick[0], 1.0 / cfg.rate_hz, self.beta_tick[1], self.robot)
         self.limits = Limits(cfg.robot_stale_s, tuple(cfg.watch))
+        self._object_stale_s = object_stale_s(settings)
         if cfg.warm_up:  # compile the kernels now, not in the first live decision
             from hdt_service.planning.factory import warm_up
 
@@ -276,7 +277,7 @@ class Planner:
         with self._lock:
             scene = self._scene
             if scene is not None and self.cfg.objects == "estimated":
-                scene = estimated_scene(scene, self.objects, now_ns, self.cfg.robot_stale_s * 5)
+                scene = estimated_scene(scene, self.objects, now_ns, self._object_stale_s)
             tasks = list(self._tasks_in) if tick else []
             if tick:
                 self._tasks_in.clear()

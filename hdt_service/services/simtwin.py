@@ -148,6 +148,9 @@ class SimTwin:
         self.commands_received = 0
         self._rejections_logged = 0.0
         self._t0 = time.monotonic()
+        from hdt_service.services.objects_scene import object_stale_s
+
+        self._object_stale_s = object_stale_s(settings)
         k = bus.keys
         self._state_pub = bus.publisher(k.robot_state)
         self._scene_pub = bus.publisher(k.scene)
@@ -297,7 +300,7 @@ class SimTwin:
 
             with self._lock:
                 poses = dict(self._in.poses)
-            msg = estimated_scene(msg, poses, msg.t_ns)
+            msg = estimated_scene(msg, poses, msg.t_ns, self._object_stale_s)
         self._scene_pub.put(msg)
 
     # -- queries -------------------------------------------------------------
