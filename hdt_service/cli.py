@@ -104,9 +104,10 @@ app.add_typer(serve_app, name="serve")
 
 # -- commands registered by subsystems (one line each) ----------------------
 # lifter:
-from hdt_service.perception.lifter.cli import train_lifter_command  # noqa: E402
+from hdt_service.perception.lifter.cli import ship_lifter_command, train_lifter_command  # noqa: E402
 
 train_app.command("lifter")(train_lifter_command)
+train_app.command("ship-lifter")(ship_lifter_command)
 # twin bus:
 from hdt_service.services.twin_cli import replay as replay_command  # noqa: E402
 from hdt_service.services.twin_cli import serve_twin as serve_twin_command  # noqa: E402

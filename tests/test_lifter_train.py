@@ -145,3 +145,27 @@ def test_init_from_a_network_of_another_size_is_refused(tmp_path: Path) -> None:
     assert res.exit_code == 1
     assert "init_from" in res.output and "mlp" in res.output
     assert not (tmp_path / "ft" / "run" / "checkpoint.pt").exists()
+
+
+def test_ship_lifter_copies_a_candidate_and_writes_its_card_for_where_it_ships(tmp_path: Path) -> None:
+    cfg = write_config(tmp_path, "mlp", 2)
+    runner = CliRunner()
+    assert runner.invoke(app, ["train", "lifter", "--config", str(cfg)]).exit_code == 0
+    dest = tmp_path / "shipped"
+    res = runner.invoke(app, ["train", "ship-lifter", str(tmp_path / "run"), "--name", "tiny-mlp",
+                              "--models-dir", str(dest)])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    src_card = (tmp_path / "models" / "tiny-mlp.md").read_text()
+    card = (dest / "tiny-mlp.md").read_text()
+    assert f"`{dest / 'tiny-mlp.pt'}`" in card and str(tmp_path / "models") not in card
+    assert card.replace(str(dest), "X") == src_card.replace(str(tmp_path / "models"), "X")  # nothing else moved
+    assert (dest / "tiny-mlp.pt").read_bytes() == (tmp_path / "models" / "tiny-mlp.pt").read_bytes()
+    assert load_lifter(str(dest / "tiny-mlp.pt")).kind == "mlp"
+    # a name the run did not ship, and weights that do not match their metrics, are refused
+    bad = runner.invoke(app, ["train", "ship-lifter", str(tmp_path / "run"), "--name", "nope", "--models-dir",
+                              str(dest)])  # fmt: skip
+    assert bad.exit_code == 2 and "nope" in bad.output
+    (tmp_path / "models" / "tiny-mlp.pt").write_bytes(b"not the weights")
+    bad = runner.invoke(app, ["train", "ship-lifter", str(tmp_path / "run"), "--name", "tiny-mlp",
+                              "--models-dir", str(tmp_path / "other")])  # fmt: skip
+    assert bad.exit_code == 2 and "sha256" in bad.output and not (tmp_path / "other").exists()

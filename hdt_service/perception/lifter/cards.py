@@ -182,14 +182,34 @@ def render_card(cfg: TrainConfig, name: str, description: str, prune: Any, metri
     return "\n".join(lines)
 
 
-def rerender_card(run_dir: str | Path, name: str) -> Path:
-    """Write ``NAME.md`` again from a finished run's saved config and measured metrics (no re-evaluation)."""
+def rerender_card(run_dir: str | Path, name: str, models_dir: str | Path | None = None) -> Path:
+    """Write ``NAME.md`` again from a finished run's saved config and measured metrics (no re-evaluation).
+
+    ``models_dir``: ship the candidate there first (copy its ``.pt`` and ``.json`` from the run's
+    ``models_dir``) and write the card for that place, so that it names the weights where they are
+    (a run that trains to ``runs/`` and ships to ``models/`` once it beat the shipped weights).
+    """
+    import shutil
+
     run = Path(run_dir)
     cfg = TrainConfig.model_validate_json((run / "config.json").read_text())
-    state = json.loads((run / "metrics.json").read_text())
+    src = Path(cfg.models_dir)
+    if not (src / f"{name}.pt").is_file():  # checked before anything is copied
+        raise FileNotFoundError(f"{src / name}.pt: the run {run} shipped no model called {name!r}")
+    if json.loads((src / f"{name}.json").read_text()).get("sha256") != sha256(src / f"{name}.pt"):
+        raise ValueError(f"{src / name}.pt does not match the sha256 its {name}.json records")
+    if models_dir is not None and Path(models_dir).resolve() != src.resolve():
+        dst = Path(models_dir)
+        dst.mkdir(parents=True, exist_ok=True)
+        for ext in (".pt", ".json"):
+            shutil.copyfile(src / f"{name}{ext}", dst / f"{name}{ext}")
+        cfg = cfg.model_copy(update={"models_dir": str(models_dir)})
     mdir = Path(cfg.models_dir)
+    state = json.loads((run / "metrics.json").read_text())
     metrics = json.loads((mdir / f"{name}.json").read_text())
-    entry = next(e for e in cfg.ship if e.name == name)
+    entry = next((e for e in cfg.ship if e.name == name), None)
+    if entry is None:
+        raise ValueError(f"the run {run} has no [[ship]] entry {name!r}")
     prune = Lifter.load(mdir / f"{name}.pt").prune
     path = mdir / f"{name}.md"
     path.write_text(render_card(cfg, name, entry.description, prune, metrics, state))

@@ -43,3 +43,20 @@ def train_lifter_command(
     for name, m in state["shipped"].items():
         acc = ", ".join(f"{k}: P1 {v['p1_mm']:.1f} mm, P2 {v['p2_mm']:.1f} mm" for k, v in m["heldout"].items())
         console.print(f"shipped {name}: {acc}")
+
+
+def ship_lifter_command(
+    run_dir: Path = typer.Argument(..., help="a finished `hdt train lifter` run (its out_dir: config.json, "
+                                   "metrics.json)"),
+    name: str = typer.Option(..., "--name", help="the shipped model of that run (a [[ship]] name)"),
+    models_dir: Path = typer.Option(Path("models"), "--models-dir", help="where to ship it"),
+) -> None:
+    """Ship a trained lifter: copy its weights and metrics to --models-dir and write its card for that place."""
+    from hdt_service.perception.lifter.cards import rerender_card
+
+    try:
+        path = rerender_card(run_dir, name, models_dir)
+    except (FileNotFoundError, ValueError) as e:
+        raise typer.BadParameter(str(e)) from None
+    typer.echo(f"shipped {name} -> {path.parent / name}.pt (card {path})")
+
