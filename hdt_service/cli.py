@@ -94,8 +94,8 @@ app.add_typer(data_app, name="data", help="Make Human3.6M-format data: synth, fr
 app.add_typer(eval_app, name="eval", help="Evaluate: h36m, planner (3D poses: a lifter or predictions on "
               "Human3.6M-format data; controllers over seeded simulated HRC episodes).")  # fmt: skip
 
-train_app = typer.Typer(help="Train models: lifter, worker-hmm (the simulated worker's arm motion), policy (PPO), "
-                        "viewpoint-encoder (object pose).",
+train_app = typer.Typer(help="Train models: lifter, ship-lifter (a trained candidate to models/), worker-hmm (the "
+                        "simulated worker's arm motion), policy (PPO), viewpoint-encoder (object pose).",
                         no_args_is_help=True)  # fmt: skip
 app.add_typer(train_app, name="train")
 serve_app = typer.Typer(help="Run one service of the twin: twin, perception, objects, simtwin, planner, api, router.",

@@ -178,6 +178,7 @@ class LoopMetrics:
         self.counts: dict[str, int] = dict.fromkeys(("keypoints", "skeletons", "commands", "states", "plans",
                                                      "safety", "object_poses"), 0)  # fmt: skip
         self.approach_scenes = self.approach_without_target = 0
+        self.task_assigned_ns: int | None = None  # approach scenes count from here (the services were up)
         self.first_skeleton_ns: int | None = None
         self.min_separation_m: float | None = None
         self.last_d_rh: float | None = None
@@ -267,7 +268,10 @@ class LoopMetrics:
 
     def scene(self, t_recv: int, msg) -> None:
         with self.lock:
-            if msg.stage == "approach":  # with estimated objects, no fresh estimate means no target
+            # with estimated objects, no fresh estimate means no target; counted while the task runs: before
+            # it, the simulation twin's scene waits in "approach" while the estimator is still starting
+            assigned = self.task_assigned_ns
+            if msg.stage == "approach" and assigned is not None and t_recv >= assigned:
                 self.approach_scenes += 1
                 self.approach_without_target += msg.target is None
             contact = any("human" in c for c in msg.contacts)
@@ -419,6 +423,7 @@ def run_loop(out: Path, opts: LoopOptions, stop: threading.Event, say: Callable[
                 r.raise_for_status()
                 task_id = r.json()["id"]
                 t_assigned = time.monotonic()
+                metrics.task_assigned_ns = time.time_ns()
                 say(f"task {task_id} (pick and place) assigned through POST /api/v1/tasks")
                 state = "queued"
                 clip_end = t_assigned + CLIP_SECONDS
