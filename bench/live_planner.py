@@ -26,9 +26,7 @@ Per planner configuration:
 Configurations: ``react`` (the default: a fresh skeleton is acted on at once), ``ticks only``
 (``HDT_PLANNER__REACT_TO_SKELETONS=false``: skeletons wait for the next 50 Hz tick; latency only), and
 ``decisions 50 Hz`` (``--decision-rate 50``: the controller every tick with beta scaled by 10/50,
-instead of 10 Hz decisions spread over 5 ticks; task only), and ``react, GIL 5 ms``
-(``HDT_PLANNER__SWITCH_INTERVAL_MS=5``: Python's own GIL switch interval instead of the planner's 0.5 ms;
-latency and staleness).
+instead of 10 Hz decisions spread over 5 ticks; task only).
 """
 
 from __future__ import annotations
@@ -379,17 +377,12 @@ def start_perception_load(svc: Services) -> None:
 
 def main() -> int:
     args = parse_args(__doc__.splitlines()[0])
-    # The instrument's own threads (the worker's publisher, the observer's five subscriptions) must not
-    # hold the receive stamps back: Zenoh's thread stamps a sample once it has the GIL, which a busy
-    # thread keeps for up to the switch interval (Python's 5 ms). Every configuration is measured so.
-    sys.setswitchinterval(0.0005)
     n = 20 if args.quick else 100
     tasks = {"task": 1, "task_timeout_s": QUICK_TASK_TIMEOUT_S} if args.quick else \
         {"task": 5, "task_timeout_s": TASK_TIMEOUT_S}
     configs = [("react", [], {}, {**tasks, "latency": n, "staleness": n})]
     if not args.quick:
-        configs += [("react, GIL 5 ms", [], {"HDT_PLANNER__SWITCH_INTERVAL_MS": "5"}, {"latency": n, "staleness": n}),
-                    ("ticks only", [], {"HDT_PLANNER__REACT_TO_SKELETONS": "false"}, {"latency": n}),
+        configs += [("ticks only", [], {"HDT_PLANNER__REACT_TO_SKELETONS": "false"}, {"latency": n}),
                     ("decisions 50 Hz", ["--decision-rate", "50"], {}, tasks)]
     load_before = os.getloadavg()[0]
     port = free_tcp_port()
@@ -451,10 +444,8 @@ def report(results: list[dict[str, Any]], perception: bool, perception_status: l
     parts = [
         f"Processes over Zenoh on loopback (peer mode, multicast off): twin (hub), simtwin at 50 Hz, planner "
         f"`--controller mpc --rate {RATE_HZ:g} --stale-after {STALE_AFTER_S:g}`, this script as the worker (a standing "
-        f"person at {WORKER_HZ:g} Hz) and the outside subscriber (its own GIL switch interval 0.5 ms, so that its "
-        f"threads do not hold back the receive stamps; runs before 2026-12-24 had Python's 5 ms); {load}. Targets: "
-        f"50 Hz held, skeleton-to-command p99 <= {TARGET_P99_MS:g} ms, staleness-to-stop <= {TARGET_STALE_MS:g} ms "
-        "every time.\n",
+        f"person at {WORKER_HZ:g} Hz) and the outside subscriber; {load}. Targets: 50 Hz held, skeleton-to-command "
+        f"p99 <= {TARGET_P99_MS:g} ms, staleness-to-stop <= {TARGET_STALE_MS:g} ms every time.\n",
         "## Loop rate during pick-and-place tasks\n",
         "One task per simulation-twin seed (board start and speed), each on a fresh simtwin, assigned on the bus. The "
         "rate of the planner's `plan` messages (one per tick) as received, from `accepted` to `succeeded` (or "
@@ -496,12 +487,6 @@ def reading(results: list[dict[str, Any]]) -> list[str]:
         out.append(f"- Inside the planner, skeleton received to command sent (its own account, every reaction of "
                    f"the run): p50 {inside[1]} ms, p99 {inside[2]} ms; the rest of the end-to-end figure is the two "
                    "bus hops and this process's threads, on 2 cores shared at the load average below.")
-    gil = by.get("react, GIL 5 ms", {}).get("latency")
-    if react and gil:
-        out.append(f"- The planner's GIL switch interval (0.5 ms; `switch_interval_ms`) against Python's 5 ms: "
-                   f"skeleton-to-command p50 {react['p50_ms']:.1f} / {gil['p50_ms']:.1f} ms, p99 "
-                   f"{react['p99_ms']:.1f} / {gil['p99_ms']:.1f} ms, max {react['max_ms']:.1f} / "
-                   f"{gil['max_ms']:.1f} ms.")
     stale = by.get("react", {}).get("staleness")
     if stale:
         out.append(f"- Staleness to stop: max {stale['max_ms']:.1f} ms over {stale['samples']} trials; the loop "

@@ -72,22 +72,15 @@ def limit_blas_threads(n: int | None) -> None:
 
 def serve(service: Callable[[S, Bus], V], settings: S, *, name: str, hub: bool = False,
           stop: threading.Event | None = None, on_ready: Callable[[V], None] | None = None,
-          blas_threads: int | None = None, switch_interval_s: float | None = None) -> None:
+          blas_threads: int | None = None) -> None:
     """Run ``service(settings, bus)`` on a bus of its own until ``stop`` is set (SIGINT / SIGTERM when None).
 
     Prints the effective settings first, declares ``hdt/<cell>/alive/<name>`` once the service is
     built, calls ``on_ready(service)`` (tests, the demo), and closes service then bus on the way out.
     ``blas_threads``: :func:`limit_blas_threads` for this process (None: numpy's default pool).
-    ``switch_interval_s``: the interpreter's GIL switch interval for this process
-    (``sys.setswitchinterval``; None: Python's 5 ms). A thread woken by a message waits up to that
-    long for a thread that is running Python to hand the GIL over.
     """
-    import sys
-
     log = setup_logging(name)
     limit_blas_threads(blas_threads)
-    if switch_interval_s is not None:
-        sys.setswitchinterval(switch_interval_s)
     log.info("effective config:\n%s", settings.describe())
     stop = stop_event(stop)
     with Bus(settings, service=name, hub=hub) as bus:

@@ -91,10 +91,6 @@ class PlannerConfig(BaseModel):
         status_interval_s: seconds between status log lines.
         objects: ``scene`` (P_t as the scene says) or ``estimated`` (P_t from the object estimator's poses,
             :func:`hdt_service.services.objects_scene.estimated_scene`).
-        switch_interval_ms: the planner process's GIL switch interval (``sys.setswitchinterval``;
-            None: Python's 5 ms). A skeleton crosses three threads on its way to the command (Zenoh's,
-            its subscription's, the loop's), and each may wait this long for a thread running Python
-            to let go of the interpreter (see ``docs/benchmarks/live_planner.md`` for what it changed).
         warm_up: before the planner declares itself up, drive the controller and the limit through a
             short simulated episode (:func:`hdt_service.planning.factory.warm_up`): numba compiles their
             kernels on first use, 20 s on a fresh install, which would otherwise be the first live decision.
@@ -114,7 +110,6 @@ class PlannerConfig(BaseModel):
     hybrid_policy: Path | None = None
     status_interval_s: float = Field(10.0, gt=0.0)
     objects: Literal["scene", "estimated"] = "scene"
-    switch_interval_ms: float | None = Field(0.5, gt=0.0, le=100.0)
     warm_up: bool = True
 
     @model_validator(mode="after")
@@ -465,10 +460,4 @@ class Planner:
 def run(settings: Settings, stop: threading.Event | None = None,
         on_ready: Callable[[Planner], None] | None = None) -> None:
     """Run the planner until ``stop`` is set (SIGINT / SIGTERM set it when ``stop`` is None)."""
-    serve(Planner, settings, name=SERVICE, stop=stop, on_ready=on_ready, switch_interval_s=switch_interval_s(settings))
-
-
-def switch_interval_s(settings: Settings) -> float | None:
-    """The planner section's GIL switch interval in seconds (None: Python's default)."""
-    ms = settings.planner.switch_interval_ms if isinstance(settings, PlannerSettings) else None
-    return None if ms is None else ms / 1000.0
+    serve(Planner, settings, name=SERVICE, stop=stop, on_ready=on_ready)

@@ -75,6 +75,6 @@ def serve_planner(
         return planner.Planner(settings, bus, controller=ctrl)
 
     try:
-        planner.serve(build, settings, name=planner.SERVICE, switch_interval_s=planner.switch_interval_s(settings))
+        planner.serve(build, settings, name=planner.SERVICE)
     except Exception as e:  # zenoh.ZError and the like: say what failed, exit non-zero
         raise typer.TyperException(f"hdt serve planner: {type(e).__name__}: {e}") from None
