@@ -119,3 +119,33 @@ def test_cached_stream_needs_a_dstformer() -> None:
 def test_causal_training_is_only_for_a_dstformer() -> None:
     with pytest.raises(ValueError, match="p_causal"):
         TrainConfig.model_validate({"kind": "tcn", "p_causal": 0.2, "data": []})
+
+
+def test_several_streams_pushed_together_give_each_streams_own_poses() -> None:
+    """Three people in view: one pass of the layers for all gives what each stream gives alone, across
+    clip restarts, a person who joins late, one who leaves, and missing joints."""
+    from hdt_service.perception.lifter.causal import push_many
+
+    lf = lifter()
+    T = 3 * F + 4
+    kp = np.stack([keypoints(T, seed=s) for s in range(3)], axis=1)  # (T, 3, 17, 3)
+    kp[5, 1, 3:6] = 0.0  # joints the detector missed
+    alone = [CausalStream(lf) for _ in range(3)]
+    together = [CausalStream(lf) for _ in range(3)]
+    for t in range(T):
+        present = [n for n in range(3) if not (n == 2 and t < 5) and not (n == 0 and t > 2 * F)]
+        want = np.stack([alone[n].push(kp[t, n]) for n in present])
+        got = push_many([together[n] for n in present], kp[t, present])
+        np.testing.assert_allclose(got, want, atol=1e-6, err_msg=f"frame {t}")
+    # streaming lifters: the cached ones go together, a window one (another network) on its own
+    window = lifter(trained_causal=False)
+    mixed = [StreamingLifter(lf), StreamingLifter(lf), StreamingLifter(window)]
+    solo = [StreamingLifter(lf), StreamingLifter(lf), StreamingLifter(window)]
+    assert [m.mode for m in mixed] == ["cached", "cached", "window"]
+    for t in range(F + 2):
+        got = StreamingLifter.push_many(mixed, list(kp[t]))
+        want = [s.push(kp[t, n]) for n, s in enumerate(solo)]
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_allclose(g, w, atol=1e-6)
+    with pytest.raises(LifterError, match="2 streams but 3"):
+        push_many(together[:2], kp[0])

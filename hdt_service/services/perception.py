@@ -451,9 +451,14 @@ class PerceptionService:
                 if (tr.id, frame.camera) in self.streams:
                     self._end((tr.id, frame.camera))
             depth = self._depth_for(frame) if self.depth is not None else None
-            for tr, det in upd.matched:
-                self._push(tr.id, cam, self._stream(tr.id, frame.camera), t_ns, det, frame.index, depth,
-                           publish_2d=True)  # fmt: skip
+            # every person in view through the lifter together (one pass of its layers for all of them)
+            tracks = [(tr.id, self._stream(tr.id, frame.camera)) for tr, _ in upd.matched]
+            frames = [self._prepare(track, cam, st, t_ns, det, frame.index, depth, publish_2d=True)
+                      for (track, st), (_, det) in zip(tracks, upd.matched, strict=True)]  # fmt: skip
+            poses = StreamingLifter.push_many([st.lifter for _, st in tracks], frames)
+            for (track, st), pose in zip(tracks, poses, strict=True):
+                if pose is not None:
+                    self._publish(track, cam, pose, st.pending.popleft())
 
     def _read_ahead(self, source: FrameSource) -> Iterator[SourceFrame]:
         """``source``'s frames; with ``--depth``, each frame's depth image starts loading as soon as the
@@ -496,6 +501,13 @@ class PerceptionService:
     def _push(self, track: str, cam: Camera, stream: _Stream, t_ns: int, keypoints: np.ndarray,
               frame_index: int | None, depth: np.ndarray | None, publish_2d: bool = False) -> None:
         """Fill, mask and lift one frame of a track (lock held); publish what comes out."""
+        pose = stream.lifter.push(self._prepare(track, cam, stream, t_ns, keypoints, frame_index, depth, publish_2d))
+        if pose is not None:
+            self._publish(track, cam, pose, stream.pending.popleft())
+
+    def _prepare(self, track: str, cam: Camera, stream: _Stream, t_ns: int, keypoints: np.ndarray,
+                 frame_index: int | None, depth: np.ndarray | None, publish_2d: bool) -> np.ndarray:
+        """Fill and mask one frame of a track and queue what its pose will need (lock held); the lifter's input."""
         filled = stream.filler.fill(t_ns, keypoints)
         self.counts["joints_held"] += int(filled.held.sum())
         self.counts["joints_missing"] += int(filled.missing.sum())
@@ -504,9 +516,7 @@ class PerceptionService:
         if publish_2d:
             self._publish_2d(track, cam, entry)
         stream.pending.append(entry)
-        pose = stream.lifter.push(frame)
-        if pose is not None:
-            self._publish(track, cam, pose, stream.pending.popleft())
+        return frame
 
     def _place(self, track: str, cam: Camera, pose: np.ndarray, e: _Pending) -> np.ndarray | None:
         """World joints ``(17, 3)`` of a lifted root-relative camera-frame ``pose``; None if refused."""

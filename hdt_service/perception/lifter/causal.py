@@ -29,6 +29,8 @@ weights on the window path.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import torch
 from torch.nn import functional as fn
@@ -205,6 +207,68 @@ class CausalStream:
         m = fn.gelu(fn.linear(fn.layer_norm(seq, (C,), *blk["norm2"]), *blk["fc1"]))
         seq = seq + fn.linear(m, *blk["fc2"])
         return seq.view(A, J, C)
+
+
+@torch.inference_mode()
+def push_many(streams: Sequence[CausalStream], keypoints: np.ndarray) -> np.ndarray:
+    """One new frame ``keypoints (N, 17, 3)`` for each of N streams; their poses ``(N, 17, 3)`` metres.
+
+    The same poses as :meth:`CausalStream.push` one stream at a time (tested), computed together when
+    the streams share one network and run one clip each (the default): every linear layer, norm and
+    activation runs once on the N streams' tokens, and only the attention over each stream's own
+    key/value cache stays per stream. A frame is ~150 small calls whose cost is mostly per call, so
+    three people in view cost little more than one (measured: ``docs/benchmarks/perception.md``).
+    Other streams (several clips, different networks) are pushed one by one.
+    """
+    kps = np.asarray(keypoints)
+    if len(streams) != len(kps):
+        raise LifterError(f"{len(streams)} streams but {len(kps)} frames of keypoints")
+    first = streams[0] if streams else None
+    if first is None or len(streams) == 1 or any(st.net is not first.net or st.K != 1 for st in streams):
+        return np.stack([st.push(k) for st, k in zip(streams, kps, strict=True)]) if streams else \
+            np.zeros((0, 17, 3), dtype=np.float32)
+    kp = torch.from_numpy(clean_keypoints(kps))
+    rings = []
+    for st in streams:
+        st.t += 1
+        st.pos[0] = st.t % st.F  # one clip: its newest frame's slot is the ring's
+        rings.append(st.t % st.F)
+    w = first._w
+    h = fn.linear(kp, *w["embed"]) + w["pos_joint"] + w["pos_time"][torch.tensor(rings)]
+    for b, blk in enumerate(w["blocks"]):
+        x_st = first._spatial_step(blk["st_s"], h)
+        x_st = _temporal_many(streams, blk["st_t"], x_st, 2 * b, rings)
+        x_ts = _temporal_many(streams, blk["ts_t"], h, 2 * b + 1, rings)
+        x_ts = first._spatial_step(blk["ts_s"], x_ts)
+        alpha = fn.linear(torch.cat([x_st, x_ts], dim=-1), *blk["fuse"]).softmax(dim=-1)
+        h = x_st * alpha[..., :1] + x_ts * alpha[..., 1:]
+    net = first.net
+    return root_relative(net.head(net.pre_logits(net.norm(h)))).numpy()
+
+
+def _temporal_many(streams: Sequence[CausalStream], blk: dict[str, tuple[torch.Tensor, ...]], x: torch.Tensor,
+                   i: int, rings: list[int]) -> torch.Tensor:
+    """:meth:`CausalStream._temporal_step` of one-clip streams together: tokens ``x (N, J, C)``, stream n's cache
+    ``i`` written at slot ``rings[n]`` and attended over its slots ``0..rings[n]``."""
+    N, J, C = x.shape
+    first = streams[0]
+    H, F, dh = first.H, first.F, C // first.H
+    seq = x.reshape(N * J, C)
+    q, k, v = fn.linear(fn.layer_norm(seq, (C,), *blk["norm1"]), *blk["qkv"]).view(N, J, 3, H, dh).unbind(2)
+    out = torch.empty(N, J * H, 1, dh)
+    for n, st in enumerate(streams):
+        r = rings[n]
+        keys, vals = st._k[i][0], st._v[i][0]  # (J, H, F, dh) views: the writes stay in the cache
+        keys[:, :, r] = k[n]
+        vals[:, :, r] = v[n]
+        kk = keys.view(J * H, F, dh)[:, : r + 1]
+        vv = vals.view(J * H, F, dh)[:, : r + 1]
+        logits = torch.baddbmm(first._zero, q[n].reshape(J * H, 1, dh), kk.transpose(1, 2), alpha=first.scale)
+        out[n] = torch.bmm(logits.softmax(dim=-1), vv)
+    seq = seq + fn.linear(out.view(N * J, C), *blk["proj"])
+    m = fn.gelu(fn.linear(fn.layer_norm(seq, (C,), *blk["norm2"]), *blk["fc1"]))
+    seq = seq + fn.linear(m, *blk["fc2"])
+    return seq.view(N, J, C)
 
 
 def _block_weights(blk: AxisBlock) -> dict[str, tuple[torch.Tensor, ...]]:

@@ -101,6 +101,32 @@ class StreamingLifter:
             return None
         return self._pose(e, newest=self.t)
 
+    @staticmethod
+    def push_many(lifters: list[StreamingLifter], keypoints: list[np.ndarray]) -> list[np.ndarray | None]:
+        """:meth:`push` of one frame into each of several streams (one per person in view); the same poses.
+
+        Causal streams with cached keys/values on one network go through the network together
+        (:func:`~.causal.push_many`); any other stream is pushed on its own.
+        """
+        from hdt_service.perception.lifter.causal import push_many
+
+        if len(lifters) != len(keypoints):
+            raise LifterError(f"{len(lifters)} streams but {len(keypoints)} frames of keypoints")
+        cached = [i for i, lf in enumerate(lifters) if lf._causal is not None]
+        if len(cached) < 2:
+            cached = []
+        out: list[np.ndarray | None] = [None] * len(lifters)
+        if cached:
+            for i in cached:
+                lifters[i].t += 1
+            poses = push_many([lifters[i]._causal for i in cached],
+                              clean_keypoints(np.stack([np.asarray(keypoints[i]) for i in cached])))
+            for i, pose in zip(cached, poses, strict=True):
+                out[i] = pose
+        for i in sorted(set(range(len(lifters))) - set(cached)):
+            out[i] = lifters[i].push(keypoints[i])
+        return out
+
     def flush(self) -> list[np.ndarray]:
         """Poses of the last ``lookahead`` frames (their future never came: the newest frame is repeated)."""
         out = []
