@@ -76,3 +76,16 @@ def test_the_object_estimators_warm_up_calls_every_kernel(tmp_path: Path) -> Non
         print(json.dumps({{"seconds": seconds, "left": uncompiled(("hdt_service.perception.objects",))}}))
     """, tmp_path / "numba")
     assert got["left"] == [], got
+
+
+def test_a_warm_up_leaves_the_controller_and_the_limit_as_new() -> None:
+    from hdt_service.planning.factory import make_controller, warm_up
+    from hdt_service.planning.ssm import SeparationLimit, SSMConfig
+    from hdt_service.sim.env import EnvConfig
+    from hdt_service.sim.robot import load_ur3
+
+    ctrl = make_controller("mpc", "pick_place", EnvConfig())
+    limit = SeparationLimit(SSMConfig(), 0.002, 0.02, 0.01, load_ur3())
+    assert warm_up(ctrl, "pick_place", EnvConfig(), steps=15, limit=limit) > 0
+    assert not limit._speeds  # the erratic worker's speeds are not held into what comes next
+    assert ctrl._warm is None  # the MPC's warm start belongs to no episode

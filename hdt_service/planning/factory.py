@@ -108,5 +108,6 @@ def warm_up(controller: Controller, task: str, env_config: EnvConfig | None = No
     finally:
         env.close()
     controller.reset(0)
+    if limit is not None:  # the simulated worker's speeds must not be held into the live stream
+        limit.forget()
     return time.perf_counter() - t0
-

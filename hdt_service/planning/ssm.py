@@ -197,6 +197,10 @@ class SeparationLimit:
     robot: UR3 | None = None
     _speeds: deque = field(default_factory=deque, init=False, repr=False)  # (t_s, fastest joint, capsules)
 
+    def forget(self) -> None:
+        """Forget the held speeds (see :meth:`_held`): a new episode, or the end of a warm-up."""
+        self._speeds.clear()
+
     def _held(self, state: HRCState) -> HRCState:
         """``state`` with its tracked speeds raised to the fastest of the last ``speed_hold_s`` (see SSMConfig).
 
@@ -425,6 +429,7 @@ class Limited:
 
     def reset(self, seed: int | None = None) -> None:
         self.controller.reset(seed)
+        self.limit.forget()
         self.last = None
 
     def act(self, state: HRCState) -> Action:
