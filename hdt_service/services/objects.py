@@ -28,9 +28,12 @@ rendering); an object never seen, or whose update scored below ``lost_score``, g
 estimation (plane removal and clustering, viewpoint retrieval, in-plane rotation, verification,
 ICP). With a ``region``, both see only the depth pixels whose world point lies in it, and a pose
 centred outside it counts as lost (a worker's hand or a robot link is not taken for the object).
-Every published :class:`~hdt_service.twin.schema.ObjectPose` is in the world frame with the
-estimator's verified agreement as ``confidence``; a pose under ``min_confidence`` is not published
-(the object is counted as lost).
+Before the service declares itself up, each estimator runs once on a render of its own model
+(:meth:`~hdt_service.perception.objects.estimate.Estimator.warm_up`): on a fresh install numba
+compiles then, not on the first live frames. Every published
+:class:`~hdt_service.twin.schema.ObjectPose` is in the world frame with the estimator's verified
+agreement as ``confidence``; a pose under ``min_confidence`` is not published (the object is
+counted as lost).
 """
 
 from __future__ import annotations
