@@ -45,7 +45,8 @@ USER hdt
 VOLUME ["/data"]
 # Healthy while the service's liveliness token hdt/<cell>/alive/<HDT_SERVICE> is on the bus (the API: its
 # /readyz answers 200). Compose sets HDT_SERVICE per container.
-HEALTHCHECK --interval=10s --timeout=8s --start-period=60s --retries=3 \
+# The start period covers a new container's first start: numba compiles, codebooks are built (docs/deployment.md).
+HEALTHCHECK --interval=10s --timeout=8s --start-period=180s --retries=3 \
     CMD hdt health "$HDT_SERVICE"
 ENTRYPOINT ["hdt"]
 CMD ["--help"]

@@ -33,7 +33,9 @@ x-hdt: &hdt
     interval: 10s
     timeout: 8s
     retries: 3
-    start_period: 60s
+    # a new container compiles its numba kernels and builds its object codebooks before it is up
+    # (docs/deployment.md: 74 s for the whole demo from empty caches on a 2-core machine)
+    start_period: 180s
 
 services:
   zenoh:
