@@ -39,6 +39,14 @@ def mlp() -> Lifter:
     return load_lifter("mlp")
 
 
+@pytest.fixture(scope="module")
+def default_lifter() -> Lifter:
+    """The lifter perception runs by default (``ac-hpe``, causal stream)."""
+    from hdt_service.perception.lifter.registry import load_lifter
+
+    return load_lifter()
+
+
 def _person_px(x_m: float, y_m: float = 0.0) -> np.ndarray:
     """``(17, 3)`` pixels + confidence 1 of a standing person at world (x, y) seen by ``CAM``."""
     world = standing_skeleton(stand_xy=np.array([x_m, y_m]))
@@ -254,7 +262,10 @@ def _look_at(cam_id: str, eye, target):
                   translation=eye)  # fmt: skip
 
 
-def test_the_sim_source_is_the_simulated_worker_seen_through_the_detector_model(mlp) -> None:
+def test_the_sim_source_is_the_simulated_worker_seen_through_the_detector_model(default_lifter) -> None:
+    # The default lifter: this view (f = 600 px at 3 m, a quarter of the joints dropped or unsure) is far
+    # from the baselines' training. Median pelvis x (the worker stands at 0.55 m): the MLP of 2026-12-24
+    # 1.75 m, the MLP before it 0.36 m (with a 1.6 m thigh: close by luck), ac-hpe 0.58 m (models/mlp.md).
     from hdt_service.services.perception import build_source
 
     cam = _look_at("front", [3.5, 0.0, 1.4], [0.55, 0.0, 1.0])  # the env's worker stands at x = 0.55 m
@@ -266,7 +277,7 @@ def test_the_sim_source_is_the_simulated_worker_seen_through_the_detector_model(
     with Bus(hub_settings(port), service="test", hub=True) as hub, Bus(settings, service="perception") as bus:
         assert hub.wait_connected(10)
         got = _Collector(hub)
-        svc = PerceptionService(settings, bus, lifter=mlp, cameras={cam.id: cam}, source=source)
+        svc = PerceptionService(settings, bus, lifter=default_lifter, cameras={cam.id: cam}, source=source)
         time.sleep(0.5)
         stop = threading.Event()
         runner = threading.Thread(target=svc.run, args=(stop,), daemon=True)
@@ -278,7 +289,7 @@ def test_the_sim_source_is_the_simulated_worker_seen_through_the_detector_model(
     assert not runner.is_alive()
     worker = max(got.skeletons.values(), key=len)
     pelvis = np.array([m.joints[0] for m in worker])
-    assert np.median(np.linalg.norm(pelvis[:, :2] - [0.55, 0.0], axis=1)) < 0.5  # placed where the worker stands
+    assert np.median(np.linalg.norm(pelvis[:, :2] - [0.55, 0.0], axis=1)) < 0.25  # placed where the worker stands
     assert svc.stats()["detections"] > svc.stats()["frames"] * 0.9
 
 
