@@ -84,9 +84,9 @@ def warm_up(controller: Controller, task: str, env_config: EnvConfig | None = No
 
     Returns the seconds it took. The compiled kernels (numba, ``cache=True``) compile on their first
     call and are cached on disk after that; on a fresh install (a new container, a clean clone) the
-    MPC's first decision took 20 s. A live service calls this before it declares itself up, so
-    its first decision on the bus is not the one that compiles. The ``erratic`` worker comes close
-    within the first steps, which reaches the separation constraints' kernels too.
+    planner's first decision (the switcher: MPC and PPO) took 20 s. A live service calls this before it
+    declares itself up, so its first decision on the bus is not the one that compiles. The ``erratic``
+    worker comes close within the first steps, which reaches the separation constraints' kernels too.
     """
     import time
 
@@ -105,9 +105,9 @@ def warm_up(controller: Controller, task: str, env_config: EnvConfig | None = No
             if terminated or truncated:
                 env.reset(seed=seed + 1)
                 controller.reset(seed)
-    finally:
+    finally:  # also after a failing controller: nothing of the simulated episode is carried into live use
         env.close()
-    controller.reset(0)
-    if limit is not None:  # the simulated worker's speeds must not be held into the live stream
-        limit.forget()
+        controller.reset(0)
+        if limit is not None:  # the simulated worker's speeds must not be held into the live stream
+            limit.forget()
     return time.perf_counter() - t0

@@ -46,6 +46,7 @@ from pydantic import BaseModel, Field
 
 from hdt_service.config import Settings
 from hdt_service.services.base import serve
+from hdt_service.services.objects_scene import estimated_scene, object_stale_s
 from hdt_service.sim.robot import ARM_LINKS
 from hdt_service.sim.tasks import STAGES
 from hdt_service.twin import schema as s
@@ -148,8 +149,6 @@ class SimTwin:
         self.commands_received = 0
         self._rejections_logged = 0.0
         self._t0 = time.monotonic()
-        from hdt_service.services.objects_scene import object_stale_s
-
         self._object_stale_s = object_stale_s(settings)
         k = bus.keys
         self._state_pub = bus.publisher(k.robot_state)
@@ -296,8 +295,6 @@ class SimTwin:
             plane_z=ob.plane_z, board_y=float(self.board.y), board_velocity=float(self.board.velocity),
             contacts=tuple(sorted({_contact_name(c) for c in self.contacts}))[:64])
         if self.cfg.objects == "estimated":
-            from hdt_service.services.objects_scene import estimated_scene
-
             with self._lock:
                 poses = dict(self._in.poses)
             msg = estimated_scene(msg, poses, msg.t_ns, self._object_stale_s)

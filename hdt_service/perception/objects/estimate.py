@@ -313,8 +313,8 @@ class Estimator:
         """Run every compiled kernel once on a render of the model itself; the seconds it took.
 
         numba compiles the renderer, ICP and point-pair kernels on their first call (cached on disk
-        after that); on a fresh install that first call took 3 s for tracking and 14 s for the first
-        occluded estimate. A live service calls this before it declares itself up. The synthetic
+        after that); on a fresh install the service's first frame took 2.7 s and a later full estimate
+        (the point-pair kernels) 14 s. A live service calls this before it declares itself up. The synthetic
         frame is the model 0.5 m in front of a 160 x 120 camera, a third of its pixels hidden; the
         point-pair path runs whatever that pose scores.
         """
