@@ -103,8 +103,8 @@ def test_the_simtwin_with_objects_estimated_publishes_the_estimate_and_keeps_its
             node.subscribe(node.keys.scene, lambda d: scenes.append(d.message), expected=s.SceneState)
             assert node.wait_connected(10)
             cube = sim.task.obj.copy()
-            sim.tick(0.02)
-            assert wait_for(lambda: scenes, 5)
+            # tick until the first scene arrives: the router may learn of the subscription after the first put
+            assert wait_for(lambda: (sim.tick(0.02), scenes)[1], 5)
             assert scenes[-1].target is None  # no estimate yet: no target
             import time
 
