@@ -172,13 +172,15 @@ def test_with_depth_the_root_distance_comes_from_the_depth_images(tmp_path, mlp)
     frames = [_person_px(0.0)[None] for _ in range(5)]
     depth_dir = tmp_path / "depth"
     depth_dir.mkdir()
-    for i in range(5):  # a flat surface 3 m from the camera, the camera's resolution
-        np.save(depth_dir / f"{i:012d}.npy", np.full((CAM.res_h, CAM.res_w), 3.0, dtype=np.float32))
+    for i in range(5):  # a flat surface 3-3.8 m from the camera (each frame its own), the camera's resolution
+        np.save(depth_dir / f"{i:012d}.npy", np.full((CAM.res_h, CAM.res_w), 3.0 + 0.2 * i, dtype=np.float32))
     svc, got = _serve_source(tmp_path, mlp, frames, depth_dir=depth_dir)
     assert svc.stats()["placed_by_depth"] == 5
-    for m in got.skeletons["0"]:
+    assert sorted(m.frame_index for m in got.skeletons["0"]) == [0, 1, 2, 3, 4]
+    for m in got.skeletons["0"]:  # each frame placed by its own image (the images are read ahead of their frames)
         root_cam = CAM.world_to_camera(np.asarray(m.joints[0]))
-        assert 3.0 < root_cam[2] < 3.4  # behind the measured surface by a body's half depth
+        surface = 3.0 + 0.2 * m.frame_index
+        assert surface < root_cam[2] < surface + 0.4  # behind the measured surface by a body's half depth
         np.testing.assert_allclose(CAM.project(root_cam), frames[0][0, 0, :2], atol=30)
 
 

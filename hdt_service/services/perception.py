@@ -294,7 +294,28 @@ class _Pending:
     keypoints: np.ndarray  # (17, 3) filled pixels + confidence
     missing: np.ndarray  # (17,) bool
     frame_index: int | None
-    depth: np.ndarray | None
+    depth: _FrameDepth | None
+
+
+class _FrameDepth:
+    """One source frame's depth image, shared by the tracks of the frame: :meth:`get` waits for the
+    read-ahead (or reads the file now) once, and counts a missing or bad file once per frame."""
+
+    def __init__(self, service: PerceptionService, pending: Future | None, frame: SourceFrame) -> None:
+        self._service, self._pending, self._frame = service, pending, frame
+        self._done, self._image = False, None
+
+    def get(self) -> np.ndarray | None:
+        """The image (``(H, W)`` metres, 0 = missing) or None (counted as ``no_depth`` / ``bad_depth``; lock held)."""
+        if not self._done:
+            svc = self._service
+            image, error = self._pending.result() if self._pending is not None else svc._read_depth(self._frame)
+            self._done, self._image, self._pending = True, image, None
+            if error is not None:
+                svc._refuse("bad_depth", error)
+            elif image is None:
+                svc.counts["no_depth"] += 1
+        return self._image
 
 
 @dataclass
@@ -460,18 +481,26 @@ class PerceptionService:
                 if pose is not None:
                     self._publish(track, cam, pose, st.pending.popleft())
 
-    def _read_ahead(self, source: FrameSource) -> Iterator[SourceFrame]:
-        """``source``'s frames; with ``--depth``, each frame's depth image starts loading as soon as the
-        frame is read, so its decoding (tens of ms for a large PNG) overlaps the wait for its time slot."""
+    def _read_ahead(self, source: FrameSource, ahead: int = 2) -> Iterator[SourceFrame]:
+        """``source``'s frames; with ``--depth``, each frame's depth image starts loading ``ahead`` frames
+        before the frame is handed out (a file source's frames are all there; a camera driver buffers
+        likewise), so its decoding (10-20 ms of CPU for a 1000 x 1000 PNG) runs beside the lifting of the
+        frames before it rather than in front of its own: read and lift in series would need more than
+        one 30 Hz frame period."""
         if self.depth is None:
             yield from source
             return
         from concurrent.futures import ThreadPoolExecutor
 
+        queued: deque[SourceFrame] = deque()
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="depth") as pool:
             for frame in source:
                 self._depth_ahead[frame.index] = pool.submit(self._read_depth, frame)
-                yield frame
+                queued.append(frame)
+                if len(queued) > ahead:
+                    yield queued.popleft()
+            while queued:
+                yield queued.popleft()
             self._depth_ahead.clear()
 
     def _read_depth(self, frame: SourceFrame) -> tuple[np.ndarray | None, str | None]:
@@ -481,15 +510,11 @@ class PerceptionService:
         except (OSError, ValueError) as e:  # DepthError is a ValueError: a bad depth file loses only its depth
             return None, str(e)
 
-    def _depth_for(self, frame: SourceFrame) -> np.ndarray | None:
-        """The frame's depth image (read ahead, or now); counts a missing or bad file (lock held)."""
+    def _depth_for(self, frame: SourceFrame) -> _FrameDepth:
+        """The frame's depth image, read ahead (or, for a frame not read ahead, read where it is first
+        needed): the lifter does not need it, only the placement of its poses does."""
         pending = self._depth_ahead.pop(frame.index, None)
-        depth, error = pending.result() if pending is not None else self._read_depth(frame)
-        if error is not None:
-            self._refuse("bad_depth", error)
-        elif depth is None:
-            self.counts["no_depth"] += 1
-        return depth
+        return _FrameDepth(self, pending, frame)
 
     def finish(self) -> None:
         """End every stream (the source is done), publishing the poses still owed."""
@@ -499,14 +524,14 @@ class PerceptionService:
 
     # -- per track --------------------------------------------------------
     def _push(self, track: str, cam: Camera, stream: _Stream, t_ns: int, keypoints: np.ndarray,
-              frame_index: int | None, depth: np.ndarray | None, publish_2d: bool = False) -> None:
+              frame_index: int | None, depth: _FrameDepth | None, publish_2d: bool = False) -> None:
         """Fill, mask and lift one frame of a track (lock held); publish what comes out."""
         pose = stream.lifter.push(self._prepare(track, cam, stream, t_ns, keypoints, frame_index, depth, publish_2d))
         if pose is not None:
             self._publish(track, cam, pose, stream.pending.popleft())
 
     def _prepare(self, track: str, cam: Camera, stream: _Stream, t_ns: int, keypoints: np.ndarray,
-                 frame_index: int | None, depth: np.ndarray | None, publish_2d: bool) -> np.ndarray:
+                 frame_index: int | None, depth: _FrameDepth | None, publish_2d: bool) -> np.ndarray:
         """Fill and mask one frame of a track and queue what its pose will need (lock held); the lifter's input."""
         filled = stream.filler.fill(t_ns, keypoints)
         self.counts["joints_held"] += int(filled.held.sum())
@@ -521,11 +546,12 @@ class PerceptionService:
     def _place(self, track: str, cam: Camera, pose: np.ndarray, e: _Pending) -> np.ndarray | None:
         """World joints ``(17, 3)`` of a lifted root-relative camera-frame ``pose``; None if refused."""
         px, conf = e.keypoints[:, :2], np.where(e.missing, 0.0, e.keypoints[:, 2])
-        if e.depth is not None:
+        depth = e.depth.get() if e.depth is not None else None
+        if depth is not None:
             from hdt_service.perception.depth import root_from_depth
 
             try:
-                root = root_from_depth(np.concatenate([px, conf[:, None]], axis=1), e.depth, cam, pose)
+                root = root_from_depth(np.concatenate([px, conf[:, None]], axis=1), depth, cam, pose)
             except ValueError as err:  # e.g. a depth image of another resolution: this frame falls back
                 self._refuse("bad_depth", f"track {track}: {err}")
                 root = None
