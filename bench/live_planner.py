@@ -31,6 +31,7 @@ instead of 10 Hz decisions spread over 5 ticks; task only).
 
 from __future__ import annotations
 
+import bisect
 import os
 import re
 import signal
@@ -137,8 +138,8 @@ class Worker:
             return self.sent[-1][0]
 
     def sent_since(self, t_ns: int) -> list[tuple[int, bool]]:
-        with self._lock:
-            return [x for x in self.sent if x[0] > t_ns]
+        with self._lock:  # a bisection: a scan of minutes of sends would hold the GIL against the timed threads
+            return self.sent[bisect.bisect_right(self.sent, (t_ns, True)) :]
 
     def close(self) -> None:
         self._stop.set()
@@ -151,9 +152,12 @@ class Observer:
     def __init__(self, bus: Bus) -> None:
         self.lock = threading.Lock()
         self.commands: list[tuple[int, str]] = []
+        self.command_t: dict[bool, list[int]] = {True: [], False: []}  # receive times of stop / moving commands
+        self.command_sent: dict[int, int] = {}  # a command's receive time -> its t_ns
         self.plans: list[int] = []
         self.progress: list[tuple[int, str, str]] = []  # (receive ns, task id, event)
         self.safety: list[tuple[int, bool, float | None, str]] = []
+        self.stop_kind_at: dict[int, str] = {}  # a stop's safety message t_ns -> its reason's kind
         self.state: s.RobotState | None = None
         self.bus = bus
         k = bus.keys
@@ -167,10 +171,14 @@ class Observer:
         m = d.message
         with self.lock:
             self.safety.append((d.t_recv_ns, m.protective_stop, m.d_rh, stop_kind(m.reason)))
+            if m.protective_stop:  # a pass's command and safety message carry the same t_ns
+                self.stop_kind_at[m.t_ns] = stop_kind(m.reason)
 
     def _on_command(self, d) -> None:
         with self.lock:
             self.commands.append((d.t_recv_ns, d.message.mode))
+            self.command_t[d.message.mode == "stop"].append(d.t_recv_ns)
+            self.command_sent[d.t_recv_ns] = d.message.t_ns
 
     def _on_plan(self, d) -> None:
         with self.lock:
@@ -186,14 +194,39 @@ class Observer:
     def reset(self) -> None:
         with self.lock:
             self.commands, self.plans, self.progress, self.safety, self.state = [], [], [], [], None
+            self.command_t, self.command_sent, self.stop_kind_at = {True: [], False: []}, {}, {}
 
     def moving(self) -> bool:
         with self.lock:
             return bool(self.commands) and self.commands[-1][1] != "stop"
 
     def first_command(self, after_ns: int, stop: bool) -> int | None:
+        """The receive time of the first stop (or moving) command received after ``after_ns``, or None.
+
+        A bisection of the receive times (one subscription's, in arrival order): the phases poll this
+        every 10 ms, and a scan of minutes of commands would hold the GIL for milliseconds against this
+        process's own Zenoh callbacks, delaying the receive stamps it measures."""
         with self.lock:
-            return next((t for t, m in self.commands if t > after_ns and (m == "stop") == stop), None)
+            times = self.command_t[stop]
+            i = bisect.bisect_right(times, after_ns)
+            return times[i] if i < len(times) else None
+
+    def first_stop_for(self, after_ns: int, kind: str) -> int | None:
+        """The receive time of the first stop command received after ``after_ns`` whose pass gave the stop
+        reason ``kind`` (:func:`stop_kind`); None if none has arrived (or its safety message has not yet)."""
+        with self.lock:
+            times = self.command_t[True]
+            for t in times[bisect.bisect_right(times, after_ns) :]:
+                k = self.stop_kind_at.get(self.command_sent[t])
+                if k == kind:
+                    return t
+            return None
+
+    def moving_at(self, t_ns: int) -> bool:
+        """Whether the last command received before ``t_ns`` was a moving one."""
+        with self.lock:
+            i = bisect.bisect_left(self.commands, (t_ns, ""))
+            return i > 0 and self.commands[i - 1][1] != "stop"
 
     def plans_between(self, t0: int, t1: int) -> np.ndarray:
         with self.lock:
@@ -276,8 +309,12 @@ def task_phase(svc: Services, watcher, obs: Observer, seeds: range, timeout_s: f
 
 
 def latency_phase(worker: Worker, obs: Observer, n: int) -> dict[str, Any]:
-    """``n`` onsets: moving robot, one skeleton with the hand at the tool, the first stop command after it."""
-    lat, missed = [], 0
+    """``n`` onsets: moving robot, one skeleton with the hand at the tool, the first stop command after it.
+
+    Only onsets at which the robot was moving count: if the last command before the skeleton was a stop
+    (the separation limit holding the arm near the standing worker), the next stop says nothing about the
+    reaction to this skeleton (``already_stopped``)."""
+    lat, missed, already = [], 0, 0
     for _ in range(n):
         if not wait_for(obs.moving, 5):
             missed += 1
@@ -293,13 +330,22 @@ def latency_phase(worker: Worker, obs: Observer, n: int) -> dict[str, Any]:
         if not wait_for(lambda t=t_near: obs.first_command(t, stop=True) is not None, 1):
             missed += 1
             continue
+        if not obs.moving_at(t_near):
+            already += 1
+            continue
         lat.append((obs.first_command(t_near, stop=True) - t_near) / 1e6)
-    return {"samples": len(lat), "missed": missed, **_percentiles(np.array(lat)), "raw_ms": [round(v, 3) for v in lat]}
+    return {"samples": len(lat), "missed": missed, "already_stopped": already, **_percentiles(np.array(lat)),
+            "raw_ms": [round(v, 3) for v in lat]}
 
 
 def staleness_phase(worker: Worker, obs: Observer, n: int) -> dict[str, Any]:
-    """``n`` trials: the worker goes quiet until the stop command, then comes back until the robot moves."""
-    stale, resume, missed = [], [], 0
+    """``n`` trials: the worker goes quiet until the stop command, then comes back until the robot moves.
+
+    The stop timed is the first one whose pass gave "worker stale" as its reason (a separation-limit stop
+    near the standing worker in between is not the answer to staleness); the resume is timed from the
+    first skeleton sent after the worker came back (``moved_early``: a moving command before it, which
+    would be the planner moving on stale data, is counted, never skipped)."""
+    stale, resume, missed, early = [], [], 0, 0
     for _ in range(n):
         if not wait_for(obs.moving, 5):
             missed += 1
@@ -309,18 +355,21 @@ def staleness_phase(worker: Worker, obs: Observer, n: int) -> dict[str, Any]:
         worker.paused.set()
         time.sleep(0.002)
         last = worker.last_sent_ns()
-        if not wait_for(lambda t=last: obs.first_command(t, stop=True) is not None, 2):
+        if not wait_for(lambda t=last: obs.first_stop_for(t, "worker stale") is not None, 2):
             missed += 1
             worker.paused.clear()
             continue
-        stale.append((obs.first_command(last, stop=True) - (last + int(STALE_AFTER_S * NS))) / 1e6)
+        stale.append((obs.first_stop_for(last, "worker stale") - (last + int(STALE_AFTER_S * NS))) / 1e6)
         time.sleep(0.05)
         back = time.time_ns()
         worker.paused.clear()
         if wait_for(lambda t=back: obs.first_command(t, stop=False) is not None, 2):
-            fresh = worker.sent_since(back)[0][0]
-            resume.append((obs.first_command(back, stop=False) - fresh) / 1e6)
-    return {"samples": len(stale), "missed": missed, **_percentiles(np.array(stale)),
+            moved, sent = obs.first_command(back, stop=False), worker.sent_since(back)
+            if not sent or sent[0][0] > moved:
+                early += 1
+                continue
+            resume.append((moved - sent[0][0]) / 1e6)
+    return {"samples": len(stale), "missed": missed, "moved_early": early, **_percentiles(np.array(stale)),
             "resume_p50_ms": float(np.median(resume)) if resume else float("nan"),
             "resume_max_ms": float(np.max(resume)) if resume else float("nan"),
             "raw_ms": [round(v, 3) for v in stale], "resume_raw_ms": [round(v, 3) for v in resume]}
@@ -429,12 +478,14 @@ def report(results: list[dict[str, Any]], perception: bool, perception_status: l
         if "latency" in r:
             lat = r["latency"]
             rows_lat.append({"config": r["config"], "samples": lat["samples"], "missed": lat["missed"],
+                             "already stopped": lat["already_stopped"],
                              "p50 ms": lat["p50_ms"], "p90 ms": lat["p90_ms"], "p99 ms": lat["p99_ms"],
                              "max ms": lat["max_ms"],
                              "p99 / target": lat["p99_ms"] / TARGET_P99_MS})
         if "staleness" in r:
             st = r["staleness"]
             rows_stale.append({"config": r["config"], "trials": st["samples"], "missed": st["missed"],
+                               "moved before a fresh skeleton": st["moved_early"],
                                "p50 ms": st["p50_ms"], "p90 ms": st["p90_ms"], "p99 ms": st["p99_ms"],
                                "max ms": st["max_ms"],
                                "max / target": st["max_ms"] / TARGET_STALE_MS, "resume p50 ms": st["resume_p50_ms"],
@@ -454,11 +505,15 @@ def report(results: list[dict[str, Any]], perception: bool, perception_status: l
         markdown_table(rows_rate),
         "## Skeleton-to-command latency\n",
         "A skeleton with the worker's hand at the tool, sent while the robot may move: its `t_ns` to the receive time "
-        "of the first `stop` command (the separation limit's answer to it).\n",
+        "of the first `stop` command (the separation limit's answer to it). `already stopped`: onsets at which the "
+        "last command before the skeleton was a stop (the arm held near the standing worker), left out: the next "
+        "stop would not be the answer to this skeleton.\n",
         markdown_table(rows_lat),
         "## Staleness to protective stop\n",
         f"The worker goes quiet: the last skeleton's `t_ns` + {STALE_AFTER_S:g} s to the receive time of the first "
-        "`stop` command; then resume: the first fresh skeleton to the first moving command.\n",
+        "`stop` command whose pass names the stale worker as its reason (a separation-limit stop in between is "
+        "not the answer to staleness); then resume: the first fresh skeleton to the first moving command "
+        "(`moved before a fresh skeleton`: moving commands before any fresh skeleton, a failure if not 0).\n",
         markdown_table(rows_stale),
         "## Reading the numbers\n",
         *reading(results),
