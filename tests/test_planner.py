@@ -369,6 +369,42 @@ def test_a_stale_skeleton_puts_a_stop_on_the_bus_within_100_ms_and_the_planner_r
         assert wait_for(lambda: _moving(commands), 2)
 
 
+def test_a_loop_that_fails_puts_a_last_stop_on_the_bus(robot) -> None:
+    port = free_tcp_port()
+    hub = Bus(hub_settings(port), service="hub", hub=True)
+    cell = FakeCell(hub, robot)
+    settings = node_settings(port).extend(PlannerSettings, planner=PlannerConfig(controller="mpc"))
+    node = Bus(settings, service="planner")
+    planner = Planner(settings, node, controller=Constant([-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    commands: list[tuple[int, s.RobotCommand]] = []
+    hub.subscribe(hub.keys.robot_command, lambda d: commands.append((d.t_recv_ns, d.message)), expected=s.RobotCommand)
+    failed: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            planner.run(threading.Event())
+        except RuntimeError as e:
+            failed.append(e)
+
+    runner = threading.Thread(target=run)
+    runner.start()
+    try:
+        assert wait_for(lambda: _moving(commands), 10)
+
+        def broken(*_a, **_k) -> None:
+            raise RuntimeError("plan publisher gone")
+
+        planner._publish_plan = broken  # the next tick fails after it has commanded a move
+        runner.join(10)
+        assert failed and "plan publisher gone" in str(failed[0])
+        assert wait_for(lambda: commands[-1][1].mode == "stop", 2)  # held now, not at the robot's watchdog
+    finally:
+        runner.join(10)
+        cell.close()
+        node.close()
+        hub.close()
+
+
 def test_a_missing_robot_state_stops_the_robot_and_fresh_state_resumes_it(live) -> None:
     _hub, cell, planner, commands, _port = live
     assert wait_for(lambda: _moving(commands), 10)

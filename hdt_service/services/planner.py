@@ -411,30 +411,32 @@ class Planner:
         period = 1.0 / cfg.rate_hz
         next_tick = time.monotonic()
         next_status = next_tick + cfg.status_interval_s
-        while not stop.is_set():
-            now = time.monotonic()
-            if now >= next_tick:
-                self.step(tick=True)
-                next_tick += period
-                if time.monotonic() - next_tick > 1.0:  # fell far behind (machine busy): do not catch up
-                    next_tick = time.monotonic()
-                if now >= next_status:
-                    next_status = now + cfg.status_interval_s
-                    log.info(self.status_line())
-                continue
-            wait = next_tick - now
-            deadline = self._deadline_ns
-            if deadline is not None:
-                wait = min(wait, max((deadline - time.time_ns()) / NS, 0.0) + 0.0005)
-            woke = self._wake.wait(wait)
-            if woke:
-                self._wake.clear()
-            if stop.is_set():
-                break
-            stale_now = deadline is not None and time.time_ns() > deadline
-            if (woke or stale_now) and time.monotonic() < next_tick:
-                self.step(tick=False, skeleton=woke)
-        self._final_stop()
+        try:
+            while not stop.is_set():
+                now = time.monotonic()
+                if now >= next_tick:
+                    self.step(tick=True)
+                    next_tick += period
+                    if time.monotonic() - next_tick > 1.0:  # fell far behind (machine busy): do not catch up
+                        next_tick = time.monotonic()
+                    if now >= next_status:
+                        next_status = now + cfg.status_interval_s
+                        log.info(self.status_line())
+                    continue
+                wait = next_tick - now
+                deadline = self._deadline_ns
+                if deadline is not None:
+                    wait = min(wait, max((deadline - time.time_ns()) / NS, 0.0) + 0.0005)
+                woke = self._wake.wait(wait)
+                if woke:
+                    self._wake.clear()
+                if stop.is_set():
+                    break
+                stale_now = deadline is not None and time.time_ns() > deadline
+                if (woke or stale_now) and time.monotonic() < next_tick:
+                    self.step(tick=False, skeleton=woke)
+        finally:  # also when a pass fails: the robot holds now, not at its command watchdog
+            self._final_stop()
 
     def _final_stop(self) -> None:
         """A clean exit holds the robot at once (the robot side would stop only at its command watchdog)."""
