@@ -544,12 +544,13 @@ What the depth path costs per frame, on this machine (CPU time, `time.process_ti
 
 {markdown_table(dcost)}
 With `--depth` a frame costs the lifter's few ms plus these. The service reads only the rows of the
-frame's pelvis and hips (decompression stops after the last one; `DepthFrames.rows_for`). At 30 Hz a
-1000 x 1000 PNG read whole is {dcost[0]['CPU ms / frame'] * 30 / 1000:.2f} of a core, those rows
-{dcost[1]['CPU ms / frame'] * 30 / 1000:.2f}: where the machine cannot give the perception
-process that much (the load average is in the first table), the depth run falls behind, and its
-latency grows through the run to seconds. A camera driver hands the image over in memory, without the
-decode; `.npy` files cost what the fourth row says.
+frame's pelvis and hips (decompression stops after the last one; `DepthFrames.rows_for`), on a thread
+of its own, two frames ahead of the frame, and waits for the image only where the frame's poses are
+placed, after the lift: the decode runs beside the lifting of the frames before (read and lift in
+series had needed more than a 33 ms period, and the run fell behind). At 30 Hz a 1000 x 1000 PNG read
+whole is {dcost[0]['CPU ms / frame'] * 30 / 1000:.2f} of a core, those rows
+{dcost[1]['CPU ms / frame'] * 30 / 1000:.2f}. A camera driver hands the image over in memory, without
+the decode; `.npy` files cost what the fourth row says.
 
 Depth images are rendered from the true 3D (a body of spheres along the bones, a wall at 7 m, noise of
 sigma 0.0015 z^2 and 1 % holes; the docstring has the radii), 16-bit PNG millimetres, read by the
