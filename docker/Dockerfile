@@ -40,7 +40,12 @@ WORKDIR /opt/hdt
 ENV PATH=/opt/venv/bin:$PATH PYTHONUNBUFFERED=1 MUJOCO_GL=osmesa \
     HDT_MODELS_DIR=/opt/hdt/models HDT_DATA_DIR=/data HDT_API__DB=/data/api/hdt.db \
     HDT_ZENOH_MODE=client HDT_ZENOH_CONNECT=tcp/zenoh:7447 \
-    HDT_SERVICE=twin
+    HDT_SERVICE=twin \
+    NUMBA_CACHE_DIR=/opt/hdt/.cache/numba HDT_OBJECTS_CACHE=/opt/hdt/.cache/objects
+# The planner's and the object estimator's numba kernels compiled and the object codebooks built into the
+# image (hdt warm-up, about a minute): a new container then starts warm instead of compiling first. The
+# caches belong to the user, which numba needs to use them (and to add a kernel compiled for another CPU).
+RUN hdt warm-up && chown -R hdt:hdt /opt/hdt/.cache
 USER hdt
 VOLUME ["/data"]
 # Healthy while the service's liveliness token hdt/<cell>/alive/<HDT_SERVICE> is on the bus (the API: its

@@ -165,6 +165,10 @@ from hdt_service.services.up_cli import up as up_command  # noqa: E402
 app.command("up")(up_command)
 serve_app.command("router")(serve_router)
 app.command("health")(health_command)
+# warm-up:
+from hdt_service.services.warm_up_cli import warm_up_command  # noqa: E402
+
+app.command("warm-up")(warm_up_command)
 
 
 def main() -> None:

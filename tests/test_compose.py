@@ -186,4 +186,8 @@ def test_the_image_is_multi_stage_runs_as_a_user_has_a_health_check_and_takes_to
     users = [line.split()[1] for line in final.splitlines() if line.startswith("USER ")]
     assert users and users[-1] not in ("root", "0")
     assert "HEALTHCHECK" in final and "hdt health" in final
+    # the kernels and codebooks are built into the image, into caches the user owns, before USER switches
+    warm = final.index("RUN hdt warm-up")
+    assert warm < final.rindex("USER ") and "chown -R hdt:hdt /opt/hdt/.cache" in final[warm:].splitlines()[0]
+    assert "NUMBA_CACHE_DIR=/opt/hdt/.cache/numba" in final and "HDT_OBJECTS_CACHE=/opt/hdt/.cache/objects" in final
     assert "download.pytorch.org/whl/cpu" in text and "grep -E '^torch==' requirements.lock" in text

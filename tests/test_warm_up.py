@@ -89,3 +89,33 @@ def test_a_warm_up_leaves_the_controller_and_the_limit_as_new() -> None:
     assert warm_up(ctrl, "pick_place", EnvConfig(), steps=15, limit=limit) > 0
     assert not limit._speeds  # the erratic worker's speeds are not held into what comes next
     assert ctrl._warm is None  # the MPC's warm start belongs to no episode
+
+
+@pytest.mark.slow
+def test_hdt_warm_up_fills_the_caches_so_a_second_run_builds_nothing(tmp_path: Path) -> None:
+    env = {**os.environ, "HDT_OBJECTS_CACHE": str(tmp_path / "codebooks")}
+
+    def warm_up() -> subprocess.CompletedProcess:
+        res = subprocess.run([sys.executable, "-m", "hdt_service.cli", "warm-up"], env=env, capture_output=True,
+                             text=True, timeout=600)
+        assert res.returncode == 0, res.stderr[-3000:]
+        return res
+
+    first = warm_up()
+    assert "planner: controller switcher on pick_place" in first.stdout, first.stdout
+    # the simulated cell's board and cube, and the bundled demo's cube (the same mesh: one codebook)
+    assert "board, pick_cube" in first.stdout and "pose_data/demo/objects/objects.toml: pick_cube" in first.stdout
+    books = sorted(p.name for p in (tmp_path / "codebooks").glob("*.npz"))
+    assert len(books) == 2, books
+    stamps = {p: p.stat().st_mtime_ns for p in (tmp_path / "codebooks").glob("*.npz")}
+    warm_up()
+    assert {p: p.stat().st_mtime_ns for p in (tmp_path / "codebooks").glob("*.npz")} == stamps  # found, not rebuilt
+
+
+def test_hdt_warm_up_refuses_an_unknown_part_in_one_line() -> None:
+    from typer.testing import CliRunner
+
+    from hdt_service.cli import app
+
+    res = CliRunner().invoke(app, ["warm-up", "--services", "planner,perception"])
+    assert res.exit_code == 2 and "perception; choose from planner, objects" in res.output

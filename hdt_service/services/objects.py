@@ -61,7 +61,7 @@ from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus
 
 __all__ = ["CameraSpec", "ObjectSpec", "ObjectsConfig", "ObjectsFileError", "ObjectsService", "ObjectsSettings",
-           "load_objects_file", "run"]
+           "load_objects_file", "make_tracks", "run"]
 
 SERVICE = "objects"
 log = logging.getLogger(f"hdt.{SERVICE}")
@@ -118,6 +118,31 @@ class _Track:
     last_ms: float = 0.0
 
 
+def make_tracks(cfg: ObjectsConfig) -> tuple[list[_Track], CameraSpec | None]:
+    """One estimator per object of ``cfg.objects_file`` (its codebook from the cache, or built and cached),
+    each warmed up (:meth:`~hdt_service.perception.objects.estimate.Estimator.warm_up`); and the file's camera.
+
+    Raises:
+        ObjectsFileError: the objects file (or a mesh it names) is unusable.
+    """
+    from hdt_service.perception.objects.codebook import get_codebook
+    from hdt_service.perception.objects.encoder import load_encoder
+    from hdt_service.perception.objects.estimate import Estimator, EstimatorConfig
+    from hdt_service.perception.objects.model import load_mesh
+
+    specs, camera = load_objects_file(cfg.objects_file)
+    encoder = load_encoder(cfg.encoder)
+    tracks: list[_Track] = []
+    for spec in specs:
+        model = load_mesh(spec.mesh)
+        cb = get_codebook(model, encoder, cfg.views, progress=False)
+        est = Estimator(model, cb, encoder, EstimatorConfig(lost_score=cfg.lost_score), symmetric=spec.symmetric)
+        tracks.append(_Track(spec, est, model.name))
+        log.info("object %s: mesh %s (diameter %.3f m), codebook of %d views, %s descriptor; warmed up in "
+                 "%.1f s", spec.id, spec.mesh, model.diameter, len(cb), encoder.name, est.warm_up())
+    return tracks, camera
+
+
 class ObjectsService:
     """Estimates and publishes object poses from a depth source (see the module docstring)."""
 
@@ -125,25 +150,11 @@ class ObjectsService:
     hub: ClassVar[bool] = False
 
     def __init__(self, settings: ObjectsSettings, bus: Bus, source=None) -> None:
-        from hdt_service.perception.objects.codebook import get_codebook
-        from hdt_service.perception.objects.encoder import load_encoder
-        from hdt_service.perception.objects.estimate import Estimator, EstimatorConfig
-        from hdt_service.perception.objects.model import load_mesh
         from hdt_service.services.objects_sources import open_source
 
         self.cfg = settings.objects
         self.bus = bus
-        specs, camera = load_objects_file(self.cfg.objects_file)
-        encoder = load_encoder(self.cfg.encoder)
-        self.tracks: list[_Track] = []
-        for spec in specs:
-            model = load_mesh(spec.mesh)
-            cb = get_codebook(model, encoder, self.cfg.views, progress=False)
-            est = Estimator(model, cb, encoder, EstimatorConfig(lost_score=self.cfg.lost_score),
-                            symmetric=spec.symmetric)
-            self.tracks.append(_Track(spec, est, model.name))
-            log.info("object %s: mesh %s (diameter %.3f m), codebook of %d views, %s descriptor; warmed up in "
-                     "%.1f s", spec.id, spec.mesh, model.diameter, len(cb), encoder.name, est.warm_up())
+        self.tracks, camera = make_tracks(self.cfg)
         self.source = source or open_source(self.cfg.source, bus, camera, self.cfg.rate_hz, self.cfg.loop)
         self.frames = 0
         self.masked_pixels = 0

@@ -139,6 +139,17 @@ def decision_env(cfg: PlannerConfig):
     return replace(base, control_hz=cfg.decision_hz, beta_pos_m=base.beta_pos_m * f, beta_rot_rad=base.beta_rot_rad * f)
 
 
+def tick_limit(cfg: PlannerConfig, robot):
+    """``((metres, radians) per tick at full scale, the separation limit)`` of a planner ticking at
+    ``cfg.rate_hz``: the env's TCP speed (beta x control rate) spread over the ticks, the limit on that period."""
+    from hdt_service.planning.ssm import SeparationLimit, SSMConfig
+    from hdt_service.sim.env import EnvConfig
+
+    env = EnvConfig()
+    beta = (env.beta_pos_m * env.control_hz / cfg.rate_hz, env.beta_rot_rad * env.control_hz / cfg.rate_hz)
+    return beta, SeparationLimit(SSMConfig(), beta[0], 1.0 / cfg.rate_hz, beta[1], robot)
+
+
 def plan_controller(name: str) -> str:
     """The plan's controller literal of a controller name (``switcher:ppo`` -> ``ppo``; others ``geometric``)."""
     side = name.rsplit(":", 1)[-1]
@@ -177,8 +188,6 @@ class Planner:
 
     def __init__(self, settings: Settings, bus: Bus, controller=None) -> None:
         from hdt_service.planning.factory import make_controller
-        from hdt_service.planning.ssm import SeparationLimit, SSMConfig
-        from hdt_service.sim.env import EnvConfig
         from hdt_service.sim.robot import load_ur3
 
         self.settings = settings
@@ -188,9 +197,7 @@ class Planner:
         self.controller = controller or make_controller(cfg.controller, cfg.task, self.env, policy=cfg.policy,
                                                         hybrid_policy=cfg.hybrid_policy)
         self.robot = load_ur3()
-        speed = EnvConfig().beta_pos_m * EnvConfig().control_hz, EnvConfig().beta_rot_rad * EnvConfig().control_hz
-        self.beta_tick = (speed[0] / cfg.rate_hz, speed[1] / cfg.rate_hz)  # metres, radians per tick at full scale
-        self.limit = SeparationLimit(SSMConfig(), self.beta_tick[0], 1.0 / cfg.rate_hz, self.beta_tick[1], self.robot)
+        self.beta_tick, self.limit = tick_limit(cfg, self.robot)
         self.limits = Limits(cfg.robot_stale_s, tuple(cfg.watch))
         self._object_stale_s = object_stale_s(settings)
         if cfg.warm_up:  # compile the kernels now, not in the first live decision
