@@ -49,7 +49,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
-from typing import ClassVar, Literal
+from typing import TYPE_CHECKING, ClassVar, Literal
 
 import numpy as np
 from pydantic import BaseModel, Field, model_validator
@@ -61,6 +61,10 @@ from hdt_service.services.planner_state import NS, Assessment, Limits, WorkerTra
 from hdt_service.services.planner_task import Event, TaskTracker
 from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus, Delivery
+
+if TYPE_CHECKING:
+    from hdt_service.planning.ssm import SeparationLimit
+    from hdt_service.sim.robot import UR3
 
 SERVICE = "planner"
 log = logging.getLogger(f"hdt.{SERVICE}")
@@ -139,7 +143,7 @@ def decision_env(cfg: PlannerConfig):
     return replace(base, control_hz=cfg.decision_hz, beta_pos_m=base.beta_pos_m * f, beta_rot_rad=base.beta_rot_rad * f)
 
 
-def tick_limit(cfg: PlannerConfig, robot):
+def tick_limit(cfg: PlannerConfig, robot: UR3) -> tuple[tuple[float, float], SeparationLimit]:
     """``((metres, radians) per tick at full scale, the separation limit)`` of a planner ticking at
     ``cfg.rate_hz``: the env's TCP speed (beta x control rate) spread over the ticks, the limit on that period."""
     from hdt_service.planning.ssm import SeparationLimit, SSMConfig
