@@ -464,7 +464,9 @@ def test_a_failing_controller_is_a_protective_stop_not_the_end_of_the_loop(live)
     assert wait_for(lambda: _moving(commands), 10)  # idle: no decisions yet
     hub.publisher(hub.keys.task("t1")).put(_task())
     assert wait_for(lambda: safety and "solver exploded" in safety[-1].reason, 10)
-    assert commands[-1][1].mode == "stop"
+    # the pass's command went out before its safety message, but on another key: its own subscription
+    # thread may hand it over a moment after the safety message's
+    assert wait_for(lambda: commands[-1][1].mode == "stop", 2)
     planner.controller.failing = False
     assert wait_for(lambda: commands[-1][1].controller == "mpc" and _moving(commands), 5)
 
