@@ -149,3 +149,8 @@ def test_several_streams_pushed_together_give_each_streams_own_poses() -> None:
             np.testing.assert_allclose(g, w, atol=1e-6)
     with pytest.raises(LifterError, match="2 streams but 3"):
         push_many(together[:2], kp[0])
+    # a malformed frame is refused before any stream counts it: the next frame is still frame t
+    counts = [m.t for m in mixed]
+    with pytest.raises(LifterError, match="keypoints must be"):
+        StreamingLifter.push_many(mixed, [kp[0, 0], kp[0, 1, :, :1], kp[0, 2]])
+    assert [m.t for m in mixed] == counts

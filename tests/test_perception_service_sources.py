@@ -130,6 +130,25 @@ def test_two_people_get_two_tracks_and_one_who_leaves_comes_back_as_a_new_track(
     assert svc.stats()["tracks_ended"] == 1
 
 
+def test_a_frame_whose_lift_fails_costs_only_that_frame(tmp_path, mlp, monkeypatch) -> None:
+    from hdt_service.perception.lifter.streaming import StreamingLifter
+
+    push_many, calls = StreamingLifter.push_many, []
+
+    def failing_once(lifters, keypoints):
+        calls.append(len(calls))
+        if len(calls) == 4:  # the fourth frame
+            raise RuntimeError("lifter failed")
+        return push_many(lifters, keypoints)
+
+    monkeypatch.setattr(StreamingLifter, "push_many", staticmethod(failing_once))
+    frames = [np.stack([_person_px(-0.8), _person_px(0.8)]) for _ in range(8)]
+    svc, got = _serve_source(tmp_path, mlp, frames)
+    assert svc.stats()["frame_errors"] == 1
+    for track in ("0", "1"):  # every later pose carries its own frame, not the failed one's
+        assert sorted(m.frame_index for m in got.skeletons[track]) == [0, 1, 2, 4, 5, 6, 7]
+
+
 def test_frames_out_of_order_or_with_a_repeated_time_are_refused_and_counted(tmp_path, mlp) -> None:
     p = _person_px(0.0)[None]
     write_openpose_folder(tmp_path, [p])

@@ -476,7 +476,12 @@ class PerceptionService:
             tracks = [(tr.id, self._stream(tr.id, frame.camera)) for tr, _ in upd.matched]
             frames = [self._prepare(track, cam, st, t_ns, det, frame.index, depth, publish_2d=True)
                       for (track, st), (_, det) in zip(tracks, upd.matched, strict=True)]  # fmt: skip
-            poses = StreamingLifter.push_many([st.lifter for _, st in tracks], frames)
+            try:
+                poses = StreamingLifter.push_many([st.lifter for _, st in tracks], frames)
+            except Exception:  # no pose for this frame: its queued entries go, or each later pose would get
+                for _, st in tracks:  # the entry of the frame before its own (time, 2D, depth)
+                    st.pending.pop()
+                raise
             for (track, st), pose in zip(tracks, poses, strict=True):
                 if pose is not None:
                     self._publish(track, cam, pose, st.pending.popleft())

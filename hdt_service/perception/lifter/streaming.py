@@ -117,11 +117,11 @@ class StreamingLifter:
             cached = []
         out: list[np.ndarray | None] = [None] * len(lifters)
         if cached:
-            for i in cached:
-                lifters[i].t += 1
-            poses = push_many([lifters[i]._causal for i in cached],
-                              clean_keypoints(np.stack([np.asarray(keypoints[i]) for i in cached])))
+            # each frame checked before any stream counts it (a malformed one: a LifterError, nothing counted)
+            kps = np.stack([clean_keypoints(np.asarray(keypoints[i])[None])[0] for i in cached])
+            poses = push_many([lifters[i]._causal for i in cached], kps)
             for i, pose in zip(cached, poses, strict=True):
+                lifters[i].t += 1
                 out[i] = pose
         for i in sorted(set(range(len(lifters))) - set(cached)):
             out[i] = lifters[i].push(keypoints[i])
