@@ -84,6 +84,29 @@ def test_a_typed_subscription_drops_other_message_types_as_wrong_schema(port: in
         assert [type(d.message) for d in got] == [s.Skeleton]
 
 
+def test_an_inline_subscription_handles_samples_on_zenohs_thread_and_counts_them(port: int) -> None:
+    threads: list[str] = []
+    got: list[Delivery] = []
+
+    def on_message(d: Delivery) -> None:
+        threads.append(threading.current_thread().name)
+        got.append(d)
+
+    with Bus(hub_settings(port), service="sub", hub=True) as bus:
+        sub = bus.subscribe(bus.keys.skeletons, on_message, expected=s.Skeleton, inline=True)
+        with Bus(node_settings(port)) as b2:
+            pub = b2.publisher(b2.keys.skeleton("0"), congestion="block")
+            assert pub.wait_matched(10.0)
+            for seq in range(3):
+                pub.put(samples.skeleton(T0 + seq, seq=seq))
+            b2.session.put(b2.keys.skeleton("0"), b"{not json")
+            assert wait_for(lambda: sub.stats()["received"] == 4)
+        assert sub.wait_idle()
+        assert [d.message.seq for d in got] == [0, 1, 2]
+        assert sub.stats()["drops"] == {"bad_json": 1} and sub.stats()["queued"] == 0
+        assert threads and not any(name.startswith("hdt-sub") for name in threads)  # no worker thread in between
+
+
 def test_publishing_an_invalid_message_raises_and_sends_nothing(port: int) -> None:
     with Bus(hub_settings(port), hub=True) as bus:
         pub = bus.publisher(bus.keys.skeleton("1"))

@@ -219,6 +219,53 @@ def test_a_queue_overflow_drops_the_oldest_samples_as_queue_full() -> None:
     assert d.counters.all_accounted_for()
 
 
+def test_an_inline_sample_is_handled_at_once_and_nothing_is_queued() -> None:
+    d, got = dispatcher()
+    payload = s.encode(samples.skeleton(T0))
+    d.receive_inline(SKELETON_KEY, payload, T0 + 5)
+    assert got == [Delivery(SKELETON_KEY, samples.skeleton(T0), T0 + 5, len(payload))]
+    assert d.stats() == {"received": 1, "valid": 1, "dropped": 0, "drops": {}, "queued": 0}
+
+
+@fuzz_batches
+@given(batch=st.lists(st.tuples(keys, payloads), max_size=20))
+def test_inline_samples_are_counted_as_queued_ones_are_and_nothing_is_logged_on_the_callers_thread(batch) -> None:
+    import logging
+
+    queued, _ = dispatcher()
+    inline, got = dispatcher()
+    root = logging.getLogger()
+    records: list[logging.LogRecord] = []
+    handler = logging.Handler()
+    handler.emit = records.append  # type: ignore[method-assign]
+    root.addHandler(handler)
+    try:
+        for key, payload in batch:
+            queued.receive(key, payload, T0)
+            inline.receive_inline(key, payload, T0)
+    finally:
+        root.removeHandler(handler)
+    queued.drain()
+    assert inline.stats() == queued.stats()  # the same counts, reason by reason, and nothing left queued
+    assert records == []  # drops are logged by the worker's drain, not on Zenoh's thread
+    assert len(got) == inline.stats()["valid"]
+
+
+def test_an_inline_handler_that_raises_is_counted_and_the_next_sample_is_handled() -> None:
+    seen: list[int] = []
+
+    def flaky(dl: Delivery) -> None:
+        if dl.message.seq == 1:
+            raise RuntimeError("boom")
+        seen.append(dl.message.seq)
+
+    d, _ = dispatcher(flaky)
+    for seq in range(3):
+        d.receive_inline(SKELETON_KEY, s.encode(samples.skeleton(T0 + seq, seq=seq)), T0)
+    assert seen == [0, 2]
+    assert drops(d) == {"handler_error": 1}
+
+
 def test_drain_of_an_empty_queue_handles_nothing() -> None:
     d, _ = dispatcher()
     assert d.drain(timeout=0.0) == 0

@@ -235,6 +235,7 @@ class Planner:
         self.ticks = self.reactions = self.stops = 0
         self.decision_ms: deque[float] = deque(maxlen=1000)
         self.reaction_ms: deque[float] = deque(maxlen=1000)  # skeleton received (Zenoh) -> its command sent
+        self.reaction_wait_ms: deque[float] = deque(maxlen=1000)  # ... -> the pass that answers it begins
         self._skeleton_recv_ns = 0
         self._reacted_to = 0
         self.last_assessment: Assessment | None = None
@@ -243,7 +244,8 @@ class Planner:
         self._plan_pub = bus.publisher(k.plan)
         self._safety_pub = bus.publisher(k.safety)
         self.alive = bus.watch_alive()
-        bus.subscribe(k.skeletons, self._on_skeleton, expected=s.Skeleton, name="planner skeletons")
+        # inline: the skeleton reaches the loop without a worker thread in between (the reaction is timed)
+        bus.subscribe(k.skeletons, self._on_skeleton, expected=s.Skeleton, name="planner skeletons", inline=True)
         bus.subscribe(k.robot_state, self._on_robot_state, expected=s.RobotState, name="planner robot state")
         bus.subscribe(k.scene, self._on_scene, expected=s.SceneState, name="planner scene")
         bus.subscribe(k.objects, self._on_object, expected=s.ObjectPose, name="planner objects")
@@ -307,6 +309,7 @@ class Planner:
         if skeleton and recv > self._reacted_to:
             self._reacted_to = recv
             self.reaction_ms.append((time.time_ns() - recv) / 1e6)
+            self.reaction_wait_ms.append(max(now_ns - recv, 0) / 1e6)
         self._stopped = cmd.mode == "stop"
         self._failsafe = bool(a.reasons)
         self.stops += self._stopped
@@ -459,7 +462,8 @@ class Planner:
     def status_line(self) -> str:
         a = self.last_assessment
         dec = ", ".join(f"{what} p50 {np.percentile(ms, 50):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms"
-                        for what, ms in (("decision", self.decision_ms), ("reaction", self.reaction_ms)) if len(ms))
+                        for what, ms in (("decision", self.decision_ms), ("reaction", self.reaction_ms),
+                                         ("reaction wait", self.reaction_wait_ms)) if len(ms))
         dec = dec or "no decisions"
         task = self.tracker.active.id if self.tracker.active is not None else "none"
         why = "; ".join(a.reasons) if a is not None and a.reasons else "-"

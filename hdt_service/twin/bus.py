@@ -94,20 +94,26 @@ class Subscription:
         key_expr: what to subscribe to (a key expression from :class:`~hdt_service.twin.keys.Keys`).
         handler: called with each valid :class:`Delivery`, in arrival order, on the worker thread.
         name: the subscription's name in log lines (default ``subscriber <key_expr>``).
+        inline: validate and handle each sample on Zenoh's own thread, no worker thread and no queue: one
+            thread hand-over less on the way to the handler (the live planner's skeletons, whose latency
+            is a safety figure). Only for a handler that is short and never blocks for long: while it runs,
+            this session's other samples wait.
         options: ``expected``, ``check_keys``, ``max_payload_bytes``, ``queue_size``, ``queue_bytes`` and
             ``log_interval_s``, documented with their defaults in :class:`~hdt_service.twin.dispatch.SampleDispatcher`.
     """
 
     def __init__(
-        self, session: zenoh.Session, key_expr: str, handler: Handler, *, name: str | None = None, **options: Any
+        self, session: zenoh.Session, key_expr: str, handler: Handler, *, name: str | None = None,
+        inline: bool = False, **options: Any
     ) -> None:
         self.key_expr = key_expr
         self.dispatcher = SampleDispatcher(handler, name=name or f"subscriber {key_expr}", **options)
         self.counters = self.dispatcher.counters
+        self.inline = inline
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._run, name=f"hdt-sub {key_expr}", daemon=True)
         # Declared before the worker starts (samples wait in the queue), so a failed declaration leaks no thread.
-        self._sub = session.declare_subscriber(key_expr, self._on_sample)
+        self._sub = session.declare_subscriber(key_expr, self._on_inline if inline else self._on_sample)
         self._worker.start()
 
     # Runs on a Zenoh thread: hand the sample over (count, copy, enqueue), nothing that waits.
@@ -115,6 +121,12 @@ class Subscription:
         if sample.kind != zenoh.SampleKind.PUT:
             return  # deletes carry no message; the twin keeps the last value until it goes stale
         self.dispatcher.receive(str(sample.key_expr), sample.payload, time.time_ns())
+
+    # Runs on a Zenoh thread too, and does the worker's part there (``inline``); the worker only logs the counters.
+    def _on_inline(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        self.dispatcher.receive_inline(str(sample.key_expr), sample.payload, time.time_ns())
 
     def _run(self) -> None:
         while not self._stop.is_set() or len(self.dispatcher.queue):

@@ -91,6 +91,20 @@ class SampleDispatcher:
             self.counters.count_drop("queue_full", f"queue full ({self.queue.maxsize} samples or "
                                      f"{self.queue.max_bytes} bytes)", may_log=False)  # fmt: skip
 
+    def receive_inline(self, key: str, payload: Payload, t_recv_ns: int) -> None:
+        """Accept one sample and handle it at once, on the caller's thread (no queue): count, size check, validate,
+        dispatch. A bug in validation is counted, as :meth:`drain` counts it; the drops are logged by :meth:`drain`
+        (its worker calls it with nothing queued)."""
+        self.counters.count_received()
+        size = len(payload)
+        if size > self.max_payload_bytes:
+            self.counters.count_drop("oversize", f"{size} bytes > {self.max_payload_bytes} on {key}", may_log=False)
+            return
+        try:
+            self.handle(key, bytes(payload), t_recv_ns, may_log=False)
+        except Exception as e:
+            self.counters.count_drop("internal_error", f"{type(e).__name__}: {e} on {key}", may_log=False)
+
     def drain(self, timeout: float = 0.0) -> int:
         """Handle everything queued (waiting up to ``timeout`` seconds for a first sample); return how many."""
         batch = self.queue.get_batch(timeout)
@@ -103,28 +117,31 @@ class SampleDispatcher:
         self.counters.maybe_log()
         return len(batch)
 
-    def handle(self, key: str, payload: bytes, t_recv_ns: int) -> None:
-        """Validate one queued sample and call the handler; counts it valid or dropped (with the reason)."""
+    def handle(self, key: str, payload: bytes, t_recv_ns: int, *, may_log: bool = True) -> None:
+        """Validate one queued sample and call the handler; counts it valid or dropped (with the reason).
+
+        ``may_log=False`` on a Zenoh thread (:meth:`receive_inline`): drops are logged later, by the worker."""
         try:
             stream = parse_key(key) if self.check_keys else None
         except KeySpaceError as e:
-            self.counters.count_drop("unknown_key", str(e))
+            self.counters.count_drop("unknown_key", str(e), may_log=may_log)
             return
         try:
             msg = s.decode(payload, self.expected)
             if stream is not None:
                 check_message_key(stream, msg)
         except s.MessageError as e:
-            self.counters.count_drop(e.reason, f"{e.detail} on {key}")
+            self.counters.count_drop(e.reason, f"{e.detail} on {key}", may_log=may_log)
             return
         try:
             self.handler(Delivery(key, msg, t_recv_ns, len(payload)))
         except s.MessageError as e:  # the handler refused the message (e.g. the twin's stream limit)
-            self.counters.count_drop(e.reason, f"{e.detail} on {key}")
+            self.counters.count_drop(e.reason, f"{e.detail} on {key}", may_log=may_log)
             return
         except Exception as e:  # a handler bug must not kill the subscription
-            self.counters.count_drop("handler_error", f"{type(e).__name__}: {e} on {key}")
-            log.debug("handler error on %s", key, exc_info=True)
+            self.counters.count_drop("handler_error", f"{type(e).__name__}: {e} on {key}", may_log=may_log)
+            if may_log:
+                log.debug("handler error on %s", key, exc_info=True)
             return
         self.counters.count_valid()
 
