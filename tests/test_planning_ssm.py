@@ -240,3 +240,58 @@ def test_a_capsule_that_moved_fast_a_moment_ago_counts_as_fast_for_speed_hold_s(
     no_hold = SeparationLimit(SSMConfig(speed_hold_s=0.0), beta_pos_m=0.02, control_dt_s=0.1, robot=limit.robot)
     no_hold.limit(replace(fast, t_s=0.0), step)
     assert not no_hold.limit(replace(rest, t_s=0.1), step)[1].protective_stop
+
+
+def test_the_compiled_capsule_terms_agree_with_the_pair_by_pair_definition() -> None:
+    """Every capsule's (gap, v_h, v_r) of the compiled pass against the definition written out: the closest robot
+    capsule's gap, the capsule's speed plus the margin, and the larger of the TCP step's and the robot point's
+    speed (its capsule's ``point_jacobian`` times the damped-least-squares joint step) towards the worker point;
+    over states and steps of real episodes (the HMM worker, the MPC), a skipped capsule being one beyond S_p at
+    CAPSULE_SKIP_SPEED_MPS."""
+    from hdt_service.planning.factory import make_controller
+    from hdt_service.planning.ssm import CAPSULE_SKIP_SPEED_MPS
+    from hdt_service.sim.distance import capsule_distance_matrix
+    from hdt_service.sim.env import HRCEnv
+    from hdt_service.sim.human import HUMAN_RADII
+
+    env = HRCEnv("pick_place", "hmm")
+    ctrl = make_controller("mpc", "pick_place", env.cfg)
+    lim = _limit_for_arm()
+    cfg, r = lim.config, lim.robot
+    rng = np.random.default_rng(3)
+    checked = moving = 0
+    env.reset(seed=11)
+    ctrl.reset(11)
+    for _ in range(120):
+        st = env.state
+        a = ctrl.act(st)
+        for action in (a, Action(rng.uniform(-1, 1, 6), -1.0, controller="test"), Action.hold("test")):
+            terms = lim._capsule_terms(st, action)
+            if st.human_capsules is None or st.human_capsule_speeds is None:  # untracked: no per-capsule terms
+                assert terms is None
+                continue
+            r.forward(st.q)
+            seg = r.segments.copy()
+            caps = np.asarray(st.human_capsules, dtype=np.float64)
+            gaps, s_, t_ = capsule_distance_matrix(seg, r.capsule_radii, caps, np.tile(HUMAN_RADII, len(caps) // 8))
+            dq = lim._twist_dq(st, action)
+            want = []
+            for j in range(len(caps)):
+                i = int(np.argmin(gaps[:, j]))
+                v_h = max(float(st.human_capsule_speeds[j]), 0.0) + cfg.speed_margin_mps
+                if gaps[i, j] >= protective_distance(cfg, CAPSULE_SKIP_SPEED_MPS, v_h):
+                    continue
+                v_r = 0.0
+                if not action.stop:
+                    p_r = seg[i, 0] + s_[i, j] * (seg[i, 1] - seg[i, 0])
+                    p_h = caps[j, 0] + t_[i, j] * (caps[j, 1] - caps[j, 0])
+                    n = (p_h - p_r) / np.linalg.norm(p_h - p_r)
+                    r.forward(st.q)
+                    v_r = max(float(n @ (action.delta[:3] * lim.beta_pos_m)),
+                              float(n @ (r.point_jacobian(i, p_r) @ dq))) / lim.control_dt_s
+                    moving += 1
+                want.append((float(gaps[i, j]), v_h, v_r))
+            assert np.allclose(np.array(terms).reshape(-1, 3), np.array(want).reshape(-1, 3), rtol=0, atol=1e-12)
+            checked += len(want)
+        env.step(a.to_array())
+    assert checked > 50 and moving > 20  # the worker came within reach, with the arm moving

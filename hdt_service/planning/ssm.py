@@ -35,6 +35,7 @@ from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from numba import njit
 
 from hdt_service.planning.controller import Action
 from hdt_service.sim.distance import capsule_distance_matrix
@@ -233,12 +234,15 @@ class SeparationLimit:
             held_caps = np.where(np.isfinite(caps), np.fmax.reduce([m[2] for m in mem], axis=0), caps)
         return replace(state, human_speed_mps=speed, human_capsule_speeds=held_caps)
 
-    def _twist_dq(self, state: HRCState, action: Action) -> np.ndarray | None:
-        """The joint step (6,) the IK's damped least squares makes of ``action`` at ``state.q`` (None: no arm model)."""
+    def _twist_dq(self, state: HRCState, action: Action, *, at_q: bool = False) -> np.ndarray | None:
+        """The joint step (6,) the IK's damped least squares makes of ``action`` at ``state.q`` (None: no arm model).
+
+        ``at_q``: the arm model's last ``forward`` was at ``state.q`` already (it is not run again)."""
         if self.robot is None or state.q is None:
             return None
         r = self.robot
-        r.forward(state.q)
+        if not at_q:
+            r.forward(state.q)
         J = r.tcp_jacobian()
         twist = np.concatenate([action.delta[:3] * self.beta_pos_m, action.delta[3:] * self.beta_rot_rad])
         return J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), twist)
@@ -290,45 +294,19 @@ class SeparationLimit:
         r.forward(state.q)
         seg = r.segments.copy()
         hrad = np.tile(HUMAN_RADII, len(caps) // len(HUMAN_RADII))
+        caps = np.ascontiguousarray(caps, dtype=np.float64)
         gaps, s_, t_ = capsule_distance_matrix(seg, r.capsule_radii, caps, hrad)
-        j = np.arange(len(caps))
-        i = np.argmin(gaps, axis=0)  # each worker capsule's closest robot capsule
-        gap = gaps[i, j]
         v_h = np.maximum(np.asarray(speeds, dtype=np.float64), 0.0) + cfg.speed_margin_mps
-        keep = ~(gap >= protective_distance(cfg, CAPSULE_SKIP_SPEED_MPS, v_h))  # an untracked (NaN) speed stays
-        i, j, gap, v_h = i[keep], j[keep], gap[keep], v_h[keep]
-        v_r = np.zeros(len(j))
-        if len(j) and not action.stop:
-            dq = self._twist_dq(state, action)  # leaves the arm's kinematics at state.q
-            pa = seg[i, 0] + s_[i, j, None] * (seg[i, 1] - seg[i, 0])
-            pb = caps[j, 0] + t_[i, j, None] * (caps[j, 1] - caps[j, 0])
-            v_r = self._directed_points(action.delta[:3] * self.beta_pos_m, dq, pb, pa, i)
+        moving = not action.stop
+        # the joint step only where some capsule is near enough to weigh (the kernel's ``keep``)
+        near = bool(np.any(~(gaps.min(axis=0) >= protective_distance(cfg, CAPSULE_SKIP_SPEED_MPS, v_h))))
+        dq = self._twist_dq(state, action, at_q=True) if moving and near else None
+        gap, v_h, v_r = _capsule_terms_kernel(
+            gaps, s_, t_, seg, caps, v_h, protective_distance(cfg, CAPSULE_SKIP_SPEED_MPS, 0.0),
+            cfg.reaction_time_s + CAPSULE_SKIP_SPEED_MPS / cfg.stop_decel_mps2, dq is not None,
+            action.delta[:3] * self.beta_pos_m, np.zeros(6) if dq is None else dq, r.data.J,
+            np.asarray(r._cap_joint, dtype=np.int64), self.control_dt_s)
         return list(zip(gap.tolist(), v_h.tolist(), v_r.tolist(), strict=True))
-
-    def _directed_points(self, step: np.ndarray, dq: np.ndarray, p_human: np.ndarray, p_robot: np.ndarray,
-                         capsules: np.ndarray) -> np.ndarray:
-        """:meth:`_directed` for many pairs at once: ``p_human``, ``p_robot`` (k, 3) world metres, robot
-        ``capsules`` (k,); returns (k,) m/s.
-
-        The robot point's velocity is ``J_v dq + (J_omega dq) x p`` over the joints up to its
-        capsule's joint (Pinocchio's world-frame joint Jacobians at the last ``forward``), what
-        ``UR3.point_jacobian(capsule, p) @ dq`` gives pair by pair.
-        """
-        r = self.robot
-        moves = np.arange(6)[None, :] < np.asarray(r._cap_joint)[capsules, None]  # the joints that move each point
-        dqs = np.where(moves, dq[None, :], 0.0)  # (k, 6)
-        J = r.data.J
-        lin, w = dqs @ J[:3].T, dqs @ J[3:].T
-        p = p_robot
-        jv = lin + np.stack([w[:, 1] * p[:, 2] - w[:, 2] * p[:, 1], w[:, 2] * p[:, 0] - w[:, 0] * p[:, 2],
-                             w[:, 0] * p[:, 1] - w[:, 1] * p[:, 0]], axis=1)
-        n = p_human - p_robot
-        norm = np.linalg.norm(n, axis=1)
-        touching = norm < 1e-6  # no direction to tell away from towards: the full speed
-        n = n / np.where(touching, 1.0, norm)[:, None]
-        v = np.where(touching, np.linalg.norm(step), n @ step)
-        v_jac = np.where(touching, np.linalg.norm(jv, axis=1), np.einsum("ij,ij->i", n, jv))
-        return np.maximum(v, v_jac) / self.control_dt_s
 
     def decide(self, state: HRCState, action: Action) -> SafetyDecision:
         """The decision for ``action`` in ``state`` (see the module docstring)."""
@@ -409,6 +387,61 @@ class SeparationLimit:
             return action, d
         delta = action.delta * d.speed_scale  # the whole step: a turning wrist moves the links too
         return replace(action, delta=delta, speed_scale=action.speed_scale * d.speed_scale), d
+
+
+@njit(cache=True)
+def _capsule_terms_kernel(gaps, s_, t_, seg, caps, v_h, skip_base, skip_per_vh, moving, step, dq, J, cap_joint,
+                          dt):  # pragma: no cover - compiled
+    """:meth:`SeparationLimit._capsule_terms`' pairs in one compiled pass (a dozen numpy calls on (8, 3) arrays
+    cost more than the arithmetic): ``(gap, v_h, v_r)`` of the worker capsules within reach.
+
+    ``gaps``, ``s_``, ``t_`` (robot capsules, worker capsules): :func:`capsule_distance_matrix`; ``v_h``: each
+    worker capsule's speed bound, m/s; a capsule is skipped when its gap is at least S_p at
+    :data:`CAPSULE_SKIP_SPEED_MPS` = ``skip_base + v_h * skip_per_vh`` (an untracked, NaN, speed is never
+    skipped). ``v_r`` (0 unless ``moving``): :meth:`SeparationLimit._directed` for the pair's closest points,
+    the larger of the TCP ``step``'s and the robot point's speed towards the worker point, m/s; the point's
+    velocity is ``J_v dq + (J_omega dq) x p`` over the joints up to its capsule's (``J``: Pinocchio's
+    world-frame joint Jacobians at the last ``forward``; ``dq`` the joint step), what
+    ``UR3.point_jacobian(capsule, p) @ dq`` gives pair by pair.
+    """
+    nr, nh = gaps.shape
+    out_gap, out_vh, out_vr = np.empty(nh), np.empty(nh), np.empty(nh)
+    k = 0
+    for j in range(nh):
+        i = 0
+        for ii in range(1, nr):  # the first smallest, as np.argmin
+            if gaps[ii, j] < gaps[i, j]:
+                i = ii
+        g = gaps[i, j]
+        if g >= skip_base + v_h[j] * skip_per_vh:
+            continue
+        vr = 0.0
+        if moving:
+            s, tt = s_[i, j], t_[i, j]
+            pa = seg[i, 0] + s * (seg[i, 1] - seg[i, 0])
+            pb = caps[j, 0] + tt * (caps[j, 1] - caps[j, 0])
+            lin = np.zeros(3)
+            w = np.zeros(3)
+            for c in range(min(cap_joint[i], 6)):  # the joints that move this point
+                for r in range(3):
+                    lin[r] += J[r, c] * dq[c]
+                    w[r] += J[3 + r, c] * dq[c]
+            jv = np.empty(3)
+            jv[0] = lin[0] + w[1] * pa[2] - w[2] * pa[1]
+            jv[1] = lin[1] + w[2] * pa[0] - w[0] * pa[2]
+            jv[2] = lin[2] + w[0] * pa[1] - w[1] * pa[0]
+            n = pb - pa
+            norm = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+            if norm < 1e-6:  # touching: no direction to tell away from towards, the full speed
+                v = np.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
+                v_jac = np.sqrt(jv[0] * jv[0] + jv[1] * jv[1] + jv[2] * jv[2])
+            else:
+                v = (n[0] * step[0] + n[1] * step[1] + n[2] * step[2]) / norm
+                v_jac = (n[0] * jv[0] + n[1] * jv[1] + n[2] * jv[2]) / norm
+            vr = max(v, v_jac) / dt
+        out_gap[k], out_vh[k], out_vr[k] = g, v_h[j], vr
+        k += 1
+    return out_gap[:k], out_vh[:k], out_vr[:k]
 
 
 class Limited:
