@@ -26,7 +26,8 @@ Per planner configuration:
 Configurations: ``react`` (the default: a fresh skeleton is acted on at once), ``ticks only``
 (``HDT_PLANNER__REACT_TO_SKELETONS=false``: skeletons wait for the next 50 Hz tick; latency only), and
 ``decisions 50 Hz`` (``--decision-rate 50``: the controller every tick with beta scaled by 10/50,
-instead of 10 Hz decisions spread over 5 ticks; task only).
+instead of 10 Hz decisions spread over 5 ticks; task only), and ``react, normal scheduler``
+(``--realtime-priority 0``: the loop's thread without SCHED_FIFO; latency only).
 """
 
 from __future__ import annotations
@@ -412,6 +413,7 @@ def run_config(svc: Services, watcher, obs: Observer, worker: Worker, *, name: s
         svc.stop("simtwin")
         wait_for(lambda: not ({"simtwin", "planner"} & set(watcher.services())), 10)
     out["planner"] = planner_summary(out_log)
+    out["scheduler"] = "SCHED_FIFO" if "(SCHED_FIFO)" in out_log else "normal"  # the planner says which it got
     return out
 
 
@@ -432,6 +434,7 @@ def main() -> int:
     configs = [("react", [], {}, {**tasks, "latency": n, "staleness": n})]
     if not args.quick:
         configs += [("ticks only", [], {"HDT_PLANNER__REACT_TO_SKELETONS": "false"}, {"latency": n}),
+                    ("react, normal scheduler", ["--realtime-priority", "0"], {}, {"latency": n}),
                     ("decisions 50 Hz", ["--decision-rate", "50"], {}, tasks)]
     load_before = os.getloadavg()[0]
     port = free_tcp_port()
@@ -537,6 +540,13 @@ def reading(results: list[dict[str, Any]]) -> list[str]:
         out.append(f"- Acting on each fresh skeleton at once: p50 {react['p50_ms']:.1f} ms against "
                    f"{ticks['p50_ms']:.1f} ms when a skeleton waits for the next 50 Hz tick (p99 {react['p99_ms']:.1f}"
                    f" / {ticks['p99_ms']:.1f} ms).")
+    normal = by.get("react, normal scheduler", {}).get("latency")
+    if react and normal:
+        got = by["react"].get("scheduler", "normal")
+        out.append(f"- The loop's thread at the default `--realtime-priority 10` (it got the {got} scheduler): "
+                   f"p50 {react['p50_ms']:.1f}, p99 {react['p99_ms']:.1f} ms; under the normal scheduler "
+                   f"(`--realtime-priority 0`) p50 {normal['p50_ms']:.1f}, p99 {normal['p99_ms']:.1f} ms: on 2 cores "
+                   "shared with perception, the other processes stood between a skeleton and its command.")
     inside = re.search(r"reaction p50 ([\d.]+) ms, p99 ([\d.]+) ms", by.get("react", {}).get("planner", ""))
     if react and inside:
         out.append(f"- Inside the planner, skeleton received to command sent (its own account, every reaction of "

@@ -96,6 +96,11 @@ services:
       HDT_SERVICE: planner
       HDT_PLANNER__OBJECTS: estimated  # as the simulation twin
     command: ["serve", "planner", "--controller", "switcher"]
+    # the loop's thread asks for SCHED_FIFO (HDT_PLANNER__REALTIME_PRIORITY, default 10): a robot's control loop
+    # should not wait behind the other processes of a busy machine; without the capability it says so and runs
+    # under the normal scheduler. A Docker host whose kernel groups real-time time (CONFIG_RT_GROUP_SCHED) also
+    # needs cpu_rt_runtime for this service.
+    cap_add: [SYS_NICE]
     depends_on:
       <<: *on-router
       simtwin:

@@ -514,3 +514,56 @@ def test_serve_planner_takes_its_flags_over_the_environment(monkeypatch) -> None
     cfg = got[0].planner
     assert (cfg.controller, cfg.rate_hz, cfg.stale_after_s, cfg.task) == ("mpc", 40.0, 0.2, "pick_place")
     assert got[0].zenoh_connect == ["tcp/127.0.0.1:17003"]
+
+
+# -- the loop's scheduler ---------------------------------------------------------------------------------------
+
+def _in_thread(fn):
+    out: dict = {}
+    t = threading.Thread(target=lambda: out.update(result=fn()))
+    t.start()
+    t.join(10)
+    return out["result"]
+
+
+def test_realtime_priority_puts_the_calling_thread_under_sched_fifo_and_gives_it_back(caplog) -> None:
+    """With CAP_SYS_NICE (root here) the thread runs under SCHED_FIFO at the priority, a child it starts does not,
+    and the returned scheduler restores the thread; without the capability the planner says so and nothing
+    changes. Either way the process's other threads keep theirs."""
+    import os
+    import subprocess
+    import sys
+
+    from hdt_service.services.planner import realtime
+
+    def inside():
+        before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        got = realtime(7)
+        during = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        child = subprocess.run([sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"],
+                               capture_output=True, text=True, check=True).stdout.strip()
+        if got is not None:
+            os.sched_setscheduler(0, *got)
+        return before, got, during, int(child), (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+
+    main_before = os.sched_getscheduler(0)
+    with caplog.at_level("INFO", logger="hdt.planner"):
+        before, got, during, child, after = _in_thread(inside)
+    assert before == (os.SCHED_OTHER, 0) and after == before and child == os.SCHED_OTHER
+    if got is not None:
+        assert during == (os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, 7) or during == (os.SCHED_FIFO, 7)
+        assert "real-time priority 7 (SCHED_FIFO)" in caplog.text
+    else:
+        assert during == before and "needs CAP_SYS_NICE" in caplog.text
+    assert os.sched_getscheduler(0) == main_before
+    assert realtime(0) is None and os.sched_getscheduler(0) == main_before  # 0: the normal scheduler, untouched
+
+
+def test_the_planner_cli_takes_a_realtime_priority_and_refuses_one_out_of_range() -> None:
+    from hdt_service.cli import app
+
+    result = CliRunner().invoke(app, ["serve", "planner", "--realtime-priority", "100", "--controller", "mpc"])
+    assert result.exit_code != 0 and "realtime_priority" in result.output.replace("-", "_")
+    assert PlannerConfig(realtime_priority=0).realtime_priority == 0
+    with pytest.raises(ValueError):
+        PlannerConfig(realtime_priority=-1)

@@ -43,6 +43,7 @@ the controller, the arm model and every publisher.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -98,6 +99,15 @@ class PlannerConfig(BaseModel):
         warm_up: before the planner declares itself up, drive the controller and the limit through a
             short simulated episode (:func:`hdt_service.planning.factory.warm_up`): numba compiles their
             kernels on first use, 20 s on a fresh install, which would otherwise be the first live decision.
+        realtime_priority: the loop's thread runs under Linux's ``SCHED_FIFO`` at this priority (1-99; 0:
+            the normal scheduler), as a robot's control loop does, so that the other processes of a busy
+            machine do not stand between a skeleton and its command. It needs ``CAP_SYS_NICE`` (root, or
+            the capability in the container: ``docker/compose.yaml`` grants it); without it the planner says
+            so once and runs under the normal scheduler. With perception lifting on the same 2 cores,
+            skeleton-to-command p99 was 4.4-5.4 ms with it and 6.0-7.2 ms without it (three runs each, of
+            100 skeletons; ``docs/benchmarks/live_planner.md``). The loop only sleeps between passes, so it
+            cannot take a core from the others for longer than a pass; children it starts get the normal
+            scheduler.
     """
 
     controller: Literal["switcher", "mpc", "ppo", "hybrid"] = "switcher"
@@ -115,6 +125,7 @@ class PlannerConfig(BaseModel):
     status_interval_s: float = Field(10.0, gt=0.0)
     objects: Literal["scene", "estimated"] = "scene"
     warm_up: bool = True
+    realtime_priority: int = Field(10, ge=0, le=99)
 
     @model_validator(mode="after")
     def _decisions_within_ticks(self) -> PlannerConfig:
@@ -425,6 +436,7 @@ class Planner:
         period = 1.0 / cfg.rate_hz
         next_tick = time.monotonic()
         next_status = next_tick + cfg.status_interval_s
+        normal = realtime(cfg.realtime_priority)
         try:
             while not stop.is_set():
                 now = time.monotonic()
@@ -451,6 +463,8 @@ class Planner:
                     self.step(tick=False, skeleton=woke)
         finally:  # also when a pass fails: the robot holds now, not at its command watchdog
             self._final_stop()
+            if normal is not None:  # the thread goes back to the scheduler it came with (a test's, a caller's)
+                os.sched_setscheduler(0, *normal)
 
     def _final_stop(self) -> None:
         """A clean exit holds the robot at once (the robot side would stop only at its command watchdog)."""
@@ -472,6 +486,29 @@ class Planner:
 
     def close(self) -> None:
         """Nothing of its own to release: publishers and subscriptions close with the bus."""
+
+
+def realtime(priority: int) -> tuple[int, os.sched_param] | None:
+    """Put the calling thread under ``SCHED_FIFO`` at ``priority`` (see ``PlannerConfig.realtime_priority``).
+
+    Returns the thread's scheduler before it (policy, param), to restore; None when ``priority`` is 0 or the
+    system refuses (no ``CAP_SYS_NICE``, not Linux), which is logged once. Children forked later start under
+    the normal scheduler (``SCHED_RESET_ON_FORK``).
+    """
+    if priority <= 0:
+        return None
+    if not hasattr(os, "SCHED_FIFO"):
+        log.warning("real-time priority %d asked for, but this system has no SCHED_FIFO: normal scheduling", priority)
+        return None
+    before = (os.sched_getscheduler(0), os.sched_getparam(0))
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
+    except OSError as e:
+        log.warning("loop not at real-time priority %d (%s; it needs CAP_SYS_NICE): normal scheduling, so other "
+                    "processes on a busy machine can delay commands by milliseconds", priority, e.strerror)
+        return None
+    log.info("loop thread at real-time priority %d (SCHED_FIFO)", priority)
+    return before
 
 
 def run(settings: Settings, stop: threading.Event | None = None,

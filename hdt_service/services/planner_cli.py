@@ -34,6 +34,9 @@ def serve_planner(
     objects: Annotated[str | None, typer.Option(help="P_t from the scene (scene) or from the object estimator's "
                                                 "poses on hdt/<cell>/object/<id>/pose (estimated) [default: "
                                                 "scene]")] = None,
+    realtime_priority: Annotated[int | None, typer.Option(help="SCHED_FIFO priority of the loop's thread, 1-99 "
+                                                          "(needs CAP_SYS_NICE; without it: normal scheduling, "
+                                                          "said once); 0: normal scheduling [default: 10]")] = None,
     listen: Listen = None,
     connect: Connect = None,
 ) -> None:
@@ -54,7 +57,7 @@ def serve_planner(
     given: dict[str, Any] = {
         "controller": controller, "rate_hz": rate, "stale_after_s": stale_after, "decision_hz": decision_rate,
         "task": task_kind(task) if task is not None else None, "robot_stale_s": robot_stale_after,
-        "policy": policy, "hybrid_policy": hybrid_policy, "objects": objects,
+        "policy": policy, "hybrid_policy": hybrid_policy, "objects": objects, "realtime_priority": realtime_priority,
     }
     try:
         settings = planner.PlannerSettings(**endpoint_fields(listen, connect))
