@@ -497,7 +497,7 @@ def realtime(priority: int) -> tuple[int, os.sched_param] | None:
     """
     if priority <= 0:
         return None
-    if not hasattr(os, "SCHED_FIFO"):
+    if not all(hasattr(os, n) for n in ("sched_setscheduler", "SCHED_FIFO", "SCHED_RESET_ON_FORK")):  # not Linux
         log.warning("real-time priority %d asked for, but this system has no SCHED_FIFO: normal scheduling", priority)
         return None
     before = (os.sched_getscheduler(0), os.sched_getparam(0))
