@@ -27,7 +27,7 @@ Configurations: ``react`` (the default: a fresh skeleton is acted on at once), `
 (``HDT_PLANNER__REACT_TO_SKELETONS=false``: skeletons wait for the next 50 Hz tick; latency only), and
 ``decisions 50 Hz`` (``--decision-rate 50``: the controller every tick with beta scaled by 10/50,
 instead of 10 Hz decisions spread over 5 ticks; task only), and ``react, normal scheduler``
-(``--realtime-priority 0``: the loop's thread without SCHED_FIFO; latency only).
+(``--realtime-priority 0``: the planner's threads without SCHED_FIFO; latency only).
 """
 
 from __future__ import annotations
@@ -543,7 +543,7 @@ def reading(results: list[dict[str, Any]]) -> list[str]:
     normal = by.get("react, normal scheduler", {}).get("latency")
     if react and normal:
         got = by["react"].get("scheduler", "normal")
-        out.append(f"- The loop's thread at the default `--realtime-priority 10` (it got the {got} scheduler): "
+        out.append(f"- The planner's loop and bus threads at the default `--realtime-priority 10` (they got the {got} scheduler): "
                    f"p50 {react['p50_ms']:.1f}, p99 {react['p99_ms']:.1f} ms; under the normal scheduler "
                    f"(`--realtime-priority 0`) p50 {normal['p50_ms']:.1f}, p99 {normal['p99_ms']:.1f} ms: on 2 cores "
                    "shared with perception, the other processes stood between a skeleton and its command.")

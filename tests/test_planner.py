@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Iterator
@@ -526,37 +527,83 @@ def _in_thread(fn):
     return out["result"]
 
 
-def test_realtime_priority_puts_the_calling_thread_under_sched_fifo_and_gives_it_back(caplog) -> None:
-    """With CAP_SYS_NICE (root here) the thread runs under SCHED_FIFO at the priority, a child it starts does not,
-    and the returned scheduler restores the thread; without the capability the planner says so and nothing
-    changes. Either way the process's other threads keep theirs."""
-    import os
+FIFO = {getattr(os, "SCHED_FIFO", -1), getattr(os, "SCHED_FIFO", -1) | getattr(os, "SCHED_RESET_ON_FORK", 0)}
+"""SCHED_FIFO as sched_getscheduler reports it, with or without the reset-on-fork flag."""
+
+
+def _sched(tid: int = 0) -> tuple[int, int]:
+    return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
+
+
+def test_realtime_priority_in_an_embedded_planner_moves_only_its_own_thread_and_gives_it_back(caplog) -> None:
+    """A loop that is not the main thread (embedded, as here): with CAP_SYS_NICE (root here) its thread runs under
+    SCHED_FIFO at the priority, no other thread of the process and no child it starts does, and the returned
+    schedulers restore it; without the capability the planner says so and nothing changes."""
     import subprocess
     import sys
 
-    from hdt_service.services.planner import realtime
+    from hdt_service.services.planner import realtime, restore_scheduler
 
     def inside():
-        before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        before = _sched()
         got = realtime(7)
-        during = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        during = _sched()
+        main_during = _sched(threading.main_thread().native_id)
         child = subprocess.run([sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"],
                                capture_output=True, text=True, check=True).stdout.strip()
-        if got is not None:
-            os.sched_setscheduler(0, *got)
-        return before, got, during, int(child), (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        restore_scheduler(got)
+        return before, got, during, main_during, int(child), _sched()
 
-    main_before = os.sched_getscheduler(0)
+    main_before = _sched()
     with caplog.at_level("INFO", logger="hdt.planner"):
-        before, got, during, child, after = _in_thread(inside)
+        before, got, during, main_during, child, after = _in_thread(inside)
     assert before == (os.SCHED_OTHER, 0) and after == before and child == os.SCHED_OTHER
-    if got is not None:
-        assert during == (os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, 7) or during == (os.SCHED_FIFO, 7)
-        assert "real-time priority 7 (SCHED_FIFO)" in caplog.text
+    assert main_during == main_before  # the process's other threads keep theirs
+    if got:
+        assert len(got) == 1 and during[0] in FIFO and during[1] == 7
+        assert "loop thread at real-time priority 7 (SCHED_FIFO)" in caplog.text
     else:
         assert during == before and "needs CAP_SYS_NICE" in caplog.text
-    assert os.sched_getscheduler(0) == main_before
-    assert realtime(0) is None and os.sched_getscheduler(0) == main_before  # 0: the normal scheduler, untouched
+    assert _sched() == main_before
+    assert realtime(0) == [] and _sched() == main_before  # 0: the normal scheduler, untouched
+
+
+def test_realtime_priority_in_the_planner_service_moves_its_bus_threads_too() -> None:
+    """`hdt serve planner`'s loop is its process's main thread: every thread there at the start (Zenoh's, a
+    worker's) goes to SCHED_FIFO with it and back with it; a thread started later keeps the normal scheduler."""
+    import json
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent("""
+        import json, os, threading, time
+        from hdt_service.services.planner import realtime, restore_scheduler
+        def sched(tid):
+            return [os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority]
+        ev = threading.Event()
+        worker = threading.Thread(target=ev.wait, daemon=True)
+        worker.start()
+        got = realtime(9)
+        later = threading.Thread(target=ev.wait, daemon=True)
+        later.start()
+        out = {"moved": len(got), "main": sched(0), "worker": sched(worker.native_id), "later": sched(later.native_id)}
+        restore_scheduler(got)
+        out["main_after"], out["worker_after"] = sched(0), sched(worker.native_id)
+        ev.set()
+        print(json.dumps(out))
+    """)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    normal = [os.SCHED_OTHER, 0]
+    assert out["main_after"] == normal and out["worker_after"] == normal
+    assert out["later"] == normal  # SCHED_RESET_ON_FORK: a thread started later does not inherit it
+    if out["moved"]:  # CAP_SYS_NICE (root here)
+        assert out["moved"] >= 2 and out["main"][0] in FIFO and out["worker"][0] in FIFO
+        assert out["main"][1] == out["worker"][1] == 9
+    else:
+        assert out["main"] == normal and out["worker"] == normal
 
 
 def test_the_planner_cli_takes_a_realtime_priority_and_refuses_one_out_of_range() -> None:

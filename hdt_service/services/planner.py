@@ -42,6 +42,7 @@ the controller, the arm model and every publisher.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import threading
@@ -99,15 +100,13 @@ class PlannerConfig(BaseModel):
         warm_up: before the planner declares itself up, drive the controller and the limit through a
             short simulated episode (:func:`hdt_service.planning.factory.warm_up`): numba compiles their
             kernels on first use, 20 s on a fresh install, which would otherwise be the first live decision.
-        realtime_priority: the loop's thread runs under Linux's ``SCHED_FIFO`` at this priority (1-99; 0:
-            the normal scheduler), as a robot's control loop does, so that the other processes of a busy
-            machine do not stand between a skeleton and its command. It needs ``CAP_SYS_NICE`` (root, or
-            the capability in the container: ``docker/compose.yaml`` grants it); without it the planner says
-            so once and runs under the normal scheduler. With perception lifting on the same 2 cores,
-            skeleton-to-command p99 was 4.4-5.4 ms with it and 6.0-7.2 ms without it (three runs each, of
-            100 skeletons; ``docs/benchmarks/live_planner.md``). The loop only sleeps between passes, so it
-            cannot take a core from the others for longer than a pass; children it starts get the normal
-            scheduler.
+        realtime_priority: the loop's thread and the bus's (Zenoh's, the subscriptions') run under Linux's
+            ``SCHED_FIFO`` at this priority (1-99; 0: the normal scheduler), as a robot's control loop does, so
+            that the other processes of a busy machine do not stand between a skeleton and its command (see
+            :func:`realtime`). It needs ``CAP_SYS_NICE`` (root, or the capability in the container:
+            ``docker/compose.yaml`` grants it); without it the planner says so once and runs under the normal
+            scheduler. Measured in ``docs/benchmarks/live_planner.md``. These threads only sleep between passes
+            and samples, so they cannot take a core from the others for longer than a pass.
     """
 
     controller: Literal["switcher", "mpc", "ppo", "hybrid"] = "switcher"
@@ -463,8 +462,7 @@ class Planner:
                     self.step(tick=False, skeleton=woke)
         finally:  # also when a pass fails: the robot holds now, not at its command watchdog
             self._final_stop()
-            if normal is not None:  # the thread goes back to the scheduler it came with (a test's, a caller's)
-                os.sched_setscheduler(0, *normal)
+            restore_scheduler(normal)  # the threads go back to the schedulers they came with (a test's, a caller's)
 
     def _final_stop(self) -> None:
         """A clean exit holds the robot at once (the robot side would stop only at its command watchdog)."""
@@ -488,27 +486,49 @@ class Planner:
         """Nothing of its own to release: publishers and subscriptions close with the bus."""
 
 
-def realtime(priority: int) -> tuple[int, os.sched_param] | None:
-    """Put the calling thread under ``SCHED_FIFO`` at ``priority`` (see ``PlannerConfig.realtime_priority``).
+def realtime(priority: int) -> list[tuple[int, int, os.sched_param]]:
+    """Put this process's threads under ``SCHED_FIFO`` at ``priority`` (see ``PlannerConfig.realtime_priority``).
 
-    Returns the thread's scheduler before it (policy, param), to restore; None when ``priority`` is 0 or the
-    system refuses (no ``CAP_SYS_NICE``, not Linux), which is logged once. Children forked later start under
-    the normal scheduler (``SCHED_RESET_ON_FORK``).
+    Every thread that exists now: the loop's (the caller), Zenoh's (a skeleton is handled on its receive
+    thread) and the subscriptions'. Their work is short and they sleep between samples; threads started
+    later, and children forked later (``SCHED_RESET_ON_FORK``), get the normal scheduler. A loop that is not
+    its process's main thread (a planner embedded in another program, a test) moves only its own thread. Returns each
+    thread's scheduler before, ``(thread id, policy, param)``, for :func:`restore_scheduler`; empty when
+    ``priority`` is 0 or the system refuses (no ``CAP_SYS_NICE``, not Linux), which is logged once.
     """
     if priority <= 0:
-        return None
+        return []
     if not all(hasattr(os, n) for n in ("sched_setscheduler", "SCHED_FIFO", "SCHED_RESET_ON_FORK")):  # not Linux
         log.warning("real-time priority %d asked for, but this system has no SCHED_FIFO: normal scheduling", priority)
-        return None
-    before = (os.sched_getscheduler(0), os.sched_getparam(0))
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
-    except OSError as e:
-        log.warning("loop not at real-time priority %d (%s; it needs CAP_SYS_NICE): normal scheduling, so other "
-                    "processes on a busy machine can delay commands by milliseconds", priority, e.strerror)
-        return None
-    log.info("loop thread at real-time priority %d (SCHED_FIFO)", priority)
+        return []
+    param = os.sched_param(priority)
+    me = threading.get_native_id()
+    service = threading.current_thread() is threading.main_thread()  # `hdt serve planner`: the process is ours
+    others = [int(n) for n in os.listdir("/proc/self/task") if n.isdigit() and int(n) != me] if service else []
+    before: list[tuple[int, int, os.sched_param]] = []
+    for tid in (me, *others):  # the caller first: if it may not, none may
+        try:
+            was = (tid, os.sched_getscheduler(tid), os.sched_getparam(tid))
+            os.sched_setscheduler(tid, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, param)
+        except ProcessLookupError:  # a thread that ended meanwhile
+            continue
+        except OSError as e:
+            if tid != me:
+                continue
+            log.warning("loop not at real-time priority %d (%s; it needs CAP_SYS_NICE): normal scheduling, so "
+                        "other processes on a busy machine can delay commands by milliseconds", priority, e.strerror)
+            return []
+        before.append(was)
+    log.info("%s at real-time priority %d (SCHED_FIFO)",
+             f"loop and bus threads ({len(before)})" if service else "loop thread", priority)
     return before
+
+
+def restore_scheduler(before: list[tuple[int, int, os.sched_param]]) -> None:
+    """Give the threads of :func:`realtime` back the schedulers they had (those still running)."""
+    for tid, policy, param in before:
+        with contextlib.suppress(ProcessLookupError):
+            os.sched_setscheduler(tid, policy, param)
 
 
 def run(settings: Settings, stop: threading.Event | None = None,
