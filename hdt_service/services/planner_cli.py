@@ -34,7 +34,7 @@ def serve_planner(
     objects: Annotated[str | None, typer.Option(help="P_t from the scene (scene) or from the object estimator's "
                                                 "poses on hdt/<cell>/object/<id>/pose (estimated) [default: "
                                                 "scene]")] = None,
-    realtime_priority: Annotated[int | None, typer.Option(help="SCHED_FIFO priority of the loop's thread, 1-99 "
+    realtime_priority: Annotated[int | None, typer.Option(help="SCHED_FIFO priority of the loop and bus threads, 1-99 "
                                                           "(needs CAP_SYS_NICE; without it: normal scheduling, "
                                                           "said once); 0: normal scheduling [default: 10]")] = None,
     listen: Listen = None,
