@@ -543,10 +543,11 @@ def reading(results: list[dict[str, Any]]) -> list[str]:
     normal = by.get("react, normal scheduler", {}).get("latency")
     if react and normal:
         got = by["react"].get("scheduler", "normal")
-        out.append(f"- The planner's loop and bus threads at the default `--realtime-priority 10` (they got the {got} scheduler): "
-                   f"p50 {react['p50_ms']:.1f}, p99 {react['p99_ms']:.1f} ms; under the normal scheduler "
-                   f"(`--realtime-priority 0`) p50 {normal['p50_ms']:.1f}, p99 {normal['p99_ms']:.1f} ms: on 2 cores "
-                   "shared with perception, the other processes stood between a skeleton and its command.")
+        fifo = f"p50 {react['p50_ms']:.1f}, p99 {react['p99_ms']:.1f} ms"
+        plain = f"p50 {normal['p50_ms']:.1f}, p99 {normal['p99_ms']:.1f} ms"
+        out.append(f"- The planner's loop and bus threads at the default `--realtime-priority 10` (they got the "
+                   f"{got} scheduler): {fifo}; under the normal scheduler (`--realtime-priority 0`) {plain}: on "
+                   "2 cores shared with perception, the other processes stood between a skeleton and its command.")
     inside = re.search(r"reaction p50 ([\d.]+) ms, p99 ([\d.]+) ms", by.get("react", {}).get("planner", ""))
     if react and inside:
         out.append(f"- Inside the planner, skeleton received to command sent (its own account, every reaction of "
