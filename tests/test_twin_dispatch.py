@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import json
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -182,7 +183,8 @@ def test_bad_json_is_counted_with_the_decoders_reason() -> None:
     assert drops(d) == {"bad_json": 1}
 
 
-def test_a_handler_that_raises_is_counted_and_later_samples_are_still_handled() -> None:
+@pytest.mark.parametrize("inline", [False, True], ids=["queued", "inline"])
+def test_a_handler_that_raises_is_counted_and_later_samples_are_still_handled(inline: bool) -> None:
     seen: list[int] = []
 
     def flaky(dl: Delivery) -> None:
@@ -192,7 +194,7 @@ def test_a_handler_that_raises_is_counted_and_later_samples_are_still_handled() 
 
     d, _ = dispatcher(flaky)
     for seq in range(3):
-        d.receive(SKELETON_KEY, s.encode(samples.skeleton(T0 + seq, seq=seq)), T0)
+        (d.receive_inline if inline else d.receive)(SKELETON_KEY, s.encode(samples.skeleton(T0 + seq, seq=seq)), T0)
     d.drain()
     assert seen == [0, 2]
     assert drops(d) == {"handler_error": 1}
@@ -249,21 +251,6 @@ def test_inline_samples_are_counted_as_queued_ones_are_and_nothing_is_logged_on_
     assert inline.stats() == queued.stats()  # the same counts, reason by reason, and nothing left queued
     assert records == []  # drops are logged by the worker's drain, not on Zenoh's thread
     assert len(got) == inline.stats()["valid"]
-
-
-def test_an_inline_handler_that_raises_is_counted_and_the_next_sample_is_handled() -> None:
-    seen: list[int] = []
-
-    def flaky(dl: Delivery) -> None:
-        if dl.message.seq == 1:
-            raise RuntimeError("boom")
-        seen.append(dl.message.seq)
-
-    d, _ = dispatcher(flaky)
-    for seq in range(3):
-        d.receive_inline(SKELETON_KEY, s.encode(samples.skeleton(T0 + seq, seq=seq)), T0)
-    assert seen == [0, 2]
-    assert drops(d) == {"handler_error": 1}
 
 
 def test_drain_of_an_empty_queue_handles_nothing() -> None:
