@@ -435,8 +435,9 @@ class Planner:
         period = 1.0 / cfg.rate_hz
         next_tick = time.monotonic()
         next_status = next_tick + cfg.status_interval_s
-        normal = realtime(cfg.realtime_priority)
+        normal: list[tuple[int, int, os.sched_param]] = []
         try:
+            normal = realtime(cfg.realtime_priority)
             while not stop.is_set():
                 now = time.monotonic()
                 if now >= next_tick:
@@ -492,9 +493,10 @@ def realtime(priority: int) -> list[tuple[int, int, os.sched_param]]:
     Every thread that exists now: the loop's (the caller), Zenoh's (a skeleton is handled on its receive
     thread) and the subscriptions'. Their work is short and they sleep between samples; threads started
     later, and children forked later (``SCHED_RESET_ON_FORK``), get the normal scheduler. A loop that is not
-    its process's main thread (a planner embedded in another program, a test) moves only its own thread. Returns each
-    thread's scheduler before, ``(thread id, policy, param)``, for :func:`restore_scheduler`; empty when
-    ``priority`` is 0 or the system refuses (no ``CAP_SYS_NICE``, not Linux), which is logged once.
+    its process's main thread (a planner embedded in another program, a test) moves only its own thread.
+
+    Returns each thread's scheduler before, ``(thread id, policy, param)``, for :func:`restore_scheduler`;
+    empty when ``priority`` is 0 or the system refuses (no ``CAP_SYS_NICE``, not Linux), which is logged once.
     """
     if priority <= 0:
         return []
@@ -504,7 +506,11 @@ def realtime(priority: int) -> list[tuple[int, int, os.sched_param]]:
     param = os.sched_param(priority)
     me = threading.get_native_id()
     service = threading.current_thread() is threading.main_thread()  # `hdt serve planner`: the process is ours
-    others = [int(n) for n in os.listdir("/proc/self/task") if n.isdigit() and int(n) != me] if service else []
+    try:
+        tasks = os.listdir("/proc/self/task") if service else []
+    except OSError:  # no /proc mounted: the loop's own thread only
+        tasks = []
+    others = [int(n) for n in tasks if n.isdigit() and int(n) != me]
     before: list[tuple[int, int, os.sched_param]] = []
     for tid in (me, *others):  # the caller first: if it may not, none may
         try:
