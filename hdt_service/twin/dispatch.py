@@ -79,14 +79,20 @@ class SampleDispatcher:
         self.queue: DropOldestQueue[tuple[str, bytes, int]] = DropOldestQueue(queue_size, queue_bytes)
 
     # Runs on a Zenoh thread: count, copy, enqueue; no logging, no I/O, nothing that waits.
-    def receive(self, key: str, payload: Payload, t_recv_ns: int) -> None:
-        """Accept one sample: count it, drop it if oversize, else copy it into the queue."""
+    def _admit(self, key: str, payload: Payload) -> bytes | None:
+        """Count one arriving sample; its bytes, or None (counted as a drop) when it is oversize."""
         self.counters.count_received()
         size = len(payload)
         if size > self.max_payload_bytes:
             self.counters.count_drop("oversize", f"{size} bytes > {self.max_payload_bytes} on {key}", may_log=False)
+            return None
+        return bytes(payload)
+
+    def receive(self, key: str, payload: Payload, t_recv_ns: int) -> None:
+        """Accept one sample: count it, drop it if oversize, else copy it into the queue."""
+        data = self._admit(key, payload)
+        if data is None:
             return
-        data = bytes(payload)
         for _ in range(self.queue.put((key, data, t_recv_ns), weight=len(data))):
             self.counters.count_drop("queue_full", f"queue full ({self.queue.maxsize} samples or "
                                      f"{self.queue.max_bytes} bytes)", may_log=False)  # fmt: skip
@@ -95,13 +101,11 @@ class SampleDispatcher:
         """Accept one sample and handle it at once, on the caller's thread (no queue): count, size check, validate,
         dispatch. A bug in validation is counted, as :meth:`drain` counts it; the drops are logged by :meth:`drain`
         (its worker calls it with nothing queued)."""
-        self.counters.count_received()
-        size = len(payload)
-        if size > self.max_payload_bytes:
-            self.counters.count_drop("oversize", f"{size} bytes > {self.max_payload_bytes} on {key}", may_log=False)
+        data = self._admit(key, payload)
+        if data is None:
             return
         try:
-            self.handle(key, bytes(payload), t_recv_ns, may_log=False)
+            self.handle(key, data, t_recv_ns, may_log=False)
         except Exception as e:
             self.counters.count_drop("internal_error", f"{type(e).__name__}: {e} on {key}", may_log=False)
 
