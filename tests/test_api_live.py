@@ -120,7 +120,7 @@ def test_the_twin_websocket_streams_at_the_asked_rate_and_refuses_a_bad_one(api)
 def test_a_stalled_client_drops_its_own_oldest_frames_and_the_others_keep_up(api, http) -> None:
     host, port = api.url.removeprefix("http://").rsplit(":", 1)
 
-    async def run() -> list[float]:
+    async def run() -> tuple[list[float], bool]:
         sock = socket.socket()
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a small window: the server's buffers fill fast
         sock.connect((host, int(port)))
@@ -131,7 +131,14 @@ def test_a_stalled_client_drops_its_own_oldest_frames_and_the_others_keep_up(api
                 while time.monotonic() < t_end:
                     frame = json.loads(await asyncio.wait_for(ws.recv(), 2))
                     ages.append((time.time_ns() - frame["t_ns"]) / 1e9)
-                return ages
+            # the stalled client stays connected until the server drops frames for it: how much its socket
+            # absorbs first is the kernel's (TCP send-buffer autotuning, up to megabytes), not the server's
+            t_end = time.monotonic() + 20.0
+            while time.monotonic() < t_end:
+                if _metric(http, "hdt_api_ws_dropped_total", 'stream="twin"') > before:
+                    return ages, True
+                await asyncio.sleep(0.2)
+            return ages, False
         finally:
             stalled.transport.abort()
 
@@ -146,10 +153,10 @@ def test_a_stalled_client_drops_its_own_oldest_frames_and_the_others_keep_up(api
         return entry is not None and len(entry.message.waypoints) == 1000
 
     assert wait_until(arrived)
-    ages = asyncio.run(run())
+    ages, dropped = asyncio.run(run())
     assert len(ages) >= 40, len(ages)  # 30 Hz for 2 s, less what a loaded machine loses
     assert sorted(ages)[len(ages) // 2] < 0.1, ages  # the median frame is fresh
-    assert wait_until(lambda: _metric(http, "hdt_api_ws_dropped_total", 'stream="twin"') > before, 5)
+    assert dropped  # the stalled client's own oldest frames went
 
 
 def _metric(http, name: str, labels: str) -> float:
