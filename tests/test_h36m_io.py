@@ -11,6 +11,7 @@ from hdt_service.data.h36m import (
     check_pairing,
     load_2d,
     load_3d,
+    load_world_motion,
     save_2d,
     save_3d,
 )
@@ -150,3 +151,51 @@ def test_a_selected_subject_the_file_lacks_is_an_error_naming_the_ones_it_has(tm
     save_3d(tmp_path / "d3.npz", {"S1": {"Walking": _clip()}})
     with pytest.raises(H36MFormatError, match=r"d3\.npz: subject S9 missing \(has \['S1'\]\)"):
         load_3d(tmp_path / "d3.npz", subjects=["S9"])
+
+
+def _person(frames: int = 8) -> np.ndarray:
+    """A person standing, world metres, z up (1.70 m; pelvis to head about 0.6 m)."""
+    from hdt_service.sim.human import standing_skeleton
+
+    return np.repeat(standing_skeleton()[None], frames, axis=0).astype(np.float32)
+
+
+def _lean(clip: np.ndarray, degrees: float) -> np.ndarray:
+    """``clip`` bent forward about the pelvis (a rotation about y by ``degrees``)."""
+    a = np.radians(degrees)
+    R = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+    pelvis = clip[:, :1]
+    return ((clip - pelvis) @ R.T + pelvis).astype(np.float32)
+
+
+def test_a_persons_world_motion_in_metres_with_z_up_loads(tmp_path) -> None:
+    save_3d(tmp_path / "ok.npz", {"W1": {"Stand": _person(), "Climb": _lean(_person(), 50.0)}})
+    assert set(load_world_motion(tmp_path / "ok.npz")["W1"]) == {"Stand", "Climb"}
+
+
+@pytest.mark.parametrize(("scale", "unit"), [(1000.0, "millimetres"), (100.0, "centimetres"), (0.1, "")])
+def test_world_motion_in_other_units_is_refused_naming_the_unit(tmp_path, scale: float, unit: str) -> None:
+    save_3d(tmp_path / "w.npz", {"W1": {"Stand": _person() * scale}})
+    with pytest.raises(H36MFormatError, match="median pelvis-to-head distance") as e:
+        load_world_motion(tmp_path / "w.npz")
+    assert "expected 0.25-1.5 m for a person" in str(e.value)
+    if unit:
+        assert f"({unit}? the file must be in metres)" in str(e.value)
+
+
+@pytest.mark.parametrize("axes", [[0, 2, 1], [2, 1, 0]])  # y up; x up
+def test_world_motion_without_z_up_is_refused(tmp_path, axes: list[int]) -> None:
+    save_3d(tmp_path / "w.npz", {"W1": {"Stand": _person()[..., axes]}})
+    with pytest.raises(H36MFormatError, match="must have z up"):
+        load_world_motion(tmp_path / "w.npz")
+
+
+def test_upside_down_and_lying_motion_is_refused_but_one_bent_clip_among_others_is_not(tmp_path) -> None:
+    save_3d(tmp_path / "flip.npz", {"W1": {"Stand": _person() * np.float32([1, 1, -1])}})
+    with pytest.raises(H36MFormatError, match="points along -z"):
+        load_world_motion(tmp_path / "flip.npz")
+    save_3d(tmp_path / "lying.npz", {"W1": {"Lie": _lean(_person(), 80.0)}})
+    with pytest.raises(H36MFormatError, match="must have z up"):
+        load_world_motion(tmp_path / "lying.npz")
+    save_3d(tmp_path / "mixed.npz", {"W1": {"Crawl": _lean(_person(), 85.0), "Stand": _person(), "Walk": _person()}})
+    assert len(load_world_motion(tmp_path / "mixed.npz")["W1"]) == 3  # the file as a whole stands

@@ -78,6 +78,17 @@ def test_place_clip_turns_a_clip_to_face_the_robot():
     assert np.allclose(np.median(placed[:, J["pelvis"], :2], axis=0), HUMAN_STAND_XY, atol=1e-6)
 
 
+def test_place_clip_puts_the_floor_of_a_clip_on_the_cells_from_either_convention():
+    from hdt_service.sim.human import FLOOR_Z
+
+    clip = reach_clip(np.array([[0.3, -0.1, 0.85]]), seconds_per_move=0.5, hold_s=0.1)  # floor at z = 0
+    in_cell = clip + [0.2, 0.1, FLOOR_Z]  # the same motion recorded in this cell (hdt data from-recording)
+    a, b = place_clip(clip), place_clip(in_cell)
+    np.testing.assert_allclose(a, b, atol=1e-9)  # not sunk 0.8 m below the cell's floor
+    feet = [J["l_ankle"], J["r_ankle"]]
+    assert abs(float(a[:, feet, 2].min()) - (float(clip[:, feet, 2].min()) + FLOOR_Z)) < 1e-6
+
+
 def test_clip_human_interpolates_between_frames():
     clip = np.zeros((3, 17, 3))
     clip[1] += 1.0

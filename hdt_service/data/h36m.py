@@ -240,3 +240,44 @@ def check_pairing(data3d: Positions3D, data2d: Dataset2D, subjects: list[str], p
                 raise H36MFormatError(
                     f"{path2d}: subject {s}, action {a!r}: {t2} 2D frames but {arr.shape[0]} 3D frames"
                 )
+
+
+WORLD_TORSO_RANGE_M = (0.25, 1.5)
+"""Plausible pelvis-to-head distances of a person, metres (adults measure about 0.55-0.75; the range is wide
+so that children, squats and lifter output pass, and millimetres, centimetres or a stray scale do not)."""
+WORLD_UP_FRACTION = 0.3
+"""The z share of the median pelvis-to-head vector below which a world motion file is refused (72.5 degrees
+from vertical; CMU's climbing clip, the most bent-over in the shared data, leans 51 degrees)."""
+
+
+def load_world_motion(path: str | Path) -> Positions3D:
+    """:func:`load_3d` of a person's motion in world coordinates (metres, z up), with its units and axes checked.
+
+    A worker's motion (``hdt adapt --motions``, ``hdt eval planner --human mocap:FILE``) is placed in the
+    cell as it is, so a file in millimetres or with y up would give a worker a thousand times too big or
+    lying on the floor, and every number measured on it would be wrong without a sign. Over all frames of
+    the file, the median pelvis-to-head vector must be :data:`WORLD_TORSO_RANGE_M` long and point up: its
+    z component at least :data:`WORLD_UP_FRACTION` of its length (a file of climbing or bending clips
+    leans, one with y up lies flat). The file as a whole, not each clip: one crawling clip is a person's
+    motion too.
+
+    Raises:
+        H36MFormatError: naming the file, what was found, and what is expected.
+    """
+    positions = load_3d(path)
+    head, pelvis = H36M17.joints.index("head"), H36M17.joints.index("pelvis")
+    torso = np.concatenate([c[:, head] - c[:, pelvis] for _, _, c in iter_clips(positions)])
+    up = np.median(torso.astype(np.float64), axis=0)
+    length = float(np.linalg.norm(up))
+    lo, hi = WORLD_TORSO_RANGE_M
+    if not lo <= length <= hi:
+        unit = " (millimetres? the file must be in metres)" if 250 <= length <= 1500 else \
+            " (centimetres? the file must be in metres)" if 25 <= length <= 150 else ""
+        raise H36MFormatError(f"{path}: the median pelvis-to-head distance is {length:.3g}, expected {lo}-{hi} m "
+                              f"for a person{unit}")
+    if up[2] < WORLD_UP_FRACTION * length:
+        k = int(np.argmax(np.abs(up)))
+        raise H36MFormatError(f"{path}: the head is not above the pelvis along z (the median pelvis-to-head vector "
+                              f"{np.round(up, 3).tolist()} m points along {'-' if up[k] < 0 else '+'}{'xyz'[k]}): "
+                              "world coordinates must have z up")
+    return positions

@@ -33,7 +33,7 @@ import msgspec
 import numpy as np
 import zenoh
 
-from hdt_service.data.h36m import load_3d
+from hdt_service.data.h36m import load_world_motion
 from hdt_service.skeleton.camera import Camera, cameras_for, load_cameras
 from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus
@@ -65,7 +65,7 @@ def parse_source(text: str) -> Source:
 
 def load_clip(path: Path, subject: str, action: str) -> np.ndarray:
     """``(T, 17, 3)`` world metres of one clip; :class:`ReplayError` lists what the file has."""
-    data = load_3d(path)
+    data = load_world_motion(path)
     if subject not in data:
         raise ReplayError(f"{path}: no subject {subject!r} (has {sorted(data)})")
     if action not in data[subject]:

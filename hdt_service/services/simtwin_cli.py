@@ -71,13 +71,13 @@ def train_worker_hmm(
     """Fit the worker-arm HMM (hand positions relative to the pelvis) on recorded clips, for the sim's worker."""
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
-    from hdt_service.data.h36m import H36MFormatError, iter_clips, load_3d
+    from hdt_service.data.h36m import H36MFormatError, iter_clips, load_world_motion
     from hdt_service.sim.human import HumanModelError, WorkerHMM
 
     if states < 2:
         raise typer.BadParameter("--states must be at least 2")
     try:
-        positions = load_3d(data)
+        positions = load_world_motion(data)
     except H36MFormatError as e:
         raise typer.BadParameter(str(e)) from None
     held = [x.strip() for x in holdout.split(",")] if holdout else []

@@ -180,9 +180,9 @@ def make_human(kind: str, predictability: float = 0.7, stop_and_go: bool = False
     if kind in ("clip", "recorded"):
         if clip_path is None:
             raise ValueError("human 'recorded' needs clip_path: a Human3.6M-format 3D file of world skeletons")
-        from hdt_service.data.h36m import iter_clips, load_3d
+        from hdt_service.data.h36m import iter_clips, load_world_motion
 
-        clips = [c for _, _, c in iter_clips(load_3d(clip_path))]
+        clips = [c for _, _, c in iter_clips(load_world_motion(clip_path))]
         # a recorded worker stays where the cameras saw it; a clip is put at the worker's stand
         return ClipHuman(clips if kind == "recorded" else [place_clip(c, stand_xy=stand) for c in clips])
     raise ValueError(f"human must be one of hmm, clip, recorded, static, erratic, none; got {kind!r}")

@@ -31,14 +31,27 @@ def heading(joints: np.ndarray) -> np.ndarray:
     return front / np.maximum(np.linalg.norm(front, axis=-1, keepdims=True), 1e-9)
 
 
+def clip_floor_z(clip: np.ndarray) -> float:
+    """The floor under a clip ``(T, 17, 3)``: 0 (the Human3.6M files' convention) or :data:`FLOOR_Z`.
+
+    World skeletons of this cell (``hdt data from-recording`` of a bus recording) stand on the cell's
+    floor, :data:`FLOOR_Z` below the bench top; motion capture from elsewhere stands on z = 0. The feet
+    say which: the lower ankle's 5th-percentile height is nearer one floor than the other (0.06 m in
+    the recorded HRC motions, -0.80 m in the cell's recordings).
+    """
+    feet = np.percentile(np.minimum(clip[:, J["l_ankle"], 2], clip[:, J["r_ankle"], 2]), 5)
+    return FLOOR_Z if abs(feet - FLOOR_Z) < abs(feet) else 0.0
+
+
 def place_clip(clip: np.ndarray, stand_xy: np.ndarray = HUMAN_STAND_XY, facing: np.ndarray = HUMAN_FACING,
                floor_z: float = FLOOR_Z) -> np.ndarray:
-    """Move a clip ``(T, 17, 3)`` (floor at z = 0) rigidly into the cell.
+    """Move a clip ``(T, 17, 3)`` rigidly into the cell.
 
     Yaw turns the clip's median heading onto ``facing``; the working position -
     the median pelvis over the 20 % of frames where the worker is furthest
     forward (recorded clips walk up to the table and away again) - goes to
-    ``stand_xy``; the floor goes to ``floor_z``. Relative motion is kept.
+    ``stand_xy``; the clip's floor (:func:`clip_floor_z`: z = 0, or the cell's
+    for one recorded in this cell) goes to ``floor_z``. Relative motion is kept.
     """
     clip = np.asarray(clip, dtype=np.float64)
     if clip.ndim != 3 or clip.shape[1:] != (17, 3):
@@ -50,7 +63,7 @@ def place_clip(clip: np.ndarray, stand_xy: np.ndarray = HUMAN_STAND_XY, facing: 
     forward = pelvis @ h
     near = forward >= np.quantile(forward, 0.8)
     centre = np.median(pelvis[near], axis=0)
-    out = (clip - [centre[0], centre[1], 0.0]) @ R.T
+    out = (clip - [centre[0], centre[1], clip_floor_z(clip)]) @ R.T
     return out + [stand_xy[0], stand_xy[1], floor_z]
 
 
