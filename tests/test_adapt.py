@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from hdt_service.cli import app
 from hdt_service.data.h36m import load_3d, save_3d
 from hdt_service.eval import planner as pe
-from hdt_service.planning.adapt import AdaptError, ReplayMixHuman, split_clips
+from hdt_service.planning.adapt import AdaptError, ReplayMixHuman, placed_clips, split_clips
 from hdt_service.planning.factory import shipped_policy
 from hdt_service.sim.human import StaticHuman, reach_clip, standing_skeleton
 
@@ -101,11 +101,20 @@ def test_a_single_clip_is_refused_before_any_training(tmp_path: Path) -> None:
     assert not (tmp_path / "o" / "policy.zip").exists()
 
 
+def test_motion_in_millimetres_is_one_error_line_before_any_training(tmp_path: Path) -> None:
+    mm = tmp_path / "mm.npz"
+    save_3d(mm, {s: {a: c * 1000.0 for a, c in acts.items()} for s, acts in _worker_clips(3).items()})
+    line = _error_line(_run("adapt", "--motions", str(mm), "--out", str(tmp_path / "o"), "--task", "drawer"))
+    assert "millimetres? the file must be in metres" in line
+    assert not (tmp_path / "o" / "policy.zip").exists()
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["--task", "juggle"], "--task must be one of"),
     (["--policy", "/no/such/policy"], "does not exist"),
     (["--steps", "0"], "--steps"),
     (["--new-fraction", "2"], "--new-fraction"),
+    (["--ssm", "maybe"], "--ssm must be on or off"),
 ])
 def test_bad_options_are_one_error_line(tmp_path: Path, args: list[str], message: str) -> None:
     motions = tmp_path / "m.npz"
@@ -118,6 +127,30 @@ def test_an_out_that_is_a_file_is_one_error_line(tmp_path: Path) -> None:
     save_3d(motions, _worker_clips(3))
     out.write_text("x")
     assert "not a folder" in _error_line(_run("adapt", "--motions", str(motions), "--out", str(out)))
+
+
+@pytest.mark.slow
+def test_the_fine_tuning_seed_decides_the_fine_tuned_weights(tmp_path: Path) -> None:
+    import io
+    import zipfile
+
+    import torch
+
+    from hdt_service.planning.adapt import FinetuneConfig, finetune
+
+    clips = tmp_path / "clips.npz"
+    save_3d(clips, _worker_clips(2))
+    source = shipped_policy("drawer_open", "hybrid")
+
+    def weights(seed: int, name: str) -> list[np.ndarray]:
+        finetune(source, clips, tmp_path / name, FinetuneConfig(steps=1, envs=1, seed=seed), progress=False)
+        with zipfile.ZipFile(tmp_path / name / "policy.zip") as z:
+            state = torch.load(io.BytesIO(z.read("policy.pth")), map_location="cpu")
+        return [v.numpy().copy() for v in state.values()]
+
+    a, again, other = weights(2, "a"), weights(2, "again"), weights(3, "other")
+    assert all(np.array_equal(x, y) for x, y in zip(a, again, strict=True))  # one seed, one result
+    assert not all(np.array_equal(x, y) for x, y in zip(a, other, strict=True))  # (the saved seed overrode both)
 
 
 # -- hdt eval planner --policy -------------------------------------------------
@@ -170,6 +203,50 @@ def test_results_json_holds_before_and_after_as_hdt_eval_planner_writes_them(ada
     assert json.loads((out / "progress.json").read_text())["stage"] == "done"
     rows = list(csv.DictReader((out / "episodes.csv").open()))
     assert [r["side"] for r in rows] == ["before", "after"] and {r["seed"] for r in rows} == {"0"}
+
+
+@pytest.mark.slow
+def test_ssm_off_takes_the_limit_out_of_both_measurements_and_of_the_fine_tuning(tmp_path: Path) -> None:
+    motions, out = tmp_path / "worker.npz", tmp_path / "raw"
+    save_3d(motions, _worker_clips(3))
+    res = _run("adapt", "--motions", str(motions), "--task", "drawer", "--steps", "1", "--episodes", "1", "--envs", "1",
+               "--workers", "1", "--no-progress", "--ssm", "off", "--finetune-seed", "4", "--out", str(out))
+    assert res.exit_code == 0, res.output
+    results = json.loads((out / "results.json").read_text())
+    assert results["before"]["ssm"] is False and results["after"]["ssm"] is False
+    assert "--ssm off" in results["adaptation"]["recompute_after"]
+    assert results["adaptation"]["finetune"]["ssm"] is False
+    assert results["adaptation"]["finetune"]["seed"] == 4 and "--finetune-seed 4" in results["adaptation"]["command"]
+    card = json.loads((out / "card.json").read_text())
+    assert card["adaptation"]["finetune"]["ssm"] is False and "--ssm off" in card["command"]
+    assert card["config"]["ssm"] is True  # the source policy's own training (with the limit) stays on record
+
+
+def test_placement_recorded_keeps_the_clips_where_they_are_and_bench_puts_them_at_the_stand() -> None:
+    clips = _worker_clips(2)
+    raw = placed_clips(clips, None)
+    np.testing.assert_array_equal(raw[0], clips["W9"]["Reach 00"])
+    np.testing.assert_array_equal(raw[1], clips["W9"]["Reach 01"])
+    placed = placed_clips(clips, 0.8)
+    assert abs(float(np.median(placed[0][:, 0, 0])) - 0.8) < 0.1 and not np.allclose(placed[0], raw[0])
+
+
+@pytest.mark.slow
+def test_placement_recorded_measures_and_fine_tunes_on_the_clips_as_recorded(tmp_path: Path) -> None:
+    motions, out = tmp_path / "cell.npz", tmp_path / "as_recorded"
+    clips = _worker_clips(3)
+    near = standing_skeleton(stand_xy=np.array([0.6, 0.3]))[0] - clips["W9"]["Reach 00"][0, 0]
+    save_3d(motions, {"W9": {a: c + near for a, c in clips["W9"].items()}})  # world skeletons of this cell
+    res = _run("adapt", "--motions", str(motions), "--task", "drawer", "--steps", "1", "--episodes", "1", "--envs", "1",
+               "--workers", "1", "--no-progress", "--placement", "recorded", "--out", str(out))
+    assert res.exit_code == 0, res.output
+    results = json.loads((out / "results.json").read_text())
+    assert results["before"]["human"] == results["after"]["human"] == f"recorded:{out / 'heldout.npz'}"
+    assert f"--human recorded:{out / 'heldout.npz'}" in results["adaptation"]["recompute_after"]
+    assert results["adaptation"]["finetune"]["stand_x_m"] is None
+    assert "replayed where it was recorded" in results["adaptation"]["replay_set"]
+    assert "--placement must be" in _error_line(_run("adapt", "--motions", str(motions), "--placement", "floor",
+                                                     "--out", str(tmp_path / "o")))
 
 
 @pytest.mark.slow

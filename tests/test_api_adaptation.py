@@ -149,6 +149,8 @@ def test_an_adaptation_on_a_recorded_interval_runs_and_shows_its_progress_and_re
     assert set(results["before"]) == set(results["after"]) == {"task", "episodes", "seed", "human", "ssm",
                                                                 "controllers"}  # fmt: skip
     assert results["split"]["heldout"] == ["track-0/Recording 02"]
+    assert results["before"]["human"].startswith("recorded:")  # the cell's own skeletons stay where they were
+    assert results["adaptation"]["finetune"]["stand_x_m"] is None
     assert Path(done["result"]["policy"]).is_file() and "success" in done["detail"]
 
 

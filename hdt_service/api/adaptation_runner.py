@@ -121,8 +121,11 @@ class SubprocessAdaptation:
                               out / "from_recording.log", ident, store, base, None):  # fmt: skip
                 return
             adapted = out / "adapted"
+            # the interval's skeletons are this cell's own world skeletons: by default the worker stays where
+            # the cameras saw them
             args = ["adapt", "--motions", str(motions), "--task", TASK_FLAGS[request.get("task") or "pick_place"],
-                    "--out", str(adapted), "--no-progress", *self.adapt_args]
+                    "--placement", request.get("placement") or "recorded", "--out", str(adapted), "--no-progress",
+                    *self.adapt_args]
             if request.get("steps") is not None:
                 args += ["--steps", str(request["steps"])]
             if request.get("episodes") is not None:

@@ -238,6 +238,9 @@ class AdaptationCreate(BaseModel):
     steps: StrictInt | None = Field(None, ge=1, le=100_000_000, description="fine-tuning steps (hdt adapt's default)")
     episodes: StrictInt | None = Field(None, ge=1, le=100_000, description="held-out evaluation episodes per side "
                                        "(hdt adapt's default)")  # fmt: skip
+    placement: Literal["recorded", "bench"] = Field("recorded", description="recorded: the worker stays where the "
+                                                    "cameras saw them (hdt adapt --placement recorded); bench: put "
+                                                    "0.8 m from the robot")  # fmt: skip
 
 
 class AdaptationView(BaseModel):

@@ -5,7 +5,8 @@ The steps (each named in ``progress.json`` while it runs, for the API's adaptati
 1. ``split``: the new worker's Human3.6M-format file is split by clip
    (:func:`~hdt_service.planning.adapt.split_clips`); ``finetune.npz`` and ``heldout.npz`` are written.
 2. ``before``: the policy as given, on the held-out clips (the recorded-motion worker of
-   ``hdt eval planner --human mocap:DIR/heldout.npz``, seeds ``seed .. seed + episodes - 1``).
+   ``hdt eval planner --human mocap:DIR/heldout.npz``, or ``recorded:`` with ``placement="recorded"``, seeds
+   ``seed .. seed + episodes - 1``).
 3. ``worker_model``: the worker HMM refitted on D union D_new (``worker_hmm.npz``).
 4. ``finetune``: PPO continues on episodes whose worker is drawn from D union D_new
    (:func:`~hdt_service.planning.adapt.finetune`); the adapted policy folder is ``DIR`` itself
@@ -15,7 +16,8 @@ The steps (each named in ``progress.json`` while it runs, for the API's adaptati
 Both sides are :func:`~hdt_service.eval.planner.results_dict` of the same
 :class:`~hdt_service.eval.planner.PlannerEval` but for the policy, so ``results.json``'s
 ``before`` and ``after`` have exactly the fields of ``hdt eval planner``'s ``results.json``, and
-``hdt eval planner --policy DIR/policy.zip --human mocap:DIR/heldout.npz`` recomputes ``after``.
+``hdt eval planner --policy DIR/policy.zip --human mocap:DIR/heldout.npz`` (``recorded:`` and ``--ssm off`` as
+asked; the whole command is ``results.json``'s ``adaptation.recompute_after``) recomputes ``after``.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from hdt_service.data.h36m import H36MFormatError, load_3d, save_3d
+from hdt_service.data.h36m import H36MFormatError, load_world_motion, save_3d
 from hdt_service.eval.episodes import EpisodeResult
 from hdt_service.eval.planner import MOCAP_STAND_X_M, PlannerEval, parse_human, results_dict, run
 from hdt_service.eval.planner_report import _json_safe, plot_comparison
@@ -49,6 +51,8 @@ from hdt_service.planning.adapt import (
 )
 from hdt_service.planning.factory import shipped_policy
 
+PLACEMENTS = ("bench", "recorded")
+"""Where the new worker's clips go in the cell (:class:`AdaptRequest`'s ``placement``)."""
 STAGES = {"split": 0.01, "before": 0.15, "worker_model": 0.04, "finetune": 0.65, "after": 0.15}
 """The stages of an adaptation and the share of its run time each takes by default (for progress)."""
 TASK_LABELS = {"pick_place": "pick-place", "button_press": "button", "drawer_open": "drawer"}
@@ -67,6 +71,11 @@ class AdaptRequest:
         finetune: :class:`~hdt_service.planning.adapt.FinetuneConfig` (steps, envs, mix).
         episodes: held-out evaluation episodes per side; seed: the first episode's seed.
         workers: processes running the evaluation episodes.
+        placement: ``bench`` (each clip's working position put :data:`~hdt_service.eval.planner.MOCAP_STAND_X_M`
+            from the robot, facing it: ``hdt eval planner --human mocap:``) or ``recorded`` (the clips stay
+            where they are: world skeletons of this cell, ``hdt data from-recording``; ``--human recorded:``).
+        ssm: the separation limit in both measurements and in the fine-tuning loop (False: the raw
+            policy, learning to keep clear of the new worker by itself, as the A-IPPO paper measures it).
         command: the command line that asked for it (for the card).
     """
 
@@ -78,7 +87,23 @@ class AdaptRequest:
     episodes: int = 30
     seed: int = 0
     workers: int = 2
+    placement: str = "bench"
+    ssm: bool = True
     command: str = ""
+
+    def __post_init__(self) -> None:
+        if self.placement not in PLACEMENTS:
+            raise AdaptError(f"placement must be one of {', '.join(PLACEMENTS)}, got {self.placement!r}")
+
+    @property
+    def human_spec(self) -> str:
+        """``hdt eval planner --human``'s prefix for the held-out clips (``mocap`` or ``recorded``)."""
+        return "mocap" if self.placement == "bench" else "recorded"
+
+    @property
+    def stand_x_m(self) -> float | None:
+        """Where the clips' working position is put, metres from the robot base; None: as recorded."""
+        return MOCAP_STAND_X_M if self.placement == "bench" else None
 
 
 def resolve_policy(task: str, name_or_path: str) -> Path:
@@ -92,9 +117,9 @@ def resolve_policy(task: str, name_or_path: str) -> Path:
 
 
 def held_out_eval(req: AdaptRequest, controller: str, policy: Path, heldout: Path) -> PlannerEval:
-    """The held-out evaluation of ``policy`` (as ``controller``, ``hybrid`` or ``ppo``) under the separation limit."""
-    worker = parse_human(f"mocap:{heldout}")
-    return PlannerEval(req.task, (controller,), req.episodes, req.seed, worker, True,
+    """The held-out evaluation of ``policy`` (as ``controller``: ``hybrid`` or ``ppo``); the limit if ``req.ssm``."""
+    worker = parse_human(f"{req.human_spec}:{heldout}")
+    return PlannerEval(req.task, (controller,), req.episodes, req.seed, worker, req.ssm,
                        policy=str(policy) if controller == "ppo" else None,
                        hybrid_policy=str(policy) if controller == "hybrid" else None)
 
@@ -178,7 +203,7 @@ def adapt(req: AdaptRequest, echo: Callable[[str], None] = print, bars: bool = T
         raise AdaptError(f"--policy {req.policy}: trained for {policy_cfg.task}, not {req.task}")
     controller = "hybrid" if policy_cfg.residual != "none" else "ppo"
     try:
-        positions = load_3d(req.motions)
+        positions = load_world_motion(req.motions)
     except H36MFormatError as e:
         raise AdaptError(str(e)) from None
     split = split_clips(positions)
@@ -205,14 +230,14 @@ def adapt(req: AdaptRequest, echo: Callable[[str], None] = print, bars: bool = T
     measure("before", source)
 
     progress.set("worker_model", 0.0, "refitting the worker HMM on D union D_new")
-    stand = MOCAP_STAND_X_M
+    stand = req.stand_x_m
     hmm, hmm_info = refit_worker_hmm(placed_clips(select(positions, split.finetune), stand),
                                      placed_clips(select(positions, split.heldout), stand))
     hmm.save(out / "worker_hmm.npz")
     echo(f"  worker HMM: held-out log-likelihood per frame {hmm_info['heldout_loglik_per_frame_before']} -> "
          f"{hmm_info['heldout_loglik_per_frame_after']}")
 
-    cfg = replace(req.finetune, stand_x_m=stand)  # the new worker stands where the evaluation places it
+    cfg = replace(req.finetune, stand_x_m=stand, ssm=req.ssm)  # the new worker stands where it is evaluated
     progress.set("finetune", 0.0, f"PPO {cfg.steps} steps on {cfg.envs} env(s), worker from D union D_new "
                  f"({cfg.new_fraction:.0%} new clips)")
     train_card = finetune(source, finetune_path, out, cfg, progress=bars,
@@ -222,7 +247,8 @@ def adapt(req: AdaptRequest, echo: Callable[[str], None] = print, bars: bool = T
     before, after = sides["before"][0], sides["after"][0]
     minutes = (time.perf_counter() - t0) / 60
     recompute = (f"hdt eval planner --task {TASK_LABELS[req.task]} --controllers {controller} "
-                 f"--episodes {req.episodes} --seed {req.seed} --human mocap:{heldout_path} "
+                 f"--episodes {req.episodes} --seed {req.seed} --human {req.human_spec}:{heldout_path} "
+                 f"--ssm {'on' if req.ssm else 'off'} "
                  f"--policy {out / 'policy.zip'} --out DIR")
     adaptation = {
         "motions": str(req.motions), "motions_sha256": sha256(req.motions), "policy": str(source),
@@ -230,7 +256,8 @@ def adapt(req: AdaptRequest, echo: Callable[[str], None] = print, bars: bool = T
             "steps", 0), "train_minutes": train_card["train_minutes"]},
         "replay_set": f"D union D_new: each fine-tuning episode's worker is the policy's training worker "
                       f"({policy_cfg.human!r}, D) with probability {1 - cfg.new_fraction:.2f}, else a fine-tune clip "
-                      f"replayed {stand} m from the robot (D_new)",
+                      "replayed " + (f"{stand} m from the robot" if stand is not None else "where it was recorded") +
+                      " (D_new)",
         "worker_model": hmm_info, "paired": paired_success_change(sides["before"][1], sides["after"][1]),
         "minutes": round(minutes, 2), "command": req.command, "recompute_after": recompute,
     }
@@ -255,7 +282,7 @@ def _write_outputs(out: Path, summary: dict[str, Any], sides: dict[str, tuple[di
     card["command"] = ad["command"]
     (out / "card.json").write_text(json.dumps(_json_safe(card), indent=1, allow_nan=False, default=str))
     both = {"task": summary["before"]["task"], "episodes": summary["before"]["episodes"],
-            "seed": summary["before"]["seed"], "human": summary["before"]["human"], "ssm": True,
+            "seed": summary["before"]["seed"], "human": summary["before"]["human"], "ssm": summary["before"]["ssm"],
             "controllers": {f"{ctrl} before": summary["before"]["controllers"][ctrl],
                             f"{ctrl} after": summary["after"]["controllers"][ctrl]}}
     plot_comparison(both, out / "comparison.png")

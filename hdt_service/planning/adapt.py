@@ -120,10 +120,15 @@ class ReplayMixHuman:
         return self.active.step(dt)
 
 
-def placed_clips(positions: dict[str, dict[str, np.ndarray]], stand_x_m: float) -> list[np.ndarray]:
-    """Every clip ``(T, 17, 3)`` of ``positions`` placed in the cell, working position ``stand_x_m`` from the robot."""
-    return [place_clip(np.asarray(c, dtype=np.float64), stand_xy=np.array([stand_x_m, 0.0]))
-            for _, acts in sorted(positions.items()) for _, c in sorted(acts.items())]
+def placed_clips(positions: dict[str, dict[str, np.ndarray]], stand_x_m: float | None) -> list[np.ndarray]:
+    """Every clip ``(T, 17, 3)`` of ``positions`` placed in the cell, working position ``stand_x_m`` from the robot.
+
+    ``stand_x_m`` None keeps each clip where it is (world skeletons of this cell, as recorded).
+    """
+    clips = [np.asarray(c, dtype=np.float64) for _, acts in sorted(positions.items()) for _, c in sorted(acts.items())]
+    if stand_x_m is None:
+        return clips
+    return [place_clip(c, stand_xy=np.array([stand_x_m, 0.0])) for c in clips]
 
 
 class AdaptEnv(PlanningEnv):
@@ -133,11 +138,12 @@ class AdaptEnv(PlanningEnv):
         cfg: the policy's configuration (the env, the base MPC, the limit in the loop, the reward).
         clips_path: a Human3.6M-format 3D npz of the fine-tune clips (read here: a path travels to
             every training process, the arrays do not).
-        stand_x_m: where the new worker's working position stands, metres from the robot base.
+        stand_x_m: where the new worker's working position stands, metres from the robot base (None:
+            the clips stay where they were recorded).
         new_fraction: see :class:`ReplayMixHuman`.
     """
 
-    def __init__(self, cfg: PolicyConfig, clips_path: str, stand_x_m: float, new_fraction: float) -> None:
+    def __init__(self, cfg: PolicyConfig, clips_path: str, stand_x_m: float | None, new_fraction: float) -> None:
         from hdt_service.data.h36m import load_3d
 
         super().__init__(cfg)
@@ -148,7 +154,7 @@ class AdaptEnv(PlanningEnv):
         self.env.human = self.mix
 
 
-def adapt_env_factory(clips_path: str, stand_x_m: float, new_fraction: float
+def adapt_env_factory(clips_path: str, stand_x_m: float | None, new_fraction: float
                       ) -> Callable[[PolicyConfig, int], Callable[[], AdaptEnv]]:  # fmt: skip
     """An ``env_factory`` for :func:`~hdt_service.planning.train.train_policy` that builds :class:`AdaptEnv`."""
 
@@ -202,15 +208,18 @@ class FinetuneConfig:
         steps: environment steps of PPO fine-tuning (added to the policy's own).
         envs: parallel training envs, one process each.
         new_fraction: probability that a fine-tuning episode replays a new worker's clip (else D's worker).
-        stand_x_m: where the new worker's working position stands, metres from the robot base.
+        stand_x_m: where the new worker's working position stands, metres from the robot base (None: where
+            the clips were recorded).
         seed: seed of the fine-tuning envs (the policy's own training used its card's seed).
+        ssm: the separation limit in the fine-tuning loop (None: as the policy was trained).
     """
 
     steps: int = 20_000
     envs: int = 2
     new_fraction: float = 0.5
-    stand_x_m: float = 0.8
+    stand_x_m: float | None = 0.8
     seed: int = 1
+    ssm: bool | None = None
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.envs < 1:
@@ -239,9 +248,9 @@ def finetune(source: Path, finetune_clips: Path, out: Path, cfg: FinetuneConfig,
 
     ``finetune_clips`` is the npz of the fine-tune clips (:class:`AdaptEnv`). The weights and the
     observation statistics start from ``source``'s; the policy's own configuration (task, residual,
-    reward weights, the limit in the loop) is kept, without the speed curriculum (the new worker moves
-    as recorded). ``callbacks`` are extra SB3 callbacks (progress reporting). Returns the training
-    card of :func:`~hdt_service.planning.train.train_policy`.
+    reward weights, the limit in the loop unless ``cfg.ssm`` says otherwise) is kept, without the speed
+    curriculum (the new worker moves as recorded). ``callbacks`` are extra SB3 callbacks (progress
+    reporting). Returns the training card of :func:`~hdt_service.planning.train.train_policy`.
     """
     from hdt_service.planning.train import train_policy
 
@@ -251,7 +260,8 @@ def finetune(source: Path, finetune_clips: Path, out: Path, cfg: FinetuneConfig,
     for f in ("policy.zip", "obs_norm.npz"):
         if source.resolve() != out.resolve():
             shutil.copyfile(source / f, out / f)
-    tuned = replace(policy_cfg, curriculum=False, seed=cfg.seed)
+    tuned = replace(policy_cfg, curriculum=False, seed=cfg.seed,
+                    ssm=policy_cfg.ssm if cfg.ssm is None else cfg.ssm)
     t0 = time.time()
     card = train_policy(tuned, cfg.steps, cfg.envs, out, resume=True, checkpoint_every=0, progress=progress,
                         env_factory=adapt_env_factory(str(finetune_clips), cfg.stand_x_m, cfg.new_fraction),

@@ -83,6 +83,11 @@ def train_policy(cfg: PolicyConfig, steps: int, envs: int, out: Path, *, resume:
         with np.load(out / "obs_norm.npz", allow_pickle=False) as z:
             venv.obs_rms.mean, venv.obs_rms.var = z["mean"], z["var"]
         model = PPO.load(out / "policy.zip", env=venv, device="cpu")
+        # PPO.load reseeds torch, the action space and the envs with the seed saved in the zip (the first
+        # run's), which overrides base.seed above: without this every fine-tune of one source, whatever its
+        # seed, trained weight for weight the same
+        model.seed = cfg.seed
+        model.set_random_seed(cfg.seed)
         done_before = int(model.num_timesteps)
         log.info("resuming %s at %d steps", out, done_before)
     else:
