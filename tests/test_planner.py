@@ -165,6 +165,25 @@ def test_worker_speed_is_taken_over_the_baseline_so_frame_jitter_does_not_read_a
     assert caps.shape == (8,) and np.all(caps >= 0.2 - 1e-9)
 
 
+def test_how_long_a_worker_is_tracked_is_skeleton_time_and_restarts_when_the_track_was_lost(robot) -> None:
+    j = standing_skeleton()
+    frames = [skeleton(T0 + k * NS // 30, j) for k in range(10)]  # 0.3 s at 30 Hz
+    tr = tracks_with(*frames)
+    now = T0 + 9 * NS // 30
+    assert tr.tracked_s(now) == pytest.approx(0.3)
+    assert tr.tracked_s(now + NS) is None  # no fresh track
+    # a second worker who just arrived is the youngest: the state carries their age
+    tr.update(skeleton(now, j + [0.0, 0.5, 0.0], track="1"))
+    assert tr.tracked_s(now) == 0.0
+    a = assess(robot, now, robot_state(robot, robot.home_q, now), scene(now), tr, limits=LIMITS, alive=(), seen=())
+    assert a.state.human_tracked_s == 0.0
+    # lost for longer than stale_after_s and seen again: tracked from the new skeleton on
+    back = T0 + 2 * NS
+    tr.update(skeleton(back, j))
+    tr.update(skeleton(back + NS // 10, j))
+    assert tr.tracked_s(back + NS // 10) == pytest.approx(0.1)
+
+
 def test_skeletons_outside_the_world_frame_or_out_of_order_are_ignored() -> None:
     tr = tracks_with(skeleton(T0 + 10))
     assert not tr.update(skeleton(T0 + 20, frame="camera:1"))

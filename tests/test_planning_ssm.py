@@ -242,6 +242,24 @@ def test_a_capsule_that_moved_fast_a_moment_ago_counts_as_fast_for_speed_hold_s(
     assert not no_hold.limit(replace(rest, t_s=0.1), step)[1].protective_stop
 
 
+def test_a_worker_tracked_for_less_than_speed_hold_s_is_weighed_with_iso_13855s_speed() -> None:
+    """The resting torso 8 cm from the arm is free once tracked (S_p(0) = 0.1 * 0.15 + 0.045 = 0.06 m); seen for
+    less than 0.3 s it is weighed at ISO 13855's 2.0 m/s (within 0.5 m): S_p(0) = 2.0 * 0.15 + 0.045 = 0.345 m."""
+    step = _step(np.array([0.0, 1.0, 0.0]))
+    rest, _, _ = _capsule_state(0.08, torso_speed=0.0, hand_speed=0.0)
+    fast, _, _ = _capsule_state(0.08, torso_speed=0.6, hand_speed=0.0)
+    assert protective_distance(SSMConfig(), 0.0, 2.0) == pytest.approx(0.345)
+    young = _limit_for_arm().limit(replace(rest, human_tracked_s=0.2), step)[1]
+    assert young.protective_stop and young.human_speed_mps == 2.0
+    assert not _limit_for_arm().limit(replace(rest, human_tracked_s=0.3), step)[1].protective_stop
+    assert not _limit_for_arm().limit(rest, step)[1].protective_stop  # no age known: the speeds as they are
+    # the young states' speeds still count in the hold: the fast first period holds the arm until it is 0.4 s old
+    limit = _limit_for_arm()
+    stops = [limit.limit(replace(s, t_s=t, human_tracked_s=t), step)[1].protective_stop
+             for s, t in ((fast, 0.0), (rest, 0.1), (rest, 0.2), (rest, 0.3), (rest, 0.4))]
+    assert stops == [True, True, True, True, False]
+
+
 def test_the_compiled_capsule_terms_agree_with_the_pair_by_pair_definition() -> None:
     """Every capsule's (gap, v_h, v_r) of the compiled pass against the definition written out: the closest robot
     capsule's gap, the capsule's speed plus the margin, and the larger of the TCP step's and the robot point's

@@ -67,6 +67,19 @@ def test_observation_is_the_vector_of_the_envs_state():
         obs, *_ = env.step(env.action_space.sample())
 
 
+def test_the_state_says_how_long_the_worker_has_been_tracked():
+    env = HRCEnv("drawer_open", human="hmm")
+    env.reset(seed=2)
+    ages = [env.state.human_tracked_s]
+    for _ in range(4):
+        env.step(np.zeros(7))
+        ages.append(env.state.human_tracked_s)
+    assert ages == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4])
+    alone = HRCEnv("drawer_open", human="none")
+    alone.reset(seed=2)
+    assert alone.state.human_tracked_s is None  # no worker: nothing tracked
+
+
 def test_same_seed_same_episode():
     a, b = HRCEnv("drawer_open"), HRCEnv("drawer_open")
     oa, _ = a.reset(seed=7)

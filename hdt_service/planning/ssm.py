@@ -78,7 +78,9 @@ class SSMConfig:
             0.45 to 1.9 m/s within one 0.1 s period after moving at up to 2.7 m/s (its fastest joint) in the
             0.3 s before; held over 0.3 s, in 1 (a limb slow until it jumped 0.29 m in one period, faster
             than any hold foresees). The cost on the HMM worker: 7 % more steps for the MPC, 6 % for the
-            switcher (200 episodes, seeds 1000-1199).
+            switcher (200 episodes, seeds 1000-1199). Until a worker has been tracked this long
+            (:attr:`HRCState.human_tracked_s`) it has no such history: it is weighed with ISO 13855's
+            1.6 / 2.0 m/s instead.
         stop_speed_mps: below this allowed speed the robot is held (protective stop), m/s.
         warning_factor: an alert ``warning`` when the gap is within this factor of S_p at full speed.
         retreat_human_speed_mps: inside a worker capsule's protective distance, a step that does not
@@ -203,7 +205,23 @@ class SeparationLimit:
         self._speeds.clear()
 
     def _held(self, state: HRCState) -> HRCState:
-        """``state`` with its tracked speeds raised to the fastest of the last ``speed_hold_s`` (see SSMConfig).
+        """``state`` with its tracked speeds raised to the fastest of the last ``speed_hold_s`` (see SSMConfig),
+        or untracked while the worker has been tracked for less than that (:attr:`HRCState.human_tracked_s`).
+
+        While young, a state's speeds still go into the memory: the first state old enough is weighed with
+        the fastest speeds of its whole hold window.
+        """
+        held = self._hold_speeds(state)
+        young = state.human_tracked_s is not None and state.human_tracked_s < self.config.speed_hold_s - 1e-6
+        if young and held.human_speed_mps is not None:
+            # a speed with less history than the hold window does not bound the next period: a clip or a
+            # worker that appears mid-reach moved at 0.2 m/s over the one period seen and at 2 m/s in the
+            # next (``hdt adapt`` drawer, W04 at 0.6 m: 3 of 400 episodes touched the arm in their first 0.3 s)
+            return replace(held, human_speed_mps=None, human_capsule_speeds=None)
+        return held
+
+    def _hold_speeds(self, state: HRCState) -> HRCState:
+        """:meth:`_held`'s memory: ``state`` with the fastest tracked speeds of the last ``speed_hold_s``.
 
         Keyed on ``state.t_s``: a state of the same time replaces the last one (the live planner limits
         every tick; tests limit unrelated states at t = 0), an earlier time starts afresh (a new

@@ -41,6 +41,7 @@ class _Track:
     t_ns: int
     prev_joints: np.ndarray | None = None  # the skeleton the speed is taken from (see WorkerTracks)
     prev_t_ns: int = 0
+    first_t_ns: int = 0  # the first skeleton since the track was last lost
     history: deque = field(default_factory=lambda: deque(maxlen=256))  # (t_ns, joints), oldest first
 
 
@@ -68,11 +69,13 @@ class WorkerTracks:
             return False
         tr = self._tracks.get(msg.track)
         if tr is None:
-            tr = self._tracks[msg.track] = _Track(msg.joints_array(), msg.t_ns)
+            tr = self._tracks[msg.track] = _Track(msg.joints_array(), msg.t_ns, first_t_ns=msg.t_ns)
             tr.history.append((tr.t_ns, tr.joints))
             return True
         if msg.t_ns <= tr.t_ns:
             return False
+        if msg.t_ns - tr.t_ns > self.stale_after_s * NS:  # lost and found again: its tracking starts anew
+            tr.first_t_ns = msg.t_ns
         tr.joints, tr.t_ns = msg.joints_array(), msg.t_ns
         base = msg.t_ns - int(self.speed_baseline_s * NS)
         while len(tr.history) > 1 and tr.history[1][0] <= base:
@@ -131,6 +134,13 @@ class WorkerTracks:
             return None
         return np.concatenate([capsule_speeds(tr.prev_joints, tr.joints, (tr.t_ns - tr.prev_t_ns) / NS)
                                for tr in tracks])
+
+    def tracked_s(self, now_ns: int) -> float | None:
+        """How long the youngest fresh track has been tracked, seconds of skeleton time (first to newest
+        skeleton since it was last lost); None without a fresh track. The skeletons' own times, not the
+        planner's clock: a worker is as well known as the motion seen of it."""
+        ages = [(tr.t_ns - tr.first_t_ns) / NS for tr in self._tracks.values() if self._fresh(tr, now_ns)]
+        return min(ages) if ages else None
 
     def next_stale_ns(self, now_ns: int) -> int | None:
         """When the first fresh track goes stale (epoch ns), None without a fresh track."""
@@ -229,7 +239,8 @@ def assess(robot: UR3, now_ns: int, robot_state: s.RobotState | None, scene: s.S
         try:
             state = bus_state(robot, robot_state, scene, humans, human_fresh=not human_stale,
                               human_speed_mps=tracks.speed_mps(now_ns),
-                              human_capsule_speeds=tracks.capsule_speeds(now_ns), cap_m=cap_m,
+                              human_capsule_speeds=tracks.capsule_speeds(now_ns),
+                              human_tracked_s=tracks.tracked_s(now_ns), cap_m=cap_m,
                               t_s=(scene.t_ns - t0_ns) / NS)
         except RobotModelError as e:
             reasons.append(str(e))
@@ -242,7 +253,7 @@ class RobotModelError(ValueError):
 
 def bus_state(robot: UR3, robot_state: s.RobotState, scene: s.SceneState, humans: Sequence[np.ndarray], *,
               human_fresh: bool, human_speed_mps: float | None, cap_m: float, t_s: float,
-              human_capsule_speeds: np.ndarray | None = None) -> HRCState:
+              human_capsule_speeds: np.ndarray | None = None, human_tracked_s: float | None = None) -> HRCState:
     """The env's :class:`HRCState` of the robot at ``robot_state``'s joints among ``humans`` ``(17, 3)`` and the scene.
 
     P_t and P_p are the scene's target and place (the TCP where the scene has none: nothing to reach),
@@ -256,4 +267,4 @@ def bus_state(robot: UR3, robot_state: s.RobotState, scene: s.SceneState, humans
     place = target if scene.place is None else np.asarray(scene.place, dtype=np.float64)
     return observe(sep, target, place, STAGES.index(scene.stage), robot_state.gripper < 0.5, human_fresh=human_fresh,
                    cap_m=cap_m, q=q, human_speed_mps=human_speed_mps, human_capsule_speeds=human_capsule_speeds,
-                   t_s=t_s)
+                   human_tracked_s=human_tracked_s, t_s=t_s)
