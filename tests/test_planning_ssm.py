@@ -251,6 +251,7 @@ def test_a_worker_tracked_for_less_than_speed_hold_s_is_weighed_with_iso_13855s_
     assert protective_distance(SSMConfig(), 0.0, 2.0) == pytest.approx(0.345)
     young = _limit_for_arm().limit(replace(rest, human_tracked_s=0.2), step)[1]
     assert young.protective_stop and young.human_speed_mps == 2.0
+    assert "worker tracked for 0.20 s < 0.3 s: ISO 13855's speed" in young.reason  # the safety message says why
     assert not _limit_for_arm().limit(replace(rest, human_tracked_s=0.3), step)[1].protective_stop
     assert not _limit_for_arm().limit(rest, step)[1].protective_stop  # no age known: the speeds as they are
     # the young states' speeds still count in the hold: the fast first period holds the arm until it is 0.4 s old

@@ -398,7 +398,12 @@ class SeparationLimit:
         The worker's tracked speeds are held over ``speed_hold_s`` first (:meth:`_held`): ``limit`` is
         called once per control step (or tick) of one cell, in time order.
         """
-        d = self.decide(self._held(state), action)
+        held = self._held(state)
+        d = self.decide(held, action)
+        if d.speed_scale < 1.0 and held.human_speed_mps is None and state.human_speed_mps is not None:
+            young = (f"worker tracked for {state.human_tracked_s:.2f} s < {self.config.speed_hold_s} s: "
+                     "ISO 13855's speed")
+            d = replace(d, reason=f"{d.reason}; {young}" if d.reason else young)
         if d.protective_stop:
             return Action.hold(action.controller, closed=action.closes), d
         if d.speed_scale >= 1.0:
