@@ -177,7 +177,11 @@ def test_how_long_a_worker_is_tracked_is_skeleton_time_and_restarts_when_the_tra
     assert tr.tracked_s(now) == 0.0
     a = assess(robot, now, robot_state(robot, robot.home_q, now), scene(now), tr, limits=LIMITS, alive=(), seen=())
     assert a.state.human_tracked_s == 0.0
-    # lost for longer than stale_after_s and seen again: tracked from the new skeleton on
+    # stale for 0.15 s (shorter than a speed is taken across, 0.2 s) and back: the age goes on
+    short = tracks_with(*frames)
+    short.update(skeleton(now + 15 * NS // 100, j))
+    assert short.tracked_s(now + 15 * NS // 100) == pytest.approx(0.45)
+    # lost for longer and seen again: tracked from the new skeleton on
     back = T0 + 2 * NS
     tr.update(skeleton(back, j))
     tr.update(skeleton(back + NS // 10, j))

@@ -74,7 +74,7 @@ class WorkerTracks:
             return True
         if msg.t_ns <= tr.t_ns:
             return False
-        if msg.t_ns - tr.t_ns > self.stale_after_s * NS:  # lost and found again: its tracking starts anew
+        if msg.t_ns - tr.t_ns > self._speed_gap_s * NS:  # lost too long to take a speed across: tracked anew
             tr.first_t_ns = msg.t_ns
         tr.joints, tr.t_ns = msg.joints_array(), msg.t_ns
         base = msg.t_ns - int(self.speed_baseline_s * NS)
@@ -83,6 +83,11 @@ class WorkerTracks:
         tr.prev_t_ns, tr.prev_joints = tr.history[0]
         tr.history.append((tr.t_ns, tr.joints))
         return True
+
+    @property
+    def _speed_gap_s(self) -> float:
+        """The longest gap between two skeletons a speed is taken across (longer would underestimate it), s."""
+        return 2 * max(self.stale_after_s, self.speed_baseline_s)
 
     def _fresh(self, tr: _Track, now_ns: int) -> bool:
         return now_ns - tr.t_ns <= self.stale_after_s * NS
@@ -107,8 +112,7 @@ class WorkerTracks:
         for tr in self._tracks.values():
             if not self._fresh(tr, now_ns):
                 continue
-            if tr.prev_joints is None or (tr.t_ns - tr.prev_t_ns) / NS > 2 * max(self.stale_after_s,
-                                                                                   self.speed_baseline_s):
+            if tr.prev_joints is None or (tr.t_ns - tr.prev_t_ns) / NS > self._speed_gap_s:
                 return None
             out.append(tr)
         return out
@@ -137,8 +141,10 @@ class WorkerTracks:
 
     def tracked_s(self, now_ns: int) -> float | None:
         """How long the youngest fresh track has been tracked, seconds of skeleton time (first to newest
-        skeleton since it was last lost); None without a fresh track. The skeletons' own times, not the
-        planner's clock: a worker is as well known as the motion seen of it."""
+        skeleton since it was last lost: silent longer than a speed is taken across, twice the staleness
+        limit); None without a fresh track. The skeletons' own times, not the planner's clock: a worker is
+        as well known as the motion seen of it. A shorter dropout (stale, then back) keeps the track's age:
+        its speed spans the gap, so the limit weighs it tracked again from its first skeleton back."""
         ages = [(tr.t_ns - tr.first_t_ns) / NS for tr in self._tracks.values() if self._fresh(tr, now_ns)]
         return min(ages) if ages else None
 
