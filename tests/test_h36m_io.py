@@ -199,3 +199,9 @@ def test_upside_down_and_lying_motion_is_refused_but_one_bent_clip_among_others_
         load_world_motion(tmp_path / "lying.npz")
     save_3d(tmp_path / "mixed.npz", {"W1": {"Crawl": _lean(_person(), 85.0), "Stand": _person(), "Walk": _person()}})
     assert len(load_world_motion(tmp_path / "mixed.npz")["W1"]) == 3  # the file as a whole stands
+
+
+def test_world_motion_with_subjects_but_no_clips_is_refused(tmp_path) -> None:
+    np.savez(tmp_path / "empty.npz", positions_3d=np.array({"W1": {}}, dtype=object))
+    with pytest.raises(H36MFormatError, match="no clips"):
+        load_world_motion(tmp_path / "empty.npz")

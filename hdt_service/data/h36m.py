@@ -266,7 +266,10 @@ def load_world_motion(path: str | Path) -> Positions3D:
     """
     positions = load_3d(path)
     head, pelvis = H36M17.joints.index("head"), H36M17.joints.index("pelvis")
-    torso = np.concatenate([c[:, head] - c[:, pelvis] for _, _, c in iter_clips(positions)])
+    torsos = [c[:, head] - c[:, pelvis] for _, _, c in iter_clips(positions)]
+    if not torsos:
+        raise H36MFormatError(f"{path}: no clips (its subjects {sorted(positions)} hold no actions)")
+    torso = np.concatenate(torsos)
     up = np.median(torso.astype(np.float64), axis=0)
     length = float(np.linalg.norm(up))
     lo, hi = WORLD_TORSO_RANGE_M

@@ -212,13 +212,16 @@ class SeparationLimit:
         the fastest speeds of its whole hold window.
         """
         held = self._hold_speeds(state)
-        young = state.human_tracked_s is not None and state.human_tracked_s < self.config.speed_hold_s - 1e-6
-        if young and held.human_speed_mps is not None:
+        if self._young(state) and held.human_speed_mps is not None:
             # a speed with less history than the hold window does not bound the next period: a clip or a
             # worker that appears mid-reach moved at 0.2 m/s over the one period seen and at 2 m/s in the
             # next (``hdt adapt`` drawer, W04 at 0.6 m: 3 of 400 episodes touched the arm in their first 0.3 s)
             return replace(held, human_speed_mps=None, human_capsule_speeds=None)
         return held
+
+    def _young(self, state: HRCState) -> bool:
+        """The worker has been tracked for less than ``speed_hold_s`` (an unknown age is not young)."""
+        return state.human_tracked_s is not None and state.human_tracked_s < self.config.speed_hold_s - 1e-6
 
     def _hold_speeds(self, state: HRCState) -> HRCState:
         """:meth:`_held`'s memory: ``state`` with the fastest tracked speeds of the last ``speed_hold_s``.
@@ -400,7 +403,7 @@ class SeparationLimit:
         """
         held = self._held(state)
         d = self.decide(held, action)
-        if d.speed_scale < 1.0 and held.human_speed_mps is None and state.human_speed_mps is not None:
+        if d.speed_scale < 1.0 and state.human_speed_mps is not None and self._young(state):
             young = (f"worker tracked for {state.human_tracked_s:.2f} s < {self.config.speed_hold_s} s: "
                      "ISO 13855's speed")
             d = replace(d, reason=f"{d.reason}; {young}" if d.reason else young)
