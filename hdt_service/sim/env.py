@@ -250,7 +250,6 @@ class HRCEnv(gym.Env):
         self.board.reset(rng)
         self.skeleton = self.human.reset(rng) if self.human is not None else None
         self._prev_skeleton = self._prev_caps = None
-        self._tracked_since_s: float | None = None  # episode time of the first skeleton of this appearance
         self.status = self.task.reset(rng, self.board)
         self.metrics = EpisodeMetrics()
         self._terms = (0.0, 0.0, 0.0, 0.0)
@@ -345,11 +344,8 @@ class HRCEnv(gym.Env):
         else:  # = joint_speeds(...).max() and capsule_speeds(...), from the capsules already at hand
             speed = fastest_joint_speed(self._prev_skeleton, self.skeleton, self.dt)
             capsule_v = capsule_speeds_between(self._prev_caps, sep.human_segments, self.dt)
-        if self.skeleton is None:
-            self._tracked_since_s = None
-        elif self._tracked_since_s is None:
-            self._tracked_since_s = self.t_s
-        tracked = None if self._tracked_since_s is None else self.t_s - self._tracked_since_s
+        # the worker model yields a skeleton from reset on, every step: tracked for the whole episode so far
+        tracked = None if self.skeleton is None else self.t_s
         self.state: HRCState = observe(sep, st.target, st.place, st.stage, self.closed, measured=measured,
                                        cap_m=self.cfg.obs_distance_cap_m, q=self.q, t_s=self.t_s,
                                        human_speed_mps=speed, human_capsule_speeds=capsule_v,
