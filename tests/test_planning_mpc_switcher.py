@@ -32,6 +32,50 @@ def test_mpc_keeps_its_margin_to_a_worker_in_the_way() -> None:
     assert not r.collision and r.min_d_rh_m > 0.0
 
 
+def test_the_path_cost_is_the_target_pull_plus_the_pull_across_the_stage_line() -> None:
+    """``e^T Q e - 2 qref^T e`` equals ``q_pos |p + e - x_ref|^2 + w_path |P (p + e - a)|^2`` up to a constant."""
+    rng = np.random.default_rng(0)
+    cfg = MPCConfig(w_path=100.0, path_fade_m=0.0)
+    mpc = MPCController(config=cfg)
+    a, goal, p = np.array([0.15, 0.0, 0.30]), np.array([0.33, 0.08, 0.04]), np.array([0.20, 0.05, 0.22])
+    mpc._stage_start = a
+    ref = goal - p + rng.normal(0, 0.01, (cfg.horizon, 3))
+    Q, qref = mpc._position_cost(p, goal, ref)
+    u = (goal - a) / np.linalg.norm(goal - a)
+    P = np.eye(3) - np.outer(u, u)
+
+    def direct(e: np.ndarray, k: int) -> float:
+        return cfg.q_pos * float(np.sum((e - ref[k]) ** 2)) + cfg.w_path * float(np.sum((P @ (p + e - a)) ** 2))
+
+    for k in (0, cfg.horizon - 1):
+        e0, e1 = rng.normal(0, 0.05, 3), rng.normal(0, 0.05, 3)
+        quad = [float(e @ Q @ e - 2 * qref[k] @ e) for e in (e0, e1)]
+        assert quad[1] - quad[0] == pytest.approx(direct(e1, k) - direct(e0, k), rel=1e-9, abs=1e-12)
+    # it fades out at the goal (half of it at half the fade distance), and is the isotropic pull alone
+    # before a stage has begun
+    fading = MPCController(config=MPCConfig(w_path=100.0, path_fade_m=0.05))
+    assert np.allclose(fading._position_cost(goal, goal, ref)[0], cfg.q_pos * np.eye(3))
+    fading._stage_start = a
+    assert np.allclose(fading._position_cost(goal, goal, ref)[0], cfg.q_pos * np.eye(3))
+    half = goal - 0.025 * u
+    assert np.allclose(fading._position_cost(half, goal, ref)[0], cfg.q_pos * np.eye(3) + 50.0 * P)
+
+
+def test_the_path_pull_keeps_a_detour_round_a_worker_closer_to_the_stage_line() -> None:
+    """The button's deviation came from going round the worker's hand: the pull halves the detour's offset."""
+    worker = standing_skeleton()
+    worker[16] = [0.26, 0.0, 0.10]  # right hand resting on the board's track, in front of the robot
+    worker[15] = [0.40, -0.05, 0.25]
+    dev = {}
+    for w in (0.0, 100.0):
+        env = HRCEnv("button_press", human=StaticHuman(worker), max_steps=150)
+        cfg = MPCConfig(human_margin_m=0.05, w_path=w)
+        r = run_episode(env, MPCController(env.cfg, cfg, task="button_press"), seed=0)
+        assert not r.collision and r.min_d_rh_m > 0.05
+        dev[w] = r.deviation_m
+    assert dev[100.0] < 0.75 * dev[0.0]
+
+
 def test_mpc_steps_stay_within_the_joint_speed_limits() -> None:
     env = HRCEnv("pick_place", human="none")
     env.reset(seed=1)

@@ -6,10 +6,12 @@ slack per separation constraint. With the TCP linearised at the current joints,
 ``x_k = p + J_p (q_k - q)``, ``q_k = q + sum_{j<k} dq_j``, the cost is the paper's
 
     J = sum_{k=1..N} (x_k - x_ref,k)^T Q (x_k - x_ref,k) + dq_{k-1}^T R dq_{k-1}
-        + w_rot |J_w (q_k - q) - e_rot|^2 + rho |slack|^2 + rho_1 sum slack
+        + w_path |P (x_k - a)|^2 + w_rot |J_w (q_k - q) - e_rot|^2 + rho |slack|^2 + rho_1 sum slack
 
 where ``x_ref,k`` is the stage's target, moved along at its estimated velocity (the board
-moves), and ``e_rot`` the rotation that keeps the tool pointing down. Constraints, at every step
+moves), ``P (x_k - a)`` the TCP's offset across the stage's reference path (the straight line from
+the TCP where the stage began, ``a``, to the goal: what the deviation metric measures), and ``e_rot``
+the rotation that keeps the tool pointing down. Constraints, at every step
 of the horizon: joint position limits, joint speed limits (``v_max dt``), joint acceleration
 limits (``a_max dt^2`` between consecutive steps, the first against the last applied step), the
 env's workspace box for the TCP, and linearised separations
@@ -72,6 +74,17 @@ class MPCConfig:
     Attributes:
         horizon: N, control periods predicted (N x 0.1 s).
         q_pos: Q, weight of the TCP position error, per m^2 (isotropic).
+        w_path: weight of the TCP's distance across the stage's reference path, per m^2 (the metric's
+            path: the straight line from the TCP where the stage began to the goal; Q becomes
+            ``q_pos I + w_path P``, P the projection across that line). Without it the plan went
+            straight for the (moving) goal from wherever it was, and the button's deviation was
+            0.032 m against the hybrid paper's 0.03 m. Chosen on validation seeds 20000-20199 (200
+            episodes per task, MPC, switcher and hybrid): 100 took the button's deviation from
+            0.031-0.032 to 0.025-0.027 m with every task's success unchanged; 200 cost the MPC alone
+            2 of 200 pick-and-place episodes (overtime, chasing the cube across its line) (docs/planning.md).
+        path_fade_m: the path's pull fades linearly to 0 within this distance of the goal, metres:
+            at the goal the TCP must follow the moving target sideways, off the line, and the full
+            pull held it back there (one pick-and-place episode in 200 ran out of time with none).
         r_joint: R, weight of a joint step, per rad^2.
         w_rot: weight of the tool-orientation error, per rad^2.
         a_max_rad_s2: joint acceleration limit, rad/s^2.
@@ -100,6 +113,8 @@ class MPCConfig:
 
     horizon: int = 10
     q_pos: float = 100.0
+    w_path: float = 100.0
+    path_fade_m: float = 0.05
     r_joint: float = 0.5
     w_rot: float = 10.0
     a_max_rad_s2: float = 8.0
@@ -140,6 +155,7 @@ class MPCController:
         self.robot = robot or load_ur3()
         self.obstacles = obstacles or cell_obstacles()
         self.dt = 1.0 / self.env.control_hz
+        self._q_iso = self.cfg.q_pos * np.eye(3)
         self._setup_blocks()
         self._setup_qp()
         self.reset()
@@ -182,6 +198,8 @@ class MPCController:
         self._prev_t: float | None = None
         self.last_solve_status = ""
         self.predicted_tcp: np.ndarray | None = None
+        self._stage: int | None = None
+        self._stage_start: np.ndarray | None = None  # the TCP where the task's stage began (its path's start)
 
     # -- gripper and reference -------------------------------------------------
     def _goal(self, state: HRCState) -> np.ndarray:
@@ -296,6 +314,8 @@ class MPCController:
         v_goal = self._target_velocity(state) if moving else np.zeros(3)
         q = np.asarray(state.q, dtype=np.float64)
         p, R, Jp, Jw, segs = self._kinematics(q)
+        if state.stage != self._stage:  # the metric's reference path starts where the stage began
+            self._stage, self._stage_start = state.stage, p.copy()
         e_rot = pin.log3(_DOWN @ R.T)
         rows = self._separation_rows(state, segs)
         self._d_ro_now = rows[3]
@@ -359,6 +379,26 @@ class MPCController:
         p, R = self.robot.tcp(np.asarray(state.q, dtype=np.float64))
         return self._keep_clear(np.asarray(state.q, dtype=np.float64), p, R, np.asarray(delta, dtype=np.float64))
 
+    def _position_cost(self, p: np.ndarray, goal: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The TCP cost's ``(Q (3, 3), qref (N, 3))``: Q's pull to the target plus the pull to the stage's path.
+
+        ``Q = q_pos I + w_path P`` with ``P`` the projection across the stage's reference path (the line
+        from the TCP where the stage began to the goal): the cost ``q_pos |x_k - x_ref,k|^2 + w_path
+        |P (x_k - a)|^2`` in terms of ``e = x_k - p`` is ``e^T Q e - 2 qref_k^T e`` + const with
+        ``qref_k = q_pos (x_ref,k - p) + w_path P (a - p)``.
+        """
+        w = self.cfg.w_path
+        a = self._stage_start
+        axis = goal - a if a is not None else None
+        length = float(np.linalg.norm(axis)) if axis is not None else 0.0
+        if w > 0.0 and self.cfg.path_fade_m > 0.0:
+            w *= min(1.0, float(np.linalg.norm(goal - p)) / self.cfg.path_fade_m)
+        if w <= 0.0 or length < 1e-6:
+            return self._q_iso, self.cfg.q_pos * ref
+        u = axis / length
+        P = np.eye(3) - np.outer(u, u)
+        return self._q_iso + w * P, self.cfg.q_pos * ref + w * (P @ (a - p))
+
     def _predict(self, p: np.ndarray, Jp: np.ndarray) -> np.ndarray | None:
         """The TCP path ``(N, 3)`` world metres the last solution predicts (linearised at the joints), or None."""
         if self._warm is None:
@@ -396,11 +436,12 @@ class MPCController:
         cfg, r = self.cfg, self.robot
         a_rows, gap, growth = rows
         ref = goal - p + v_goal * np.arange(1, n + 1)[:, None] * dt  # (N, 3) the target relative to the TCP now
+        Q, qref = self._position_cost(p, goal, ref)
         H, c, A, lo, hi = _assemble_qp(
-            Jp, Jw, e_rot, ref, a_rows, gap, growth, self._last_dq, r.q_lower - q, r.q_upper - q,
+            Jp, Jw, e_rot, qref, Q, a_rows, gap, growth, self._last_dq, r.q_lower - q, r.q_upper - q,
             np.asarray(self.env.workspace_lo) - p, np.asarray(self.env.workspace_hi) - p, self._counts,
             self._counts_check, self._CtC, self._count_sum, self._r_diag, self._top, self._v_step, self._a_step,
-            self._growth_steps, cfg.q_pos, cfg.w_rot, cfg.slack_weight)
+            self._growth_steps, cfg.w_rot, cfg.slack_weight)
         res = solve_qp(H, c, A, lo, hi)
         self.last_solve_status = res.status
         if not res.solved:
@@ -499,8 +540,8 @@ def _plane_rows(segs, rad, low, plane_z, margin, max_pairs, reach, J, cols, a, g
 
 
 @njit(cache=True)
-def _assemble_qp(Jp, Jw, e_rot, ref, a_rows, gap, growth, last_dq, dq_lo, dq_hi, tcp_lo, tcp_hi, C, Cc, CtC,
-                 count_sum, r_diag, top, v_step, a_step, travel, q_pos, w_rot, slack_weight):  # pragma: no cover
+def _assemble_qp(Jp, Jw, e_rot, qref, Q, a_rows, gap, growth, last_dq, dq_lo, dq_hi, tcp_lo, tcp_hi, C, Cc, CtC,
+                 count_sum, r_diag, top, v_step, a_step, travel, w_rot, slack_weight):  # pragma: no cover
     """The MPC's QP ``(H, c, A, lo, hi)`` for :func:`~hdt_service.planning.qp.solve_qp` (module docstring).
 
     Variables: the block steps z (6 nb) and one slack per separation row (m). Rows: joint limits at
@@ -508,12 +549,13 @@ def _assemble_qp(Jp, Jw, e_rot, ref, a_rows, gap, growth, last_dq, dq_lo, dq_hi,
     (``top``, constant), the TCP box (``tcp_lo/hi`` relative to the TCP), the separations
     (``a.(q_k - q) + slack >= -gap + growth travel[k]``, ``travel[k]`` the steps of the worker's travel
     at check k) and ``slack >= 0``. ``C`` (N, nb) counts the steps of each block before step k;
-    ``CtC = C^T C``; ``ref`` (N, 3) the target relative to the TCP.
+    ``CtC = C^T C``; the position cost is ``sum_k (x_k - p)^T Q (x_k - p) - 2 qref_k^T (x_k - p)`` + const,
+    ``Q`` (3, 3), ``qref`` (N, 3) (:meth:`MPCController._position_cost`).
     """
     nb, kc, m = C.shape[1], Cc.shape[0], gap.shape[0]
     nz = 6 * nb
     nv, n_top = nz + m, top.shape[0]
-    K = 2.0 * (q_pos * Jp.T @ Jp + w_rot * Jw.T @ Jw)
+    K = 2.0 * (Jp.T @ Q @ Jp + w_rot * Jw.T @ Jw)
     H = np.zeros((nv, nv))
     for a in range(nb):  # (C^T C) kron K: the TCP path's Hessian
         for b in range(nb):
@@ -525,12 +567,12 @@ def _assemble_qp(Jp, Jw, e_rot, ref, a_rows, gap, growth, last_dq, dq_lo, dq_hi,
         H[i, i] += r_diag[i]
     for i in range(m):
         H[nz + i, nz + i] = 2.0 * slack_weight
-    CtR = np.ascontiguousarray(C.T) @ ref  # (nb, 3)
+    CtR = np.ascontiguousarray(C.T) @ qref  # (nb, 3)
     eJw = e_rot @ Jw  # (6,)
     c = np.empty(nv)
     for b in range(nb):
         for j in range(6):
-            c[6 * b + j] = -2.0 * (q_pos * (CtR[b, 0] * Jp[0, j] + CtR[b, 1] * Jp[1, j] + CtR[b, 2] * Jp[2, j])
+            c[6 * b + j] = -2.0 * ((CtR[b, 0] * Jp[0, j] + CtR[b, 1] * Jp[1, j] + CtR[b, 2] * Jp[2, j])
                                    + w_rot * count_sum[b] * eJw[j])
     c[nz:] = slack_weight
     rows = n_top + 3 * kc + kc * m + m
