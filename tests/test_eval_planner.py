@@ -157,6 +157,13 @@ def test_a_recorded_worker_is_replayed_where_the_cameras_saw_it(tmp_path) -> Non
         (["--episodes", "0"], ["'--episodes'"]),
         (["--ssm", "maybe"], ["--ssm must be on or off"]),
         (["--controllers", "ppo", "--policy", "/nonexistent/policy"], ["no ppo policy for button_press"]),
+        (["--mpc", "foo=1"], ["--mpc 'foo=1'", "KEY one of horizon, q_pos, w_path"]),
+        (["--mpc", "w_path"], ["expected KEY=VALUE"]),
+        (["--mpc", "w_path=abc"], ["'abc' is not a number"]),
+        (["--mpc", "w_path=-1"], ["finite number >= 0"]),
+        (["--mpc", "q_pos=nan"], ["finite number >= 0"]),
+        (["--mpc", "horizon=2.5"], ["horizon must be a whole number >= 1"]),
+        (["--mpc", "ssm=1"], ["KEY one of"]),
     ],
 )
 def test_a_bad_argument_is_one_error_line_and_exit_2(tmp_path, args: list[str], words: list[str]) -> None:
@@ -169,6 +176,28 @@ def test_a_bad_argument_is_one_error_line_and_exit_2(tmp_path, args: list[str], 
     assert len(lines) == 1 and lines[0].startswith("error: "), res.output
     for w in words:
         assert w in lines[0], (w, lines[0])
+
+
+def test_mpc_settings_reach_every_mpc_and_are_recorded(tmp_path) -> None:
+    """``--mpc`` sets the MPC alone, the hybrid's base and the switcher's far side; results.json says so."""
+    from hdt_service.planning.mpc import MPCController
+
+    assert pe.parse_mpc(["w_path=0", "horizon=12"]) == (("w_path", 0.0), ("horizon", 12))
+    with pytest.raises(pe.PlannerEvalError, match="sets w_path twice"):
+        pe.parse_mpc(["w_path=0", "w_path=1"])
+    ev = pe.PlannerEval("button_press", ("mpc", "hybrid", "switcher"), 1, 0,
+                        mpc=pe.parse_mpc(["w_path=0", "horizon=12"]))
+    for name in ev.controllers:
+        _, ctrl = ev.build(name)
+        inner = ctrl.controller  # inside the separation limit
+        mpcs = [inner] if name == "mpc" else [inner.base] if name == "hybrid" else [inner.far, inner.near.base]
+        for m in mpcs:
+            assert isinstance(m, MPCController) and (m.cfg.w_path, m.cfg.horizon) == (0.0, 12), name
+    res = _run("--task", "button", "--episodes", "1", "--controllers", "mpc", "--mpc", "w_path=0",
+               "--out", str(tmp_path / "o"))
+    assert res.exit_code == 0, res.output
+    results = json.loads((tmp_path / "o" / "results.json").read_text())
+    assert results["mpc"] == {"w_path": 0.0} and list(results)[-1] == "controllers"
 
 
 def test_mocap_without_the_recorded_motions_is_one_error_line(tmp_path, monkeypatch) -> None:

@@ -174,6 +174,9 @@ def planner(
                                        "a plain one as ppo and the switcher's near side (default: the shipped ones)."),
     hybrid_policy: Path | None = typer.Option(None, "--hybrid-policy", help="Hybrid policy folder (default: "
                                               "the shipped one)."),
+    mpc: list[str] = typer.Option([], "--mpc", help="KEY=VALUE, repeatable: an MPC setting (MPCConfig: q_pos, "
+                                  "w_path, path_fade_m, r_joint, horizon, ...) wherever an MPC runs, e.g. "
+                                  "--mpc w_path=0."),
     out: Path = typer.Option(..., "--out", help="Output folder: results.json, episodes.csv, comparison.png."),
 ) -> None:
     """Evaluate controllers on the same seeded episodes: success, collision, overtime, separation, decision time.
@@ -196,7 +199,7 @@ def planner(
     try:
         ev = pe.PlannerEval(pe.parse_task(task), pe.parse_controllers(controllers), episodes, seed,
                             pe.parse_human(human), ssm == "on", str(policy) if policy else None,
-                            str(hybrid_policy) if hybrid_policy else None)
+                            str(hybrid_policy) if hybrid_policy else None, mpc=pe.parse_mpc(mpc))
         output_folder(out)
         t0 = time.perf_counter()
         built = pe.build_all(ev)  # every error before the progress bar

@@ -19,6 +19,12 @@ Workers (``--human``):
 * ``erratic``: walks straight into the robot at 1.0-1.6 m/s and keeps pushing its hands in.
 
 The board moves at the env's default 5-10 cm/s.
+
+``--mpc KEY=VALUE`` (repeatable) sets one of :class:`~hdt_service.planning.mpc.MPCConfig`'s weights or
+its horizon wherever an MPC runs (the MPC alone, the residual policies' base, the switcher's far
+side): ``--mpc w_path=0`` evaluates the MPC without its pull to the stage's path, ``--mpc horizon=15``
+a longer horizon. The residual policies were trained on the default MPC; other settings change
+what they correct.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +45,7 @@ from hdt_service.eval.episodes import EpisodeResult, run_episode, summarise
 from hdt_service.eval.policy_cli import TASKS  # the command line's task names -> the env's, as hdt train policy
 from hdt_service.planning.controller import Controller
 from hdt_service.planning.factory import CONTROLLERS, make_controller
+from hdt_service.planning.mpc import MPCConfig
 from hdt_service.planning.ssm import SSMConfig
 from hdt_service.sim.env import HRCEnv
 
@@ -117,6 +124,36 @@ def parse_human(spec: str) -> Worker:
     raise PlannerEvalError(f"--human must be one of {', '.join(HUMANS)}; got {spec!r}")
 
 
+def parse_mpc(items: Sequence[str]) -> tuple[tuple[str, float | int], ...]:
+    """``--mpc KEY=VALUE`` items as ``((key, value), ...)``: known :class:`MPCConfig` numbers, finite, >= 0.
+
+    Integer settings (``horizon``, ``max_pairs``) must be whole numbers >= 1. A key given twice, an
+    unknown key or a value that is not a number is a :class:`PlannerEvalError` naming the known keys.
+    """
+    known = {f.name: f.type for f in fields(MPCConfig) if f.name != "ssm"}
+    out: dict[str, float | int] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or key not in known:
+            raise PlannerEvalError(f"--mpc {item!r}: expected KEY=VALUE with KEY one of {', '.join(known)}")
+        if key in out:
+            raise PlannerEvalError(f"--mpc sets {key} twice")
+        try:
+            value = float(text)
+        except ValueError:
+            raise PlannerEvalError(f"--mpc {item!r}: {text!r} is not a number") from None
+        if not math.isfinite(value) or value < 0.0:
+            raise PlannerEvalError(f"--mpc {item!r}: must be a finite number >= 0")
+        if known[key] in (int, "int"):
+            if value != int(value) or value < 1:
+                raise PlannerEvalError(f"--mpc {item!r}: {key} must be a whole number >= 1")
+            out[key] = int(value)
+        else:
+            out[key] = value
+    return tuple(out.items())
+
+
 def parse_task(name: str) -> str:
     """The env task of a command-line task name (``pick-place`` -> ``pick_place``)."""
     if name not in TASKS:
@@ -150,6 +187,7 @@ class PlannerEval:
         ssm: wrap every controller in the ISO/TS 15066 separation limit (``SSMConfig()``).
         policy, hybrid_policy: policy folders for the ``ppo`` side and the hybrid (default: shipped).
         max_steps: the env's step limit (``None``: the task's default, what the command uses).
+        mpc: :class:`MPCConfig` settings that differ from its defaults (:func:`parse_mpc`).
     """
 
     task: str
@@ -161,6 +199,7 @@ class PlannerEval:
     policy: str | None = None
     hybrid_policy: str | None = None
     max_steps: int | None = None
+    mpc: tuple[tuple[str, float | int], ...] = ()
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -191,7 +230,8 @@ class PlannerEval:
         env = HRCEnv(self.task, **self.worker.env_kwargs(), max_steps=self.max_steps)
         policy, hybrid_policy = self.policies(name)
         ctrl = make_controller(name, self.task, env.cfg, policy=policy, hybrid_policy=hybrid_policy,
-                               limit=SSMConfig() if self.ssm else None, seed=self.seed)
+                               limit=SSMConfig() if self.ssm else None, seed=self.seed,
+                               mpc=MPCConfig(**dict(self.mpc)) if self.mpc else None)
         return env, ctrl
 
 
@@ -337,6 +377,13 @@ def summarise_controller(results: Sequence[EpisodeResult]) -> dict[str, float]:
 
 
 def results_dict(ev: PlannerEval, task_label: str, results: dict[str, list[EpisodeResult]]) -> dict[str, Any]:
-    """``results.json``: ``{"task", "episodes", "seed", "human", "ssm", "controllers": {name: summary}}``."""
-    return {"task": task_label, "episodes": ev.episodes, "seed": ev.seed, "human": ev.worker.spec, "ssm": ev.ssm,
-            "controllers": {name: summarise_controller(rs) for name, rs in results.items()}}
+    """``results.json``: ``{"task", "episodes", "seed", "human", "ssm", "controllers": {name: summary}}``.
+
+    With ``--mpc`` settings, an ``"mpc": {key: value}`` entry says which (absent with the defaults).
+    """
+    out: dict[str, Any] = {"task": task_label, "episodes": ev.episodes, "seed": ev.seed, "human": ev.worker.spec,
+                           "ssm": ev.ssm}
+    if ev.mpc:
+        out["mpc"] = dict(ev.mpc)
+    out["controllers"] = {name: summarise_controller(rs) for name, rs in results.items()}
+    return out

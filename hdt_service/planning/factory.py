@@ -16,7 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from hdt_service.planning.controller import Controller
-from hdt_service.planning.mpc import MPCController
+from hdt_service.planning.mpc import MPCConfig, MPCController
 from hdt_service.planning.reference import REFERENCE, make_reference
 from hdt_service.planning.ssm import Limited, SeparationLimit, SSMConfig
 from hdt_service.planning.switcher import SwitchConfig, Switcher
@@ -32,7 +32,8 @@ def shipped_policy(task: str, kind: str) -> Path:
     return MODELS_DIR / task / kind
 
 
-def _policy(task: str, kind: str, path: str | Path | None, env_config: EnvConfig, name: str):
+def _policy(task: str, kind: str, path: str | Path | None, env_config: EnvConfig, name: str,
+            mpc: MPCConfig | None = None):
     from hdt_service.planning.ppo import PolicyController, PolicyError
 
     folder = Path(path) if path is not None else shipped_policy(task, kind)
@@ -40,7 +41,7 @@ def _policy(task: str, kind: str, path: str | Path | None, env_config: EnvConfig
         cli_task = {"pick_place": "pick-place", "button_press": "button", "drawer_open": "drawer"}.get(task, task)
         raise PolicyError(f"no {kind} policy for {task}: {folder} does not exist (train one with "
                           f"`hdt train policy --task {cli_task} --out DIR` and pass it)")
-    ctrl = PolicyController(folder, env_config, name=name)
+    ctrl = PolicyController(folder, env_config, name=name, mpc=mpc)
     if ctrl.cfg.task != task:
         raise PolicyError(f"{folder} was trained for {ctrl.cfg.task}, not {task}")
     return ctrl
@@ -48,23 +49,26 @@ def _policy(task: str, kind: str, path: str | Path | None, env_config: EnvConfig
 
 def make_controller(name: str, task: str, env_config: EnvConfig | None = None, *, policy: str | Path | None = None,
                     hybrid_policy: str | Path | None = None, switch: SwitchConfig | None = None,
-                    limit: SSMConfig | None = None, seed: int = 0) -> Controller:
+                    limit: SSMConfig | None = None, seed: int = 0, mpc: MPCConfig | None = None) -> Controller:
     """The controller called ``name`` for ``task`` (see the module docstring); ``limit`` adds the separation limit.
+
+    ``mpc`` sets the MPC's weights and horizon wherever one runs: the MPC alone, a residual policy's base
+    (the hybrid's, the switcher's), the switcher's far side (default :class:`MPCConfig`'s).
 
     Raises ``ValueError`` (``PolicyError`` for a missing or mismatched policy) with the reason.
     """
     env_config = env_config or EnvConfig()
     if name == "mpc":
-        ctrl: Controller = MPCController(env_config, task=task)
+        ctrl: Controller = MPCController(env_config, mpc, task=task)
     elif name == "ppo":
         ctrl = _policy(task, "ppo", policy, env_config, "ppo")
     elif name == "hybrid":
-        ctrl = _policy(task, "hybrid", hybrid_policy, env_config, "hybrid")
+        ctrl = _policy(task, "hybrid", hybrid_policy, env_config, "hybrid", mpc)
     elif name == "switcher":
-        near = _policy(task, "ppo", policy, env_config, "ppo") if policy is not None else \
-            _policy(task, "hybrid", hybrid_policy, env_config, "ppo")
+        near = _policy(task, "ppo", policy, env_config, "ppo", mpc) if policy is not None else \
+            _policy(task, "hybrid", hybrid_policy, env_config, "ppo", mpc)
         # a residual policy's own MPC is the far side: one QP per decision, not two
-        far = near.base if near.base is not None else MPCController(env_config, task=task)
+        far = near.base if near.base is not None else MPCController(env_config, mpc, task=task)
         ctrl = Switcher(far, near, switch)
     elif name in REFERENCE:
         ctrl = make_reference(name, env_config, seed)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -31,6 +31,9 @@ from hdt_service.planning.controller import ACTION_SIZE, Action, Controller
 from hdt_service.planning.ssm import SeparationLimit, SSMConfig
 from hdt_service.sim.env import EnvConfig, HRCEnv
 from hdt_service.sim.state import VECTOR_SIZE, HRCState
+
+if TYPE_CHECKING:
+    from hdt_service.planning.mpc import MPCConfig
 
 
 class PolicyError(ValueError):
@@ -77,13 +80,13 @@ class PolicyConfig:
         return VECTOR_SIZE + (ACTION_SIZE if self.residual != "none" else 0)
 
 
-def base_controller(cfg: PolicyConfig, env_config: EnvConfig) -> Controller | None:
-    """The controller a residual policy corrects (the MPC), or None for plain PPO."""
+def base_controller(cfg: PolicyConfig, env_config: EnvConfig, mpc: MPCConfig | None = None) -> Controller | None:
+    """The controller a residual policy corrects (the MPC, with ``mpc``'s settings), or None for plain PPO."""
     if cfg.residual == "none":
         return None
     from hdt_service.planning.mpc import MPCController
 
-    return MPCController(env_config, task=cfg.task)
+    return MPCController(env_config, mpc, task=cfg.task)
 
 
 def compose(base: Action | None, correction: np.ndarray, cfg: PolicyConfig, name: str) -> Action:
@@ -160,9 +163,11 @@ class PolicyController:
         path: the policy folder (or its ``policy.zip``).
         env_config: the env's config (for the base MPC of a residual policy).
         name: the controller's name (``ppo`` or ``hybrid``; default from the card).
+        mpc: the base MPC's settings (default :class:`~hdt_service.planning.mpc.MPCConfig`'s).
     """
 
-    def __init__(self, path: str | Path, env_config: EnvConfig | None = None, name: str | None = None) -> None:
+    def __init__(self, path: str | Path, env_config: EnvConfig | None = None, name: str | None = None,
+                 mpc: MPCConfig | None = None) -> None:
         from stable_baselines3 import PPO
 
         folder = Path(path)
@@ -180,7 +185,7 @@ class PolicyController:
                               f"({self.cfg.obs_size},)")
         self.model = PPO.load(folder / "policy.zip", device="cpu")
         self._mean_action = _mean_action_network(self.model)
-        self.base = base_controller(self.cfg, env_config or EnvConfig())
+        self.base = base_controller(self.cfg, env_config or EnvConfig(), mpc)
         self.name = name or ("hybrid" if self.cfg.residual != "none" else "ppo")
         self.folder = folder
         self.last_base: Action | None = None  # the base controller's action of the last decision
