@@ -110,7 +110,14 @@ class PerceptionConfig(BaseModel):
         bus_queue: keypoints frames (all tracks) held between the bus and the lifter, drop-oldest.
         max_backlog_s: a bus frame that waited longer than this in that queue is dropped (counted
             ``backlog``), seconds: a process starved of CPU catches up with the camera rather than
-            lifting frames seconds old, which the planner would only find stale.
+            lifting frames the planner would only find stale (its ``stale_after_s`` is 0.1 s; this
+            leaves half of it to the lift, the placement and the bus). It was 0.25 s until
+            2026-12-24: on a host where the demo's ten processes kept both cores busy, perception
+            lifted about 39 of the clip's 50 frames a second and settled at the limit, every skeleton
+            220-245 ms old (p50), and the planner held the arm for staleness: four `hdt demo
+            --headless` runs took 80 s, 124 s, 124 s (one on the code before that day's MPC change)
+            and timed out at 150 s. With 0.05 s, four runs on the same host: 8-22 % of the frames
+            dropped, skeletons 35-59 ms old (p50, p99 95-106 ms), the task done in 6.6-19.1 s.
     """
 
     source: str = "bus"
@@ -134,7 +141,7 @@ class PerceptionConfig(BaseModel):
     sim_seed: int = 0
     flush_after_s: float = Field(0.25, gt=0.0)
     bus_queue: int = Field(64, ge=1)
-    max_backlog_s: float = Field(0.25, gt=0.0)
+    max_backlog_s: float = Field(0.05, gt=0.0)
     torch_threads: int = Field(1, ge=1)
     status_interval_s: float = Field(10.0, gt=0.0)
 
