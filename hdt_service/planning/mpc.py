@@ -387,17 +387,16 @@ class MPCController:
         |P (x_k - a)|^2`` in terms of ``e = x_k - p`` is ``e^T Q e - 2 qref_k^T e`` + const with
         ``qref_k = q_pos (x_ref,k - p) + w_path P (a - p)``.
         """
-        w = self.cfg.w_path
-        a = self._stage_start
-        axis = goal - a if a is not None else None
-        length = float(np.linalg.norm(axis)) if axis is not None else 0.0
-        if w > 0.0 and self.cfg.path_fade_m > 0.0:
-            w *= min(1.0, float(np.linalg.norm(goal - p)) / self.cfg.path_fade_m)
-        if w <= 0.0 or length < 1e-6:
-            return self._q_iso, self.cfg.q_pos * ref
-        u = axis / length
+        cfg, a = self.cfg, self._stage_start
+        w = cfg.w_path
+        if cfg.path_fade_m > 0.0:
+            w *= min(1.0, float(np.linalg.norm(goal - p)) / cfg.path_fade_m)
+        length = float(np.linalg.norm(goal - a)) if a is not None else 0.0
+        if w <= 0.0 or length < 1e-6:  # no stage begun yet, or the goal where it began: no line to follow
+            return self._q_iso, cfg.q_pos * ref
+        u = (goal - a) / length
         P = np.eye(3) - np.outer(u, u)
-        return self._q_iso + w * P, self.cfg.q_pos * ref + w * (P @ (a - p))
+        return self._q_iso + w * P, cfg.q_pos * ref + w * (P @ (a - p))
 
     def _predict(self, p: np.ndarray, Jp: np.ndarray) -> np.ndarray | None:
         """The TCP path ``(N, 3)`` world metres the last solution predicts (linearised at the joints), or None."""
