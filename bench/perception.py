@@ -564,9 +564,10 @@ Reprojection can only be as right as the lifted pose's metric size: the root dep
 error times the distance. The lifter's size follows the person's size in the image (too large near
 the camera, too small at Human3.6M's 5.5 m), so the error does not shrink as the camera comes closer.
 `floor-scale` (`hdt_service.perception.placement.FloorScale`) scales the pose per track so that the
-lifted ankle on the floor lies as far from the camera as the point where the ankle's pixel ray meets
-the plane `ankle_height_m` above the floor (`contact="ankle"`); its parameters were chosen on other
-clips and cameras (`bench/placement_validation.py`), not on these.
+pelvis lies as far from the camera, horizontally, as the point where the pixel ray of the foot on the
+floor meets the plane `ankle_height_m` above it (`contact="over-foot"`), that factor mixed 65:35 with
+the lifter's own size (`lifter_weight=0.35`); its parameters were chosen on other clips and cameras
+(`bench/placement_validation.py`), not on these.
 
 ## Accuracy with clean and noisy 2D (held-out T03, T04; four cameras; P1 = MPJPE, mean over actions)
 

@@ -19,8 +19,9 @@ covering about 40 % of the frames (feet behind a bench), which the floor contact
 Without depth (:mod:`hdt_service.perception.placement`): ``reprojection`` (translation only, the
 lifter's size), ``ground`` (the pelvis ray and the lowest ankle on the floor) and ``floor-scale``
 (:class:`~hdt_service.perception.placement.FloorScale`: reprojection of the pose scaled per track by the
-feet's floor contact) with its variants. Errors are those of the root (pelvis), over the frames
-1.75-4.25 m from the camera, each track from its first frame (the floor-scale factor starts empty).
+feet's floor contact, mixed with the lifter's own size) with its variants. Errors are those of the
+root (pelvis), over the frames 1.75-4.25 m from the camera, each track from its first frame (the
+floor-scale factor starts empty).
 
 With depth (:func:`hdt_service.perception.depth.root_from_depth`): every 25th frame of the same views
 rendered as ``bench/perception.py`` renders depth (spheres along the bones, a wall at 7 m, noise and
@@ -162,11 +163,13 @@ def evaluate(views: list[dict[str, Any]], methods: dict[str, dict[str, Any]], oc
 METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "reprojection": ("reprojection", {}),
     "ground": ("ground", {}),
-    "floor-scale (default: contact ankle, window 5, ankle 0.07 m)": ("floor-scale", {}),
-    "floor-scale, contact over-foot (the default until 2026-12-24)": ("floor-scale", {"contact": "over-foot"}),
-    "floor-scale, over-foot, ankle 0.09 m": ("floor-scale", {"contact": "over-foot", "ankle_height_m": 0.09}),
-    "floor-scale, over-foot, window 45": ("floor-scale", {"contact": "over-foot", "window": 45}),
-    "floor-scale, contact ankle, window 15": ("floor-scale", {"window": 15}),
+    "floor-scale (default: contact over-foot, lifter weight 0.35, window 5, ankle 0.07 m)": ("floor-scale", {}),
+    "floor-scale, over-foot, lifter weight 0": ("floor-scale", {"lifter_weight": 0.0}),
+    "floor-scale, over-foot, lifter weight 0.5": ("floor-scale", {"lifter_weight": 0.5}),
+    "floor-scale, contact ankle, lifter weight 0 (the default until 2026-12-24 evening)":
+        ("floor-scale", {"contact": "ankle", "lifter_weight": 0.0}),
+    "floor-scale, contact ankle, lifter weight 0.25": ("floor-scale", {"contact": "ankle", "lifter_weight": 0.25}),
+    "floor-scale, over-foot, lifter weight 0.35, window 15": ("floor-scale", {"window": 15}),
 }
 
 

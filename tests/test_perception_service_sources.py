@@ -335,11 +335,16 @@ def test_floor_scale_placement_stands_the_person_on_the_cells_floor(tmp_path, ml
     truth = standing_skeleton(stand_xy=np.array([0.3, 0.0]))[0]
     frames = [_person_px(0.3)[None]] * 10
     errors = {}
-    for placement in ("reprojection", "floor-scale"):
-        _, got = _serve_source(tmp_path / placement, mlp, frames, placement=placement, floor_z=FLOOR_Z,
-                               ankle_height_m=0.039 * 1.70)  # standing_skeleton's ankle joint height  # fmt: skip
+    for placement, weight in (("reprojection", 0.35), ("floor-scale", 0.35), ("floor-scale", 0.0)):
+        _, got = _serve_source(tmp_path / f"{placement}{weight}", mlp, frames, placement=placement, floor_z=FLOOR_Z,
+                               ankle_height_m=0.039 * 1.70,  # standing_skeleton's ankle joint height
+                               floor_lifter_weight=weight)  # fmt: skip
         roots = np.array([m.joints[0] for m in got.skeletons["0"]])
         assert len(roots) == 10
-        errors[placement] = float(np.linalg.norm(roots - truth, axis=1).max())
-    # the MLP's size is off (0.95 m of root error by reprojection); the floor contact fixes the scale
-    assert errors["floor-scale"] < 0.15 and errors["floor-scale"] < errors["reprojection"] / 3, errors
+        errors[placement, weight] = float(np.linalg.norm(roots - truth, axis=1).max())
+    # the MLP's size is off for this body (0.54 m of root error by reprojection); the floor contact fixes
+    # the scale with the floor alone (0.09 m), and about 65 % of the error mixed with the lifter's size at
+    # the default weight (0.25 m: the price of a weight chosen on real people with the shipped lifter)
+    plain = errors["reprojection", 0.35]
+    assert errors["floor-scale", 0.0] < 0.15 and errors["floor-scale", 0.0] < plain / 3, errors
+    assert errors["floor-scale", 0.0] < errors["floor-scale", 0.35] < plain / 2, errors

@@ -139,7 +139,7 @@ def test_floor_scale_corrects_the_lifters_size(contact) -> None:
     lifted = 1.1 * (X - X[0])  # the lifter's pose 10 % too large
     plain = place_by_reprojection(lifted[None], px[None], cam)[0]
     assert np.linalg.norm(plain[0] - world[0]) > 0.25  # 10 % of 3 m
-    floor = FloorScale(cam, ankle_height_m=0.09, contact=contact)
+    floor = FloorScale(cam, ankle_height_m=0.09, contact=contact, lifter_weight=0.0)
     placed = floor.place(lifted, px, conf)
     np.testing.assert_allclose(placed, world, atol=1e-6)  # the root, and the pose scaled to its true size
     assert floor.scale() == pytest.approx(1 / 1.1)
@@ -152,7 +152,7 @@ def test_floor_scale_without_feet_is_reprojection_then_keeps_the_factor() -> Non
     px, lifted = cam.project(X), 1.1 * (X - X[0])
     hidden = np.ones(17)
     hidden[list(ANKLES)] = 0.1  # feet behind a bench: low confidence
-    floor = FloorScale(cam, ankle_height_m=0.09, contact="ankle")  # exact here, off the camera's axis
+    floor = FloorScale(cam, ankle_height_m=0.09, contact="ankle", lifter_weight=0.0)  # exact: off-axis
     plain = place_by_reprojection(lifted[None], px[None], cam, confidence=hidden[None])[0]
     np.testing.assert_allclose(floor.place(lifted, px, hidden), plain, atol=1e-9)
     assert floor.scale() is None
@@ -162,7 +162,7 @@ def test_floor_scale_without_feet_is_reprojection_then_keeps_the_factor() -> Non
 
 def test_floor_scale_ignores_a_raised_foot_and_a_short_jump() -> None:
     cam = _look_at(np.array([3.0, 0.0, 1.3]), np.array([0.0, 0.0, 1.0]))
-    floor = FloorScale(cam, ankle_height_m=0.09, contact="over-foot", window=5)
+    floor = FloorScale(cam, ankle_height_m=0.09, contact="over-foot", window=5, lifter_weight=0.0)
 
     def frame(world: np.ndarray, conf: np.ndarray | None = None) -> np.ndarray:
         X = cam.world_to_camera(world)
@@ -180,3 +180,23 @@ def test_floor_scale_ignores_a_raised_foot_and_a_short_jump() -> None:
         placed = frame(jump)
     assert floor.scale() == pytest.approx(s)
     np.testing.assert_allclose(placed[0], jump[0], atol=1e-6)
+
+
+def test_floor_scale_mixes_the_floors_factor_with_the_lifters_size() -> None:
+    cam = _look_at(np.array([3.0, 0.0, 1.3]), np.array([0.0, 0.0, 1.0]))
+    world = _upright_person()
+    X = cam.world_to_camera(world)
+    px, lifted = cam.project(X), 1.1 * (X - X[0])  # the lifter's pose 10 % too large
+    floor = FloorScale(cam, ankle_height_m=0.09, contact="ankle", lifter_weight=0.25)
+    assert floor.placing_factor() == 1.0  # no floor contact yet: the lifter's size
+    placed = floor.place(lifted, px, np.ones(17))
+    assert floor.scale() == pytest.approx(1 / 1.1)  # the floor's factor itself is unchanged
+    s = 0.75 / 1.1 + 0.25
+    assert floor.placing_factor() == pytest.approx(s)
+    # the pose reprojects onto the same pixels at s times the unscaled root, its size s times the lifter's
+    root_unit = place_by_reprojection(lifted[None], px[None], cam)[0]
+    unit_cam = cam.world_to_camera(root_unit)
+    np.testing.assert_allclose(cam.world_to_camera(placed), s * unit_cam, atol=1e-9)
+    assert np.linalg.norm(placed[0] - world[0]) < np.linalg.norm(root_unit[0] - world[0]) / 3
+    with pytest.raises(ValueError, match="lifter_weight"):
+        FloorScale(cam, lifter_weight=1.5)

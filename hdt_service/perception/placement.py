@@ -9,8 +9,9 @@ absolute position needs more:
   trajectory recovery). Its depth error is the lifter's scale error times the
   distance, so it suits the near-horizontal views of a cell's cameras.
 * :class:`FloorScale` (per track): reprojection of the pose scaled so that the root stands above
-  the foot seen on the floor (the feet's pixel rays meet the floor at metric points); the running
-  factor carries a track through frames without a foot on the floor or with hidden feet.
+  the foot seen on the floor (the feet's pixel rays meet the floor at metric points), that factor
+  mixed with the lifter's own size; the running factor carries a track through frames without a
+  foot on the floor or with hidden feet.
 * :func:`place_on_ground`: the pelvis on the ray through its detected pixel, at
   the depth that puts the lowest ankle on the floor. Cheap and scale-free, but
   ill-conditioned when the camera looks nearly horizontally: at 5 m from a
@@ -182,42 +183,59 @@ class FloorScale:
     A frame gives a factor when one of its ankles is detected with ``min_confidence`` and is the
     pose's lower ankle (within ``foot_tolerance_m``: the foot on the floor; with both ankles
     detected, the one with the smaller factor, as a raised foot's ray meets the floor beyond it).
-    The factor that places a frame is the median of the track's last ``window`` factors (the
-    lifter's size drifts with the pose and the distance, so the window is short; it also outvotes a
-    frame or two with no foot on the floor). Feet hidden behind a bench (low confidence) give none,
-    and the last factors stay; a track with no factor yet is placed by plain reprojection (``s = 1``).
+    The floor's factor is the median of the track's last ``window`` factors (the lifter's size
+    drifts with the pose and the distance, so the window is short; it also outvotes a frame or two
+    with no foot on the floor). Feet hidden behind a bench (low confidence) give none, and the last
+    factors stay; a track with no factor yet is placed by plain reprojection (``s = 1``). The factor
+    that places a frame mixes the floor's factor with the lifter's own size (factor 1):
+    ``s = (1 - lifter_weight) * floor + lifter_weight``. Both are estimates of the person's size, and
+    their errors are only partly shared: the floor's comes mostly from feet that are not flat on it
+    (on the toes, hopping, a heel raised in a squat: the ray meets the floor beyond the foot, and the
+    person is placed too far), the lifter's from the person's size in the image.
 
     The defaults were chosen on the validation views of ``bench/placement_validation.py`` (the
     lifter's validation subjects T05, T08 and T03's jumps, through the detector-noise model, 2-4 m
     from cameras 1.3 and 2.2 m high; none of ``bench/perception.py``'s clips). With the lifter shipped
     since 2026-12-23 (9774 frames; mean root error, feet seen / feet hidden 40 % of the time): plain
-    reprojection 19.5 / 20.0 cm, ``over-foot`` 17.6 / 18.6, ``ankle`` 15.9 / 17.6 (lower than
-    ``over-foot`` at 2, 3 and 4 m, seen and hidden: the default since 2026-12-24); ``over-foot`` with
-    the ankle at 0.09 m 18.8 / 20.0, with a window of 45 17.7 / 18.4; the mean of both feet's factors
-    when both are down, instead of the nearer foot's, 17.8 (tried, not kept). Earlier, with the lifter
-    before, ``over-foot`` had been the better one (18.7 against 19.3 cm, ankle 0.09 m).
+    reprojection 19.5 / 20.0 cm. The floor's factor alone (``lifter_weight=0``): ``over-foot`` 17.6 /
+    18.6, ``ankle`` 15.9 / 17.6 (the default of 2026-12-24's morning); ``over-foot`` with the ankle at
+    0.09 m 18.8 / 20.0, with a window of 45 17.7 / 18.4; the mean of both feet's factors when both are
+    down, instead of the nearer foot's, 17.8 (tried, not kept). Mixed with the lifter's size
+    (``lifter_weight`` 0.15 / 0.25 / 0.35 / 0.5 / 0.65): ``ankle`` 15.4 / 15.4 / 15.5 / 16.0 / - cm
+    with the feet seen, 17.1 / 16.9 / 16.8 / 17.0 / - hidden; ``over-foot`` 15.9 / 15.2 / **14.8** /
+    15.0 / 15.8 seen, 16.9 / 16.1 / **15.6** / 15.7 / 16.3 hidden. ``over-foot`` with 0.35 is the
+    default since 2026-12-24 (2 / 3 / 4 m, feet seen: 14.9 / 15.1 / 14.4 cm; ``ankle`` alone: 16.9 /
+    15.0 / 15.7): the pelvis's horizontal offset from the foot, which ``over-foot`` takes as zero, is an
+    error the lifter's size does not share (for ``ankle`` and plain reprojection the per-frame depth
+    errors along the ray correlate 0.51). A lower quantile of the window instead of its median
+    (against raised feet) gained less (``ankle``: the 0.25-quantile 15.6 / 17.4; not kept).
 
     Args:
         camera: the camera that sees the track (intrinsics, distortion and extrinsics are used).
         floor_z: world height of the floor, metres (z-up).
         ankle_height_m: height of the ankle *joint* above the floor when the foot is on it, metres.
-        contact: ``"ankle"`` (default) or ``"over-foot"`` (above).
+        contact: ``"over-foot"`` (default) or ``"ankle"`` (above).
         min_confidence: ankles detected with less are not used for the floor contact.
         min_descent: rays that descend less than this many metres per metre of depth are not used
             (the floor's depth along them is ill-conditioned: a camera at foot height).
         foot_tolerance_m: a single detected ankle gives a factor only if it is at most this much
             above the pose's other ankle (in the lifted pose's world vertical).
         window: factors kept per track.
+        lifter_weight: weight of the lifter's own size (factor 1) in the factor that places a frame, 0..1
+            (0: the floor's factor alone).
         scale_range: factors outside this are refused and the factor used is clipped into it.
         min_depth: reprojection solutions nearer than this are refused (:class:`PlacementError`).
     """
 
     def __init__(self, camera: Camera, floor_z: float = 0.0, ankle_height_m: float = 0.07,
-                 contact: str = "ankle", min_confidence: float = 0.5, min_descent: float = 0.1,
+                 contact: str = "over-foot", min_confidence: float = 0.5, min_descent: float = 0.1,
                  foot_tolerance_m: float = 0.05, window: int = 5, scale_range: tuple[float, float] = (0.6, 1.6),
-                 min_depth: float = 0.3) -> None:  # fmt: skip
+                 lifter_weight: float = 0.35, min_depth: float = 0.3) -> None:  # fmt: skip
         if contact not in ("ankle", "over-foot"):
             raise ValueError(f"contact must be 'ankle' or 'over-foot', got {contact!r}")
+        if not 0.0 <= lifter_weight <= 1.0:
+            raise ValueError(f"lifter_weight must be in [0, 1], got {lifter_weight!r}")
+        self.lifter_weight = float(lifter_weight)
         self.camera, self.contact = camera, contact
         self.floor_z, self.ankle_height_m = float(floor_z), float(ankle_height_m)
         self.min_confidence, self.min_descent = float(min_confidence), float(min_descent)
@@ -227,8 +245,14 @@ class FloorScale:
         self._up_cam = camera.R_world_to_cam[:, 2]  # world z axis in camera coordinates
 
     def scale(self) -> float | None:
-        """The factor that places the next frame without a floor contact: the window's median; None if empty."""
+        """The floor's factor for the next frame without a floor contact: the window's median; None if empty."""
         return float(np.median(self.factors)) if self.factors else None
+
+    def placing_factor(self) -> float:
+        """The factor that places the next frame: the floor's mixed with the lifter's size, clipped (1: no floor)."""
+        floor = self.scale()
+        s = 1.0 if floor is None else (1.0 - self.lifter_weight) * floor + self.lifter_weight
+        return float(np.clip(s, *self.scale_range))
 
     def frame_factor(self, root_unit: np.ndarray, rel: np.ndarray, px: np.ndarray, conf: np.ndarray) -> float | None:
         """This frame's size factor from its floor contact, or None (no usable ankle on the floor).
@@ -285,7 +309,7 @@ class FloorScale:
         s = self.frame_factor(root_unit, rel, px, conf)
         if s is not None:
             self.factors.append(s)
-        s = float(np.clip(self.scale() or 1.0, *self.scale_range))
+        s = self.placing_factor()
         if not (np.isfinite(root_unit).all() and s * root_unit[2] >= self.min_depth):
             raise PlacementError(f"reprojection puts the pose {s * root_unit[2]:.2f} m from the camera")
         return self.camera.camera_to_world(s * (root_unit[None, :] + rel))

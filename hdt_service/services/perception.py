@@ -86,12 +86,15 @@ class PerceptionConfig(BaseModel):
             float ``.npy`` metres), matched to the frames by name stem, else by sorted order.
         lookahead: frames of delay of the streaming lifter (0 = causal).
         placement: ``reprojection`` (default), ``floor-scale`` (reprojection of the pose scaled per
-            track by the feet's floor contact: 15.9 vs 19.5 cm mean root error on
-            ``bench/placement_validation.py``'s views, but only with the right ``floor_z``, which the
-            default does not know: the simulation twin's floor is at -0.80 m) or ``ground`` (see
-            :mod:`~hdt_service.perception.placement`).
+            track by the feet's floor contact, mixed with the lifter's size: 14.8 vs 19.5 cm mean root
+            error on ``bench/placement_validation.py``'s views, but only with the right ``floor_z``,
+            which the default does not know: the simulation twin's floor is at -0.80 m) or ``ground``
+            (see :mod:`~hdt_service.perception.placement`).
         floor_z: world height of the floor, metres (``ground``, ``floor-scale``).
         ankle_height_m: ankle joint height above the floor when standing, metres (``ground``, ``floor-scale``).
+        floor_lifter_weight: ``floor-scale``'s weight of the lifter's own size against the floor's factor
+            (:class:`~hdt_service.perception.placement.FloorScale`'s ``lifter_weight``); 0 trusts the floor
+            alone, for a lifter whose metric size is known to be off for these people or cameras.
         fill_limit_s: a missing joint is held at its last observed position (confidence halved) for
             up to this many seconds, then reported missing (0 = never held).
         gate: largest tracking cost (mean joint distance / person image size).
@@ -131,6 +134,7 @@ class PerceptionConfig(BaseModel):
     placement: Literal["reprojection", "ground", "floor-scale"] = "reprojection"
     floor_z: float = 0.0
     ankle_height_m: float = 0.07
+    floor_lifter_weight: float = Field(0.35, ge=0.0, le=1.0)
     fill_limit_s: float = Field(0.1, ge=0.0)
     gate: float = Field(0.5, gt=0.0)
     birth_frames: int = Field(3, ge=1)
@@ -377,6 +381,7 @@ class PerceptionService:
         self.placement = cfg.placement
         self.floor_z = cfg.floor_z
         self.ankle_height_m = cfg.ankle_height_m
+        self.floor_lifter_weight = cfg.floor_lifter_weight
         self.flush_after_s = cfg.flush_after_s
         self.streams: dict[tuple[str, str], _Stream] = {}
         self.trackers: dict[str, Tracker] = {}
@@ -581,8 +586,9 @@ class PerceptionService:
             if self.placement == "floor-scale":
                 floor = self._floor.get((track, cam.id))
                 if floor is None:
-                    floor = self._floor[(track, cam.id)] = FloorScale(cam, floor_z=self.floor_z,
-                                                                      ankle_height_m=self.ankle_height_m)
+                    floor = self._floor[(track, cam.id)] = FloorScale(
+                        cam, floor_z=self.floor_z, ankle_height_m=self.ankle_height_m,
+                        lifter_weight=self.floor_lifter_weight)
                 return floor.place(pose, px, conf)
             return place_by_reprojection(pose[None], px[None], cam, confidence=conf[None])[0]
         except PlacementError as err:
