@@ -65,8 +65,12 @@ def validation_clips() -> list[tuple[str, np.ndarray]]:
     return [(n, np.asarray(v, dtype=np.float64)) for n, v in out]
 
 
-def scenarios(quick: bool) -> list[dict[str, Any]]:
-    """Every (clip, camera) view: the world motion, the camera, the detections and the lifted poses."""
+def scenarios(quick: bool, clean: bool = False) -> list[dict[str, Any]]:
+    """Every (clip, camera) view: the world motion, the camera, the detections and the lifted poses.
+
+    ``clean``: the exact projections with confidence 1 instead of the detector model (what a file of
+    ground-truth 2D gives); the views, cameras and random draws are the same.
+    """
     import torch
 
     from bench.perception import lift_like_the_service
@@ -89,7 +93,10 @@ def scenarios(quick: bool) -> list[dict[str, Any]]:
                 if quick:
                     world = world[:150]
                 cam = look_at(f"v{k}", np.array([dist, 0.0, height]), np.array([0.0, lateral, 1.0]))
-                px = detect(cam.project_world(world), rng).astype(np.float64)
+                exact = cam.project_world(world)
+                px = detect(exact, rng).astype(np.float64)
+                if clean:  # the detector's draws are still made, so the next views stay the same
+                    px = np.concatenate([exact, np.ones((*exact.shape[:2], 1))], axis=-1).astype(np.float64)
                 t0 = time.process_time()
                 pose = lift_like_the_service(lifter, cam, px, 0.1)
                 out.append({"clip": name, "distance": dist, "height": height, "cam": cam, "world": world,
@@ -173,7 +180,7 @@ METHODS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
-def depth_rows(views: list[dict[str, Any]], step: int) -> list[dict[str, Any]]:
+def depth_rows(views: list[dict[str, Any]], step: int, default_only: bool = False) -> list[dict[str, Any]]:
     """Root error with depth, per variant of :func:`root_from_depth`, on every ``step``-th frame of the views."""
     from bench.perception import render_depth
     from hdt_service.perception.depth import TORSO, root_from_depth
@@ -182,6 +189,8 @@ def depth_rows(views: list[dict[str, Any]], step: int) -> list[dict[str, Any]]:
                 "pelvis, hips, spine": {"joints": TORSO[:4]},
                 "whole torso (the previous default)": {"joints": TORSO},
                 "whole torso, x y from the pelvis ray": {"joints": TORSO, "xy_from_pelvis": True}}  # fmt: skip
+    if default_only:
+        variants = {"pelvis + hips (default)": {}}
     rng = np.random.default_rng(5)
     errs: dict[str, list[float]] = {k: [] for k in variants}
     for v in views:
@@ -212,11 +221,24 @@ def main(argv: list[str] | None = None) -> int:
     print(markdown_table(rows))
     drows = depth_rows(views, 50 if args.quick else 25)
     print(markdown_table(drows))
+    # the same views with ground-truth 2D (what an outside check with exact keypoint files sees): measured,
+    # never used to choose
+    clean = scenarios(args.quick, clean=True)
+    shown = ("reprojection", next(k for k in METHODS if "(default" in k), next(k for k in METHODS if "until" in k))
+    crows = evaluate(clean, {k: METHODS[k] for k in shown}, occluded=False)
+    crows.sort(key=lambda r: (str(r["camera distance m"]) != "all", str(r["camera distance m"])))
+    cdrows = depth_rows(clean, 50 if args.quick else 25, default_only=True)
+    print(markdown_table(crows))
+    print(markdown_table(cdrows))
     frames = sum(len(v["px"]) for v in views)
     body = (__doc__.split("\n\n", 2)[2].strip() + f"\n\n{len(views)} views, {frames} frames.\n\n"
             "## Root error without depth\n\n" + markdown_table(rows) + "\n"
-            "## Root error with depth\n\n" + markdown_table(drows))  # fmt: skip
-    write_outputs("placement_validation", args, {"rows": rows, "depth": drows}, body,
+            "## Root error with depth\n\n" + markdown_table(drows) + "\n"
+            "## The same views with exact 2D\n\n"
+            "Ground-truth 2D, confidence 1 (what a keypoint file of exact projections gives); measured here, not "
+            "used to choose anything.\n\n" + markdown_table(crows) + "\n" + markdown_table(cdrows))  # fmt: skip
+    write_outputs("placement_validation", args, {"rows": rows, "depth": drows, "clean_rows": crows,
+                                                 "clean_depth": cdrows}, body,
                   machine_info(("torch", "numpy")))  # fmt: skip
     return 0
 
