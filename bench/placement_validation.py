@@ -213,6 +213,40 @@ def depth_rows(views: list[dict[str, Any]], step: int, default_only: bool = Fals
     return rows
 
 
+def demo_clip_rows() -> list[dict[str, Any]]:
+    """Floor-scale on the bundled demo clip (``pose_data/demo``: worker W04 at the cell's bench, its camera,
+    the cell's floor), exact 2D: the default against the default before it, where ``hdt demo`` stands the
+    worker. Offsets are world x (away from the robot base), y, z, cm."""
+    import torch
+
+    from bench.perception import lift_like_the_service
+    from hdt_service.data.h36m import load_3d
+    from hdt_service.perception.lifter.registry import load_lifter
+    from hdt_service.perception.placement import FloorScale
+    from hdt_service.services.up import DEMO_CLIP
+    from hdt_service.sim.human import FLOOR_Z
+    from hdt_service.skeleton.camera import load_cameras
+
+    torch.set_num_threads(1)
+    cam = next(iter(load_cameras(DEMO_CLIP / "cameras.json").values()))[0]
+    world = np.asarray(load_3d(DEMO_CLIP / "data_3d_h36m.npz", subjects=["W04"])["W04"]["PickPlace 00"], dtype=float)
+    px = np.concatenate([cam.project_world(world), np.ones((len(world), 17, 1))], axis=-1)
+    pose = lift_like_the_service(load_lifter("ac-hpe"), cam, px, 0.1)
+    rows = []
+    for label, kw in (("floor-scale (default)", {}), ("contact ankle, lifter weight 0 (the default before)",
+                                                      {"contact": "ankle", "lifter_weight": 0.0})):
+        floor = FloorScale(cam, floor_z=FLOOR_Z, **kw)
+        est = np.stack([floor.place(p, k[:, :2], k[:, 2])[0] for p, k in zip(pose, px, strict=True)])
+        err = est - world[:, 0]
+        speed = np.linalg.norm(np.diff(est, axis=0), axis=-1) * FPS
+        x, y, z = 100 * err.mean(0)
+        mean = 100 * float(np.linalg.norm(err, axis=1).mean())
+        rows.append({"placement": label, "frames": len(est), "root mean cm": mean, "mean offset x cm": x,
+                     "y cm": y, "z cm": z, "pelvis speed p50 m/s": float(np.median(speed)),
+                     "p95 m/s": float(np.percentile(speed, 95))})  # fmt: skip
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(__doc__.splitlines()[0], argv)
     views = scenarios(args.quick)
@@ -230,15 +264,19 @@ def main(argv: list[str] | None = None) -> int:
     cdrows = depth_rows(clean, 50 if args.quick else 25, default_only=True)
     print(markdown_table(crows))
     print(markdown_table(cdrows))
+    demo = demo_clip_rows()
+    print(markdown_table(demo))
     frames = sum(len(v["px"]) for v in views)
     body = (__doc__.split("\n\n", 2)[2].strip() + f"\n\n{len(views)} views, {frames} frames.\n\n"
             "## Root error without depth\n\n" + markdown_table(rows) + "\n"
             "## Root error with depth\n\n" + markdown_table(drows) + "\n"
             "## The same views with exact 2D\n\n"
             "Ground-truth 2D, confidence 1 (what a keypoint file of exact projections gives); measured here, not "
-            "used to choose anything.\n\n" + markdown_table(crows) + "\n" + markdown_table(cdrows))  # fmt: skip
+            "used to choose anything.\n\n" + markdown_table(crows) + "\n" + markdown_table(cdrows) + "\n"
+            "## The demo's clip\n\n" + demo_clip_rows.__doc__.split("\n\n")[0].replace("\n   ", "") + "\n\n"
+            + markdown_table(demo))  # fmt: skip
     write_outputs("placement_validation", args, {"rows": rows, "depth": drows, "clean_rows": crows,
-                                                 "clean_depth": cdrows}, body,
+                                                 "clean_depth": cdrows, "demo_clip": demo}, body,
                   machine_info(("torch", "numpy")))  # fmt: skip
     return 0
 
