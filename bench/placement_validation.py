@@ -213,10 +213,13 @@ def depth_rows(views: list[dict[str, Any]], step: int, default_only: bool = Fals
     return rows
 
 
+DEMO_CLIP_TEXT = ("Floor-scale on the bundled demo clip (`pose_data/demo`: worker W04 at the cell's bench, its "
+                  "camera, the cell's floor), exact 2D: the default against the default before it, where `hdt demo` "
+                  "stands the worker. Offsets are world x (away from the robot base), y, z, cm.")
+
+
 def demo_clip_rows() -> list[dict[str, Any]]:
-    """Floor-scale on the bundled demo clip (``pose_data/demo``: worker W04 at the cell's bench, its camera,
-    the cell's floor), exact 2D: the default against the default before it, where ``hdt demo`` stands the
-    worker. Offsets are world x (away from the robot base), y, z, cm."""
+    """Rows of :data:`DEMO_CLIP_TEXT`: root error, mean offset and pelvis speed of each placement."""
     import torch
 
     from bench.perception import lift_like_the_service
@@ -273,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
             "## The same views with exact 2D\n\n"
             "Ground-truth 2D, confidence 1 (what a keypoint file of exact projections gives); measured here, not "
             "used to choose anything.\n\n" + markdown_table(crows) + "\n" + markdown_table(cdrows) + "\n"
-            "## The demo's clip\n\n" + demo_clip_rows.__doc__.split("\n\n")[0].replace("\n   ", "") + "\n\n"
+            "## The demo's clip\n\n" + DEMO_CLIP_TEXT + "\n\n"
             + markdown_table(demo))  # fmt: skip
     write_outputs("placement_validation", args, {"rows": rows, "depth": drows, "clean_rows": crows,
                                                  "clean_depth": cdrows, "demo_clip": demo}, body,

@@ -208,7 +208,10 @@ class FloorScale:
     15.0 / 15.7): the pelvis's horizontal offset from the foot, which ``over-foot`` takes as zero, is an
     error the lifter's size does not share (for ``ankle`` and plain reprojection the per-frame depth
     errors along the ray correlate 0.51). A lower quantile of the window instead of its median
-    (against raised feet) gained less (``ankle``: the 0.25-quantile 15.6 / 17.4; not kept).
+    (against raised feet) gained less (``ankle``: the 0.25-quantile 15.6 / 17.4; not kept). The
+    benchmark's table reproduces the default and four of these points (``over-foot`` 0 and 0.5,
+    ``ankle`` 0 and 0.25); the rest of the grid, the correlation and the quantile were one-off runs of
+    this class with those arguments on the benchmark's cached views, not kept in the benchmark.
 
     Args:
         camera: the camera that sees the track (intrinsics, distortion and extrinsics are used).
