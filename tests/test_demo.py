@@ -113,6 +113,32 @@ def test_hdt_demo_headless_runs_the_whole_loop_and_writes_the_summary(tmp_path) 
     assert "succeeded" in (out / "summary.md").read_text()
 
 
+def test_the_loop_metrics_split_the_held_time_by_what_held_the_arm() -> None:
+    from hdt_service.twin import schema as s
+
+    m = demo.LoopMetrics()
+    ms = 1_000_000
+    m.task_assigned_ns, m.task_finished_ns = 40 * ms, 90 * ms
+    # (time ms, stop, causes), 20 ms apart, one gap of 2 s (the planner silent: counted as HOLD_GAP_S only)
+    seq = [(0, True, ("worker_unknown",)), (20, True, ("worker_unknown",)), (40, False, ()),
+           (60, True, ("separation",)), (80, True, ("separation", "worker_unknown")), (100, True, ("separation",)),
+           (2100, True, ("separation",)), (2120, False, ()), (2140, True, ())]  # fmt: skip
+    for t, stop, causes in seq:
+        m.safety(t * ms, s.SafetyState(t_ns=t * ms, d_rh=0.3, d_ro=None, separation_limit=0.2,
+                                       alert="stop" if stop else "clear", protective_stop=stop,
+                                       stop_causes=causes))  # fmt: skip
+    out = m.summary()
+    assert out["protective_stops"] == 3
+    causes = out["stop_causes"]
+    assert list(causes) == ["separation", "worker_unknown", "unstated"]  # most held first
+    assert causes["separation"] == {"stops": 1, "held_s": pytest.approx(0.06 + demo.HOLD_GAP_S),
+                                    "held_in_task_s": pytest.approx(0.04)}  # fmt: skip (60-100 ms in the task)
+    # before the task (0-40 ms) and joined the separation stop once (80-100 ms)
+    assert causes["worker_unknown"] == {"stops": 2, "held_s": pytest.approx(0.06), "held_in_task_s": 0.02}
+    assert causes["unstated"] == {"stops": 1, "held_s": 0.0, "held_in_task_s": 0.0}  # a planner without causes
+    assert "separation 1 stops" in demo.summary_markdown(demo.DemoResult(loop=out))
+
+
 def test_latencies_pair_messages_by_arrival_time_not_by_handling_order() -> None:
     from hdt_service.twin import schema as s
 

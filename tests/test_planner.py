@@ -89,7 +89,7 @@ def test_fresh_inputs_give_a_state_and_no_reason_to_stop(robot) -> None:
     now = T0 + 50_000_000
     a = assess(robot, now, robot_state(robot, robot.home_q, T0), scene(T0), tracks_with(skeleton(T0)), limits=LIMITS,
                alive={"simtwin"}, seen={"simtwin"})
-    assert a.reasons == () and a.state is not None and a.state.human_fresh and a.humans == 1
+    assert a.reasons == () and a.causes == () and a.state is not None and a.state.human_fresh and a.humans == 1
     assert a.next_stale_ns == T0 + 100_000_000  # robot state, scene and skeleton all turn stale then
 
 
@@ -97,7 +97,7 @@ def test_fresh_inputs_give_a_state_and_no_reason_to_stop(robot) -> None:
 def test_a_missing_robot_state_or_scene_stops_the_robot(robot, what, reason) -> None:
     a = assess(robot, T0, None if what == "robot" else robot_state(robot, robot.home_q, T0),
                None if what == "scene" else scene(T0), tracks_with(skeleton(T0)), limits=LIMITS, alive=(), seen=())
-    assert reason in a.reasons and a.state is None
+    assert reason in a.reasons and a.state is None and a.causes == ("inputs_stale",)
 
 
 def test_a_robot_state_older_than_its_limit_stops_the_robot(robot) -> None:
@@ -112,13 +112,14 @@ def test_a_stale_skeleton_stops_the_robot_but_keeps_the_state(robot) -> None:
     a = assess(robot, now, robot_state(robot, robot.home_q, now), scene(now), tracks_with(skeleton(T0)),
                limits=LIMITS, alive=(), seen=())
     assert a.human_stale and a.humans == 0 and any("worker skeleton stale" in r for r in a.reasons)
+    assert a.causes == ("worker_unknown",)
     assert a.state is not None and not a.state.human_fresh  # the controller sees "worker unknown", as in training
 
 
 def test_no_skeleton_at_all_is_a_worker_unknown(robot) -> None:
     a = assess(robot, T0, robot_state(robot, robot.home_q, T0), scene(T0), tracks_with(), limits=LIMITS, alive=(),
                seen=())
-    assert a.reasons == ("no worker skeleton",) and a.human_stale
+    assert a.reasons == ("no worker skeleton",) and a.human_stale and a.causes == ("worker_unknown",)
 
 
 def test_a_tracked_worker_gone_stale_stops_the_robot_even_beside_a_fresh_one(robot) -> None:
@@ -137,7 +138,7 @@ def test_a_lost_liveliness_token_stops_the_robot_one_never_seen_does_not(robot) 
     args = (robot, T0, robot_state(robot, robot.home_q, T0), scene(T0), tracks_with(skeleton(T0)))
     assert assess(*args, limits=LIMITS, alive=set(), seen=set()).reasons == ()
     a = assess(*args, limits=LIMITS, alive={"perception"}, seen={"simtwin", "perception"})
-    assert a.reasons == ("simtwin liveliness lost",)
+    assert a.reasons == ("simtwin liveliness lost",) and a.causes == ("service_lost",)
 
 
 def test_worker_speed_comes_from_the_last_skeletons() -> None:
@@ -454,6 +455,8 @@ def test_a_lost_simtwin_liveliness_token_stops_the_robot(live) -> None:
 
 def test_while_the_separation_limit_holds_the_robot_the_controller_keeps_its_rate(live, robot) -> None:
     hub, cell, planner, commands, _port = live
+    safety = []
+    hub.subscribe(hub.keys.safety, lambda d: safety.append(d.message), expected=s.SafetyState)
     assert wait_for(lambda: _moving(commands), 10)
     hub.publisher(hub.keys.task("t1")).put(_task())
     assert wait_for(lambda: commands[-1][1].controller == "mpc", 10)
@@ -461,6 +464,7 @@ def test_while_the_separation_limit_holds_the_robot_the_controller_keeps_its_rat
     cell.joints = standing_skeleton() + (tcp - standing_skeleton()[16])  # the worker's hand on the tool
     assert wait_for(lambda: commands[-1][1].mode == "stop", 2)
     assert not planner.last_assessment.reasons  # the limit's stop, not the fail-safe's
+    assert wait_for(lambda: safety and safety[-1].stop_causes == ("separation",), 2), safety[-1:]
     acts, t0 = planner.controller.acts, time.monotonic()
     time.sleep(1.0)
     rate = (planner.controller.acts - acts) / (time.monotonic() - t0)
@@ -488,6 +492,7 @@ def test_a_failing_controller_is_a_protective_stop_not_the_end_of_the_loop(live)
     assert wait_for(lambda: _moving(commands), 10)  # idle: no decisions yet
     hub.publisher(hub.keys.task("t1")).put(_task())
     assert wait_for(lambda: safety and "solver exploded" in safety[-1].reason, 10)
+    assert safety[-1].stop_causes == ("controller",) and safety[-1].protective_stop
     # the pass's command went out before its safety message, but on another key: its own subscription
     # thread may hand it over a moment after the safety message's
     assert wait_for(lambda: commands[-1][1].mode == "stop", 2)
@@ -503,6 +508,7 @@ def test_the_planner_publishes_safety_and_plan_every_tick(live) -> None:
     assert wait_for(lambda: _moving(commands) and len(plans) > 50, 10)
     last = safety[-1]
     assert last.d_rh is not None and last.d_rh > 0 and not last.human_stale and not last.protective_stop
+    assert last.stop_causes == ()
     assert plans[-1].controller == "idle"
     hub.publisher(hub.keys.task("t1")).put(_task())
     assert wait_for(lambda: plans[-1].controller == "mpc" and plans[-1].waypoints, 10)

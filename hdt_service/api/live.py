@@ -50,8 +50,9 @@ class IncidentTracker:
         store.close_open_incidents(time.time_ns())
 
     def observe(self, msg: s.SafetyState) -> bool:
-        """Record ``msg``; True when it changes the alert (level, stop, stale worker, collision): push it."""
-        signature = (msg.alert, msg.protective_stop, msg.human_stale, msg.collision)
+        """Record ``msg``; True when it changes the alert (level, stop and its causes, stale worker, collision):
+        push it."""
+        signature = (msg.alert, msg.protective_stop, msg.stop_causes, msg.human_stale, msg.collision)
         changed = signature != self._last
         self._last = signature
         active = msg.alert != "clear" or msg.protective_stop

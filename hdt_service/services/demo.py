@@ -155,6 +155,8 @@ STAGES = ("keypoints_to_skeleton", "skeleton_to_command", "command_to_state", "k
 """Latency stages, all timed by the demo's own subscriber (receive times on one clock): a 2D frame's time
 to its skeleton's arrival; a skeleton's arrival to the next robot command's; a command's to the next robot
 state's; and the whole way, the 2D frame's time to the command that followed its skeleton."""
+HOLD_GAP_S = 0.5
+"""Longest gap between two safety states that still counts as held time (the planner publishes at 50 Hz)."""
 _KEEP = 200_000
 """Samples kept per latency stage (a --live run keeps the newest)."""
 
@@ -185,6 +187,9 @@ class LoopMetrics:
         self.collisions = 0  # contacts with a moving robot (the project's collision)
         self.contacts_while_stopped = 0  # the worker touching the arm in a protective stop (ISO/TS 15066 allows it)
         self.protective_stops = 0
+        self.task_finished_ns: int | None = None  # the task's end (receive clock): hold time counts up to here
+        self._causes: dict[str, dict[str, float]] = {}  # per stop cause: onsets, held seconds (all, in the task)
+        self._last_safety: tuple[int, int, tuple[str, ...]] | None = None  # (t_recv, t_ns, causes) of the last
         self.controller_switches = 0
         self.human_contacts = 0
         self.controllers: dict[str, int] = {}
@@ -246,10 +251,35 @@ class LoopMetrics:
                 self.min_separation_m = msg.d_rh if self.min_separation_m is None else min(self.min_separation_m,
                                                                                             msg.d_rh)  # fmt: skip
             self.protective_stops += msg.protective_stop and not self._stop
+            self._count_causes(t_recv, msg)
             moving, stopped = msg.collision and not msg.protective_stop, msg.collision and msg.protective_stop
             self.collisions += moving and not self._collision
             self.contacts_while_stopped += stopped and not self._stopped_contact
             self._stop, self._collision, self._stopped_contact = msg.protective_stop, moving, stopped
+
+    def _count_causes(self, t_recv: int, msg) -> None:
+        """Per stop cause, the stops it started or joined and the time it held the arm (planner's clock).
+
+        A cause's stop begins with the first safety state that names it; the time from one state to the next
+        counts for every cause of the earlier one (at most :data:`HOLD_GAP_S`: a planner that went silent
+        is not holding on the bus's word). In the task: from its assignment to its end, by receive time.
+        """
+        causes = tuple(msg.stop_causes) if msg.protective_stop else ()
+        if msg.protective_stop and not causes:
+            causes = ("unstated",)  # a planner older than ``stop_causes``
+        last = self._last_safety
+        before = last[2] if last is not None else ()
+        for c in causes:
+            row = self._causes.setdefault(c, {"stops": 0, "held_s": 0.0, "held_in_task_s": 0.0})
+            row["stops"] += c not in before
+        if last is not None and before:
+            dt = min(max((msg.t_ns - last[1]) / 1e9, 0.0), HOLD_GAP_S)
+            start, end = self.task_assigned_ns, self.task_finished_ns
+            in_task = start is not None and last[0] >= start and (end is None or last[0] <= end)
+            for c in before:
+                self._causes[c]["held_s"] += dt
+                self._causes[c]["held_in_task_s"] += dt if in_task else 0.0
+        self._last_safety = (t_recv, msg.t_ns, causes)
 
     def plan(self, t_recv: int, msg) -> None:
         with self.lock:
@@ -287,6 +317,9 @@ class LoopMetrics:
                     "min_separation_m": None if self.min_separation_m is None
                     else round(float(self.min_separation_m), 4), "controller_switches": self.controller_switches,
                     "protective_stops": self.protective_stops, "latency_ms": lat, "human_contacts": self.human_contacts,
+                    "stop_causes": {c: {"stops": int(r["stops"]), "held_s": round(r["held_s"], 2),
+                                        "held_in_task_s": round(r["held_in_task_s"], 2)}
+                                    for c, r in sorted(self._causes.items(), key=lambda kv: -kv[1]["held_s"])},
                     "messages": dict(self.counts), "plan_controllers": dict(self.controllers),
                     "approach_without_target": round(self.approach_without_target / self.approach_scenes, 4)
                     if self.approach_scenes else None, "object_pose_age_ms": _percentiles(self._pose_age)}  # fmt: skip
@@ -439,9 +472,11 @@ def run_loop(out: Path, opts: LoopOptions, stop: threading.Event, say: Callable[
                     if state not in ("succeeded", "failed", "cancelled"):
                         state = http.get(f"/api/v1/tasks/{task_id}").json()["state"]
                         if state in ("succeeded", "failed", "cancelled"):
+                            metrics.task_finished_ns = time.time_ns()
                             result.update(task_result=state, task_seconds=round(time.monotonic() - t_assigned, 1))
                             say(f"task {task_id}: {state} after {result['task_seconds']} s")
                         elif time.monotonic() - t_assigned > opts.task_timeout_s:
+                            metrics.task_finished_ns = time.time_ns()
                             result.update(task_result="timeout", task_seconds=opts.task_timeout_s)
                             say(f"task {task_id}: not finished within {opts.task_timeout_s:.0f} s")
                             state = "timeout"
@@ -481,6 +516,9 @@ def summary_markdown(res: DemoResult) -> str:
             f"- collisions: {lp.get('collisions')}; minimum separation robot-worker: {lp.get('min_separation_m')} m; "
             f"protective stops: {lp.get('protective_stops')}; controller switches (MPC <-> PPO): "
             f"{lp.get('controller_switches')}",
+            *(["- what held the arm (protective stops it started or joined, seconds held, of them in the task): "
+               + "; ".join(f"{c} {r['stops']} stops, {r['held_s']} s ({r['held_in_task_s']} s)"
+                           for c, r in lp["stop_causes"].items())] if lp.get("stop_causes") else []),
             f"- messages heard: {', '.join(f'{k} {v}' for k, v in lp.get('messages', {}).items())}",
             *([f"- the task's target came from the estimated cube; no fresh estimate (no target, the robot "
                f"holds) in {100 * lp['approach_without_target']:.0f} % of the approach; an estimate's age on "

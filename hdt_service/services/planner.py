@@ -313,7 +313,7 @@ class Planner:
             resumed = self._failsafe and not a.reasons  # fresh data again: decide on it, not on the old state
             if self._substep == 0 or resumed:
                 self._decide(a)
-        cmd, decision, reason = self._command(a, now_ns)
+        cmd, decision, reason, causes = self._command(a, now_ns)
         self._cmd_pub.put(cmd)
         recv = self._skeleton_recv_ns
         if skeleton and recv > self._reacted_to:
@@ -323,7 +323,7 @@ class Planner:
         self._stopped = cmd.mode == "stop"
         self._failsafe = bool(a.reasons)
         self.stops += self._stopped
-        self._publish_safety(a, cmd, decision, reason, contact, now_ns)
+        self._publish_safety(a, cmd, decision, reason, causes, contact, now_ns)
         if tick:
             self._publish_plan(a, cmd, now_ns)
             self._substep = (self._substep + 1) % self.cfg.substeps
@@ -365,7 +365,8 @@ class Planner:
         self._decision_t_ns = time.time_ns()
 
     def _command(self, a: Assessment, now_ns: int):
-        """The command of this pass, the limit's decision (None without a state) and the stop reason ('' if none)."""
+        """The command of this pass, the limit's decision (None without a state), the stop reason ('' if none)
+        and the stop's causes (:data:`~hdt_service.twin.schema.StopCause`, () if none)."""
         from hdt_service.planning.controller import Action
 
         action = self._action
@@ -378,17 +379,22 @@ class Planner:
         reasons = (*a.reasons, self._fault) if self._fault else a.reasons
         if reasons or limited is None or limited.stop:
             reason = "; ".join(reasons) if reasons else (decision.reason if decision else "no state")
+            causes = [*a.causes, *(["controller"] if self._fault else [])]
+            if limited is None and not causes:
+                causes.append("inputs_stale")  # no state without a reason: not reached today (assess says why)
+            elif limited is not None and limited.stop:
+                causes.append("separation" if decision.protective_stop else "controller")
             # a protective stop holds the arm and leaves the gripper as it is (a held object stays held)
             return s.RobotCommand(t_ns=now_ns, seq=seq, mode="stop", speed_scale=0.0, controller=name[:64]), \
-                decision, reason
+                decision, reason, tuple(dict.fromkeys(causes))
         if action is None:  # idle: hold the pose, not a protective stop
             return s.RobotCommand(t_ns=now_ns, seq=seq, mode="ee_delta", ee_delta=(0.0,) * 6,
-                                  speed_scale=limited.speed_scale, controller="idle"), decision, ""
+                                  speed_scale=limited.speed_scale, controller="idle"), decision, "", ()
         cmd = limited.to_command(now_ns, seq, beta_pos_m=self.beta_tick[0], beta_rot_rad=self.beta_tick[1])
-        return cmd, decision, ""
+        return cmd, decision, "", ()
 
-    def _publish_safety(self, a: Assessment, cmd: s.RobotCommand, decision, reason: str, contact: str,
-                        now_ns: int) -> None:
+    def _publish_safety(self, a: Assessment, cmd: s.RobotCommand, decision, reason: str, causes: tuple[str, ...],
+                        contact: str, now_ns: int) -> None:
         st = a.state
         stop = cmd.mode == "stop"
         self._seq["safety"] += 1
@@ -398,7 +404,7 @@ class Planner:
             d_ro=max(st.d_ro_true, 0.0) if st is not None and np.isfinite(st.d_ro_true) else None,
             separation_limit=min(decision.separation_limit_m, 1e4) if decision else 0.0,
             alert="stop" if stop else decision.alert, protective_stop=stop, speed_scale=cmd.speed_scale,
-            human_stale=a.human_stale, collision=bool(contact), reason=reason[:256]))
+            human_stale=a.human_stale, collision=bool(contact), reason=reason[:256], stop_causes=causes))
 
     def _publish_plan(self, a: Assessment, cmd: s.RobotCommand, now_ns: int) -> None:
         self._seq["plan"] += 1

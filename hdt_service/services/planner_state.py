@@ -185,6 +185,7 @@ class Assessment:
     Attributes:
         state: the controller's state (None when robot state or scene is missing or stale).
         reasons: why the robot must be in protective stop now (empty: it may move).
+        causes: each reason's kind (:data:`~hdt_service.twin.schema.StopCause`), one per reason, in order.
         human_stale: no fresh worker skeleton, or a tracked worker went stale.
         humans: fresh workers in the state.
         next_stale_ns: when the next input that is fresh now goes stale (epoch ns; None: nothing fresh).
@@ -195,6 +196,7 @@ class Assessment:
     human_stale: bool
     humans: int
     next_stale_ns: int | None
+    causes: tuple[str, ...] = ()
 
 
 def _age_s(msg: s.Message | None, now_ns: int) -> float | None:
@@ -217,6 +219,7 @@ def assess(robot: UR3, now_ns: int, robot_state: s.RobotState | None, scene: s.S
         t0_ns: origin of the state's ``t_s`` (the planner's start).
     """
     reasons: list[str] = []
+    causes: list[str] = []
     deadlines: list[int] = []
     inputs_ok = True
     for what, msg in (("robot state", robot_state), ("scene", scene)):
@@ -225,10 +228,12 @@ def assess(robot: UR3, now_ns: int, robot_state: s.RobotState | None, scene: s.S
             inputs_ok = False
             reasons.append(f"{what} missing" if age is None else
                            f"{what} stale ({age:.3f} s > {limits.robot_stale_s} s)")
+            causes.append("inputs_stale")
         else:
             deadlines.append(msg.t_ns + int(limits.robot_stale_s * NS))
     lost = sorted(n for n in limits.watch if n in seen and n not in alive)
     reasons += [f"{n} liveliness lost" for n in lost]
+    causes += ["service_lost"] * len(lost)
     humans = tracks.fresh(now_ns)
     gone = tracks.stale(now_ns)
     human_stale = not humans or bool(gone)
@@ -237,6 +242,8 @@ def assess(robot: UR3, now_ns: int, robot_state: s.RobotState | None, scene: s.S
     elif not humans:
         reasons.append("no worker skeleton" if tracks.newest_t_ns() is None
                        else f"worker skeleton stale (older than {tracks.stale_after_s} s)")
+    if human_stale:
+        causes.append("worker_unknown")
     nxt = tracks.next_stale_ns(now_ns)
     if nxt is not None:
         deadlines.append(nxt)
@@ -250,7 +257,9 @@ def assess(robot: UR3, now_ns: int, robot_state: s.RobotState | None, scene: s.S
                               t_s=(scene.t_ns - t0_ns) / NS)
         except RobotModelError as e:
             reasons.append(str(e))
-    return Assessment(state, tuple(reasons), human_stale, len(humans), min(deadlines) if deadlines else None)
+            causes.append("robot_model")
+    return Assessment(state, tuple(reasons), human_stale, len(humans), min(deadlines) if deadlines else None,
+                      tuple(causes))
 
 
 class RobotModelError(ValueError):

@@ -308,6 +308,11 @@ class Plan(Message, tag="hdt.plan/1", kw_only=True):
 
 
 AlertLevel = Literal["clear", "warning", "slow", "stop"]
+StopCause = Literal["separation", "worker_unknown", "inputs_stale", "service_lost", "robot_model", "controller"]
+"""Why the planner holds the arm: the separation limit (the worker within the protective distance of a
+standing robot); the worker unknown (skeleton stale or missing, "unknown and close"); the robot state or
+scene missing or stale; a watched service's liveliness lost; a robot state the planner's model cannot take;
+the controller failed to decide (or asked for a hold)."""
 
 
 class SafetyState(Message, tag="hdt.safety/1", kw_only=True):
@@ -317,7 +322,9 @@ class SafetyState(Message, tag="hdt.safety/1", kw_only=True):
     ``d_ro``: minimum robot-obstacle distance (None: no obstacle); ``separation_limit``:
     the ISO/TS 15066 protective separation distance now; ``alert``: closed set of
     levels; ``protective_stop``: the robot is held; ``speed_scale`` in [0, 1];
-    ``human_stale``: the skeleton is older than its staleness limit ("unknown and close").
+    ``human_stale``: the skeleton is older than its staleness limit ("unknown and close");
+    ``stop_causes``: in a protective stop, every :data:`StopCause` that holds the arm now (``reason``
+    says each in words); empty while the robot may move.
     """
 
     short: ClassVar[str] = "safety"
@@ -330,6 +337,7 @@ class SafetyState(Message, tag="hdt.safety/1", kw_only=True):
     human_stale: bool = False
     collision: bool = False
     reason: Annotated[str, Meta(max_length=256)] = ""
+    stop_causes: Annotated[tuple[StopCause, ...], Meta(max_length=8)] = ()
 
 
 TaskStatus = Literal["pending", "active", "paused", "done", "failed", "cancelled"]

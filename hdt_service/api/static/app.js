@@ -203,7 +203,7 @@ function panels(k) {
     const badge = $("alert"); badge.textContent = s.alert; badge.className = "alert " + s.alert;
     rows($("safety"), [
       ["d_rh", `${fmt(s.d_rh)} m`], ["d_ro", `${fmt(s.d_ro)} m`], ["separation limit", `${fmt(s.separation_limit)} m`],
-      ["protective stop", s.protective_stop ? "yes" : "no"], ["worker", s.human_stale ? "stale" : "tracked"],
+      ["protective stop", s.protective_stop ? "yes" + ((s.stop_causes || []).length ? ` (${s.stop_causes.join(", ")})` : "") : "no"], ["worker", s.human_stale ? "stale" : "tracked"],
       ["reason", s.reason || "–"],
     ]);
   }
