@@ -90,6 +90,7 @@ def test_fresh_inputs_give_a_state_and_no_reason_to_stop(robot) -> None:
     a = assess(robot, now, robot_state(robot, robot.home_q, T0), scene(T0), tracks_with(skeleton(T0)), limits=LIMITS,
                alive={"simtwin"}, seen={"simtwin"})
     assert a.reasons == () and a.causes == () and a.state is not None and a.state.human_fresh and a.humans == 1
+    assert a.state.human_age_s == pytest.approx(0.05)  # the skeleton's capture time to now
     assert a.next_stale_ns == T0 + 100_000_000  # robot state, scene and skeleton all turn stale then
 
 

@@ -202,6 +202,46 @@ def test_a_step_towards_a_capsule_is_scaled_to_that_capsules_safe_speed() -> Non
     assert action.delta[0] == pytest.approx(d.speed_scale)
 
 
+def test_a_skeleton_older_than_the_sensing_budget_adds_the_workers_travel_since_to_s_h() -> None:
+    # T_r = 0.1 s of which 0.05 s is the skeleton's age; a 0.15 s old skeleton is 0.1 s late: at 1.6 m/s
+    # the worker may be 0.16 m nearer than measured
+    cfg = replace(CFG, sensing_latency_s=0.05)
+    limit = SeparationLimit(cfg, beta_pos_m=0.05, control_dt_s=0.1)
+    gap = 0.9
+    _, d = limit.limit(replace(_state(gap), human_age_s=0.15), _towards())
+    assert d.allowed_speed_mps == pytest.approx(max_safe_speed(cfg, gap - 0.16, 1.6))
+    assert d.separation_limit_m == pytest.approx(protective_distance(cfg, 0.5, 1.6) + 0.16)
+    assert d.gap_m == gap  # reported as measured
+    for age in (None, 0.0, 0.05):  # within the budget (or not measured: the env): as before
+        _, d0 = limit.limit(replace(_state(gap), human_age_s=age), _towards())
+        assert d0.allowed_speed_mps == max_safe_speed(cfg, gap, 1.6)
+    # a gap the standing robot clears by less than the worker's late travel: a hold, and the reason says why
+    near = protective_distance(cfg, 0.0, 1.6) + 0.1
+    assert not limit.limit(_state(near), _towards())[1].protective_stop
+    held, d_late = limit.limit(replace(_state(near), human_age_s=0.15), _towards())
+    assert held.stop and "skeleton 150 ms old" in d_late.reason
+
+
+def test_a_late_skeleton_shrinks_every_capsules_gap_by_its_own_travel() -> None:
+    cfg = SSMConfig()
+    state, gap, out = _capsule_state(0.12, torso_speed=0.05, hand_speed=0.0)
+    late = 0.08  # the skeleton 0.13 s old, 0.05 s budgeted
+    _, d = _limit_for_arm().limit(replace(state, human_age_s=cfg.sensing_latency_s + late), _step(out))
+    v_h = 0.05 + cfg.speed_margin_mps
+    assert d.allowed_speed_mps == pytest.approx(max_safe_speed(cfg, gap - v_h * late, v_h))
+    assert d.gap_m == pytest.approx(gap)
+    _, d0 = _limit_for_arm().limit(state, _step(out))
+    assert d0.allowed_speed_mps == pytest.approx(max_safe_speed(cfg, gap, v_h))
+    assert d.allowed_speed_mps < d0.allowed_speed_mps
+
+
+def test_the_sensing_budget_is_part_of_the_reaction_time() -> None:
+    with pytest.raises(ValueError, match="sensing_latency_s"):
+        SSMConfig(reaction_time_s=0.1, sensing_latency_s=0.2)
+    with pytest.raises(ValueError, match="sensing_latency_s"):
+        SSMConfig(sensing_latency_s=-0.01)
+
+
 def test_inside_a_resting_capsules_protective_distance_the_arm_may_back_off_but_not_close_in() -> None:
     state, gap, out = _capsule_state(0.05, torso_speed=0.0, hand_speed=0.0)
     assert gap < 0.06  # inside S_p(0) of the resting torso

@@ -62,6 +62,12 @@ class SSMConfig:
     Attributes:
         reaction_time_s: T_r, sensing + decision + the robot's reaction (one 10 Hz control period,
             plus a 50 ms sensing latency), seconds.
+        sensing_latency_s: the part of ``reaction_time_s`` that is the skeleton's age (capture to
+            decision), seconds. A state whose skeleton is older (:attr:`HRCState.human_age_s`, measured by
+            the live planner, which accepts skeletons up to its 0.1 s staleness limit) adds the worker's
+            travel over the excess to S_h, ``v_h (age - sensing_latency_s)``: ISO/TS 15066's T_r covers
+            the sensing as it is, not as budgeted. The robot's own term S_r keeps ``reaction_time_s``
+            (its state is fresh). The env's states carry no age: nothing changes there.
         stop_decel_mps2: a_s, the TCP's deceleration in a protective (category 2) stop, m/s^2
             (the UR3 stops from 0.25 m/s within ~0.1 s).
         intrusion_m: C, reach of a hand past its tracked capsule, metres (the capsules already
@@ -96,6 +102,7 @@ class SSMConfig:
     """
 
     reaction_time_s: float = 0.15
+    sensing_latency_s: float = 0.05
     stop_decel_mps2: float = 2.5
     intrusion_m: float = 0.02
     human_uncertainty_m: float = 0.02
@@ -114,9 +121,12 @@ class SSMConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"SSMConfig.{name} must be > 0, got {getattr(self, name)}")
         for name in ("intrusion_m", "human_uncertainty_m", "robot_uncertainty_m", "speed_margin_mps",
-                     "speed_hold_s", "stop_speed_mps", "retreat_human_speed_mps"):
+                     "speed_hold_s", "stop_speed_mps", "retreat_human_speed_mps", "sensing_latency_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"SSMConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.sensing_latency_s > self.reaction_time_s:
+            raise ValueError(f"SSMConfig.sensing_latency_s ({self.sensing_latency_s}) is part of reaction_time_s "
+                             f"({self.reaction_time_s}) and cannot exceed it")
 
 
 def human_speed_bound(cfg: SSMConfig, gap_m: float, tracked_mps: float | None) -> float:
@@ -146,6 +156,17 @@ def max_safe_speed(cfg: SSMConfig, gap_m: float, v_human: float) -> float:
     if c >= 0.0:
         return 0.0
     return (-b + math.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
+
+
+def late_s(cfg: SSMConfig, state: HRCState) -> float:
+    """How much older the state's skeleton is than the reaction time budgets for (seconds, >= 0; 0 unmeasured)."""
+    age = state.human_age_s
+    return age - cfg.sensing_latency_s if age is not None and age > cfg.sensing_latency_s else 0.0
+
+
+def _stop_why(gap: float, state: HRCState, late: float) -> str:
+    why = f"gap {gap:.3f} m within the protective distance of a standing robot"
+    return f"{why} (skeleton {1e3 * state.human_age_s:.0f} ms old)" if late else why
 
 
 def _zone_gap(cfg: SSMConfig, p: np.ndarray) -> float:
@@ -319,14 +340,18 @@ class SeparationLimit:
         gaps, s_, t_ = capsule_distance_matrix(seg, r.capsule_radii, caps, hrad)
         v_h = np.maximum(np.asarray(speeds, dtype=np.float64), 0.0) + cfg.speed_margin_mps
         moving = not action.stop
+        late = late_s(cfg, state)  # a late skeleton: every capsule may have come v_h * late nearer
         # the joint step only where some capsule is near enough to weigh (the kernel's ``keep``)
-        near = bool(np.any(~(gaps.min(axis=0) >= protective_distance(cfg, CAPSULE_SKIP_SPEED_MPS, v_h))))
+        skip = protective_distance(cfg, CAPSULE_SKIP_SPEED_MPS, v_h) + (v_h * late if late else 0.0)
+        near = bool(np.any(~(gaps.min(axis=0) >= skip)))
         dq = self._twist_dq(state, action, at_q=True) if moving and near else None
         gap, v_h, v_r = _capsule_terms_kernel(
             gaps, s_, t_, seg, caps, v_h, protective_distance(cfg, CAPSULE_SKIP_SPEED_MPS, 0.0),
-            cfg.reaction_time_s + CAPSULE_SKIP_SPEED_MPS / cfg.stop_decel_mps2, dq is not None,
+            cfg.reaction_time_s + late + CAPSULE_SKIP_SPEED_MPS / cfg.stop_decel_mps2, dq is not None,
             action.delta[:3] * self.beta_pos_m, np.zeros(6) if dq is None else dq, r.data.J,
             np.asarray(r._cap_joint, dtype=np.int64), self.control_dt_s)
+        if late:
+            gap = gap - v_h * late
         return list(zip(gap.tolist(), v_h.tolist(), v_r.tolist(), strict=True))
 
     def decide(self, state: HRCState, action: Action) -> SafetyDecision:
@@ -336,23 +361,25 @@ class SeparationLimit:
         if terms is not None:
             return self._decide_capsules(state, action, terms)
         v_cmd = self.approach_speed(state, action)
+        late = 0.0
         if state.human_fresh:
             gap = state.d_rh_true if state.d_rh_true is not None else state.d_rh
             why = ""
+            late = late_s(cfg, state)
         else:
             gap = _zone_gap(cfg, state.p_gripper)
             why = "worker unknown (skeleton stale or missing): assumed at the closest point of the worker zone"
         v_h = human_speed_bound(cfg, gap, state.human_speed_mps if state.human_fresh else None)
-        allowed = math.inf if gap == math.inf else max_safe_speed(cfg, gap, v_h)  # no worker: no limit
-        s_p = protective_distance(cfg, v_cmd, v_h)
+        net = gap - v_h * late if late else gap  # the worker may have come this much nearer since its skeleton
+        allowed = math.inf if gap == math.inf else max_safe_speed(cfg, net, v_h)  # no worker: no limit
+        s_p = protective_distance(cfg, v_cmd, v_h) + v_h * late
         if allowed < cfg.stop_speed_mps:
-            return SafetyDecision(gap, v_h, v_cmd, allowed, s_p, 0.0, True, "stop",
-                                  why or f"gap {gap:.3f} m within the protective distance of a standing robot")
+            return SafetyDecision(gap, v_h, v_cmd, allowed, s_p, 0.0, True, "stop", why or _stop_why(gap, state, late))
         # moving away (v_cmd <= 0) is not limited; scaling a step towards the worker scales its approach speed
         scale = 1.0 if v_cmd <= allowed else allowed / v_cmd
         if scale < 1.0:
             alert = "slow"
-        elif gap < cfg.warning_factor * protective_distance(cfg, self.beta_pos_m / self.control_dt_s, v_h):
+        elif net < cfg.warning_factor * protective_distance(cfg, self.beta_pos_m / self.control_dt_s, v_h):
             alert = "warning"
         else:
             alert = "clear"
@@ -382,10 +409,13 @@ class SeparationLimit:
                 worst = (allowed, scale, gap, v_h, v_r)
         allowed, scale, gap, v_h, v_r = worst
         v_r = max(v_r, 0.0)  # reported as the approach speed: moving away approaches at 0
-        s_p = protective_distance(cfg, v_r, v_h)
+        late = late_s(cfg, state)
+        if late and terms:  # the terms' gaps are net of the worker's travel since its skeleton: report both parts
+            gap, s_p = gap + v_h * late, protective_distance(cfg, v_r, v_h) + v_h * late
+        else:
+            s_p = protective_distance(cfg, v_r, v_h)
         if scale == 0.0:
-            return SafetyDecision(gap, v_h, v_r, allowed, s_p, 0.0, True, "stop",
-                                  f"gap {gap:.3f} m within the protective distance of a standing robot")
+            return SafetyDecision(gap, v_h, v_r, allowed, s_p, 0.0, True, "stop", _stop_why(gap, state, late))
         if retreat:
             return SafetyDecision(gap, v_h, v_r, allowed, s_p, scale, False, "slow",
                                   "backing off a slow worker from inside the protective distance")

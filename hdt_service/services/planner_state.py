@@ -153,6 +153,11 @@ class WorkerTracks:
         ends = [tr.t_ns + int(self.stale_after_s * NS) for tr in self._tracks.values() if self._fresh(tr, now_ns)]
         return min(ends) if ends else None
 
+    def age_s(self, now_ns: int) -> float | None:
+        """How old the oldest fresh track's newest skeleton is at ``now_ns``, seconds (None: no fresh track)."""
+        ts = [tr.t_ns for tr in self._tracks.values() if self._fresh(tr, now_ns)]
+        return max((now_ns - min(ts)) / NS, 0.0) if ts else None
+
     def newest_t_ns(self) -> int | None:
         """``t_ns`` of the newest skeleton of any track."""
         return max((tr.t_ns for tr in self._tracks.values()), default=None)
@@ -253,7 +258,7 @@ def assess(robot: UR3, now_ns: int, robot_state: s.RobotState | None, scene: s.S
             state = bus_state(robot, robot_state, scene, humans, human_fresh=not human_stale,
                               human_speed_mps=tracks.speed_mps(now_ns),
                               human_capsule_speeds=tracks.capsule_speeds(now_ns),
-                              human_tracked_s=tracks.tracked_s(now_ns), cap_m=cap_m,
+                              human_tracked_s=tracks.tracked_s(now_ns), human_age_s=tracks.age_s(now_ns), cap_m=cap_m,
                               t_s=(scene.t_ns - t0_ns) / NS)
         except RobotModelError as e:
             reasons.append(str(e))
@@ -268,7 +273,8 @@ class RobotModelError(ValueError):
 
 def bus_state(robot: UR3, robot_state: s.RobotState, scene: s.SceneState, humans: Sequence[np.ndarray], *,
               human_fresh: bool, human_speed_mps: float | None, cap_m: float, t_s: float,
-              human_capsule_speeds: np.ndarray | None = None, human_tracked_s: float | None = None) -> HRCState:
+              human_capsule_speeds: np.ndarray | None = None, human_tracked_s: float | None = None,
+              human_age_s: float | None = None) -> HRCState:
     """The env's :class:`HRCState` of the robot at ``robot_state``'s joints among ``humans`` ``(17, 3)`` and the scene.
 
     P_t and P_p are the scene's target and place (the TCP where the scene has none: nothing to reach),
@@ -282,4 +288,4 @@ def bus_state(robot: UR3, robot_state: s.RobotState, scene: s.SceneState, humans
     place = target if scene.place is None else np.asarray(scene.place, dtype=np.float64)
     return observe(sep, target, place, STAGES.index(scene.stage), robot_state.gripper < 0.5, human_fresh=human_fresh,
                    cap_m=cap_m, q=q, human_speed_mps=human_speed_mps, human_capsule_speeds=human_capsule_speeds,
-                   human_tracked_s=human_tracked_s, t_s=t_s)
+                   human_tracked_s=human_tracked_s, t_s=t_s, human_age_s=human_age_s)

@@ -230,6 +230,10 @@ class HRCState:
             and the newest skeleton of the youngest worker track (None: not known, the speeds are taken as
             they are). The separation limit trusts a tracked speed only once it has
             :attr:`~hdt_service.planning.ssm.SSMConfig.speed_hold_s` of history.
+        human_age_s: how old the worker's skeleton is (its capture time to the state's), seconds; with
+            several workers the oldest. None: not measured (the env's worker is seen at once); the
+            separation limit's reaction time budgets :attr:`~hdt_service.planning.ssm.SSMConfig.sensing_latency_s`
+            of it, and weighs the rest as the distance the worker may have come since.
         p_human, p_robot_human: the closest points on the worker and on the robot ``(3,)``, and
             robot_capsule_human the robot capsule carrying the latter (-1: no worker).
         t_s: time of the state, seconds (episode time in the env, bus time on the twin).
@@ -253,6 +257,7 @@ class HRCState:
     human_speed_mps: float | None = field(default=None, compare=False)
     human_capsule_speeds: np.ndarray | None = field(default=None, compare=False)
     human_tracked_s: float | None = field(default=None, compare=False)
+    human_age_s: float | None = field(default=None, compare=False)
     p_human: np.ndarray | None = field(default=None, compare=False)
     p_robot_human: np.ndarray | None = field(default=None, compare=False)
     robot_capsule_human: int = field(default=-1, compare=False)
@@ -290,7 +295,7 @@ def observe(sep: Separations, target: np.ndarray, place: np.ndarray, stage: int,
             human_fresh: bool = True, measured: tuple[float, float] | None = None, cap_m: float = math.inf,
             q: np.ndarray | None = None, human_capsules: np.ndarray | None = None,
             human_speed_mps: float | None = None, human_capsule_speeds: np.ndarray | None = None,
-            human_tracked_s: float | None = None, t_s: float = 0.0) -> HRCState:
+            human_tracked_s: float | None = None, t_s: float = 0.0, human_age_s: float | None = None) -> HRCState:
     """The :class:`HRCState` of one measurement.
 
     Args:
@@ -300,8 +305,8 @@ def observe(sep: Separations, target: np.ndarray, place: np.ndarray, stage: int,
         human_fresh: False when the worker's skeleton is stale or missing.
         measured: (d_ro, d_rh) as measured (e.g. with the paper's Gaussian noise); default the true gaps.
         cap_m: measured gaps above this are reported as this (no worker: the cap), metres.
-        q, human_capsules, human_speed_mps, human_capsule_speeds, human_tracked_s, t_s: context for model-based
-            controllers and the separation limit (see :class:`HRCState`).
+        q, human_capsules, human_speed_mps, human_capsule_speeds, human_tracked_s, t_s, human_age_s: context for
+            model-based controllers and the separation limit (see :class:`HRCState`).
     """
     d_ro, d_rh = (sep.d_ro, sep.d_rh) if measured is None else measured
     tcp = sep.tcp
@@ -319,7 +324,8 @@ def observe(sep: Separations, target: np.ndarray, place: np.ndarray, stage: int,
                     d_rh_true=sep.d_rh, d_ro_true=sep.d_ro, human_speed_mps=human_speed_mps,
                     human_capsule_speeds=None if human_capsule_speeds is None
                     else np.asarray(human_capsule_speeds, dtype=np.float64),
-                    human_tracked_s=human_tracked_s, p_human=None if sep.p_human is None else sep.p_human.copy(),
+                    human_tracked_s=human_tracked_s, human_age_s=human_age_s,
+                    p_human=None if sep.p_human is None else sep.p_human.copy(),
                     p_robot_human=None if sep.p_robot_human is None else sep.p_robot_human.copy(),
                     robot_capsule_human=sep.robot_capsule_human, t_s=t_s)
 
