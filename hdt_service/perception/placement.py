@@ -46,6 +46,12 @@ def pixel_ray(camera: Camera, pixels: np.ndarray, iterations: int = 10) -> np.nd
     uv_d = (px - camera.center) / camera.focal_length
     k, p = camera.radial, camera.tangential
     uv = uv_d.copy()
+    # Without distortion every round returns uv_d itself: skip them (the same numbers). The service places
+    # every frame through here, and the ten rounds of small numpy ops took ~0.3-0.4 ms a call on the 2-core
+    # host (36 us without them). (With distortion the rounds end oscillating in the last bit, never at a
+    # fixed point, so there is no exact early exit.)
+    if not (np.any(k) or np.any(p)):
+        iterations = 0
     for _ in range(iterations):
         r2 = np.sum(uv**2, axis=-1, keepdims=True)
         radial = 1 + k[0] * r2 + k[1] * r2**2 + k[2] * r2**3
