@@ -33,13 +33,19 @@ class Cell:
 
     def __init__(self, hub) -> None:
         self.hub, self.move, self.stop = hub, threading.Event(), threading.Event()
+        self.hold = threading.Event()  # the planner holds the arm: a protective stop with its causes
         self.thread = threading.Thread(target=self._run, daemon=True)
 
     def _messages(self, t_ns: int, seq: int, phase: float) -> list[s.Message]:
         out = [m for m in samples.every_message(t_ns, seq) if not isinstance(m, s.Skeleton | s.Task | s.TaskProgress
                                                                               | s.SafetyState)]  # fmt: skip
-        out.append(s.SafetyState(t_ns=t_ns, seq=seq, d_rh=0.41, d_ro=0.3, separation_limit=0.35, alert="warning",
-                                 protective_stop=False, speed_scale=0.6, reason="worker within 0.5 m"))  # fmt: skip
+        if self.hold.is_set():
+            out.append(s.SafetyState(t_ns=t_ns, seq=seq, d_rh=0.05, d_ro=0.3, separation_limit=0.2, alert="stop",
+                                     protective_stop=True, speed_scale=0.0, reason="gap 0.050 m within S_p",
+                                     stop_causes=("separation", "worker_unknown")))  # fmt: skip
+        else:
+            out.append(s.SafetyState(t_ns=t_ns, seq=seq, d_rh=0.41, d_ro=0.3, separation_limit=0.35, alert="warning",
+                                     protective_stop=False, speed_scale=0.6, reason="worker within 0.5 m"))  # fmt: skip
         if self.move.is_set():
             offset = (0.9 + 0.25 * math.sin(phase), 0.35 * math.cos(phase), 0.0)
             out.append(samples.skeleton(t_ns, seq, offset=offset))
@@ -114,6 +120,10 @@ def test_the_dashboard_assigns_a_task_lists_it_and_draws_the_worker_moving(tmp_p
             assert page.evaluate("document.documentElement.scrollWidth <= window.innerWidth + 1")
             if os.environ.get("HDT_DASHBOARD_SCREENSHOT"):
                 page.screenshot(path=os.environ["HDT_DASHBOARD_SCREENSHOT"].replace(".png", "-tablet.png"))
+            cell.hold.set()  # a protective stop: the panel says why the arm is held
+            expect(page.locator("#alert")).to_have_text("stop", timeout=5_000)
+            expect(page.locator("#safety")).to_contain_text("yes (separation, worker_unknown)")
+            expect(page.locator("#alerts li").first).to_contain_text("protective stop")
             assert not errors, errors
         finally:
             browser.close()
