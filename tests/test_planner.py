@@ -382,11 +382,16 @@ def test_the_planner_holds_idle_then_moves_the_tcp_by_the_ticks_share_of_the_ste
 
 
 def test_a_stale_skeleton_puts_a_stop_on_the_bus_within_100_ms_and_the_planner_resumes(live) -> None:
-    _hub, cell, _planner, commands, _port = live
+    hub, cell, _planner, commands, _port = live
+    safety = []
+    hub.subscribe(hub.keys.safety, lambda d: safety.append(d.message), expected=s.SafetyState)
     assert wait_for(lambda: _moving(commands), 10)
     for _trial in range(3):
         cell.worker_on.clear()
         assert wait_for(lambda: commands[-1][1].mode == "stop", 2)
+        # the unknown worker holds the arm, and only it (the limit's worker-zone stop is not a separation)
+        assert wait_for(lambda: safety and safety[-1].protective_stop, 2)
+        assert safety[-1].stop_causes == ("worker_unknown",), safety[-1]
         stale_ns = cell.last_skeleton_ns + int(0.1 * NS)
         first = next(t for t, c in commands if c.mode == "stop" and t > cell.last_skeleton_ns)
         assert (first - stale_ns) / 1e6 <= 100.0

@@ -382,8 +382,9 @@ class Planner:
             causes = [*a.causes, *(["controller"] if self._fault else [])]
             if limited is None and not causes:
                 causes.append("inputs_stale")  # no state without a reason: not reached today (assess says why)
-            elif limited is not None and limited.stop:
-                causes.append("separation" if decision.protective_stop else "controller")
+            elif limited is not None and limited.stop:  # the limit held it: for a measured gap, or an unknown worker
+                causes.append("controller" if not decision.protective_stop
+                              else "separation" if a.state.human_fresh else "worker_unknown")
             # a protective stop holds the arm and leaves the gripper as it is (a held object stays held)
             return s.RobotCommand(t_ns=now_ns, seq=seq, mode="stop", speed_scale=0.0, controller=name[:64]), \
                 decision, reason, tuple(dict.fromkeys(causes))
