@@ -184,7 +184,8 @@ class SafetyDecision:
         human_speed_mps: v_h used.
         robot_speed_mps: the commanded TCP speed before the limit.
         allowed_speed_mps: the largest safe speed at this gap.
-        separation_limit_m: S_p at the commanded speed.
+        separation_limit_m: S_p at the commanded speed (with a late skeleton, the worker's travel over the
+            lateness included: :attr:`SSMConfig.sensing_latency_s`).
         speed_scale: factor applied to the step, in [0, 1].
         protective_stop: the robot is held.
         alert: ``clear``, ``warning``, ``slow`` or ``stop`` (the bus's alert levels).
