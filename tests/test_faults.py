@@ -188,4 +188,7 @@ def test_a_burst_of_malformed_messages_on_every_key_stops_nothing(cell: Cell) ->
     assert cell.api_ready()
     with cell.http() as c:
         assert c.get("/api/v1/status").status_code == 200
-    assert cell.moving(), cell.rec.last("safety")
+    # the loop goes on: the robot moves again (within seconds: on a busy host a skeleton may be a tick stale
+    # at any one instant, a protective stop that the next fresh one lifts; the clean-clone run of 2026-12-24
+    # caught one right at a single-instant check)
+    assert wait_for(cell.moving, 10), cell.rec.last("safety")
