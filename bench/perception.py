@@ -3,8 +3,10 @@
 ``python bench/perception.py [--quick] [--json PATH]`` prints tables; the full run writes
 ``docs/benchmarks/perception.md`` and ``docs/benchmarks/perception.png``.
 
-Data: real motion capture the shipped lifters were not trained on (``../shared/data/mocap_h36m``,
-subjects T03 and T04, held out in ``models/ac-hpe.md``).
+Data: real motion capture the shipped lifters were not trained on and were not chosen on: the test
+subjects of ``models/ac-hpe.md``, T03 (CMU, ``../shared/data/mocap_h36m``: two jumps) and T07 (HDM05 actor
+bk, ``../shared/data/mocap_h36m_more/hdm05``: the first take of each action group). Until 2026-12-24 this
+benchmark used T03 and T04, but T04 is a training subject of the lifters since the issue-15 recipe.
 
 1. **Live** (one and three people at 30 Hz): the clips are played in place (each frame's pelvis
    moved to a fixed spot, the pose untouched) in front of a bench camera 3 m away (1000 x 1000 px,
@@ -51,8 +53,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.common import DOCS, machine_info, markdown_table, parse_args, write_outputs
 from hdt_service.skeleton.camera import Camera
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap_h36m"
-HELD_OUT = ("T03", "T04")
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+HELD_OUT = ((SHARED / "mocap_h36m", "T03"), (SHARED / "mocap_h36m_more" / "hdm05", "T07"))
+"""(folder, subject): the lifters' test subjects (never trained or chosen on)."""
+LIVE_ONE = "T07 DepositFloor"  # the clip of the one-person runs: bending to put something on the floor
+LIVE_THREE = ("T07 DepositFloor", "T07 GrabHigh", "T07 Throw")  # the three people's clips
+SWEEP_CLIP = "T07 Throw"  # the placement-against-distance clip (the longest standing take, 201 frames)
 NS = 1_000_000_000
 FPS_DATA = 50.0
 FPS_LIVE = 30.0
@@ -76,12 +82,30 @@ def look_at(cam_id: str, eye: np.ndarray, target: np.ndarray, res: int = 1000, f
                   R_world_to_cam=np.stack([right, down, fwd]), translation=np.asarray(eye, dtype=np.float64))
 
 
-def held_out_clips() -> list[np.ndarray]:
-    """The held-out clips ``(T, 17, 3)`` world metres, in file order."""
+def held_out_takes() -> list[tuple[Path, str, str]]:
+    """``(folder, subject, action)`` of every held-out take: all of T03's, the first of each of T07's action groups."""
     from hdt_service.data.h36m import load_3d
 
-    d3 = load_3d(DATA / "data_3d_h36m.npz", subjects=list(HELD_OUT))
-    return [d3[s][a] for s in HELD_OUT for a in sorted(d3[s])]
+    out = []
+    for folder, subject in HELD_OUT:
+        actions = sorted(load_3d(folder / "data_3d_h36m.npz", subjects=[subject])[subject])
+        firsts: dict[str, str] = {}
+        for a in actions:
+            firsts.setdefault(a.split(" ")[0], a)
+        out += [(folder, subject, a) for a in (actions if subject == "T03" else firsts.values())]
+    return out
+
+
+def held_out_clips() -> dict[str, np.ndarray]:
+    """The held-out takes ``(T, 17, 3)`` world metres by ``"SUBJECT GROUP"`` (T03's jumps: ``"T03 Jump 16_01"``...)."""
+    from hdt_service.data.h36m import load_3d
+
+    out = {}
+    for folder, subject, action in held_out_takes():
+        clip = load_3d(folder / "data_3d_h36m.npz", subjects=[subject])[subject][action]
+        key = f"{subject} {action}" if subject == "T03" else f"{subject} {action.split(' ')[0]}"
+        out[key] = clip
+    return out
 
 
 def in_place(clip: np.ndarray, spot: np.ndarray, frames: int) -> np.ndarray:
@@ -317,20 +341,16 @@ def accuracy(model: str, quick: bool) -> list[dict[str, Any]]:
 
     torch.set_num_threads(1)
     lifter = load_lifter(model)
-    d3 = load_3d(DATA / "data_3d_h36m.npz", subjects=list(HELD_OUT))
-    d2 = load_2d(DATA / "data_2d_h36m_gt.npz")
-    rig = load_cameras(DATA / "cameras.json")
     views = []
-    for s in HELD_OUT:
-        cams = cameras_for(s, rig)
-        for a in sorted(d3[s]):
-            for c, cam in enumerate(cams):
-                if quick and c > 0:
-                    continue
-                world = d3[s][a]
-                px = d2.positions[s][a][c][: len(world), :, :2].astype(np.float64)
-                cam_xyz = cam.world_to_camera(world)
-                views.append((a.split(" ")[0], cam, px, cam_xyz - cam_xyz[:, :1]))
+    for folder, subject, action in held_out_takes():
+        world = load_3d(folder / "data_3d_h36m.npz", subjects=[subject])[subject][action]
+        d2 = load_2d(folder / "data_2d_h36m_gt.npz")
+        for c, cam in enumerate(cameras_for(subject, load_cameras(folder / "cameras.json"))):
+            if quick and c > 0:
+                continue
+            px = d2.positions[subject][action][c][: len(world), :, :2].astype(np.float64)
+            cam_xyz = cam.world_to_camera(world)
+            views.append((action.split(" ")[0], cam, px, cam_xyz - cam_xyz[:, :1]))
     if quick:
         views = views[:2]
     conditions = [("clean 2D", None, 0.1), ("20 % dropped + 3 px, fill 0.1 s (service default)", "iid", 0.1),
@@ -375,7 +395,7 @@ def placement_vs_distance(model: str, frames: int) -> list[dict[str, Any]]:
 
     torch.set_num_threads(1)
     lifter = load_lifter(model)
-    clip = held_out_clips()[3]
+    clip = held_out_clips()[SWEEP_CLIP]
     rows = []
     for dist in (2.0, 3.0, 4.0, 5.5):
         cam = look_at("b", np.array([dist, 0.0, 1.3]), np.array([0.0, 0.0, 1.0]))
@@ -439,8 +459,9 @@ def main(argv: list[str] | None = None) -> int:
     clips = held_out_clips()
     cam = look_at("bench", np.array([DISTANCE_M, 0.0, 1.3]), np.array([0.0, 0.0, 1.0]))
     # a camera on the +x axis looks along -x; "lateral" is world y
-    one = in_place(clips[2], np.array([0.0, 0.0]), frames)[:, None]
-    three = np.stack([in_place(clips[2 + i % 3], np.array([0.0, y]), frames) for i, y in enumerate(LATERAL_3)], 1)
+    one = in_place(clips[LIVE_ONE], np.array([0.0, 0.0]), frames)[:, None]
+    spots = zip(LIVE_THREE, LATERAL_3, strict=True)
+    three = np.stack([in_place(clips[c], np.array([0.0, y]), frames) for c, y in spots], 1)
     live = []
     with tempfile.TemporaryDirectory(prefix="hdt-bench-perception-") as tmp:
         work = Path(tmp)
@@ -469,6 +490,27 @@ def main(argv: list[str] | None = None) -> int:
     sweep = placement_vs_distance(model, 60 if args.quick else 300)
     print(markdown_table(sweep))
     acc = accuracy(model, args.quick)
+    machine = machine_info(("torch", "eclipse-zenoh", "numpy"))
+    machine["load_average_1min_at_end"] = round(os.getloadavg()[0], 2)
+    results = {"live": [{k: v for k, v in r.items() if k not in ("latency_ms", "root_err_m")} for r in placed],
+               "placement_vs_distance": sweep, "accuracy": acc, "depth_cost": dcost}  # fmt: skip
+    body = render(results, machine, model, frames, live)
+    out = write_outputs("perception", args, results, body, machine)
+    if out is not None:
+        plot(placed, DOCS / "perception.png")
+        print(f"wrote {out}")
+    return 0
+
+
+def render(results: dict[str, Any], machine: dict[str, Any], model: str, frames: int,
+           live: list[dict[str, Any]] | None = None) -> str:
+    """The markdown body of ``docs/benchmarks/perception.md`` from the results (``--json``) of a run.
+
+    ``live``: the reprojection runs at every service priority (default: those in ``results``, priority 0).
+    """
+    placed, sweep, acc, dcost = (results[k] for k in ("live", "placement_vs_distance", "accuracy", "depth_cost"))
+    if live is None:
+        live = [r for r in placed if r["placement"] == "reprojection"]
     live_rows = [{"service nice": r["nice"], "load avg": r["load_avg_1min"], "people": r["people"],
                   "depth": "yes" if r["depth"] else "no", "frames": r["frames"],
                   "skeletons": f"{r['skeletons']} / {r['expected']}", "tracks": r["tracks"],
@@ -481,19 +523,9 @@ def main(argv: list[str] | None = None) -> int:
                    "root p95 cm": r["root_p95_cm"], "P1 of published mm": r["p1_mm"],
                    "CPU ms / frame": r["cpu_ms_per_frame"], "skeletons": f"{r['skeletons']} / {r['expected']}"}
                   for r in placed]  # fmt: skip
-    print(markdown_table(live_rows))
-    print(markdown_table(place_rows))
-    print(markdown_table(acc))
-    machine = machine_info(("torch", "eclipse-zenoh", "numpy"))
-    machine["load_average_1min_at_end"] = round(os.getloadavg()[0], 2)
-    body = body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machine, dcost, placed)
-    results = {"live": [{k: v for k, v in r.items() if k not in ("latency_ms", "root_err_m")} for r in placed],
-               "placement_vs_distance": sweep, "accuracy": acc, "depth_cost": dcost}  # fmt: skip
-    out = write_outputs("perception", args, results, body, machine)
-    if out is not None:
-        plot(placed, DOCS / "perception.png")
-        print(f"wrote {out}")
-    return 0
+    for rows in (live_rows, place_rows, acc):
+        print(markdown_table(rows))
+    return body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machine, dcost, placed)
 
 
 def body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machine, dcost, placed) -> str:
@@ -514,15 +546,31 @@ def body_markdown(model, frames, live_rows, place_rows, sweep, acc, live, machin
                       f"{three_p['skeletons']} / {three_p['expected']} skeletons, p99 {three_p['e2e_p99_ms']:.1f} ms, "
                       f"{three_p['cpu_cores']:.2f} cores, {three_p['cpu_ms_per_frame']:.1f} ms CPU per frame | "
                       f"{met(ok3)} |")
-    one_p = live[0]
+    one_p, three_r = live[0], live[2]
     floor_p = next(r for r in placed if r["placement"] == "floor-scale" and r["people"] == 1)
+    floor_3 = next(r for r in placed if r["placement"] == "floor-scale" and r["people"] == 3)
+    near = [r for r in sweep if 2.0 <= r["camera distance m"] <= 4.0]
+
+    def worst_24(how: str) -> float:
+        return max(r[f"{how}: root error cm"] for r in near)
+
+    def sweep_24(how: str) -> str:
+        return " / ".join(f"{r[f'{how}: root error cm']:.1f}" for r in near) + " cm at " + \
+            " / ".join(f"{r['camera distance m']:g}" for r in near) + " m"
+
+    sizes = [r["lifted size / true size"] for r in sweep]
+    size_lo, size_hi = min(sizes), max(sizes)
+    along = [r["along the optical axis cm"] for r in sweep]
+    along_lo, along_hi = min(along), max(along)
     timing_rows = "\n".join(timing)
+    three_names = ", ".join(f"`{c.split()[1]}`" for c in LIVE_THREE)
     return f"""Lifter: `{model}` (shipped, causal stream). Load average (1 min) at the end of the run:
 {machine['load_average_1min_at_end']} on this 2-core machine (the benchmark's own processes count: a load near 1
 means nothing else ran).
 
 How it is measured: see the docstring of `bench/perception.py`. In short: held-out real motion capture
-(T03/T04) played in place 3 m from a bench camera, written as OpenPose BODY_25 JSON, streamed by
+(the lifters' test subjects; one person: T07 `{LIVE_ONE.split()[1]}`, three: {three_names}; each take looped)
+played in place 3 m from a bench camera, written as OpenPose BODY_25 JSON, streamed by
 `hdt serve perception --source openpose:DIR --fps 30` in its own process; this process is the Zenoh
 subscriber. End-to-end latency = arrival at the subscriber - the frame's nominal capture time. CPU =
 the perception process's user + system time over the streaming window (1.0 = one core).
@@ -556,20 +604,22 @@ Depth images are rendered from the true 3D (a body of spheres along the bones, a
 sigma 0.0015 z^2 and 1 % holes; the docstring has the radii), 16-bit PNG millimetres, read by the
 service through `--depth DIR` (files matched to frames by name).
 
-Placement without depth against distance (offline, the same lifting path, T04 `WalkStop 131_01` in place,
-clean 2D; `floor-scale` with the service's defaults):
+Placement without depth against distance (offline, the same lifting path, T07 `{SWEEP_CLIP.split()[1]}` in place
+and looped, clean 2D; `floor-scale` with the service's defaults):
 
 {markdown_table(sweep)}
 Reprojection can only be as right as the lifted pose's metric size: the root depth error is the size
-error times the distance. The lifter's size follows the person's size in the image (too large near
-the camera, too small at Human3.6M's 5.5 m), so the error does not shrink as the camera comes closer.
+error times the distance. Here the lifted person is {size_lo:.2f}-{size_hi:.2f} of the true size (2D alone
+cannot tell a tall person far away from a short one near; the lifter falls back on the sizes it was trained
+on), so the root lands {along_lo:+.0f} to {along_hi:+.0f} cm off along the optical axis (negative: nearer
+the camera than the person).
 `floor-scale` (`hdt_service.perception.placement.FloorScale`) scales the pose per track so that the
 pelvis lies as far from the camera, horizontally, as the point where the pixel ray of the foot on the
 floor meets the plane `ankle_height_m` above it (`contact="over-foot"`), that factor mixed 65:35 with
 the lifter's own size (`lifter_weight=0.35`); its parameters were chosen on other clips and cameras
 (`bench/placement_validation.py`), not on these.
 
-## Accuracy with clean and noisy 2D (held-out T03, T04; four cameras; P1 = MPJPE, mean over actions)
+## Accuracy with clean and noisy 2D (test subjects T03, T07; four cameras; P1 = MPJPE, mean over actions)
 
 {markdown_table(acc)}
 The service's path: `JointFiller` (missing joints held for up to the fill limit), `mask_missing`,
@@ -582,8 +632,12 @@ the causal `StreamingLifter`; 2D noise seeded (`numpy` generator 0).
 {timing_rows}
 | root error <= 15 cm without depth (3 m), `--placement reprojection` | mean {one_p['root_mean_cm']:.1f} cm \
 | {met(one_p['root_mean_cm'] <= 15)} |
+| the same, three people (3 m) | mean {three_r['root_mean_cm']:.1f} cm | {met(three_r['root_mean_cm'] <= 15)} |
+| the same at 2-4 m (offline, table above) | {sweep_24('reprojection')} | {met(worst_24('reprojection') <= 15)} |
 | root error <= 15 cm without depth (3 m), `--placement floor-scale` | mean {floor_p['root_mean_cm']:.1f} cm \
 (other clips and cameras: `bench/placement_validation.py`) | {met(floor_p['root_mean_cm'] <= 15)} |
+| the same, three people (3 m) | mean {floor_3['root_mean_cm']:.1f} cm | {met(floor_3['root_mean_cm'] <= 15)} |
+| the same at 2-4 m (offline, table above) | {sweep_24('floor-scale')} | {met(worst_24('floor-scale') <= 15)} |
 | root error <= 5 cm with depth (3 m) | mean {depth_p['root_mean_cm']:.1f} cm | {met(depth_p['root_mean_cm'] <= 5)} |
 | 20 % dropped + 3 px: P1 <= +15 % over clean | {rise:+.1f} % ({clean:.1f} -> {iid:.1f} mm) | {met(rise <= 15)} |
 """
