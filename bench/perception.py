@@ -43,6 +43,7 @@ import sys
 import tempfile
 import threading
 import time
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -82,13 +83,19 @@ def look_at(cam_id: str, eye: np.ndarray, target: np.ndarray, res: int = 1000, f
                   R_world_to_cam=np.stack([right, down, fwd]), translation=np.asarray(eye, dtype=np.float64))
 
 
-def held_out_takes() -> list[tuple[Path, str, str]]:
-    """``(folder, subject, action)`` of every held-out take: all of T03's, the first of each of T07's action groups."""
+@cache
+def _subject_3d(folder: Path, subject: str) -> dict[str, np.ndarray]:
+    """One subject's takes of a Human3.6M-format folder (loaded once per run)."""
     from hdt_service.data.h36m import load_3d
 
+    return load_3d(folder / "data_3d_h36m.npz", subjects=[subject])[subject]
+
+
+def held_out_takes() -> list[tuple[Path, str, str]]:
+    """``(folder, subject, action)`` of every held-out take: all of T03's, the first of each of T07's action groups."""
     out = []
     for folder, subject in HELD_OUT:
-        actions = sorted(load_3d(folder / "data_3d_h36m.npz", subjects=[subject])[subject])
+        actions = sorted(_subject_3d(folder, subject))
         firsts: dict[str, str] = {}
         for a in actions:
             firsts.setdefault(a.split(" ")[0], a)
@@ -98,11 +105,9 @@ def held_out_takes() -> list[tuple[Path, str, str]]:
 
 def held_out_clips() -> dict[str, np.ndarray]:
     """The held-out takes ``(T, 17, 3)`` world metres by ``"SUBJECT GROUP"`` (T03's jumps: ``"T03 Jump 16_01"``...)."""
-    from hdt_service.data.h36m import load_3d
-
     out = {}
     for folder, subject, action in held_out_takes():
-        clip = load_3d(folder / "data_3d_h36m.npz", subjects=[subject])[subject][action]
+        clip = _subject_3d(folder, subject)[action]
         key = f"{subject} {action}" if subject == "T03" else f"{subject} {action.split(' ')[0]}"
         out[key] = clip
     return out
@@ -334,7 +339,7 @@ def accuracy(model: str, quick: bool) -> list[dict[str, Any]]:
     from tqdm import tqdm
 
     from hdt_service.data.detections import detect, drop_and_jitter
-    from hdt_service.data.h36m import load_2d, load_3d
+    from hdt_service.data.h36m import load_2d
     from hdt_service.metrics.pose import mpjpe
     from hdt_service.perception.lifter.registry import load_lifter
     from hdt_service.skeleton.camera import cameras_for, load_cameras
@@ -342,9 +347,12 @@ def accuracy(model: str, quick: bool) -> list[dict[str, Any]]:
     torch.set_num_threads(1)
     lifter = load_lifter(model)
     views = []
+    d2s = {}
     for folder, subject, action in held_out_takes():
-        world = load_3d(folder / "data_3d_h36m.npz", subjects=[subject])[subject][action]
-        d2 = load_2d(folder / "data_2d_h36m_gt.npz")
+        world = _subject_3d(folder, subject)[action]
+        if folder not in d2s:
+            d2s[folder] = load_2d(folder / "data_2d_h36m_gt.npz")
+        d2 = d2s[folder]
         for c, cam in enumerate(cameras_for(subject, load_cameras(folder / "cameras.json"))):
             if quick and c > 0:
                 continue
