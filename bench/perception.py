@@ -347,13 +347,13 @@ def accuracy(model: str, quick: bool) -> list[dict[str, Any]]:
     torch.set_num_threads(1)
     lifter = load_lifter(model)
     views = []
-    d2s = {}
+    loaded = {}  # folder -> (its 2D, its camera rig), read once
     for folder, subject, action in held_out_takes():
         world = _subject_3d(folder, subject)[action]
-        if folder not in d2s:
-            d2s[folder] = load_2d(folder / "data_2d_h36m_gt.npz")
-        d2 = d2s[folder]
-        for c, cam in enumerate(cameras_for(subject, load_cameras(folder / "cameras.json"))):
+        if folder not in loaded:
+            loaded[folder] = (load_2d(folder / "data_2d_h36m_gt.npz"), load_cameras(folder / "cameras.json"))
+        d2, rig = loaded[folder]
+        for c, cam in enumerate(cameras_for(subject, rig)):
             if quick and c > 0:
                 continue
             px = d2.positions[subject][action][c][: len(world), :, :2].astype(np.float64)
@@ -492,33 +492,28 @@ def main(argv: list[str] | None = None) -> int:
             print(f"live {r['people']}p depth={r['depth']} nice={nice} placement={placement}: p50 "
                   f"{r['e2e_p50_ms']:.1f} ms, p99 {r['e2e_p99_ms']:.1f} ms, cpu {r['cpu_cores']:.2f}, "
                   f"root {r['root_mean_cm']:.1f} cm", flush=True)  # fmt: skip
-        placed = [r for r in live if r["nice"] == 0]
-        live = [r for r in live if r["placement"] == "reprojection"]
     os.nice(19)  # the long offline part: measured in ms/frame only as a side note, so it yields to others
     sweep = placement_vs_distance(model, 60 if args.quick else 300)
     print(markdown_table(sweep))
     acc = accuracy(model, args.quick)
     machine = machine_info(("torch", "eclipse-zenoh", "numpy"))
     machine["load_average_1min_at_end"] = round(os.getloadavg()[0], 2)
-    results = {"live": [{k: v for k, v in r.items() if k not in ("latency_ms", "root_err_m")} for r in placed],
+    # every run (all service priorities), without the per-frame arrays: render() derives its tables from this
+    results = {"live": [{k: v for k, v in r.items() if k not in ("latency_ms", "root_err_m")} for r in live],
                "placement_vs_distance": sweep, "accuracy": acc, "depth_cost": dcost}  # fmt: skip
-    body = render(results, machine, model, frames, live)
+    body = render(results, machine, model, frames)
     out = write_outputs("perception", args, results, body, machine)
     if out is not None:
-        plot(placed, DOCS / "perception.png")
+        plot([r for r in live if r["nice"] == 0], DOCS / "perception.png")
         print(f"wrote {out}")
     return 0
 
 
-def render(results: dict[str, Any], machine: dict[str, Any], model: str, frames: int,
-           live: list[dict[str, Any]] | None = None) -> str:
-    """The markdown body of ``docs/benchmarks/perception.md`` from the results (``--json``) of a run.
-
-    ``live``: the reprojection runs at every service priority (default: those in ``results``, priority 0).
-    """
-    placed, sweep, acc, dcost = (results[k] for k in ("live", "placement_vs_distance", "accuracy", "depth_cost"))
-    if live is None:
-        live = [r for r in placed if r["placement"] == "reprojection"]
+def render(results: dict[str, Any], machine: dict[str, Any], model: str, frames: int) -> str:
+    """The markdown body of ``docs/benchmarks/perception.md`` from the results (``--json``) of a run."""
+    runs, sweep, acc, dcost = (results[k] for k in ("live", "placement_vs_distance", "accuracy", "depth_cost"))
+    placed = [r for r in runs if r["nice"] == 0]  # every placement, the service at the default priority
+    live = [r for r in runs if r["placement"] == "reprojection"]  # the timing runs, at every priority
     live_rows = [{"service nice": r["nice"], "load avg": r["load_avg_1min"], "people": r["people"],
                   "depth": "yes" if r["depth"] else "no", "frames": r["frames"],
                   "skeletons": f"{r['skeletons']} / {r['expected']}", "tracks": r["tracks"],
