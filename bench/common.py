@@ -12,6 +12,7 @@ import json
 import os
 import platform
 import sys
+from collections.abc import Callable
 from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
@@ -21,11 +22,14 @@ REPO = Path(__file__).resolve().parents[1]
 DOCS = REPO / "docs" / "benchmarks"
 
 
-def parse_args(description: str, argv: list[str] | None = None) -> argparse.Namespace:
-    """The two standard flags; benchmarks may add their own via ``parse_known_args`` callers."""
+def parse_args(description: str, argv: list[str] | None = None,
+               extra: Callable[[argparse.ArgumentParser], None] | None = None) -> argparse.Namespace:
+    """The two standard flags, and those ``extra`` adds to the parser (a benchmark's own)."""
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--quick", action="store_true", help="spot check, finishes within a minute; writes no docs")
     p.add_argument("--json", type=Path, default=None, help="also write the raw results as JSON here")
+    if extra is not None:
+        extra(p)
     return p.parse_args(argv)
 
 

@@ -1,21 +1,27 @@
 """Benchmark of the HRC simulation: env steps per second on one core, per worker model and task.
 
-``python bench/sim.py [--quick] [--json PATH]`` prints a table; the full run
-writes ``docs/benchmarks/sim.md`` and ``docs/benchmarks/sim.png``.
+``python bench/sim.py [--quick] [--json PATH] [--baseline-rev REV]`` prints a table; the full run
+writes ``docs/benchmarks/sim.md`` and ``docs/benchmarks/sim.png``. With ``--baseline-rev`` every case
+also runs on the simulation of git revision REV (checked out under ``runs/sim/baseline/REV``, stepped
+by this file in a second process pinned to the same core, right after the case's own runs), so the
+speed-up is measured side by side in one run.
 
 The process pins itself to one CPU core and one BLAS thread. Each case steps
 ``hdt_service.sim.env.HRCEnv`` with uniform random actions (drawn beforehand),
 resets included, after a warm-up (numba kernels loaded, the default worker HMM
-fitted). A step is: action -> TCP command -> damped-least-squares IK
-(Pinocchio Jacobian) -> forward kinematics of 12 robot capsules -> board and
-worker update -> task state machine -> d_rh / d_ro over all capsule pairs ->
-reward, observation, info. The target is >= 20,000 steps/s (issue 11), so that the
-paper's 5 M training steps take about four minutes of env time on one core.
+fitted). A step is: action -> board and worker update -> task state machine ->
+TCP command -> damped-least-squares IK on the TCP Jacobian -> forward kinematics of
+12 robot capsules -> d_rh / d_ro over all capsule pairs -> reward, observation, info
+(command to gaps in one compiled call, see ``HRCEnv.fused_step``). The target is
+>= 20,000 steps/s (issue 11), so that the paper's 5 M training steps take about four
+minutes of env time on one core.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -132,10 +138,54 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
+def baseline_tree(rev: str) -> Path:
+    """A checkout of git revision ``rev`` under ``runs/sim/baseline/`` (made once, reused)."""
+    sha = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--verify", f"{rev}^{{commit}}"], check=True,
+                         capture_output=True, text=True).stdout.strip()
+    tree = REPO / "runs" / "sim" / "baseline" / sha[:12]
+    if not (tree / "hdt_service").is_dir():
+        tree.parent.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(["git", "-C", str(REPO), "archive", sha, "hdt_service"], check=True,
+                                 capture_output=True).stdout
+        tree.mkdir(exist_ok=True)
+        subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+    return tree
+
+
+def measure_baseline(tree: Path, case: dict[str, Any], steps: int, repeats: int) -> dict[str, Any]:
+    """:func:`measure` of ``case`` on the simulation in ``tree``, in a second process on this core."""
+    out = subprocess.run([sys.executable, __file__, "--worker-root", str(tree), "--case", json.dumps(case),
+                          "--steps", str(steps), "--repeats", str(repeats)], check=True, capture_output=True,
+                         text=True, cwd=REPO).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def worker_main(argv: list[str]) -> int:
+    """``--worker-root TREE --case JSON --steps N --repeats R``: one case on TREE's ``hdt_service``, as JSON."""
+    import argparse
+
+    from threadpoolctl import threadpool_limits
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--worker-root", type=Path, required=True)
+    ap.add_argument("--case", required=True)
+    ap.add_argument("--steps", type=int, required=True)
+    ap.add_argument("--repeats", type=int, required=True)
+    a = ap.parse_args(argv)
+    sys.path.insert(0, str(a.worker_root.resolve()))  # before this checkout: its hdt_service is the one measured
+    threadpool_limits(1)
+    print(json.dumps(measure(json.loads(a.case), a.steps, a.repeats)))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = parse_args(__doc__.splitlines()[0], argv)
+    argv = sys.argv[1:] if argv is None else argv
+    if "--worker-root" in argv:
+        return worker_main(argv)
+    args = parse_args(__doc__.splitlines()[0], argv, extra=lambda p: p.add_argument(
+        "--baseline-rev", default=None, help="also run every case on the simulation of this git revision"))
     if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
+        os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})  # the baseline's process inherits the core
     from threadpoolctl import threadpool_limits
     from tqdm import tqdm
 
@@ -143,15 +193,30 @@ def main(argv: list[str] | None = None) -> int:
 
     steps, repeats = (1500, 1) if args.quick else (20000, 3)
     cases = CASES + recorded_cases()
+    tree = baseline_tree(args.baseline_rev) if args.baseline_rev else None
     load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    rows = [measure(c, steps, repeats) for c in tqdm(cases, desc="cases", unit="case")]
+    rows = []
+    for c in tqdm(cases, desc="cases", unit="case"):
+        row = measure(c, steps, repeats)
+        if tree is not None:
+            base = measure_baseline(tree, c, steps, repeats)
+            row.update(baseline_steps_per_s=base["steps_per_s"], speed_up=row["steps_per_s"] / base["steps_per_s"],
+                       baseline_episodes=base["episodes"], baseline_runs=base["runs"])
+        rows.append(row)
     load_after = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     cols = ["task", "worker", "steps_per_s", "us_per_step", "ratio_to_target", "minutes_for_5M", "episodes"]
+    if tree is not None:
+        cols += ["baseline_steps_per_s", "speed_up", "baseline_episodes"]
     table = markdown_table(rows, cols)
     print(table)
     machine = machine_info(("numpy", "numba", "pin", "mujoco", "gymnasium", "hmmlearn"))
     results = {"target_steps_per_s": TARGET_STEPS_PER_S, "steps": steps, "repeats": repeats, "rows": rows,
-               "load_average_1min": [load_before, load_after]}
+               "load_average_1min": [load_before, load_after], "baseline_rev": args.baseline_rev}
+    baseline_note = "" if tree is None else (
+        f"`baseline_*` columns: the same case on the simulation of revision `{args.baseline_rev}` "
+        f"(`{tree.name}`), stepped by this benchmark in a second process on the same core right after the "
+        "case's own runs; `speed_up` = steps_per_s / baseline_steps_per_s. Equal episode counts say both "
+        "computed the same episodes (same seeds and actions).\n\n")
     body = (
         "Env steps per second on **one core** (the process pins itself to one CPU and one BLAS thread), "
         "uniform random actions, resets included, median of "
@@ -168,7 +233,8 @@ def main(argv: list[str] | None = None) -> int:
         "(`models/worker_hmm/hrc_worker_hmm.npz`).\n"
         + "\nThe `gymnasium.make` row adds the standard wrappers (order enforcing, passive env checker) "
         "that `gymnasium.make` and SB3's `make_vec_env` put around the env.\n\n"
-        f"The 1-minute load average (this benchmark included; other jobs raise it) was {load_before:.2f} before and "
+        + baseline_note
+        + f"The 1-minute load average (this benchmark included; other jobs raise it) was {load_before:.2f} before and "
         f"{load_after:.2f} after this run (on {os.cpu_count()} cores); the per-run rates are in the JSON "
         "(`--json`).\n\n![steps per second](sim.png)\n"
     )

@@ -137,3 +137,27 @@ def test_measurement_noise_is_zero_mean_with_the_given_std():
     assert abs(d.mean() - 0.3) < 3e-4
     assert d.std() == pytest.approx(0.01, rel=0.03)
     assert add_noise(0.3, 0.0, rng) == 0.3
+
+
+def test_the_pruned_group_minima_are_the_full_matrixs() -> None:
+    # min_separations skips pairs whose bounding spheres are already too far apart: the minima, the pair
+    # indices (the first minimum in row order) and the points must stay those of the whole matrix
+    rng = np.random.default_rng(0)
+    for trial in range(500):
+        k, m = int(rng.integers(1, 14)), int(rng.integers(1, 12))
+        a = rng.normal(size=(k, 2, 3)) * rng.choice([0.05, 0.3, 1.0])
+        b = rng.normal(size=(m, 2, 3)) * 0.5
+        if trial % 5 == 0:
+            b[:, 1] = b[:, 0]  # points
+        ra, rb = rng.uniform(0, 0.1, k), rng.uniform(0, 0.1, m)
+        groups = rng.integers(0, 3, m)
+        gaps, s, _ = capsule_distance_matrix(a, ra, b, rb)
+        for g, sep in enumerate(min_separations(a, ra, b, rb, groups, 3)):
+            inside = np.where(groups[None, :] == g, gaps, np.inf)
+            if not (groups == g).any():
+                assert sep.distance == np.inf and sep.index_a == -1
+                continue
+            i, j = divmod(int(np.argmin(inside)), m)
+            assert (sep.distance, sep.index_a, sep.index_b) == (inside[i, j], i, j)
+            axis_a = a[i, 0] + s[i, j] * (a[i, 1] - a[i, 0])
+            assert np.linalg.norm(sep.point_a - axis_a) == pytest.approx(ra[i], abs=1e-9)

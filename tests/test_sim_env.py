@@ -91,6 +91,22 @@ def test_same_seed_same_episode():
     assert np.array_equal(oa, ob) and ra == rb
 
 
+@pytest.mark.parametrize("task", ["drawer_open", "pick_place"])
+def test_the_fused_step_is_the_step_of_its_parts(task):
+    """One compiled call (command, IK, kinematics, gaps) against _command + _measure, closed loop with a
+    worker: the same episode (grasps included: the task sees this step's gripper command), to rounding."""
+    fused, parts = HRCEnv(task), HRCEnv(task)
+    parts.fused_step = False
+    ctrl_f, ctrl_p = ScriptedController(fused.cfg), ScriptedController(parts.cfg)
+    steps = list(zip(_steps(fused, ctrl_f, 4), _steps(parts, ctrl_p, 4), strict=True))
+    assert steps[-1][0][2]["success"] and steps[-1][1][2]["success"]  # both finish, in the same number of steps
+    for (r_f, t_f, i_f), (r_p, t_p, i_p) in steps:
+        assert r_f == pytest.approx(r_p, abs=1e-9) and t_f == t_p and i_f["stage"] == i_p["stage"]
+        assert i_f.keys() == i_p.keys() and i_f["d_rh"] == pytest.approx(i_p["d_rh"], abs=1e-9)
+    assert np.allclose(fused.q, parts.q, atol=1e-9) and np.allclose(fused.state.to_vector(), parts.state.to_vector())
+    assert fused.state.human_capsules == pytest.approx(parts.state.human_capsules, abs=1e-9)
+
+
 @pytest.mark.parametrize("task", ["button_press", "drawer_open", "pick_place"])
 def test_scripted_policy_succeeds_without_a_worker(task):
     env = HRCEnv(task, human="none")

@@ -117,3 +117,41 @@ def test_ik_step_reuses_forward_only_at_the_same_joint_values(ur3):
     fresh = ur3.ik_step(q.copy(), target, down, dt=0.1)  # a copy: equal values reuse the Jacobians
     ur3.forward(ur3.home_q)  # another configuration in between: ik_step must recompute at q
     assert np.array_equal(ur3.ik_step(q, target, down, dt=0.1), fresh)
+
+
+def test_the_compiled_jacobian_and_rotation_maps_are_pinocchios(ur3):
+    # the env's one-call step (command, IK, kinematics) rests on these instead of Pinocchio's calls
+    import pinocchio as pin
+
+    from hdt_service.sim.robot import _exp3, _log3
+
+    rng = np.random.default_rng(1)
+    for q in rng.uniform(ur3.q_lower, ur3.q_upper, (100, 6)):
+        seg, tcp, rot, J = ur3.forward_jacobian(q)
+        ur3.forward(q)
+        assert np.allclose(seg, ur3.segments, atol=1e-12) and np.allclose(tcp, ur3.tcp_pos, atol=1e-12)
+        assert np.allclose(rot, ur3.tcp_rot, atol=1e-12) and np.allclose(J, ur3.tcp_jacobian(), atol=1e-12)
+    for scale in (1e-9, 1e-5, 1e-3, 0.3, 1.5, 3.0):
+        for w in rng.normal(size=(20, 3)):
+            w = w / np.linalg.norm(w) * scale
+            assert np.allclose(_exp3(w), pin.exp3(w), atol=1e-12)
+            R = pin.exp3(w)
+            assert np.allclose(_log3(R), pin.log3(R), atol=1e-9)
+    # a half turn: the axis from the symmetric part, either sign
+    R = pin.exp3(np.array([0.0, np.pi, 0.0]))
+    assert np.allclose(np.abs(_log3(R)), [0.0, np.pi, 0.0], atol=1e-9)
+
+
+def test_the_damped_least_squares_step_solves_its_system(ur3):
+    from hdt_service.sim.robot import _dls_step
+
+    rng = np.random.default_rng(2)
+    for q in rng.uniform(ur3.q_lower / 2, ur3.q_upper / 2, (50, 6)):
+        J = ur3.forward_jacobian(q)[3]
+        err = rng.normal(size=6) * 0.01
+        want = J.T @ np.linalg.solve(J @ J.T + 1e-2 * np.eye(6), err)  # unclipped, unscaled
+        got = _dls_step(q, J, err, 1e-2, np.full(6, np.inf), np.full(6, -np.inf), np.full(6, np.inf)) - q
+        assert np.allclose(got, want, atol=1e-12)
+        # the speed limit scales the whole step down, keeping its direction
+        slow = _dls_step(q, J, err, 1e-2, np.full(6, 1e-4), np.full(6, -np.inf), np.full(6, np.inf)) - q
+        assert np.abs(slow).max() == pytest.approx(1e-4) and np.allclose(slow / 1e-4, want / np.abs(want).max())

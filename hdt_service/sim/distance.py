@@ -58,6 +58,25 @@ def segment_closest_points(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: n
     return np.linalg.norm(c1 - c2, axis=-1), c1, c2
 
 
+@njit(cache=True)
+def _axis_distance(px, py, pz, ux, uy, uz, a, qx, qy, qz, vx, vy, vz):  # pragma: no cover - compiled
+    """(distance, s, t) between segment axes p + s u and q + t v (``a`` = max(|u|^2, 1e-12))."""
+    rx, ry, rz = px - qx, py - qy, pz - qz
+    e = max(vx * vx + vy * vy + vz * vz, 1e-12)
+    b = ux * vx + uy * vy + uz * vz
+    c = ux * rx + uy * ry + uz * rz
+    f = vx * rx + vy * ry + vz * rz
+    denom = a * e - b * b
+    # Ericson 5.1.9 as alternating clamped minimisation: any s works for parallel segments
+    sv = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > 1e-12 * a * e else 0.0
+    tv = min(max((b * sv + f) / e, 0.0), 1.0)
+    sv = min(max((b * tv - c) / a, 0.0), 1.0)
+    dx = rx + sv * ux - tv * vx
+    dy = ry + sv * uy - tv * vy
+    dz = rz + sv * uz - tv * vz
+    return np.sqrt(dx * dx + dy * dy + dz * dz), sv, tv
+
+
 @njit(cache=True, fastmath=False)
 def _capsule_gaps(seg_a, rad_a, seg_b, rad_b, gaps, s_out, t_out):  # pragma: no cover - compiled
     K, M = seg_a.shape[0], seg_b.shape[0]
@@ -67,21 +86,9 @@ def _capsule_gaps(seg_a, rad_a, seg_b, rad_b, gaps, s_out, t_out):  # pragma: no
         a = max(ux * ux + uy * uy + uz * uz, 1e-12)
         for j in range(M):
             qx, qy, qz = seg_b[j, 0, 0], seg_b[j, 0, 1], seg_b[j, 0, 2]
-            vx, vy, vz = seg_b[j, 1, 0] - qx, seg_b[j, 1, 1] - qy, seg_b[j, 1, 2] - qz
-            rx, ry, rz = px - qx, py - qy, pz - qz
-            e = max(vx * vx + vy * vy + vz * vz, 1e-12)
-            b = ux * vx + uy * vy + uz * vz
-            c = ux * rx + uy * ry + uz * rz
-            f = vx * rx + vy * ry + vz * rz
-            denom = a * e - b * b
-            # Ericson 5.1.9 as alternating clamped minimisation: any s works for parallel segments
-            sv = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > 1e-12 * a * e else 0.0
-            tv = min(max((b * sv + f) / e, 0.0), 1.0)
-            sv = min(max((b * tv - c) / a, 0.0), 1.0)
-            dx = rx + sv * ux - tv * vx
-            dy = ry + sv * uy - tv * vy
-            dz = rz + sv * uz - tv * vz
-            gaps[i, j] = np.sqrt(dx * dx + dy * dy + dz * dz) - rad_a[i] - rad_b[j]
+            d, sv, tv = _axis_distance(px, py, pz, ux, uy, uz, a, qx, qy, qz, seg_b[j, 1, 0] - qx,
+                                       seg_b[j, 1, 1] - qy, seg_b[j, 1, 2] - qz)
+            gaps[i, j] = d - rad_a[i] - rad_b[j]
             s_out[i, j] = sv
             t_out[i, j] = tv
 
@@ -104,26 +111,49 @@ def capsule_distance_matrix(seg_a: np.ndarray, rad_a: np.ndarray, seg_b: np.ndar
 
 @njit(cache=True)
 def _group_minima(seg_a, rad_a, seg_b, rad_b, group, gap, pa, pb, ia, ib):  # pragma: no cover - compiled
-    """Per group g of b's capsules: the smallest gap to a and the surface points realising it."""
+    """Per group g of b's capsules: the smallest gap to a and the surface points realising it.
+
+    The pairs run in :func:`_capsule_gaps`' order with the same arithmetic, so the minima (ties included)
+    are the full matrix's; a pair whose bounding spheres already lie farther apart than its group's best
+    gap so far (with 1 nm to spare for rounding) cannot beat it and is skipped.
+    """
     K, M = seg_a.shape[0], seg_b.shape[0]
-    gaps, s, t = np.empty((K, M)), np.empty((K, M)), np.empty((K, M))
-    _capsule_gaps(seg_a, rad_a, seg_b, rad_b, gaps, s, t)
     gap[:] = np.inf
     pa[:] = np.nan
     pb[:] = np.nan
     ia[:] = -1
     ib[:] = -1
+    G = gap.shape[0]
+    s_best, t_best = np.zeros(G), np.zeros(G)
+    mid_b, reach_b = np.empty((M, 3)), np.empty(M)  # centre; half length + radius
+    for j in range(M):
+        hx, hy, hz = 0.5 * (seg_b[j, 1, 0] - seg_b[j, 0, 0]), 0.5 * (seg_b[j, 1, 1] - seg_b[j, 0, 1]), \
+            0.5 * (seg_b[j, 1, 2] - seg_b[j, 0, 2])
+        mid_b[j, 0], mid_b[j, 1], mid_b[j, 2] = seg_b[j, 0, 0] + hx, seg_b[j, 0, 1] + hy, seg_b[j, 0, 2] + hz
+        reach_b[j] = np.sqrt(hx * hx + hy * hy + hz * hz) + rad_b[j]
     for i in range(K):
+        px, py, pz = seg_a[i, 0, 0], seg_a[i, 0, 1], seg_a[i, 0, 2]
+        ux, uy, uz = seg_a[i, 1, 0] - px, seg_a[i, 1, 1] - py, seg_a[i, 1, 2] - pz
+        a = max(ux * ux + uy * uy + uz * uz, 1e-12)
+        mx, my, mz = px + 0.5 * ux, py + 0.5 * uy, pz + 0.5 * uz
+        reach_a = 0.5 * np.sqrt(ux * ux + uy * uy + uz * uz) + rad_a[i]
         for j in range(M):
             g = group[j]
-            if gaps[i, j] < gap[g]:
-                gap[g], ia[g], ib[g] = gaps[i, j], i, j
-    for g in range(gap.shape[0]):
+            cx, cy, cz = mx - mid_b[j, 0], my - mid_b[j, 1], mz - mid_b[j, 2]
+            if np.sqrt(cx * cx + cy * cy + cz * cz) - reach_a - reach_b[j] >= gap[g] + 1e-9:
+                continue
+            qx, qy, qz = seg_b[j, 0, 0], seg_b[j, 0, 1], seg_b[j, 0, 2]
+            d, sv, tv = _axis_distance(px, py, pz, ux, uy, uz, a, qx, qy, qz, seg_b[j, 1, 0] - qx,
+                                       seg_b[j, 1, 1] - qy, seg_b[j, 1, 2] - qz)
+            v = d - rad_a[i] - rad_b[j]
+            if v < gap[g]:
+                gap[g], ia[g], ib[g], s_best[g], t_best[g] = v, i, j, sv, tv
+    for g in range(G):
         if ia[g] < 0:
             continue
         i, j = ia[g], ib[g]
-        ca = seg_a[i, 0] + s[i, j] * (seg_a[i, 1] - seg_a[i, 0])
-        cb = seg_b[j, 0] + t[i, j] * (seg_b[j, 1] - seg_b[j, 0])
+        ca = seg_a[i, 0] + s_best[g] * (seg_a[i, 1] - seg_a[i, 0])
+        cb = seg_b[j, 0] + t_best[g] * (seg_b[j, 1] - seg_b[j, 0])
         u = cb - ca
         n = np.sqrt(np.sum(u * u))
         u = u / n if n > 1e-9 else np.array([0.0, 0.0, 1.0])

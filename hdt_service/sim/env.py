@@ -20,11 +20,17 @@
 * **Episode end**: success or collision terminate; the step limit truncates
   (``overtime``).
 
-The step is kinematic (Pinocchio + capsule distances, no physics) and its small-array work runs
-in a few compiled (numba) calls that repeat numpy's and Pinocchio's operation order, so the
-numbers are bit-identical to the plain numpy expressions (``docs/benchmarks/sim.md`` has the
-rate; issue 11 asks for 20,000 steps/s per core); MuJoCo is used for ``render()`` and for the
-optional physics mode (``EnvConfig(physics=True)``).
+The step is kinematic (the UR3's Pinocchio model + capsule distances, no physics). The worker, the board
+and the task advance first (none of them depends on this step's arm motion); then the TCP command, the
+damped-least-squares IK, the forward kinematics with the TCP Jacobian and every capsule gap run in one
+compiled (numba) call whose result comes back as one flat array (:class:`_Packed`): handing back each
+small array costs a compiled function about as much as a step's arithmetic. The Jacobian and the
+rotation maps are compiled too and equal Pinocchio's to rounding (1e-12; ``tests/test_sim_robot.py``);
+:attr:`HRCEnv.fused_step` = False runs the same step as separate calls, and an episode agrees with it
+to rounding (``tests/test_sim_env.py``). :attr:`HRCEnv.state` is built from the measurement when it is
+first read: training reads only the observation, which comes from the same numbers. The rate is in
+``docs/benchmarks/sim.md`` (issue 11 asks for 20,000 steps/s per core); MuJoCo is used for ``render()``
+and for the optional physics mode (``EnvConfig(physics=True)``).
 """
 
 from __future__ import annotations
@@ -53,16 +59,21 @@ from hdt_service.sim.human import (
     place_clip,
     standing_skeleton,
 )
-from hdt_service.sim.robot import load_ur3
+from hdt_service.sim.robot import _forward_jacobian, _tcp_step, load_ur3
 from hdt_service.sim.state import (
+    HUMAN_CAPSULES,
     VECTOR_SIZE,
     HRCState,
+    Obstacles,
+    Separations,
+    _robot_gaps,
     cell_obstacles,
     fastest_joint_speed,
-    measure_separations,
     observe,
+    separations_at,
+    separations_from,
 )
-from hdt_service.sim.tasks import STAGES, TASKS, Board, EpisodeMetrics
+from hdt_service.sim.tasks import STAGES, TASKS, Board, EpisodeMetrics, _dist
 
 STANDSTILL_RAD = 1e-6
 """A step whose joints all move less than this (radians) leaves the robot standing still (contacts then
@@ -204,6 +215,9 @@ class HRCEnv(gym.Env):
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
+    fused_step: ClassVar[bool] = True
+    """Run command, IK, kinematics and every gap of a step in one compiled call (``False``: the same step as
+    separate :meth:`_command` and :meth:`_measure` calls, as the physics mode runs it; for checks)."""
 
     def __init__(self, task: str = "pick_place", human: str | HumanModel = "hmm", predictability: float = 0.7,
                  stop_and_go: bool = False, hmm_path: str | None = None, clip_path: str | None = None,
@@ -236,6 +250,14 @@ class HRCEnv(gym.Env):
         self._dist = (0.0, 0.0)
         self._caps = self._prev_caps = None
         self._tilt_cache: tuple[float, Any] = (math.nan, math.nan)
+        self._fk: tuple[bytes, Any, Any, Any, Any] | None = None
+        self._packed: _Packed | None = None
+        self._kconst: tuple | None = None
+        self._kconst_of: Obstacles | None = None
+        n_others = len(self.obstacles.radii) + (HUMAN_CAPSULES if self.human is not None else 0)
+        self._lay = _layout(len(self.q), len(self.robot.capsule_radii), n_others)
+        self._state: HRCState | None = None
+        self._observed: tuple | None = None
         self.t_s = 0.0
 
     # -- gymnasium API ---------------------------------------------------
@@ -245,7 +267,9 @@ class HRCEnv(gym.Env):
         self.q = self.robot.home_q.copy()
         if self.cfg.physics:
             self._mujoco().reset()
-        self.p_cmd, self.R_cmd = self.robot.tcp(self.q)
+        self._packed = None
+        _, _, tcp, rot, _ = self._kinematics(self.q)
+        self.p_cmd, self.R_cmd = tcp.copy(), rot.copy()
         self.closed = False
         self.board.reset(rng)
         self.skeleton = self.human.reset(rng) if self.human is not None else None
@@ -265,16 +289,19 @@ class HRCEnv(gym.Env):
         finite, a = _clipped_action(a)  # = np.isfinite(a).all(), np.clip(a, -1, 1) in one compiled call
         if not finite:
             raise ValueError(f"action must be finite, got {np.asarray(action, dtype=np.float64).tolist()}")
-        q_before = self.q
-        self._command(a)
-        moving = _moved(self.q, q_before, STANDSTILL_RAD)
-        self.board_dy = self.board.step(self.dt)
-        if self.human is not None:
-            self._prev_skeleton, self._prev_caps = self.skeleton, self._caps
-            self.skeleton = self.human.step(self.dt)
-        self.status = self.task.update(self.tcp, self.closed, self.board_dy)
-        self.t_s += self.dt
-        self._measure()
+        if self.cfg.physics or self.robot.kinematics is None or not self.fused_step:
+            q_before = self.q
+            self._command(a)
+            moving = _moved(self.q, q_before, STANDSTILL_RAD)
+            self._advance_world()
+            self._measure()
+        else:
+            # the worker, the board and the task do not depend on this step's arm motion (the task sees
+            # the gripper command and the TCP reached before it): advance them first, then command, IK,
+            # kinematics and every gap run in one compiled call (_command + _measure, the same numbers)
+            self.closed = bool(a[6] > 0.0)
+            self._advance_world()
+            moving = self._command_and_measure(a)
         self.metrics.update(self.tcp, self.status, self.d_rh, self.d_ro, self.dt, moving=moving)
         reward = self._reward()
         terminated = self.status.success or self.metrics.collision
@@ -283,23 +310,51 @@ class HRCEnv(gym.Env):
         return self._obs(), reward, bool(terminated), bool(truncated), self._info(reward)
 
     # -- internals --------------------------------------------------------
-    def _command(self, a: np.ndarray) -> None:
-        import pinocchio as pin
+    def _advance_world(self) -> None:
+        """Board, worker and task one control step on (the task from the TCP the arm reached before it)."""
+        self.board_dy = self.board.step(self.dt)
+        if self.human is not None:
+            self._prev_skeleton, self._prev_caps = self.skeleton, self._caps
+            self.skeleton = self.human.step(self.dt)
+        self.status = self.task.update(self.tcp, self.closed, self.board_dy)
+        self.t_s += self.dt
 
+    def _command_and_measure(self, a: np.ndarray) -> bool:
+        """:meth:`_command` then :meth:`_measure` in one compiled call (the gripper command ``a[6]`` already
+        taken); returns whether the arm moved."""
+        cfg, robot, obst, st, sk = self.cfg, self.robot, self.obstacles, self.status, self.skeleton
+        sigma = cfg.noise_sigma_m
+        noise = self.np_random.normal(0.0, sigma, 2) if sigma > 0 else None  # drawn after the worker's step
+        plane_z = obst.plane_z
+        prev = self._packed
+        if self._kconst is None or self._kconst_of is not obst:  # what stays the same from step to step
+            self._kconst_of, self._kconst = obst, (
+                self._lo, self._hi, robot.v_max, self.dt, robot.q_lower, robot.q_upper, *robot.kinematics,
+                robot.capsule_radii, obst.segments, obst.radii, robot.plane_capsules,
+                0.0 if plane_z is None else float(plane_z))
+        out, moving, d_plane, d_gt, d_gp = _step_kernel(
+            self.q, self.R_cmd, a, _NO_RESULT if prev is None else prev.out, float(cfg.beta_pos_m),
+            float(cfg.beta_rot_rad), self._cos_tilt(cfg.max_tilt_rad), _NO_SKELETON if sk is None else sk,
+            sk is not None, st.target, st.place, *self._kconst)
+        packed = self._packed = _Packed(out, self._lay, len(obst.radii), sk is not None,
+                                        plane_z is not None and len(robot.plane_capsules) > 0, d_plane)
+        self.q, self.p_cmd, self.R_cmd = packed.q, packed.p_cmd, packed.R_cmd
+        self._fk = None  # the kinematics at the new q live in the packed result
+        self._measured(packed, noise, (d_gt, d_gp))
+        return moving
+
+    def _command(self, a: np.ndarray) -> None:
         cfg = self.cfg
         self.closed = bool(a[6] > 0.0)
-        if not a[:6].any():
-            # a zero step is a standstill (a protective stop holds the arm): no IK step that would
-            # keep turning the tool towards the last commanded orientation
-            self.p_cmd = self.tcp.copy()
-            q_target = self.q
-        else:
-            # relative to the pose reached, not to the last command: no wind-up at the edge of reach
-            self.p_cmd = _boxed_step(self.tcp, float(cfg.beta_pos_m), a, self._lo, self._hi)
-            R_new = pin.exp3(cfg.beta_rot_rad * a[3:6]) @ self.R_cmd
-            if -R_new[2, 2] >= self._cos_tilt(cfg.max_tilt_rad):  # tool z stays near straight down
-                self.R_cmd = R_new
-            q_target = self.robot.ik_step(self.q, self.p_cmd, self.R_cmd, dt=self.dt)
+        _, _, tcp, rot, jac = self._kinematics(self.q)
+        # TCP command relative to the pose reached, not to the last command (no wind-up at the edge of
+        # reach), the tool's tilt limit and one damped-least-squares step, in one compiled call; a zero
+        # step is a standstill (a protective stop holds the arm): no IK step that would keep turning
+        # the tool towards the last commanded orientation
+        self.p_cmd, self.R_cmd, q_target, _ = _tcp_step(
+            self.q, tcp, rot, jac, self.R_cmd, a, float(cfg.beta_pos_m), float(cfg.beta_rot_rad),
+            self._cos_tilt(cfg.max_tilt_rad), self._lo, self._hi, 1e-2, self.robot.v_max, self.dt,
+            self.robot.q_lower, self.robot.q_upper)
         if cfg.physics:
             sc = self._mujoco()
             sc.set_task(self.board.y, self.task)
@@ -310,6 +365,22 @@ class HRCEnv(gym.Env):
             sc.step_physics(q_target, self.closed, self.dt)
             q_target = sc.arm_q
         self.q = q_target
+
+    def _kinematics(self, q: np.ndarray) -> tuple[bytes, Any, Any, Any, Any]:
+        """``(q bytes, capsule segments, TCP position, TCP rotation, TCP Jacobian)`` at ``q``, kept per ``q``.
+
+        The measurement at the end of one step is the IK's linearisation point of the next, so one forward
+        pass serves both; the env's own copy, not the process-wide robot's state, which other users move.
+        """
+        key = q.tobytes()
+        fk = self._fk
+        if fk is None or fk[0] != key:
+            packed = self._packed
+            if packed is not None and packed.q.tobytes() == key:
+                fk = self._fk = (key, *packed.kinematics())
+            else:
+                fk = self._fk = (key, *self.robot.forward_jacobian(q))
+        return fk
 
     def _cos_tilt(self, tilt_rad: float) -> float:
         """np.cos(tilt_rad), kept while the configured tilt stays the same."""
@@ -326,32 +397,60 @@ class HRCEnv(gym.Env):
         return self._scene
 
     def _measure(self) -> None:
-        """Forward kinematics at ``self.q``, the true separations and the measured state (:attr:`state`)."""
+        """Forward kinematics at ``self.q``, the true separations and the measured gaps.
+
+        :attr:`state` (the :class:`HRCState`) is built from them when first read: training reads only
+        the observation, which comes straight from the same numbers.
+        """
+        _, seg, tcp, _, _ = self._kinematics(self.q)
         humans = () if self.skeleton is None else (self.skeleton,)
-        sep = measure_separations(self.robot, self.q, humans, self.obstacles)
+        robot = self.robot
+        sep = separations_at(seg, robot.capsule_radii, tcp, robot.plane_capsules, humans, self.obstacles)
+        sigma = self.cfg.noise_sigma_m
+        st = self.status
+        self._measured(sep, self.np_random.normal(0.0, sigma, 2) if sigma > 0 else None,
+                       (_dist(sep.tcp, st.target), _dist(sep.tcp, st.place)))
+
+    def _measured(self, sep: Separations | _Packed, noise: np.ndarray | None, dist: tuple[float, float]) -> None:
+        """Keep one measurement: separations ``sep`` (or a packed step, which builds them when the state is
+        read), the noise on (d_ro, d_rh) or None, (d_gt, d_gp) metres."""
         self.tcp = sep.tcp
         self.d_rh, self.d_ro = sep.d_rh, sep.d_ro
-        sigma = self.cfg.noise_sigma_m
-        if sigma > 0:
-            n0, n1 = self.np_random.normal(0.0, sigma, 2)
-            measured = (sep.d_ro + n0, sep.d_rh + n1)
-        else:
-            measured = None
-        st = self.status
+        measured = (sep.d_ro, sep.d_rh) if noise is None else (sep.d_ro + noise[0], sep.d_rh + noise[1])
+        cap = self.cfg.obs_distance_cap_m
+        self.d_ro_meas, self.d_rh_meas = min(measured[0], cap), min(measured[1], cap)
+        self._dist = dist
         self._caps = sep.human_segments  # this skeleton's capsules: the next step's previous ones
-        if self._prev_skeleton is None or self.skeleton is None or self.dt <= 0:
+        self._observed = (sep, self.status, self.closed, None if noise is None else measured, self.q, self.t_s,
+                          self._prev_skeleton, self.skeleton, self._prev_caps)
+        self._state = None
+
+    @property
+    def state(self) -> HRCState:
+        """The :class:`HRCState` of the last measurement (what controllers see; ``to_vector`` is the observation)."""
+        st = self._state
+        if st is None:
+            st = self._state = self._observe()
+        return st
+
+    @state.setter
+    def state(self, value: HRCState) -> None:
+        self._state = value
+
+    def _observe(self) -> HRCState:
+        sep, st, closed, measured, q, t_s, prev_skeleton, skeleton, prev_caps = self._observed
+        if type(sep) is _Packed:
+            sep = sep.separations()
+        if prev_skeleton is None or skeleton is None or self.dt <= 0:
             speed = capsule_v = None
         else:  # = joint_speeds(...).max() and capsule_speeds(...), from the capsules already at hand
-            speed = fastest_joint_speed(self._prev_skeleton, self.skeleton, self.dt)
-            capsule_v = capsule_speeds_between(self._prev_caps, sep.human_segments, self.dt)
+            speed = fastest_joint_speed(prev_skeleton, skeleton, self.dt)
+            capsule_v = capsule_speeds_between(prev_caps, sep.human_segments, self.dt)
         # the worker model yields a skeleton from reset on, every step: tracked for the whole episode so far
-        tracked = None if self.skeleton is None else self.t_s
-        self.state: HRCState = observe(sep, st.target, st.place, st.stage, self.closed, measured=measured,
-                                       cap_m=self.cfg.obs_distance_cap_m, q=self.q, t_s=self.t_s,
-                                       human_speed_mps=speed, human_capsule_speeds=capsule_v,
-                                       human_tracked_s=tracked)
-        self.d_ro_meas, self.d_rh_meas = self.state.d_ro, self.state.d_rh
-        self._dist = (self.state.d_gt, self.state.d_gp)
+        tracked = None if skeleton is None else t_s
+        return observe(sep, st.target, st.place, st.stage, closed, measured=measured,
+                       cap_m=self.cfg.obs_distance_cap_m, q=q, t_s=t_s, human_speed_mps=speed,
+                       human_capsule_speeds=capsule_v, human_tracked_s=tracked)
 
     def _progress_distances(self) -> tuple[float, float]:
         """(d_gt, d_gp) metres for the TCP and task status of this step (computed by :meth:`_measure`)."""
@@ -378,20 +477,26 @@ class HRCEnv(gym.Env):
         return float(r_a + r_o + r_p + r_s)
 
     def _obs(self) -> np.ndarray:
-        st = self.state
-        if type(st) is HRCState:  # = np.minimum(np.maximum(st.to_vector(), lo), hi) in one compiled call
-            return _clamped_vector(st.p_gripper, st.p_target, st.p_hazard, st.p_place, st.d_ro, st.d_rh, st.d_gt,
-                                   st.d_gp, float(st.stage), float(st.gripper_closed), float(st.human_fresh),
-                                   self._obs_lo, self._obs_hi)
-        return np.minimum(np.maximum(st.to_vector(), self._obs_lo), self._obs_hi)
+        st = self._state
+        if st is not None:  # a state set from outside (a test, a what-if): its vector
+            return np.minimum(np.maximum(st.to_vector(), self._obs_lo), self._obs_hi)
+        # = state.to_vector() clamped to the observation space, from the measurement in one compiled call
+        sep, status, closed = self._observed[:3]
+        d_gt, d_gp = self._dist
+        return _clamped_vector(sep.tcp, status.target, sep.hazard_point, status.place, self.d_ro_meas,
+                               self.d_rh_meas, d_gt, d_gp, float(status.stage), float(closed), 1.0,
+                               self._obs_lo, self._obs_hi)
 
     def _info(self, reward: float) -> dict[str, Any]:
         info = self.metrics.as_info()
-        d_gt, d_gp = self._progress_distances()
-        info.update(stage=int(self.status.stage), stage_name=STAGES[self.status.stage], d_rh=float(self.d_rh),
-                    d_ro=float(self.d_ro), d_rh_measured=float(self.d_rh_meas), d_ro_measured=float(self.d_ro_meas),
-                    d_gt=d_gt, d_gp=d_gp, task=self.task_name)
-        info.update(zip(("r_approach", "r_obstacle", "r_place", "r_stage"), self._terms, strict=True))
+        stage = int(self.status.stage)
+        # item by item: a keyword update builds a second dict first (this runs every step)
+        info["stage"], info["stage_name"] = stage, STAGES[stage]
+        info["d_rh"], info["d_ro"] = float(self.d_rh), float(self.d_ro)
+        info["d_rh_measured"], info["d_ro_measured"] = float(self.d_rh_meas), float(self.d_ro_meas)
+        info["d_gt"], info["d_gp"] = self._dist
+        info["task"] = self.task_name
+        info["r_approach"], info["r_obstacle"], info["r_place"], info["r_stage"] = self._terms
         return info
 
     # -- rendering ----------------------------------------------------------
@@ -413,6 +518,129 @@ class HRCEnv(gym.Env):
         return {"task": self.task_name, "max_steps": self.max_steps, **asdict(self.cfg)}
 
 
+_NO_SKELETON = np.zeros((17, 3))  # stands in for the missing worker in the compiled step (its flag says so)
+_NO_RESULT = np.zeros(0)  # stands in for the last step's result before the first step
+
+
+_P, _R, _Q, _T, _ROT, _J, _SEG, _OTH, _GAP, _PA, _PB, _IA, _IB, _SIZE = range(14)  # entries of _layout()
+
+
+class _Packed:
+    """One :func:`_step_kernel` result: views into its flat array, the :class:`Separations` made when asked.
+
+    Attributes ``q``, ``p_cmd``, ``R_cmd``, ``tcp``, ``d_rh``, ``d_ro``, ``hazard_point`` and
+    ``human_segments`` (the worker's capsules or None) are what every step needs; the rest stays packed.
+    """
+
+    __slots__ = ("R_cmd", "_sep", "d_obstacle", "d_plane", "d_rh", "d_ro", "has_human", "hazard_point",
+                 "human_segments", "lay", "n_obs", "out", "p_cmd", "plane", "q", "tcp")
+
+    def __init__(self, out: np.ndarray, lay: tuple[int, ...], n_obs: int, has_human: bool, plane: bool,
+                 d_plane: float) -> None:
+        self.out, self.lay, self.n_obs, self.has_human, self.plane, self.d_plane = (out, lay, n_obs, has_human,
+                                                                                    plane, d_plane)
+        self.q, self.p_cmd = out[lay[_Q]:lay[_T]].copy(), out[lay[_P]:lay[_P] + 3]  # q a copy: env.q may change
+        self.R_cmd, self.tcp = out[lay[_R]:lay[_R] + 9].reshape(3, 3), out[lay[_T]:lay[_T] + 3]
+        gap, pb = lay[_GAP], lay[_PB]
+        d_obst = self.d_obstacle = float(out[gap])
+        self.d_ro = min(d_obst, d_plane) if plane else d_obst
+        if has_human:
+            self.d_rh = float(out[gap + 1])
+            self.human_segments = out[lay[_OTH] + 6 * n_obs:gap].reshape(-1, 2, 3)
+            # P_o of eq 14, as Separations.hazard_point: on the worker when it is nearer than any obstacle
+            self.hazard_point = out[pb + 3:pb + 6] if self.d_rh <= d_obst else out[pb:pb + 3]
+        else:
+            self.d_rh, self.human_segments, self.hazard_point = math.inf, None, out[pb:pb + 3]
+        self._sep: Separations | None = None
+
+    def kinematics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(capsule segments (K, 2, 3), TCP (3,), TCP rotation (3, 3), TCP Jacobian (6, n))`` at :attr:`q`."""
+        out, lay = self.out, self.lay
+        n = lay[_T] - lay[_Q]
+        return (out[lay[_SEG]:lay[_OTH]].reshape(-1, 2, 3), self.tcp, out[lay[_ROT]:lay[_ROT] + 9].reshape(3, 3),
+                out[lay[_J]:lay[_J] + 6 * n].reshape(6, n))
+
+    def separations(self) -> Separations:
+        """The :class:`Separations` of this step (made once)."""
+        if self._sep is None:
+            out, lay = self.out, self.lay
+            self._sep = separations_from(self.tcp, self.n_obs, self.plane, self.has_human,
+                                         out[lay[_OTH]:lay[_GAP]].reshape(-1, 2, 3), out[lay[_GAP]:lay[_PA]],
+                                         out[lay[_PA]:lay[_PB]].reshape(2, 3), out[lay[_PB]:lay[_IA]].reshape(2, 3),
+                                         out[lay[_IA]:lay[_IB]].astype(np.int64),
+                                         out[lay[_IB]:lay[_SIZE]].astype(np.int64), self.d_plane)
+        return self._sep
+
+
+@njit(cache=True)
+def _layout(n, k, m):  # pragma: no cover - compiled
+    """Offsets in :func:`_step_kernel`'s flat result for ``n`` joints, ``k`` robot capsules, ``m`` other capsules:
+    p_cmd (3), R_cmd (9), q (n), TCP (3), TCP rotation (9), Jacobian (6 n), robot capsules (6 k), other capsules
+    (6 m: obstacles, then the worker's), gaps (2: obstacles, worker), robot points (6), other points (6),
+    robot capsule indices (2), other capsule indices (2); and the total length."""
+    p_cmd, r_cmd, q = 0, 3, 12
+    tcp = q + n
+    rot = tcp + 3
+    jac = rot + 9
+    seg = jac + 6 * n
+    others = seg + 6 * k
+    gap = others + 6 * m
+    pa = gap + 2
+    pb = pa + 6
+    ia = pb + 6
+    ib = ia + 2
+    return p_cmd, r_cmd, q, tcp, rot, jac, seg, others, gap, pa, pb, ia, ib, ib + 2
+
+
+@njit(cache=True)
+def _step_kernel(q, R_cmd, a, prev, beta_pos, beta_rot, cos_tilt, skeleton, has_human, target, place, box_lo, box_hi,
+                 v_max, dt, q_lo, q_hi, rot_j, trans_j, axis, parent, cap_joint, cap_local, tcp_joint, tcp_p, tcp_R,
+                 on_path, rad, obs_seg, obs_rad, plane_idx, plane_z):  # pragma: no cover - compiled
+    """:meth:`HRCEnv._command` and :meth:`HRCEnv._measure` (kinematics, gaps, d_gt, d_gp) in one call.
+
+    ``prev`` is the last call's result (or empty), whose TCP, rotation and Jacobian are reused when its joints
+    equal ``q`` (the measurement at the end of one step is the IK's linearisation point of the next).
+    Returns ``(result (see _layout), moved, d_plane, d_gt, d_gp)``: one array, as each array a compiled
+    function returns costs about as much to hand back as the arithmetic of a step.
+    """
+    n, k = q.shape[0], rad.shape[0]
+    m = obs_seg.shape[0] + (8 if has_human else 0)
+    o_p, o_r, o_q, o_t, o_rot, o_j, o_seg, o_oth, o_gap, o_pa, o_pb, o_ia, o_ib, size = _layout(n, k, m)
+    fk_valid = prev.shape[0] == size
+    for i in range(n):
+        if fk_valid and prev[o_q + i] != q[i]:
+            fk_valid = False
+    if fk_valid:
+        tcp = prev[o_t:o_t + 3].copy()
+        rot = prev[o_rot:o_rot + 9].copy().reshape((3, 3))
+        jac = prev[o_j:o_j + 6 * n].copy().reshape((6, n))
+    else:
+        _, tcp, rot, jac = _forward_jacobian(q, rot_j, trans_j, axis, parent, cap_joint, cap_local, tcp_joint, tcp_p,
+                                             tcp_R, on_path)
+    p_cmd, R_new, q_new, held = _tcp_step(q, tcp, rot, jac, R_cmd, a, beta_pos, beta_rot, cos_tilt, box_lo, box_hi,
+                                          1e-2, v_max, dt, q_lo, q_hi)
+    moving = False if held else _moved(q_new, q, STANDSTILL_RAD)
+    seg, tcp_new, rot_new, jac_new = _forward_jacobian(q_new, rot_j, trans_j, axis, parent, cap_joint, cap_local,
+                                                       tcp_joint, tcp_p, tcp_R, on_path)
+    others, gap, pa, pb, ia, ib, d_plane = _robot_gaps(seg, rad, obs_seg, obs_rad, skeleton, has_human, plane_idx,
+                                                       plane_z)
+    out = np.empty(size)
+    out[o_p:o_p + 3] = p_cmd
+    out[o_r:o_r + 9] = R_new.ravel()
+    out[o_q:o_q + n] = q_new
+    out[o_t:o_t + 3] = tcp_new
+    out[o_rot:o_rot + 9] = rot_new.ravel()
+    out[o_j:o_j + 6 * n] = jac_new.ravel()
+    out[o_seg:o_seg + 6 * k] = seg.ravel()
+    out[o_oth:o_oth + 6 * m] = others.ravel()
+    out[o_gap:o_gap + 2] = gap
+    out[o_pa:o_pa + 6] = pa.ravel()
+    out[o_pb:o_pb + 6] = pb.ravel()
+    out[o_ia:o_ia + 2] = ia
+    out[o_ib:o_ib + 2] = ib
+    return out, moving, d_plane, _dist(tcp_new, target), _dist(tcp_new, place)
+
+
 @njit(cache=True)
 def _clipped_action(a):  # pragma: no cover - compiled
     """(all entries finite, ``np.clip(a, -1, 1)``)."""
@@ -432,15 +660,6 @@ def _moved(q, q_before, tol):  # pragma: no cover - compiled
     for i in range(q.shape[0]):
         m = max(m, abs(q[i] - q_before[i]))
     return m > tol
-
-
-@njit(cache=True)
-def _boxed_step(tcp, beta, a, lo, hi):  # pragma: no cover - compiled
-    """``np.minimum(np.maximum(tcp + beta * a[:3], lo), hi)``: the TCP command in the workspace box."""
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = min(max(tcp[i] + beta * a[i], lo[i]), hi[i])
-    return out
 
 
 @njit(cache=True)

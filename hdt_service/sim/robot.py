@@ -141,6 +141,10 @@ class UR3:
         self._q_last: np.ndarray | None = None
         self._q_bytes = b""
         self._fk_chain = _revolute_chain(self.model)
+        # the same chain, the capsules, the TCP and the joints that move it: all _forward_jacobian needs
+        self.kinematics = None if self._fk_chain is None else (
+            *self._fk_chain, self._cap_joint, self._cap_local, self._tcp_joint, self._tcp_p, self._tcp_R,
+            _on_path(self.model, self._tcp_joint))
         self.plane_capsules = self._capsules_that_reach_the_bench()
         self.capsule_radii = np.array([c.radius for c in self.capsules])
         self.data = self.model.createData()
@@ -226,6 +230,26 @@ class UR3:
             self.tcp_rot = Ht[:3, :3] @ self._tcp_R
         self._q_last, self._q_bytes = q.copy(), q.tobytes()
 
+    def forward_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(segments (K, 2, 3), tcp position (3,), tcp rotation (3, 3), TCP Jacobian (6, 6))`` at ``q``.
+
+        World metres, tool->world rotation, the Jacobian's rows linear then angular in world-aligned
+        axes. Leaves this object's own state (:meth:`forward`'s results) alone, so several users of
+        the one process-wide robot cannot disturb each other; one compiled call on a revolute chain.
+        """
+        q = np.asarray(q, dtype=np.float64)
+        if self.kinematics is not None:
+            return _forward_jacobian(q, *self.kinematics)
+        pin = self._pin
+        data = self.model.createData()
+        pin.computeJointJacobians(self.model, data, q)
+        pin.updateFramePlacements(self.model, data)
+        H = np.array([data.oMi[j].homogeneous for j in range(self.model.njoints)])
+        Ht = H[self._tcp_joint]
+        return (_place_points(H, self._cap_joint, self._cap_local), Ht[:3, :3] @ self._tcp_p + Ht[:3, 3],
+                Ht[:3, :3] @ self._tcp_R,
+                pin.getFrameJacobian(self.model, data, self.tcp_frame, pin.LOCAL_WORLD_ALIGNED).copy())
+
     def tcp(self, q: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """TCP ``(position (3,) world metres, rotation (3, 3) tool->world)``; ``q=None`` reuses :meth:`forward`."""
         if q is not None:
@@ -310,6 +334,15 @@ def _revolute_chain(model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
                                                                  dtype=np.int64)
 
 
+def _on_path(model, joint: int) -> np.ndarray:
+    """``(n,)`` bool: which of joints 1..n lie on the chain from the base to ``joint`` (move a frame on it)."""
+    on = np.zeros(model.njoints - 1, dtype=np.bool_)
+    while joint > 0:
+        on[joint - 1] = True
+        joint = model.parents[joint]
+    return on
+
+
 @njit(cache=True)
 def _chain_forward(q, rot, trans, axis, parent, cap_joint, cap_local, tcp_joint, tcp_p, tcp_R
                    ):  # pragma: no cover - compiled
@@ -321,6 +354,15 @@ def _chain_forward(q, rot, trans, axis, parent, cap_joint, cap_local, tcp_joint,
     The TCP goes through BLAS (np.dot) as numpy's ``@`` does, which gives numpy's numbers
     (tests/test_sim_robot.py checks all three against the Pinocchio + numpy path).
     """
+    H = _joint_poses(q, rot, trans, axis, parent)
+    Ht = H[tcp_joint]
+    A = np.ascontiguousarray(Ht[:3, :3])
+    return _place_points(H, cap_joint, cap_local), np.dot(A, tcp_p) + Ht[:3, 3], np.dot(A, tcp_R)
+
+
+@njit(cache=True)
+def _joint_poses(q, rot, trans, axis, parent):  # pragma: no cover - compiled
+    """World poses ``(n + 1, 4, 4)`` of the universe and joints 1..n at ``q`` (see :func:`_chain_forward`)."""
     n = q.shape[0]
     H = np.zeros((n + 1, 4, 4))
     for r in range(4):
@@ -358,20 +400,55 @@ def _chain_forward(q, rot, trans, axis, parent, cap_joint, cap_local, tcp_joint,
                 for k in range(3):
                     out[r, k] = A[r, 0] * R[0, k] + A[r, 1] * R[1, k] + A[r, 2] * R[2, k]
                 out[r, 3] = A[r, 3] + (A[r, 0] * t[0] + A[r, 1] * t[1] + A[r, 2] * t[2])
-    Ht = H[tcp_joint]
-    A = np.ascontiguousarray(Ht[:3, :3])
-    return _place_points(H, cap_joint, cap_local), np.dot(A, tcp_p) + Ht[:3, 3], np.dot(A, tcp_R)
+    return H
 
 
 @njit(cache=True)
 def _dls_step(q, J, err, damping, dq_max, lo, hi):  # pragma: no cover - compiled
     """q + J^T (J J^T + damping I)^-1 err, scaled into |dq| <= dq_max, clipped to [lo, hi]."""
-    n = J.shape[0]
-    dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(n), err)
-    scale = np.max(np.abs(dq) / dq_max)
-    if scale > 1.0:
-        dq = dq / scale
-    return np.minimum(np.maximum(q + dq, lo), hi)
+    # J J^T + damping I is symmetric positive definite (damping > 0): a Cholesky solve in loops, as LAPACK's
+    # general solve and BLAS products cost more in call overhead than the arithmetic of these 6 x 6 systems
+    m, n = J.shape
+    A = np.empty((m, m))
+    for r in range(m):
+        for c in range(r + 1):
+            v = 0.0
+            for k in range(n):
+                v += J[r, k] * J[c, k]
+            A[r, c] = v
+    for r in range(m):
+        A[r, r] += damping
+    L = np.zeros((m, m))
+    for r in range(m):
+        for c in range(r + 1):
+            v = A[r, c]
+            for k in range(c):
+                v -= L[r, k] * L[c, k]
+            L[r, c] = np.sqrt(v) if r == c else v / L[c, c]
+    y = np.empty(m)
+    for r in range(m):  # L y = err
+        v = err[r]
+        for k in range(r):
+            v -= L[r, k] * y[k]
+        y[r] = v / L[r, r]
+    for r in range(m - 1, -1, -1):  # L^T x = y
+        v = y[r]
+        for k in range(r + 1, m):
+            v -= L[k, r] * y[k]
+        y[r] = v / L[r, r]
+    dq = np.empty(n)
+    scale = 0.0
+    for k in range(n):
+        v = 0.0
+        for r in range(m):
+            v += J[r, k] * y[r]
+        dq[k] = v
+        scale = max(scale, abs(v) / dq_max[k])
+    out = np.empty(n)
+    for k in range(n):
+        v = q[k] + (dq[k] / scale if scale > 1.0 else dq[k])
+        out[k] = min(max(v, lo[k]), hi[k])
+    return out
 
 
 @njit(cache=True)
@@ -381,6 +458,121 @@ def _dls_pose_step(q, J, p_target, p_now, rot_err, damping, v_max, dt, lo, hi): 
     err[:3] = p_target - p_now
     err[3:] = rot_err
     return _dls_step(q, J, err, damping, v_max * dt, lo, hi)
+
+
+@njit(cache=True)
+def _forward_jacobian(q, rot, trans, axis, parent, cap_joint, cap_local, tcp_joint, tcp_p, tcp_R, on_path
+                      ):  # pragma: no cover - compiled
+    """:func:`_chain_forward` plus the TCP Jacobian ``(6, n)`` (linear; angular, world-aligned axes) at ``q``.
+
+    A revolute joint ``i`` on the path to the TCP (``on_path[i]``) with world axis ``w`` through ``o``
+    moves the TCP at ``w x (p_tcp - o)`` and turns it at ``w`` per rad/s: Pinocchio's
+    ``getFrameJacobian(..., LOCAL_WORLD_ALIGNED)``, to rounding (tests/test_sim_robot.py).
+    """
+    H = _joint_poses(q, rot, trans, axis, parent)
+    Ht = H[tcp_joint]
+    p = np.empty(3)
+    R = np.empty((3, 3))
+    for r in range(3):  # loops: BLAS calls on 3 x 3 cost more than their arithmetic
+        p[r] = Ht[r, 3] + (Ht[r, 0] * tcp_p[0] + Ht[r, 1] * tcp_p[1] + Ht[r, 2] * tcp_p[2])
+        for c in range(3):
+            R[r, c] = Ht[r, 0] * tcp_R[0, c] + Ht[r, 1] * tcp_R[1, c] + Ht[r, 2] * tcp_R[2, c]
+    n = q.shape[0]
+    J = np.zeros((6, n))
+    for i in range(n):
+        if not on_path[i]:
+            continue
+        Hi = H[i + 1]
+        ax = axis[i]
+        wx, wy, wz = Hi[0, ax], Hi[1, ax], Hi[2, ax]
+        rx, ry, rz = p[0] - Hi[0, 3], p[1] - Hi[1, 3], p[2] - Hi[2, 3]
+        J[0, i], J[1, i], J[2, i] = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
+        J[3, i], J[4, i], J[5, i] = wx, wy, wz
+    return _place_points(H, cap_joint, cap_local), p, R, J
+
+
+@njit(cache=True)
+def _exp3(w):  # pragma: no cover - compiled
+    """Rotation matrix of the rotation vector ``w`` (3,) radians (Rodrigues; series below 1e-4 rad)."""
+    th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    th = np.sqrt(th2)
+    if th < 1e-4:
+        a, b = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
+    else:
+        a, b = np.sin(th) / th, (1.0 - np.cos(th)) / th2
+    c = 1.0 - b * th2
+    R = np.empty((3, 3))
+    for r in range(3):
+        for k in range(3):
+            R[r, k] = b * w[r] * w[k]
+        R[r, r] += c
+    R[0, 1] -= a * w[2]
+    R[1, 0] += a * w[2]
+    R[0, 2] += a * w[1]
+    R[2, 0] -= a * w[1]
+    R[1, 2] -= a * w[0]
+    R[2, 1] += a * w[0]
+    return R
+
+
+@njit(cache=True)
+def _log3(R):  # pragma: no cover - compiled
+    """Rotation vector ``(3,)`` radians of the rotation matrix ``R``, angle in [0, pi] (pin.log3, to rounding)."""
+    c = min(max((R[0, 0] + R[1, 1] + R[2, 2] - 1.0) / 2.0, -1.0), 1.0)
+    th = np.arccos(c)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if th < 1e-4:
+        return v * (0.5 * (1.0 + th * th / 6.0))
+    if th < np.pi - 1e-3:
+        return v * (th / (2.0 * np.sin(th)))
+    # near a half turn (R - R^T) vanishes: read the axis off the symmetric part, R = c I + (1 - c) n n^T + ...
+    k = 0
+    for i in range(1, 3):
+        if R[i, i] > R[k, k]:
+            k = i
+    n = np.empty(3)
+    n[k] = np.sqrt(max((R[k, k] - c) / (1.0 - c), 0.0))
+    if v[k] < 0.0:
+        n[k] = -n[k]
+    for j in range(3):
+        if j != k:
+            n[j] = (R[k, j] + R[j, k]) / (2.0 * (1.0 - c) * n[k])
+    return n * th
+
+
+@njit(cache=True)
+def _tcp_step(q, tcp, tcp_rot, J, R_cmd, a, beta_pos, beta_rot, cos_tilt, box_lo, box_hi, damping, v_max, dt,
+              q_lo, q_hi):  # pragma: no cover - compiled
+    """One TCP command step of the env (eq 15) and its damped-least-squares IK step, in one call.
+
+    The TCP command moves ``beta_pos * a[:3]`` metres from the reached TCP ``tcp`` (clipped to the box
+    ``box_lo``..``box_hi``), the commanded rotation ``R_cmd`` turns by ``exp3(beta_rot * a[3:6])`` (world axes)
+    unless that tilts the tool's z axis past ``cos_tilt`` from straight down; an all-zero ``a[:6]`` holds
+    the arm (no IK step). ``J`` is the TCP Jacobian at ``q``, ``tcp_rot`` the TCP's rotation there.
+    Returns ``(p_cmd (3,), R_cmd (3, 3), q_target (6,), held)``.
+    """
+    held = True
+    for i in range(6):
+        if a[i] != 0.0:
+            held = False
+    if held:
+        return tcp.copy(), R_cmd, q, True
+    p_cmd = np.empty(3)
+    for i in range(3):
+        p_cmd[i] = min(max(tcp[i] + beta_pos * a[i], box_lo[i]), box_hi[i])
+    E = _exp3(beta_rot * a[3:6])
+    R_new = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            R_new[r, c] = E[r, 0] * R_cmd[0, c] + E[r, 1] * R_cmd[1, c] + E[r, 2] * R_cmd[2, c]
+    if -R_new[2, 2] >= cos_tilt:  # tool z stays near straight down
+        R_cmd = R_new
+    D = np.empty((3, 3))  # R_cmd tcp_rot^T: the rotation still to go, world axes
+    for r in range(3):
+        for c in range(3):
+            D[r, c] = R_cmd[r, 0] * tcp_rot[c, 0] + R_cmd[r, 1] * tcp_rot[c, 1] + R_cmd[r, 2] * tcp_rot[c, 2]
+    rot_err = _log3(D)
+    return p_cmd, R_cmd, _dls_pose_step(q, J, p_cmd, tcp, rot_err, damping, v_max, dt, q_lo, q_hi), False
 
 
 @njit(cache=True)

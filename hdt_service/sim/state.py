@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from hdt_service.sim.distance import Separation, _group_minima, _plane_gap, min_separations
+from hdt_service.sim.distance import _group_minima, _plane_gap, min_separations
 from hdt_service.sim.human import HAND_LENGTH_M, HUMAN_RADII, skeleton_capsules
 from hdt_service.sim.human.body import _A as _BODY_A
 from hdt_service.sim.human.body import _B as _BODY_B
@@ -118,18 +118,22 @@ def measure_separations(robot: UR3, q: np.ndarray, humans: Sequence[np.ndarray],
     those of ``q``). All capsule pairs of all workers and obstacles are one compiled call.
     """
     robot.forward(q)
-    seg, rad = robot.segments, robot.capsule_radii
+    return separations_at(robot.segments, robot.capsule_radii, robot.tcp_pos, robot.plane_capsules, humans,
+                          obstacles)
+
+
+def separations_at(seg: np.ndarray, rad: np.ndarray, tcp: np.ndarray, plane_capsules: np.ndarray,
+                   humans: Sequence[np.ndarray], obstacles: Obstacles) -> Separations:
+    """:func:`measure_separations` from the robot's placed capsules: axes ``seg`` (K, 2, 3) world metres, radii
+    ``rad`` (K,), the TCP ``(3,)`` and the indices of the capsules that can reach the bench
+    (:attr:`~hdt_service.sim.robot.UR3.plane_capsules`), for a caller that ran the kinematics already."""
     n_obs, n_h = len(obstacles.radii), len(humans)
-    plane = obstacles.plane_z is not None and len(robot.plane_capsules) > 0
+    plane = obstacles.plane_z is not None and len(plane_capsules) > 0
     if n_h == 1 and len(seg):  # the env's case: one compiled call for the worker's capsules and every gap
-        others, gap, pa, pb, ia, ib, d_plane = _one_worker_gaps(
-            seg, rad, obstacles.segments, obstacles.radii, np.ascontiguousarray(humans[0], dtype=np.float64),
-            _BODY_A, _BODY_B, _BODY_HANDS, _BODY_ELBOWS, HAND_LENGTH_M, robot.plane_capsules,
-            0.0 if obstacles.plane_z is None else float(obstacles.plane_z))
-        obst = Separation(float(gap[0]), pa[0], pb[0], int(ia[0]), int(ib[0]))
-        d_ro = min(obst.distance, d_plane) if plane else obst.distance
-        return Separations(robot.tcp_pos, float(gap[1]), float(d_ro), obst.distance, pb[1], pa[1], pb[0],
-                           int((ib[1] - n_obs) // HUMAN_CAPSULES), others[n_obs:], int(ia[1]))
+        gaps = _robot_gaps(seg, rad, obstacles.segments, obstacles.radii,
+                           np.ascontiguousarray(humans[0], dtype=np.float64), True, plane_capsules,
+                           0.0 if obstacles.plane_z is None else float(obstacles.plane_z))
+        return separations_from(tcp, n_obs, plane, True, *gaps)
     if n_h:
         others = np.concatenate([obstacles.segments, *(skeleton_capsules(h) for h in humans)])
         radii, groups = _radii_and_groups(obstacles.radii, n_h)
@@ -143,9 +147,37 @@ def measure_separations(robot: UR3, q: np.ndarray, humans: Sequence[np.ndarray],
         d_rh, p_human, p_robot, index, human_segments, robot_capsule = math.inf, None, None, -1, None, -1
     d_ro = obst.distance
     if plane:  # the capsules that can reach the bench top at all
-        d_ro = min(d_ro, _plane_gap(seg, rad, robot.plane_capsules, obstacles.plane_z))
-    return Separations(robot.tcp_pos, float(d_rh), float(d_ro), float(obst.distance), p_human, p_robot,
+        d_ro = min(d_ro, _plane_gap(seg, rad, plane_capsules, obstacles.plane_z))
+    return Separations(tcp, float(d_rh), float(d_ro), float(obst.distance), p_human, p_robot,
                        obst.point_b, int(index), human_segments, int(robot_capsule))
+
+
+def separations_from(tcp: np.ndarray, n_obs: int, plane: bool, has_human: bool, others: np.ndarray,
+                     gap: np.ndarray, pa: np.ndarray, pb: np.ndarray, ia: np.ndarray, ib: np.ndarray,
+                     d_plane: float) -> Separations:
+    """The :class:`Separations` of one :func:`_robot_gaps` result (``n_obs`` obstacle capsules first in
+    ``others``; ``plane``: the bench counts; ``has_human``: one worker's capsules follow)."""
+    d_obst = float(gap[0])
+    d_ro = min(d_obst, d_plane) if plane else d_obst
+    if not has_human:
+        return Separations(tcp, math.inf, float(d_ro), d_obst, None, None, pb[0])
+    return Separations(tcp, float(gap[1]), float(d_ro), d_obst, pb[1], pa[1], pb[0],
+                       int((ib[1] - n_obs) // HUMAN_CAPSULES), others[n_obs:], int(ia[1]))
+
+
+@njit(cache=True)
+def _robot_gaps(seg, rad, obs_seg, obs_rad, skeleton, has_human, plane_idx, plane_z):  # pragma: no cover - compiled
+    """:func:`_one_worker_gaps` with the body's constants, or the obstacles alone (``has_human`` False: the
+    worker's group stays empty, gap inf), as :func:`min_separations` gives them."""
+    if has_human:
+        return _one_worker_gaps(seg, rad, obs_seg, obs_rad, skeleton, _BODY_A, _BODY_B, _BODY_HANDS, _BODY_ELBOWS,
+                                HAND_LENGTH_M, plane_idx, plane_z)
+    gap, pa, pb = np.empty(2), np.empty((2, 3)), np.empty((2, 3))
+    ia, ib = np.empty(2, dtype=np.int64), np.empty(2, dtype=np.int64)
+    groups = np.zeros(obs_seg.shape[0], dtype=np.int64)
+    _group_minima(seg, rad, obs_seg, obs_rad, groups, gap, pa, pb, ia, ib)
+    d_plane = _plane_gap(seg, rad, plane_idx, plane_z) if plane_idx.shape[0] else np.inf
+    return obs_seg.copy(), gap, pa, pb, ia, ib, d_plane
 
 
 @njit(cache=True)

@@ -105,8 +105,7 @@ class ClipHuman:
     def _at(self, t: float) -> np.ndarray:
         f = t * self.fps
         i = min(int(f), len(self._clip) - 2)
-        w = f - i
-        return (1 - w) * self._clip[i] + w * self._clip[i + 1]
+        return _lerp_frames(self._clip, i, f - i)
 
 
 @dataclass
@@ -167,12 +166,14 @@ class HMMHuman:
         self._rng = np.random.default_rng(0)
         self.skeleton = self.base.copy()
         self._posed: np.ndarray | None = None
+        c, s = self.facing
+        self._body_to_world_T = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
+        self._target_std = np.sqrt(hmm.covars)
+        self._jump_cdf_of: np.ndarray | None = None
 
     # body frame -> world for wrist targets
     def _to_world(self, feat6: np.ndarray) -> np.ndarray:
-        c, s = self.facing
-        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        return feat6.reshape(2, 3) @ R.T + self.base[J["pelvis"]]
+        return feat6.reshape(2, 3) @ self._body_to_world_T + self.base[J["pelvis"]]
 
     def reset(self, rng: np.random.Generator) -> np.ndarray:
         self._rng = rng
@@ -185,7 +186,7 @@ class HMMHuman:
 
     def _target_for(self, k: int) -> np.ndarray:
         spread = 2.0 * (1.0 - self.cfg.predictability)
-        feat = self.hmm.means[k] + self._rng.normal(size=6) * np.sqrt(self.hmm.covars[k]) * spread
+        feat = self.hmm.means[k] + self._rng.normal(size=6) * self._target_std[k] * spread
         return self._to_world(feat)
 
     def _new_segment(self) -> None:
@@ -200,8 +201,11 @@ class HMMHuman:
         if self._pause > 0:
             self._pause -= dt
             return self._pose()
-        # the straight-line move towards the target, computed up front in one compiled call
-        moving, moved = _wrist_move(self._target, self._wrists, self._speed * dt)
+        # the straight-line move towards the target, computed up front in one compiled call (the generator
+        # stays out of it: numba's unboxing of a numpy Generator costs ~20 us a call)
+        # and the arms posed for the moved wrists in the same call (wasted only when a pause starts)
+        moving, moved, sk = _wrist_move_pose(self._target, self._wrists, self._speed * dt, self.base,
+                                             self._arm_joints, self._arm_lengths, self._pole_array)
         if moving:
             if cfg.stop_and_go and rng.random() < cfg.pause_rate_hz * dt:
                 self._pause = float(rng.uniform(*cfg.pause_s))
@@ -210,23 +214,48 @@ class HMMHuman:
             # erratic workers change their mind mid-motion
             if rng.random() < (1 - cfg.predictability) * 0.5 * dt:
                 self._advance()
-        else:
-            self._dwell -= dt
-            if self._dwell <= 0:
-                self._advance()
+            self.skeleton, self._posed = sk, moved  # wrists are replaced, never changed in place
+            return sk
+        self._dwell -= dt
+        if self._dwell <= 0:
+            self._advance()
         return self._pose()
 
     def _advance(self) -> None:
-        self._state = int(self._rng.choice(self.hmm.n_states, p=self.jump[self._state]))
+        # = rng.choice(n_states, p=self.jump[state]): one uniform against the row's normalised cumulative sum,
+        # the draw numpy's choice makes, without its ~80 us of argument checks per call
+        if self._jump_cdf_of is not self.jump:
+            cdf = np.cumsum(self.jump, axis=1)
+            self._jump_cdf, self._jump_cdf_of = cdf / cdf[:, -1:], self.jump
+        self._state = int(np.searchsorted(self._jump_cdf[self._state], self._rng.random(), side="right"))
         self._new_segment()
 
     def _pose(self) -> np.ndarray:
+        if self._posed is self._wrists:  # the wrists have not moved since the last pose
+            return self.skeleton
         if self._posed is not None and bool((self._posed == self._wrists).all()):  # array_equal, cheaper
             return self.skeleton  # standing still: same pose as last step
         sk = _pose_arms(self.base, self._wrists, self._arm_joints, self._arm_lengths, self._pole_array)
-        self.skeleton, self._posed = sk, self._wrists.copy()
+        self.skeleton, self._posed = sk, self._wrists
         return sk
 
+
+
+@njit(cache=True)
+def _lerp_frames(clip, i, w):  # pragma: no cover - compiled
+    """``(1 - w) * clip[i] + w * clip[i + 1]`` element by element (numpy's numbers, one call)."""
+    out = np.empty(clip.shape[1:])
+    for j in range(clip.shape[1]):
+        for k in range(clip.shape[2]):
+            out[j, k] = (1 - w) * clip[i, j, k] + w * clip[i + 1, j, k]
+    return out
+
+
+@njit(cache=True)
+def _wrist_move_pose(target, wrists, max_step, base, joints, lengths, poles):  # pragma: no cover - compiled
+    """:func:`_wrist_move` and, when the wrists move, :func:`_pose_arms` at the moved wrists (else ``base``)."""
+    moving, moved = _wrist_move(target, wrists, max_step)
+    return moving, moved, _pose_arms(base, moved, joints, lengths, poles) if moving else base
 
 
 @njit(cache=True)
