@@ -3,8 +3,8 @@
 ``python bench/sim.py [--quick] [--json PATH] [--baseline-rev REV]`` prints a table; the full run
 writes ``docs/benchmarks/sim.md`` and ``docs/benchmarks/sim.png``. With ``--baseline-rev`` every case
 also runs on the simulation of git revision REV (checked out under ``runs/sim/baseline/REV``, stepped
-by this file in a second process pinned to the same core, right after the case's own runs), so the
-speed-up is measured side by side in one run.
+by this file in a second process pinned to the same core, its runs taking turns with the case's own),
+so the speed-up is measured side by side in one run.
 
 The process pins itself to one CPU core and one BLAS thread. Each case steps
 ``hdt_service.sim.env.HRCEnv`` with uniform random actions (drawn beforehand),
@@ -91,31 +91,67 @@ def _make(case: dict[str, Any]):
     return HRCEnv(case["task"], **kwargs)
 
 
-def measure(case: dict[str, Any], steps: int, repeats: int) -> dict[str, Any]:
-    """Median steps/s over ``repeats`` runs of ``steps`` random-action steps (resets included)."""
-    env = _make(case)
-    rng = np.random.default_rng(0)
-    actions = rng.uniform(-1, 1, (steps, 7)).astype(np.float32)
-    env.reset(seed=0)
-    for a in actions[: min(2000, steps)]:  # warm-up: kernels, caches
-        _, _, term, trunc, _ = env.step(a)
-        if term or trunc:
-            env.reset()
-    rates, episodes = [], 0
-    for r in range(repeats):
-        env.reset(seed=r)
+class Stepper:
+    """One case's env with its actions drawn and its kernels warm; :meth:`run` times one pass of ``steps``."""
+
+    def __init__(self, case: dict[str, Any], steps: int) -> None:
+        self.env = _make(case)
+        self.actions = np.random.default_rng(0).uniform(-1, 1, (steps, 7)).astype(np.float32)
+        self.env.reset(seed=0)
+        for a in self.actions[: min(2000, steps)]:  # warm-up: kernels, caches
+            _, _, term, trunc, _ = self.env.step(a)
+            if term or trunc:
+                self.env.reset()
+
+    def run(self, seed: int) -> tuple[float, int]:
+        """``(steps per second, episodes ended)`` of one pass, resets included."""
+        env, episodes = self.env, 0
+        env.reset(seed=seed)
         t0 = time.perf_counter()
-        for a in actions:
+        for a in self.actions:
             _, _, term, trunc, _ = env.step(a)
             if term or trunc:
                 env.reset()
                 episodes += 1
-        rates.append(steps / (time.perf_counter() - t0))
-    env.close()
+        return len(self.actions) / (time.perf_counter() - t0), episodes
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def summarise(case: dict[str, Any], rates: list[float], episodes: int, repeats: int) -> dict[str, Any]:
     rate = float(np.median(rates))
     return {"task": case["task"], "worker": _label(case), "steps_per_s": rate, "us_per_step": 1e6 / rate,
             "ratio_to_target": rate / TARGET_STEPS_PER_S, "minutes_for_5M": TRAINING_STEPS / rate / 60,
             "episodes": episodes // repeats, "runs": [round(x, 1) for x in rates]}
+
+
+def measure(case: dict[str, Any], steps: int, repeats: int, baseline: subprocess.Popen | None = None
+            ) -> dict[str, Any]:
+    """Median steps/s over ``repeats`` runs of ``steps`` random-action steps (resets included).
+
+    With ``baseline`` (a :func:`worker_main` process holding the same case), each run here is followed by
+    one run there, so both meet the same moments of a noisy host.
+    """
+    stepper = Stepper(case, steps)
+    rates, base_rates, episodes, base_episodes = [], [], 0, 0
+    for r in range(repeats):
+        rate, n = stepper.run(r)
+        rates.append(rate)
+        episodes += n
+        if baseline is not None:
+            baseline.stdin.write(f"{r}\n")
+            baseline.stdin.flush()
+            got = json.loads(baseline.stdout.readline())
+            base_rates.append(got["rate"])
+            base_episodes += got["episodes"]
+    stepper.close()
+    row = summarise(case, rates, episodes, repeats)
+    if baseline is not None:
+        base = summarise(case, base_rates, base_episodes, repeats)
+        row.update(baseline_steps_per_s=base["steps_per_s"], speed_up=row["steps_per_s"] / base["steps_per_s"],
+                   baseline_episodes=base["episodes"], baseline_runs=base["runs"])
+    return row
 
 
 def plot(rows: list[dict[str, Any]], path: Path) -> None:
@@ -152,16 +188,19 @@ def baseline_tree(rev: str) -> Path:
     return tree
 
 
-def measure_baseline(tree: Path, case: dict[str, Any], steps: int, repeats: int) -> dict[str, Any]:
-    """:func:`measure` of ``case`` on the simulation in ``tree``, in a second process on this core."""
-    out = subprocess.run([sys.executable, __file__, "--worker-root", str(tree), "--case", json.dumps(case),
-                          "--steps", str(steps), "--repeats", str(repeats)], check=True, capture_output=True,
-                         text=True, cwd=REPO).stdout
-    return json.loads(out.strip().splitlines()[-1])
+def start_baseline(tree: Path, case: dict[str, Any], steps: int) -> subprocess.Popen:
+    """A second process on this core stepping ``case`` on the simulation in ``tree`` (see :func:`worker_main`)."""
+    proc = subprocess.Popen([sys.executable, __file__, "--worker-root", str(tree), "--case", json.dumps(case),
+                             "--steps", str(steps)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                            cwd=REPO)
+    if json.loads(proc.stdout.readline()) != {"ready": True}:
+        raise RuntimeError("the baseline worker did not start")
+    return proc
 
 
 def worker_main(argv: list[str]) -> int:
-    """``--worker-root TREE --case JSON --steps N --repeats R``: one case on TREE's ``hdt_service``, as JSON."""
+    """``--worker-root TREE --case JSON --steps N``: the case on TREE's ``hdt_service``; one timed run per seed
+    read from stdin, answered as a JSON line."""
     import argparse
 
     from threadpoolctl import threadpool_limits
@@ -170,11 +209,15 @@ def worker_main(argv: list[str]) -> int:
     ap.add_argument("--worker-root", type=Path, required=True)
     ap.add_argument("--case", required=True)
     ap.add_argument("--steps", type=int, required=True)
-    ap.add_argument("--repeats", type=int, required=True)
     a = ap.parse_args(argv)
     sys.path.insert(0, str(a.worker_root.resolve()))  # before this checkout: its hdt_service is the one measured
     threadpool_limits(1)
-    print(json.dumps(measure(json.loads(a.case), a.steps, a.repeats)))
+    stepper = Stepper(json.loads(a.case), a.steps)
+    print(json.dumps({"ready": True}), flush=True)
+    for line in sys.stdin:
+        rate, episodes = stepper.run(int(line))
+        print(json.dumps({"rate": rate, "episodes": episodes}), flush=True)
+    stepper.close()
     return 0
 
 
@@ -191,18 +234,19 @@ def main(argv: list[str] | None = None) -> int:
 
     threadpool_limits(1)
 
-    steps, repeats = (1500, 1) if args.quick else (20000, 3)
+    steps, repeats = (1500, 1) if args.quick else (20000, 5)
     cases = CASES + recorded_cases()
     tree = baseline_tree(args.baseline_rev) if args.baseline_rev else None
     load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     rows = []
     for c in tqdm(cases, desc="cases", unit="case"):
-        row = measure(c, steps, repeats)
-        if tree is not None:
-            base = measure_baseline(tree, c, steps, repeats)
-            row.update(baseline_steps_per_s=base["steps_per_s"], speed_up=row["steps_per_s"] / base["steps_per_s"],
-                       baseline_episodes=base["episodes"], baseline_runs=base["runs"])
-        rows.append(row)
+        baseline = None if tree is None else start_baseline(tree, c, steps)
+        try:
+            rows.append(measure(c, steps, repeats, baseline))
+        finally:
+            if baseline is not None:
+                baseline.stdin.close()
+                baseline.wait(60)
     load_after = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     cols = ["task", "worker", "steps_per_s", "us_per_step", "ratio_to_target", "minutes_for_5M", "episodes"]
     if tree is not None:
@@ -214,9 +258,10 @@ def main(argv: list[str] | None = None) -> int:
                "load_average_1min": [load_before, load_after], "baseline_rev": args.baseline_rev}
     baseline_note = "" if tree is None else (
         f"`baseline_*` columns: the same case on the simulation of revision `{args.baseline_rev}` "
-        f"(`{tree.name}`), stepped by this benchmark in a second process on the same core right after the "
-        "case's own runs; `speed_up` = steps_per_s / baseline_steps_per_s. Equal episode counts say both "
-        "computed the same episodes (same seeds and actions).\n\n")
+        f"(`{tree.name}`), stepped by this benchmark in a second process on the same core, its runs taking "
+        "turns with the case's own (so both meet the same moments of a noisy host); `speed_up` = steps_per_s / "
+        "baseline_steps_per_s. Equal episode counts say both computed the same episodes (same seeds and "
+        "actions).\n\n")
     body = (
         "Env steps per second on **one core** (the process pins itself to one CPU and one BLAS thread), "
         "uniform random actions, resets included, median of "
