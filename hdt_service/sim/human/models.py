@@ -223,7 +223,8 @@ class HMMHuman:
 
     def _advance(self) -> None:
         # = rng.choice(n_states, p=self.jump[state]): one uniform against the row's normalised cumulative sum,
-        # the draw numpy's choice makes, without its ~80 us of argument checks per call
+        # the draw numpy's choice makes, without its ~80 us of argument checks per call (the sums are kept
+        # per jump matrix: assign a new one to change it, as __init__ does)
         if self._jump_cdf_of is not self.jump:
             cdf = np.cumsum(self.jump, axis=1)
             self._jump_cdf, self._jump_cdf_of = cdf / cdf[:, -1:], self.jump
