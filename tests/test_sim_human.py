@@ -232,3 +232,19 @@ def test_compiled_wrist_move_and_arm_pose_equal_the_numpy_expressions():
             sk[e], sk[w] = two_link_elbow(human.base[s], moved[i], upper, fore, human._poles[i])
         assert np.array_equal(_pose_arms(human.base, moved, human._arm_joints, human._arm_lengths,
                                          human._pole_array), sk)
+
+
+@pytest.mark.parametrize("predictability", [1.0, 0.7, 0.0])
+def test_the_hmm_workers_next_state_is_numpys_choice_from_the_same_stream(hmm, predictability):
+    import copy
+
+    worker = HMMHuman(hmm, HMMHumanConfig(predictability=predictability))
+    worker.reset(np.random.default_rng(3))
+    for _ in range(300):
+        clone = copy.deepcopy(worker._rng)
+        want = int(clone.choice(hmm.n_states, p=worker.jump[worker._state]))
+        worker._advance()
+        assert worker._state == want
+        # the new segment's draws follow the one uniform the choice drew: the two generators stay in step
+        clone.normal(size=6), clone.uniform(), clone.uniform()
+        assert clone.random() == copy.deepcopy(worker._rng).random()
