@@ -2,7 +2,7 @@
 
 ``python bench/sim.py [--quick] [--json PATH] [--baseline-rev REV]`` prints a table; the full run
 writes ``docs/benchmarks/sim.md`` and ``docs/benchmarks/sim.png``. With ``--baseline-rev`` every case
-also runs on the simulation of git revision REV (checked out under ``runs/sim/baseline/REV``, stepped
+also runs on the simulation of git revision REV (its ``hdt_service`` under ``runs/sim/baseline/SHA``, stepped
 by this file in a second process pinned to the same core, its runs taking turns with the case's own),
 so the speed-up is measured side by side in one run.
 
@@ -142,7 +142,10 @@ def measure(case: dict[str, Any], steps: int, repeats: int, baseline: subprocess
         if baseline is not None:
             baseline.stdin.write(f"{r}\n")
             baseline.stdin.flush()
-            got = json.loads(baseline.stdout.readline())
+            line = baseline.stdout.readline()
+            if not line:
+                raise RuntimeError(f"the baseline worker stopped (exit {baseline.wait()}; its error is above)")
+            got = json.loads(line)
             base_rates.append(got["rate"])
             base_episodes += got["episodes"]
     stepper.close()
@@ -193,8 +196,10 @@ def start_baseline(tree: Path, case: dict[str, Any], steps: int) -> subprocess.P
     proc = subprocess.Popen([sys.executable, __file__, "--worker-root", str(tree), "--case", json.dumps(case),
                              "--steps", str(steps)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                             cwd=REPO)
-    if json.loads(proc.stdout.readline()) != {"ready": True}:
-        raise RuntimeError("the baseline worker did not start")
+    line = proc.stdout.readline()
+    if not line.startswith('{"ready"'):
+        proc.kill()
+        raise RuntimeError(f"the baseline worker on {tree} did not start (exit {proc.wait()}; its error is above)")
     return proc
 
 

@@ -107,6 +107,15 @@ def test_the_fused_step_is_the_step_of_its_parts(task):
     assert fused.state.human_capsules == pytest.approx(parts.state.human_capsules, abs=1e-9)
 
 
+def test_joint_angles_of_the_wrong_shape_are_refused_by_the_compiled_step():
+    env = HRCEnv("pick_place")
+    env.reset(seed=0)
+    env.step(np.zeros(7, dtype=np.float32))
+    env.q = np.zeros(5)  # set from outside (a what-if): the compiled step must not read past it
+    with pytest.raises(ValueError, match="wrong shape"):
+        env.step(np.full(7, 0.1, dtype=np.float32))
+
+
 @pytest.mark.parametrize("task", ["button_press", "drawer_open", "pick_place"])
 def test_scripted_policy_succeeds_without_a_worker(task):
     env = HRCEnv(task, human="none")

@@ -155,3 +155,16 @@ def test_the_damped_least_squares_step_solves_its_system(ur3):
         # the speed limit scales the whole step down, keeping its direction
         slow = _dls_step(q, J, err, 1e-2, np.full(6, 1e-4), np.full(6, -np.inf), np.full(6, np.inf)) - q
         assert np.abs(slow).max() == pytest.approx(1e-4) and np.allclose(slow / 1e-4, want / np.abs(want).max())
+
+
+def test_forward_jacobian_without_the_compiled_chain_is_the_same_and_bad_joints_are_refused(ur3, monkeypatch):
+    rng = np.random.default_rng(3)
+    qs = rng.uniform(ur3.q_lower, ur3.q_upper, (20, 6))
+    compiled = [ur3.forward_jacobian(q) for q in qs]
+    monkeypatch.setattr(ur3, "kinematics", None)  # a chain the compiled kernel cannot take: Pinocchio's path
+    for q, want in zip(qs, compiled, strict=True):
+        for got, ref in zip(ur3.forward_jacobian(q), want, strict=True):
+            assert np.allclose(got, ref, atol=1e-12)
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match=r"shape \(6,\)"):
+        ur3.forward_jacobian(np.zeros(5))

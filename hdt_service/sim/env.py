@@ -604,16 +604,18 @@ def _step_kernel(q, R_cmd, a, prev, beta_pos, beta_rot, cos_tilt, skeleton, has_
     function returns costs about as much to hand back as the arithmetic of a step.
     """
     n, k = q.shape[0], rad.shape[0]
+    if n != rot_j.shape[0] or R_cmd.shape[0] != 3 or R_cmd.shape[1] != 3:  # compiled code trusts its indices
+        raise ValueError("the env's joint angles or commanded rotation have the wrong shape")
     m = obs_seg.shape[0] + (8 if has_human else 0)
     o_p, o_r, o_q, o_t, o_rot, o_j, o_seg, o_oth, o_gap, o_pa, o_pb, o_ia, o_ib, size = _layout(n, k, m)
     fk_valid = prev.shape[0] == size
     for i in range(n):
         if fk_valid and prev[o_q + i] != q[i]:
             fk_valid = False
-    if fk_valid:
-        tcp = prev[o_t:o_t + 3].copy()
-        rot = prev[o_rot:o_rot + 9].copy().reshape((3, 3))
-        jac = prev[o_j:o_j + 6 * n].copy().reshape((6, n))
+    if fk_valid:  # views: the last result is never written again
+        tcp = prev[o_t:o_t + 3]
+        rot = prev[o_rot:o_rot + 9].reshape((3, 3))
+        jac = prev[o_j:o_j + 6 * n].reshape((6, n))
     else:
         _, tcp, rot, jac = _forward_jacobian(q, rot_j, trans_j, axis, parent, cap_joint, cap_local, tcp_joint, tcp_p,
                                              tcp_R, on_path)

@@ -222,12 +222,7 @@ class UR3:
             self.segments, self.tcp_pos, self.tcp_rot = _chain_forward(
                 q, *self._fk_chain, self._cap_joint, self._cap_local, self._tcp_joint, self._tcp_p, self._tcp_R)
         else:
-            oMi = self.data.oMi
-            H = np.array([oMi[j].homogeneous for j in range(self.model.njoints)])
-            self.segments = _place_points(H, self._cap_joint, self._cap_local)
-            Ht = H[self._tcp_joint]
-            self.tcp_pos = Ht[:3, :3] @ self._tcp_p + Ht[:3, 3]
-            self.tcp_rot = Ht[:3, :3] @ self._tcp_R
+            self.segments, self.tcp_pos, self.tcp_rot = self._placed(self.data)
         self._q_last, self._q_bytes = q.copy(), q.tobytes()
 
     def forward_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -238,17 +233,22 @@ class UR3:
         the one process-wide robot cannot disturb each other; one compiled call on a revolute chain.
         """
         q = np.asarray(q, dtype=np.float64)
+        if q.shape != (self.model.nq,):  # the compiled chain trusts its input's length
+            raise ValueError(f"joint angles must have shape ({self.model.nq},), got {q.shape}")
         if self.kinematics is not None:
             return _forward_jacobian(q, *self.kinematics)
         pin = self._pin
         data = self.model.createData()
         pin.computeJointJacobians(self.model, data, q)
-        pin.updateFramePlacements(self.model, data)
+        return (*self._placed(data),
+                pin.getFrameJacobian(self.model, data, self.tcp_frame, pin.LOCAL_WORLD_ALIGNED).copy())
+
+    def _placed(self, data) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(capsule segments, TCP position, TCP rotation)`` from Pinocchio's joint placements in ``data``."""
         H = np.array([data.oMi[j].homogeneous for j in range(self.model.njoints)])
         Ht = H[self._tcp_joint]
         return (_place_points(H, self._cap_joint, self._cap_local), Ht[:3, :3] @ self._tcp_p + Ht[:3, 3],
-                Ht[:3, :3] @ self._tcp_R,
-                pin.getFrameJacobian(self.model, data, self.tcp_frame, pin.LOCAL_WORLD_ALIGNED).copy())
+                Ht[:3, :3] @ self._tcp_R)
 
     def tcp(self, q: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """TCP ``(position (3,) world metres, rotation (3, 3) tool->world)``; ``q=None`` reuses :meth:`forward`."""

@@ -177,7 +177,7 @@ def _robot_gaps(seg, rad, obs_seg, obs_rad, skeleton, has_human, plane_idx, plan
     groups = np.zeros(obs_seg.shape[0], dtype=np.int64)
     _group_minima(seg, rad, obs_seg, obs_rad, groups, gap, pa, pb, ia, ib)
     d_plane = _plane_gap(seg, rad, plane_idx, plane_z) if plane_idx.shape[0] else np.inf
-    return obs_seg.copy(), gap, pa, pb, ia, ib, d_plane
+    return obs_seg, gap, pa, pb, ia, ib, d_plane
 
 
 @njit(cache=True)

@@ -232,10 +232,8 @@ class HMMHuman:
         self._new_segment()
 
     def _pose(self) -> np.ndarray:
-        if self._posed is self._wrists:  # the wrists have not moved since the last pose
+        if self._posed is self._wrists:  # the wrists are replaced when they move, never changed in place
             return self.skeleton
-        if self._posed is not None and bool((self._posed == self._wrists).all()):  # array_equal, cheaper
-            return self.skeleton  # standing still: same pose as last step
         sk = _pose_arms(self.base, self._wrists, self._arm_joints, self._arm_lengths, self._pole_array)
         self.skeleton, self._posed = sk, self._wrists
         return sk
