@@ -80,7 +80,8 @@ def test_snapshot_json_matches_the_exported_schema_and_counts_drops(twin) -> Non
         bus.session.put(bus.keys.skeleton("0"), b'{"schema": "hdt.skeleton/1", "t_ns": NaN}')
         bus.session.put(bus.keys.plan, s.encode(samples.skeleton(time.time_ns())))
         bus.session.put("hdt/cell0/robot/arm", b"{}")
-        _snapshot_when(bus, lambda sn: sn.received == 4)
+        # received counts a sample on arrival, before its check: wait until all four are also judged
+        _snapshot_when(bus, lambda sn: sn.received == 4 and sn.valid + sum(sn.drops.values()) == 4)
         raw = bus.query(bus.keys.twin)[0]
     obj = json.loads(raw)
     schema = json.loads((DEFAULT_OUT / "twin_snapshot.schema.json").read_text())
