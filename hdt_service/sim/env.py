@@ -73,7 +73,17 @@ from hdt_service.sim.state import (
     separations_at,
     separations_from,
 )
-from hdt_service.sim.tasks import STAGES, TASKS, Board, EpisodeMetrics, _dist
+from hdt_service.sim.tasks import (
+    _M_COLLISION,
+    _M_OVERTIME,
+    _M_STEPS,
+    STAGES,
+    TASKS,
+    Board,
+    EpisodeMetrics,
+    _dist,
+    _metrics_update,
+)
 
 STANDSTILL_RAD = 1e-6
 """A step whose joints all move less than this (radians) leaves the robot standing still (contacts then
@@ -248,12 +258,14 @@ class HRCEnv(gym.Env):
         self.obstacles = cell_obstacles()
         self.q = self.robot.home_q.copy()
         self._dist = (0.0, 0.0)
-        self._caps = self._prev_caps = None
+        self._last_sep = self._prev_sep = None
         self._tilt_cache: tuple[float, Any] = (math.nan, math.nan)
         self._fk: tuple[bytes, Any, Any, Any, Any] | None = None
         self._packed: _Packed | None = None
         self._kconst: tuple | None = None
         self._kconst_of: Obstacles | None = None
+        self._plane = False
+        self._action = np.empty(7)
         n_others = len(self.obstacles.radii) + (HUMAN_CAPSULES if self.human is not None else 0)
         self._lay = _layout(len(self.q), len(self.robot.capsule_radii), n_others)
         self._state: HRCState | None = None
@@ -273,7 +285,7 @@ class HRCEnv(gym.Env):
         self.closed = False
         self.board.reset(rng)
         self.skeleton = self.human.reset(rng) if self.human is not None else None
-        self._prev_skeleton = self._prev_caps = None
+        self._prev_skeleton = self._prev_sep = None
         self.status = self.task.reset(rng, self.board)
         self.metrics = EpisodeMetrics()
         self._terms = (0.0, 0.0, 0.0, 0.0)
@@ -286,7 +298,8 @@ class HRCEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (7,):
             raise ValueError(f"action must have shape (7,) = (dx, dy, dz, dRx, dRy, dRz, gripper), got {a.shape}")
-        finite, a = _clipped_action(a)  # = np.isfinite(a).all(), np.clip(a, -1, 1) in one compiled call
+        finite = _clipped_action(a, self._action)  # = np.isfinite(a).all(), np.clip(a, -1, 1) in one compiled call
+        a = self._action  # (only this step reads it)
         if not finite:
             raise ValueError(f"action must be finite, got {np.asarray(action, dtype=np.float64).tolist()}")
         if self.cfg.physics or self.robot.kinematics is None or not self.fused_step:
@@ -295,53 +308,69 @@ class HRCEnv(gym.Env):
             moving = _moved(self.q, q_before, STANDSTILL_RAD)
             self._advance_world()
             self._measure()
-        else:
-            # the worker, the board and the task do not depend on this step's arm motion (the task sees
-            # the gripper command and the TCP reached before it): advance them first, then command, IK,
-            # kinematics and every gap run in one compiled call (_command + _measure, the same numbers)
-            self.closed = bool(a[6] > 0.0)
-            self._advance_world()
-            moving = self._command_and_measure(a)
-        self.metrics.update(self.tcp, self.status, self.d_rh, self.d_ro, self.dt, moving=moving)
-        reward = self._reward()
-        terminated = self.status.success or self.metrics.collision
-        truncated = not terminated and self.metrics.steps >= self.max_steps
-        self.metrics.overtime = bool(truncated)
-        return self._obs(), reward, bool(terminated), bool(truncated), self._info(reward)
+            self.metrics.update(self.tcp, self.status, self.d_rh, self.d_ro, self.dt, moving=moving)
+            reward = self._reward()
+            terminated = self.status.success or self.metrics.collision
+            truncated = not terminated and self.metrics.steps >= self.max_steps
+            self.metrics.overtime = bool(truncated)
+            return self._obs(), reward, bool(terminated), bool(truncated), self._info(reward)
+        # the worker, the board and the task do not depend on this step's arm motion (the task sees the
+        # gripper command and the TCP reached before it): advance them first, then command, IK, kinematics,
+        # every gap, the metrics, the reward and the observation run in one compiled call (the numbers of
+        # the separate steps above)
+        self.closed = bool(a[6] > 0.0)
+        self._advance_world()
+        obs, reward, terminated, truncated = self._command_and_measure(a)
+        return obs, reward, terminated, truncated, self._info(reward)
 
     # -- internals --------------------------------------------------------
     def _advance_world(self) -> None:
         """Board, worker and task one control step on (the task from the TCP the arm reached before it)."""
         self.board_dy = self.board.step(self.dt)
         if self.human is not None:
-            self._prev_skeleton, self._prev_caps = self.skeleton, self._caps
+            self._prev_skeleton, self._prev_sep = self.skeleton, self._last_sep
             self.skeleton = self.human.step(self.dt)
         self.status = self.task.update(self.tcp, self.closed, self.board_dy)
         self.t_s += self.dt
 
-    def _command_and_measure(self, a: np.ndarray) -> bool:
-        """:meth:`_command` then :meth:`_measure` in one compiled call (the gripper command ``a[6]`` already
-        taken); returns whether the arm moved."""
-        cfg, robot, obst, st, sk = self.cfg, self.robot, self.obstacles, self.status, self.skeleton
+    def _command_and_measure(self, a: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
+        """:meth:`_command`, :meth:`_measure`, the metrics, :meth:`_reward` and :meth:`_obs` in one compiled call
+        (the gripper command ``a[6]`` already taken); returns ``(observation, reward, terminated, truncated)``."""
+        cfg, rc, robot, obst, st, sk = self.cfg, self.cfg.reward, self.robot, self.obstacles, self.status, self.skeleton
         sigma = cfg.noise_sigma_m
         noise = self.np_random.normal(0.0, sigma, 2) if sigma > 0 else None  # drawn after the worker's step
         plane_z = obst.plane_z
         prev = self._packed
         if self._kconst is None or self._kconst_of is not obst:  # what stays the same from step to step
-            self._kconst_of, self._kconst = obst, (
+            self._kconst_of, self._kconst = obst, _pack_constants(
                 self._lo, self._hi, robot.v_max, self.dt, robot.q_lower, robot.q_upper, *robot.kinematics,
-                robot.capsule_radii, obst.segments, obst.radii, robot.plane_capsules,
-                0.0 if plane_z is None else float(plane_z))
-        out, moving, d_plane, d_gt, d_gp = _step_kernel(
-            self.q, self.R_cmd, a, _NO_RESULT if prev is None else prev.out, float(cfg.beta_pos_m),
+                robot.capsule_radii, obst.segments, obst.radii, robot.plane_capsules, plane_z)
+            self._plane = plane_z is not None and len(robot.plane_capsules) > 0
+        events = st.events
+        prev_t, prev_p = self._prev
+        out, obs = np.empty(self._lay[_SIZE]), np.empty(VECTOR_SIZE, dtype=np.float32)
+        _step_kernel(
+            out, obs, self.q, self.R_cmd, a, _NO_RESULT if prev is None else prev.out, float(cfg.beta_pos_m),
             float(cfg.beta_rot_rad), self._cos_tilt(cfg.max_tilt_rad), _NO_SKELETON if sk is None else sk,
-            sk is not None, st.target, st.place, *self._kconst)
-        packed = self._packed = _Packed(out, self._lay, len(obst.radii), sk is not None,
-                                        plane_z is not None and len(robot.plane_capsules) > 0, d_plane)
-        self.q, self.p_cmd, self.R_cmd = packed.q, packed.p_cmd, packed.R_cmd
+            sk is not None, st.target, st.place, self.metrics.values, st.stage, bool(events),
+            _stage_bonus(rc, events), prev_t, prev_p,
+            _NO_NOISE if noise is None else noise, noise is not None, float(cfg.obs_distance_cap_m),
+            float(rc.lambda_approach), float(rc.lambda_place), float(rc.lambda_obstacle), float(rc.lambda_human),
+            float(rc.d_safety_m), float(rc.collide), self.max_steps, self.closed, self._obs_lo, self._obs_hi,
+            *self._kconst)
+        lay = self._lay
+        (_, d_gt, d_gp, self.d_rh, self.d_ro, ro_noisy, rh_noisy, self.d_ro_meas, self.d_rh_meas, r_a, r_o, r_p, r_s,
+         reward, terminated, truncated) = out[lay[_SC]:].tolist()
+        packed = self._packed = _Packed(out, lay, len(obst.radii), sk is not None, self._plane)
+        self.q, self.p_cmd, self.R_cmd, self.tcp = packed.q, packed.p_cmd, packed.R_cmd, packed.tcp
         self._fk = None  # the kinematics at the new q live in the packed result
-        self._measured(packed, noise, (d_gt, d_gp))
-        return moving
+        self._dist = self._prev = (d_gt, d_gp)
+        self._terms = (r_a, r_o, r_p, r_s)
+        self._last_sep = packed  # this step's worker capsules (the next step's previous ones), read when needed
+        self._observed = (packed, st, self.closed, None if noise is None else (ro_noisy, rh_noisy), self.q,
+                          self.t_s, self._prev_skeleton, sk, self._prev_sep)
+        self._state = None
+        return obs, reward, terminated != 0.0, truncated != 0.0
 
     def _command(self, a: np.ndarray) -> None:
         cfg = self.cfg
@@ -420,9 +449,9 @@ class HRCEnv(gym.Env):
         cap = self.cfg.obs_distance_cap_m
         self.d_ro_meas, self.d_rh_meas = min(measured[0], cap), min(measured[1], cap)
         self._dist = dist
-        self._caps = sep.human_segments  # this skeleton's capsules: the next step's previous ones
+        self._last_sep = sep  # this skeleton's capsules (.human_segments): the next step's previous ones
         self._observed = (sep, self.status, self.closed, None if noise is None else measured, self.q, self.t_s,
-                          self._prev_skeleton, self.skeleton, self._prev_caps)
+                          self._prev_skeleton, self.skeleton, self._prev_sep)
         self._state = None
 
     @property
@@ -438,14 +467,14 @@ class HRCEnv(gym.Env):
         self._state = value
 
     def _observe(self) -> HRCState:
-        sep, st, closed, measured, q, t_s, prev_skeleton, skeleton, prev_caps = self._observed
+        sep, st, closed, measured, q, t_s, prev_skeleton, skeleton, prev_sep = self._observed
         if type(sep) is _Packed:
             sep = sep.separations()
         if prev_skeleton is None or skeleton is None or self.dt <= 0:
             speed = capsule_v = None
         else:  # = joint_speeds(...).max() and capsule_speeds(...), from the capsules already at hand
             speed = fastest_joint_speed(prev_skeleton, skeleton, self.dt)
-            capsule_v = capsule_speeds_between(prev_caps, sep.human_segments, self.dt)
+            capsule_v = capsule_speeds_between(prev_sep.human_segments, sep.human_segments, self.dt)
         # the worker model yields a skeleton from reset on, every step: tracked for the whole episode so far
         tracked = None if skeleton is None else t_s
         return observe(sep, st.target, st.place, st.stage, closed, measured=measured,
@@ -461,19 +490,12 @@ class HRCEnv(gym.Env):
         d_gt, d_gp = self._progress_distances()
         prev_t, prev_p = self._prev
         self._prev = (d_gt, d_gp)
-        if st.events or st.stage == 3:  # the target jumped with the stage: no progress term this step
-            r_a = r_p = 0.0
-        elif st.stage <= 1:
-            r_a, r_p = rc.lambda_approach * (prev_t - d_gt), 0.0
-        else:
-            r_a, r_p = 0.0, rc.lambda_place * (prev_p - d_gp)
-        r_o = -rc.lambda_obstacle * max(0.0, 1.0 - self.d_ro_meas / rc.d_safety_m) \
-            - rc.lambda_human * max(0.0, 1.0 - self.d_rh_meas / rc.d_safety_m)
-        r_s = 0
-        for e in st.events:  # = sum(getattr(rc, e) for e in st.events), without the generator
-            r_s += getattr(rc, e)
-        r_s += rc.collide if self.metrics.collision else 0.0
-        self._terms = (r_a, r_o, r_p, r_s)
+        self._terms = terms = _reward_terms(
+            int(st.stage), bool(st.events), _stage_bonus(rc, st.events), float(prev_t), float(prev_p), float(d_gt),
+            float(d_gp), float(self.d_ro_meas), float(self.d_rh_meas), self.metrics.collision,
+            float(rc.lambda_approach), float(rc.lambda_place), float(rc.lambda_obstacle), float(rc.lambda_human),
+            float(rc.d_safety_m), float(rc.collide))
+        r_a, r_o, r_p, r_s = terms
         return float(r_a + r_o + r_p + r_s)
 
     def _obs(self) -> np.ndarray:
@@ -483,9 +505,11 @@ class HRCEnv(gym.Env):
         # = state.to_vector() clamped to the observation space, from the measurement in one compiled call
         sep, status, closed = self._observed[:3]
         d_gt, d_gp = self._dist
-        return _clamped_vector(sep.tcp, status.target, sep.hazard_point, status.place, self.d_ro_meas,
-                               self.d_rh_meas, d_gt, d_gp, float(status.stage), float(closed), 1.0,
-                               self._obs_lo, self._obs_hi)
+        v = np.empty(VECTOR_SIZE, dtype=np.float32)
+        _clamped_vector(v, sep.tcp, status.target, sep.hazard_point, status.place, float(self.d_ro_meas),
+                        float(self.d_rh_meas), d_gt, d_gp, float(status.stage), float(closed), 1.0, self._obs_lo,
+                        self._obs_hi)
+        return v
 
     def _info(self, reward: float) -> dict[str, Any]:
         info = self.metrics.as_info()
@@ -518,40 +542,58 @@ class HRCEnv(gym.Env):
         return {"task": self.task_name, "max_steps": self.max_steps, **asdict(self.cfg)}
 
 
+def _stage_bonus(rc: RewardConfig, events: list[str]) -> float:
+    """R(s) of the stages completed this step (= sum(getattr(rc, e) for e in events), without the generator)."""
+    bonus = 0.0
+    for e in events:
+        bonus += float(getattr(rc, e))
+    return bonus
+
+
 _NO_SKELETON = np.zeros((17, 3))  # stands in for the missing worker in the compiled step (its flag says so)
 _NO_RESULT = np.zeros(0)  # stands in for the last step's result before the first step
 
 
-_P, _R, _Q, _T, _ROT, _J, _SEG, _OTH, _GAP, _PA, _PB, _IA, _IB, _SIZE = range(14)  # entries of _layout()
+_NO_NOISE = np.zeros(2)  # stands in for the measurement noise when there is none (its flag says so)
+_P, _R, _Q, _T, _ROT, _J, _SEG, _OTH, _GAP, _PA, _PB, _IA, _IB, _SC, _SIZE = range(15)  # entries of _layout()
+(_S_PLANE, _S_GT, _S_GP, _S_RH, _S_RO, _S_RO_NOISY, _S_RH_NOISY, _S_RO_MEAS, _S_RH_MEAS, _S_RA, _S_RO_TERM, _S_RP,
+ _S_RS, _S_REWARD, _S_TERMINATED, _S_TRUNCATED, _N_SCALARS) = range(17)  # the scalars at the end of _layout()
 
 
 class _Packed:
     """One :func:`_step_kernel` result: views into its flat array, the :class:`Separations` made when asked.
 
-    Attributes ``q``, ``p_cmd``, ``R_cmd``, ``tcp``, ``d_rh``, ``d_ro``, ``hazard_point`` and
-    ``human_segments`` (the worker's capsules or None) are what every step needs; the rest stays packed.
+    Attributes ``q`` (a copy), ``p_cmd``, ``R_cmd`` and ``tcp`` are what every step needs; ``d_rh``, ``d_ro``,
+    ``hazard_point`` and ``human_segments`` (the worker's capsules or None) are read from the array when asked.
     """
 
-    __slots__ = ("R_cmd", "_sep", "d_obstacle", "d_plane", "d_rh", "d_ro", "has_human", "hazard_point",
-                 "human_segments", "lay", "n_obs", "out", "p_cmd", "plane", "q", "tcp")
+    __slots__ = ("R_cmd", "_sep", "has_human", "lay", "n_obs", "out", "p_cmd", "plane", "q", "tcp")
 
-    def __init__(self, out: np.ndarray, lay: tuple[int, ...], n_obs: int, has_human: bool, plane: bool,
-                 d_plane: float) -> None:
-        self.out, self.lay, self.n_obs, self.has_human, self.plane, self.d_plane = (out, lay, n_obs, has_human,
-                                                                                    plane, d_plane)
+    def __init__(self, out: np.ndarray, lay: tuple[int, ...], n_obs: int, has_human: bool, plane: bool) -> None:
+        self.out, self.lay, self.n_obs, self.has_human, self.plane = out, lay, n_obs, has_human, plane
         self.q, self.p_cmd = out[lay[_Q]:lay[_T]].copy(), out[lay[_P]:lay[_P] + 3]  # q a copy: env.q may change
         self.R_cmd, self.tcp = out[lay[_R]:lay[_R] + 9].reshape(3, 3), out[lay[_T]:lay[_T] + 3]
-        gap, pb = lay[_GAP], lay[_PB]
-        d_obst = self.d_obstacle = float(out[gap])
-        self.d_ro = min(d_obst, d_plane) if plane else d_obst
-        if has_human:
-            self.d_rh = float(out[gap + 1])
-            self.human_segments = out[lay[_OTH] + 6 * n_obs:gap].reshape(-1, 2, 3)
-            # P_o of eq 14, as Separations.hazard_point: on the worker when it is nearer than any obstacle
-            self.hazard_point = out[pb + 3:pb + 6] if self.d_rh <= d_obst else out[pb:pb + 3]
-        else:
-            self.d_rh, self.human_segments, self.hazard_point = math.inf, None, out[pb:pb + 3]
         self._sep: Separations | None = None
+
+    @property
+    def d_rh(self) -> float:
+        return float(self.out[self.lay[_SC] + _S_RH])
+
+    @property
+    def d_ro(self) -> float:
+        return float(self.out[self.lay[_SC] + _S_RO])
+
+    @property
+    def human_segments(self) -> np.ndarray | None:
+        out, lay = self.out, self.lay
+        return out[lay[_OTH] + 6 * self.n_obs:lay[_GAP]].reshape(-1, 2, 3) if self.has_human else None
+
+    @property
+    def hazard_point(self) -> np.ndarray:
+        """P_o of eq 14, as :attr:`Separations.hazard_point`: on the worker when it is nearer than any obstacle."""
+        out, pb = self.out, self.lay[_PB]
+        on_worker = self.has_human and out[self.lay[_GAP] + 1] <= out[self.lay[_GAP]]
+        return out[pb + 3:pb + 6] if on_worker else out[pb:pb + 3]
 
     def kinematics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(capsule segments (K, 2, 3), TCP (3,), TCP rotation (3, 3), TCP Jacobian (6, n))`` at :attr:`q`."""
@@ -568,8 +610,57 @@ class _Packed:
                                          out[lay[_OTH]:lay[_GAP]].reshape(-1, 2, 3), out[lay[_GAP]:lay[_PA]],
                                          out[lay[_PA]:lay[_PB]].reshape(2, 3), out[lay[_PB]:lay[_IA]].reshape(2, 3),
                                          out[lay[_IA]:lay[_IB]].astype(np.int64),
-                                         out[lay[_IB]:lay[_SIZE]].astype(np.int64), self.d_plane)
+                                         out[lay[_IB]:lay[_SC]].astype(np.int64), float(out[lay[_SC] + _S_PLANE]))
         return self._sep
+
+
+def _pack_constants(box_lo, box_hi, v_max, dt, q_lo, q_hi, rot_j, trans_j, axis, parent, cap_joint, cap_local,
+                    tcp_joint, tcp_p, tcp_R, on_path, rad, obs_seg, obs_rad, plane_idx, plane_z
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The step's constants as one float64 and one int64 array (:func:`_unpack_constants` reads them back):
+    workspace box (world metres), joint speed (rad/s) and position limits, the control period (s), the compiled
+    kinematic chain (``UR3.kinematics``), robot capsule radii, obstacle capsules and radii (metres), the arm's
+    capsules over the bench and the bench height (``None``: no bench)."""
+    n, k, m = len(v_max), len(rad), len(obs_rad)
+    floats = np.concatenate([np.ravel(x).astype(np.float64) for x in (
+        box_lo, box_hi, v_max, [dt], q_lo, q_hi, rot_j, trans_j, cap_local, tcp_p, tcp_R, rad, obs_seg, obs_rad,
+        [0.0 if plane_z is None else plane_z])])
+    ints = np.concatenate([np.ravel(x).astype(np.int64) for x in (
+        [n, k, m, len(plane_idx), plane_z is not None, tcp_joint], axis, parent, cap_joint, on_path, plane_idx)])
+    if len(floats) != 20 + 15 * n + 7 * k + 7 * m or len(ints) != 6 + 3 * n + k + len(plane_idx):
+        raise ValueError("the robot's kinematic constants do not have the shapes of a serial chain")
+    return floats, ints
+
+
+@njit(cache=True)
+def _unpack_constants(f, i):  # pragma: no cover - compiled
+    """The constants of :func:`_pack_constants` as views of its two arrays (``on_path`` as booleans)."""
+    n, k, m, p, has_plane, tcp_joint = i[0], i[1], i[2], i[3], i[4] != 0, i[5]
+    o = 0
+    box_lo, box_hi, v_max, dt = f[0:3], f[3:6], f[6:6 + n], f[6 + n]
+    o = 7 + n
+    q_lo, q_hi = f[o:o + n], f[o + n:o + 2 * n]
+    o += 2 * n
+    rot_j = f[o:o + 9 * n].reshape((n, 3, 3))
+    o += 9 * n
+    trans_j = f[o:o + 3 * n].reshape((n, 3))
+    o += 3 * n
+    cap_local = f[o:o + 6 * k].reshape((k, 2, 3))
+    o += 6 * k
+    tcp_p, tcp_R = f[o:o + 3], f[o + 3:o + 12].reshape((3, 3))
+    o += 12
+    rad = f[o:o + k]
+    o += k
+    obs_seg = f[o:o + 6 * m].reshape((m, 2, 3))
+    o += 6 * m
+    obs_rad, plane_z = f[o:o + m], f[o + m]
+    j = 6
+    axis, parent, cap_joint = i[j:j + n], i[j + n:j + 2 * n], i[j + 2 * n:j + 2 * n + k]
+    j += 2 * n + k
+    on_path = i[j:j + n] != 0
+    plane_idx = i[j + n:j + n + p]
+    return (box_lo, box_hi, v_max, dt, q_lo, q_hi, rot_j, trans_j, axis, parent, cap_joint, cap_local, tcp_joint, tcp_p,
+            tcp_R, on_path, rad, obs_seg, obs_rad, plane_idx, plane_z, has_plane)
 
 
 @njit(cache=True)
@@ -577,7 +668,7 @@ def _layout(n, k, m):  # pragma: no cover - compiled
     """Offsets in :func:`_step_kernel`'s flat result for ``n`` joints, ``k`` robot capsules, ``m`` other capsules:
     p_cmd (3), R_cmd (9), q (n), TCP (3), TCP rotation (9), Jacobian (6 n), robot capsules (6 k), other capsules
     (6 m: obstacles, then the worker's), gaps (2: obstacles, worker), robot points (6), other points (6),
-    robot capsule indices (2), other capsule indices (2); and the total length."""
+    robot capsule indices (2), other capsule indices (2), the step's scalars (``_S_*``); and the total length."""
     p_cmd, r_cmd, q = 0, 3, 12
     tcp = q + n
     rot = tcp + 3
@@ -589,25 +680,52 @@ def _layout(n, k, m):  # pragma: no cover - compiled
     pb = pa + 6
     ia = pb + 6
     ib = ia + 2
-    return p_cmd, r_cmd, q, tcp, rot, jac, seg, others, gap, pa, pb, ia, ib, ib + 2
+    sc = ib + 2
+    return p_cmd, r_cmd, q, tcp, rot, jac, seg, others, gap, pa, pb, ia, ib, sc, sc + _N_SCALARS
 
 
 @njit(cache=True)
-def _step_kernel(q, R_cmd, a, prev, beta_pos, beta_rot, cos_tilt, skeleton, has_human, target, place, box_lo, box_hi,
-                 v_max, dt, q_lo, q_hi, rot_j, trans_j, axis, parent, cap_joint, cap_local, tcp_joint, tcp_p, tcp_R,
-                 on_path, rad, obs_seg, obs_rad, plane_idx, plane_z):  # pragma: no cover - compiled
-    """:meth:`HRCEnv._command` and :meth:`HRCEnv._measure` (kinematics, gaps, d_gt, d_gp) in one call.
+def _reward_terms(stage, has_events, bonus, prev_t, prev_p, d_gt, d_gp, d_ro_meas, d_rh_meas, collision,
+                  lambda_approach, lambda_place, lambda_obstacle, lambda_human, d_safety, collide
+                  ):  # pragma: no cover - compiled
+    """``(R_a, R_o, R_p, R(s))`` of eqs 16-20 (see :class:`RewardConfig`): progress towards the target in
+    stages 0-1 and towards the placing point in stage 2 (none on the step the target jumps with the stage),
+    the proximity penalties on the measured gaps, ``bonus`` (the stages completed) and the collision's."""
+    if has_events or stage == 3:
+        r_a = r_p = 0.0
+    elif stage <= 1:
+        r_a, r_p = lambda_approach * (prev_t - d_gt), 0.0
+    else:
+        r_a, r_p = 0.0, lambda_place * (prev_p - d_gp)
+    r_o = -lambda_obstacle * max(0.0, 1.0 - d_ro_meas / d_safety) - lambda_human * max(0.0, 1.0 - d_rh_meas / d_safety)
+    r_s = bonus + (collide if collision else 0.0)
+    return r_a, r_o, r_p, r_s
+
+
+@njit(cache=True)
+def _step_kernel(out, obs, q, R_cmd, a, prev, beta_pos, beta_rot, cos_tilt, skeleton, has_human, target, place,
+                 metrics, stage, has_events, bonus, prev_t, prev_p, noise, has_noise, cap, lambda_approach,
+                 lambda_place, lambda_obstacle, lambda_human, d_safety, collide, max_steps, closed, obs_lo, obs_hi,
+                 consts, const_ints):  # pragma: no cover - compiled
+    """One env step after the world advanced: :meth:`HRCEnv._command` and :meth:`HRCEnv._measure` (kinematics,
+    gaps, d_gt, d_gp, the measured gaps), :meth:`EpisodeMetrics.update` (``metrics`` in place), the reward terms
+    and the episode's end, and :meth:`HRCEnv._obs`, in one call.
 
     ``prev`` is the last call's result (or empty), whose TCP, rotation and Jacobian are reused when its joints
     equal ``q`` (the measurement at the end of one step is the IK's linearisation point of the next).
-    Returns ``(result (see _layout), moved, d_plane, d_gt, d_gp)``: one array, as each array a compiled
-    function returns costs about as much to hand back as the arithmetic of a step.
+    ``consts``, ``const_ints``: the robot's, the workspace's and the obstacles' constants (:func:`_pack_constants`).
+    Writes ``out`` (see :func:`_layout`; its last entries the step's scalars, ``_S_*``) and ``obs`` (19 float32):
+    each array a compiled function returns costs about as much to hand back (~1 us) as the arithmetic of a
+    step, one handed in and filled a tenth of that (hence, too, the packed constants).
     """
+    (box_lo, box_hi, v_max, dt, q_lo, q_hi, rot_j, trans_j, axis, parent, cap_joint, cap_local, tcp_joint, tcp_p, tcp_R,
+     on_path, rad, obs_seg, obs_rad, plane_idx, plane_z, has_plane) = _unpack_constants(consts, const_ints)
     n, k = q.shape[0], rad.shape[0]
     if n != rot_j.shape[0] or R_cmd.shape[0] != 3 or R_cmd.shape[1] != 3:  # compiled code trusts its indices
         raise ValueError("the env's joint angles or commanded rotation have the wrong shape")
-    m = obs_seg.shape[0] + (8 if has_human else 0)
-    o_p, o_r, o_q, o_t, o_rot, o_j, o_seg, o_oth, o_gap, o_pa, o_pb, o_ia, o_ib, size = _layout(n, k, m)
+    n_obs = obs_seg.shape[0]
+    m = n_obs + (8 if has_human else 0)
+    o_p, o_r, o_q, o_t, o_rot, o_j, o_seg, o_oth, o_gap, o_pa, o_pb, o_ia, o_ib, o_sc, size = _layout(n, k, m)
     fk_valid = prev.shape[0] == size
     for i in range(n):
         if fk_valid and prev[o_q + i] != q[i]:
@@ -626,7 +744,8 @@ def _step_kernel(q, R_cmd, a, prev, beta_pos, beta_rot, cos_tilt, skeleton, has_
                                                        tcp_joint, tcp_p, tcp_R, on_path)
     others, gap, pa, pb, ia, ib, d_plane = _robot_gaps(seg, rad, obs_seg, obs_rad, skeleton, has_human, plane_idx,
                                                        plane_z)
-    out = np.empty(size)
+    if out.shape[0] != size or obs.shape[0] != 19:
+        raise ValueError("the step's result arrays have the wrong size")
     out[o_p:o_p + 3] = p_cmd
     out[o_r:o_r + 9] = R_new.ravel()
     out[o_q:o_q + n] = q_new
@@ -640,19 +759,43 @@ def _step_kernel(q, R_cmd, a, prev, beta_pos, beta_rot, cos_tilt, skeleton, has_
     out[o_pb:o_pb + 6] = pb.ravel()
     out[o_ia:o_ia + 2] = ia
     out[o_ib:o_ib + 2] = ib
-    return out, moving, d_plane, _dist(tcp_new, target), _dist(tcp_new, place)
+    # the separations as Separations gives them: d_ro the nearer of the obstacles and the bench (when the arm
+    # has capsules over it), the hazard point on the worker when it is nearer than any obstacle
+    d_obst = gap[0]
+    d_ro = min(d_obst, d_plane) if has_plane and plane_idx.shape[0] > 0 else d_obst
+    d_rh = gap[1] if has_human else np.inf
+    hazard = pb[1] if has_human and d_rh <= d_obst else pb[0]
+    ro_noisy, rh_noisy = (d_ro + noise[0], d_rh + noise[1]) if has_noise else (d_ro, d_rh)
+    d_ro_meas, d_rh_meas = min(ro_noisy, cap), min(rh_noisy, cap)
+    d_gt, d_gp = _dist(tcp_new, target), _dist(tcp_new, place)
+    _metrics_update(metrics, tcp_new, target, stage, stage == 3, d_rh, d_ro, dt, moving)
+    collision = metrics[_M_COLLISION] != 0.0
+    r_a, r_o, r_p, r_s = _reward_terms(stage, has_events, bonus, prev_t, prev_p, d_gt, d_gp, d_ro_meas, d_rh_meas,
+                                       collision, lambda_approach, lambda_place, lambda_obstacle, lambda_human,
+                                       d_safety, collide)
+    terminated = stage == 3 or collision
+    truncated = not terminated and metrics[_M_STEPS] >= max_steps
+    metrics[_M_OVERTIME] = 1.0 if truncated else 0.0
+    sc = out[o_sc:]
+    sc[_S_PLANE], sc[_S_GT], sc[_S_GP], sc[_S_RH], sc[_S_RO] = d_plane, d_gt, d_gp, d_rh, d_ro
+    sc[_S_RO_NOISY], sc[_S_RH_NOISY], sc[_S_RO_MEAS], sc[_S_RH_MEAS] = ro_noisy, rh_noisy, d_ro_meas, d_rh_meas
+    sc[_S_RA], sc[_S_RO_TERM], sc[_S_RP], sc[_S_RS] = r_a, r_o, r_p, r_s
+    sc[_S_REWARD] = r_a + r_o + r_p + r_s
+    sc[_S_TERMINATED], sc[_S_TRUNCATED] = terminated, truncated
+    _clamped_vector(obs, tcp_new, target, hazard, place, d_ro_meas, d_rh_meas, d_gt, d_gp, float(stage),
+                    1.0 if closed else 0.0, 1.0, obs_lo, obs_hi)
 
 
 @njit(cache=True)
-def _clipped_action(a):  # pragma: no cover - compiled
-    """(all entries finite, ``np.clip(a, -1, 1)``)."""
-    out = np.empty_like(a)
+def _clipped_action(a, out):  # pragma: no cover - compiled
+    """Whether all entries of ``a`` are finite; ``np.clip(a, -1, 1)`` into ``out`` (a returned array would cost
+    a compiled call more than its arithmetic: see :func:`_step_kernel`)."""
     finite = True
     for i in range(a.shape[0]):
         if not np.isfinite(a[i]):
             finite = False
         out[i] = min(max(a[i], -1.0), 1.0)
-    return finite, out
+    return finite
 
 
 @njit(cache=True)
@@ -665,10 +808,9 @@ def _moved(q, q_before, tol):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _clamped_vector(p_g, p_t, p_o, p_p, d_ro, d_rh, d_gt, d_gp, stage, closed, fresh, lo, hi
+def _clamped_vector(v, p_g, p_t, p_o, p_p, d_ro, d_rh, d_gt, d_gp, stage, closed, fresh, lo, hi
                     ):  # pragma: no cover - compiled
-    """:meth:`HRCState.to_vector` (float32) clamped to [lo, hi] (NaN passes through, as np.maximum's)."""
-    v = np.empty(19, dtype=np.float32)
+    """:meth:`HRCState.to_vector` clamped to [lo, hi] (NaN passes through, as np.maximum's) into ``v`` (19 float32)."""
     for i in range(3):
         v[i], v[3 + i], v[6 + i], v[9 + i] = p_g[i], p_t[i], p_o[i], p_p[i]
     v[12], v[13], v[14], v[15] = d_ro, d_rh, d_gt, d_gp
@@ -678,4 +820,3 @@ def _clamped_vector(p_g, p_t, p_o, p_p, d_ro, d_rh, d_gt, d_gp, stage, closed, f
             v[i] = lo[i]
         if v[i] > hi[i]:
             v[i] = hi[i]
-    return v

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
@@ -296,7 +296,29 @@ def _point_segment(p, a, b):  # pragma: no cover - compiled
     return _dist(p, a + t * ab)
 
 
-@dataclass
+# Entries of an :class:`EpisodeMetrics` array: the public fields in ``info`` order, then the running sums.
+(_M_SUCCESS, _M_COLLISION, _M_COLLISION_HUMAN, _M_COLLISION_OBSTACLE, _M_CONTACT_STOPPED, _M_OVERTIME, _M_STEPS,
+ _M_COMPLETION_S, _M_DEVIATION, _M_MIN_SEPARATION, _M_MIN_RH, _M_MIN_RO, _M_DEV_SUM, _M_STAGE, _M_STAGE_START,
+ ) = range(15)
+METRICS_SIZE = _M_STAGE_START + 3
+_METRICS_START = np.array([0, 0, 0, 0, 0, 0, 0, 0.0, 0.0, np.inf, np.inf, np.inf, 0.0, -1, 0.0, 0.0, 0.0])
+
+
+class _Entry:
+    """One :class:`EpisodeMetrics` field, an entry of its array read as ``kind`` (bool, int or float)."""
+
+    __slots__ = ("i", "kind")
+
+    def __init__(self, i: int, kind: type) -> None:
+        self.i, self.kind = i, kind
+
+    def __get__(self, obj, owner=None):
+        return self if obj is None else self.kind(obj.values[self.i])
+
+    def __set__(self, obj, value) -> None:
+        obj.values[self.i] = value
+
+
 class EpisodeMetrics:
     """Per-episode metrics (what ``info`` carries and evaluation aggregates).
 
@@ -316,51 +338,83 @@ class EpisodeMetrics:
             (per stage, the straight line from the TCP where the stage began to the stage's target).
         min_separation_m: smallest true gap to the human or any obstacle, metres.
         min_d_rh, min_d_ro: smallest true robot-human / robot-obstacle gaps, metres.
+
+    The fields live in one float64 array, :attr:`values` (the env's compiled step updates it in place with
+    :func:`_metrics_update`, the function :meth:`update` calls).
     """
 
-    success: bool = False
-    collision: bool = False
-    collision_human: bool = False
-    collision_obstacle: bool = False
-    contact_while_stopped: bool = False
-    overtime: bool = False
-    steps: int = 0
-    completion_time_s: float = 0.0
-    trajectory_deviation_m: float = 0.0
-    min_separation_m: float = float("inf")
-    min_d_rh: float = float("inf")
-    min_d_ro: float = float("inf")
-    _dev_sum: float = 0.0
-    _stage: int = -1
-    _stage_start: np.ndarray | None = None
+    __slots__ = ("values",)
+    success = _Entry(_M_SUCCESS, bool)
+    collision = _Entry(_M_COLLISION, bool)
+    collision_human = _Entry(_M_COLLISION_HUMAN, bool)
+    collision_obstacle = _Entry(_M_COLLISION_OBSTACLE, bool)
+    contact_while_stopped = _Entry(_M_CONTACT_STOPPED, bool)
+    overtime = _Entry(_M_OVERTIME, bool)
+    steps = _Entry(_M_STEPS, int)
+    completion_time_s = _Entry(_M_COMPLETION_S, float)
+    trajectory_deviation_m = _Entry(_M_DEVIATION, float)
+    min_separation_m = _Entry(_M_MIN_SEPARATION, float)
+    min_d_rh = _Entry(_M_MIN_RH, float)
+    min_d_ro = _Entry(_M_MIN_RO, float)
+    _dev_sum = _Entry(_M_DEV_SUM, float)
+
+    def __init__(self) -> None:
+        self.values = _METRICS_START.copy()
 
     def update(self, tcp: np.ndarray, status: TaskStatus, d_rh: float, d_ro: float, dt: float,
                moving: bool = True) -> None:
         """Account for one control step (true distances in metres; ``moving``: the robot moved this step)."""
-        self.steps += 1
-        if status.stage != self._stage or self._stage_start is None:
-            self._stage, self._stage_start = status.stage, tcp.copy()
-        self._dev_sum += point_segment_distance(tcp, self._stage_start, status.target)
-        self.trajectory_deviation_m = self._dev_sum / self.steps
-        self.min_d_rh, self.min_d_ro = min(self.min_d_rh, d_rh), min(self.min_d_ro, d_ro)
-        self.min_separation_m = min(self.min_d_rh, self.min_d_ro)
-        if moving:
-            self.collision_human = self.collision_human or d_rh <= 0.0
-            self.collision_obstacle = self.collision_obstacle or d_ro <= 0.0
-        else:
-            self.contact_while_stopped = self.contact_while_stopped or d_rh <= 0.0
-        self.collision = self.collision_human or self.collision_obstacle
-        if not self.success:
-            self.completion_time_s = self.steps * dt
-        self.success = self.success or status.success
+        _metrics_update(self.values, np.asarray(tcp, dtype=np.float64), np.asarray(status.target, dtype=np.float64),
+                        int(status.stage), bool(status.success), float(d_rh), float(d_ro), float(dt), bool(moving))
 
     def as_info(self) -> dict[str, float | bool | int]:
         """The public fields, for ``info``."""
-        d = self.__dict__
-        if len(d) == len(_METRIC_FIELDS):  # the dataclass's own attributes: its public fields, in order
-            return {k: d[k] for k in _PUBLIC_METRICS}
-        return {k: v for k, v in d.items() if not k.startswith("_")}
+        return metrics_info(self.values.tolist())
+
+    def __repr__(self) -> str:
+        return f"EpisodeMetrics({', '.join(f'{k}={v!r}' for k, v in self.as_info().items())})"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, EpisodeMetrics) and self.as_info() == other.as_info()
+
+    __hash__ = None  # mutable, as the dataclass it replaces
 
 
-_METRIC_FIELDS = tuple(f.name for f in fields(EpisodeMetrics))
-_PUBLIC_METRICS = tuple(k for k in _METRIC_FIELDS if not k.startswith("_"))
+def metrics_info(v: list[float]) -> dict[str, float | bool | int]:
+    """The public fields of an :class:`EpisodeMetrics` array read out as a list (``values.tolist()``)."""
+    return {"success": v[0] != 0.0, "collision": v[1] != 0.0, "collision_human": v[2] != 0.0,
+            "collision_obstacle": v[3] != 0.0, "contact_while_stopped": v[4] != 0.0, "overtime": v[5] != 0.0,
+            "steps": int(v[6]), "completion_time_s": v[7], "trajectory_deviation_m": v[8],
+            "min_separation_m": v[9], "min_d_rh": v[10], "min_d_ro": v[11]}
+
+
+@njit(cache=True)
+def _metrics_update(m, tcp, target, stage, success, d_rh, d_ro, dt, moving):  # pragma: no cover - compiled
+    """One control step of the metrics array ``m`` (see :class:`EpisodeMetrics`), in place.
+
+    The operations of the dataclass it replaced, in its order (its numbers bit for bit): the per-stage
+    reference path starts at the TCP where the stage began; a gap <= 0 is a collision while the robot
+    moves, a contact while it stands still.
+    """
+    m[_M_STEPS] += 1.0
+    start = m[_M_STAGE_START:_M_STAGE_START + 3]
+    if stage != m[_M_STAGE]:
+        m[_M_STAGE] = stage
+        start[:] = tcp
+    m[_M_DEV_SUM] += _point_segment(tcp, start, target)
+    m[_M_DEVIATION] = m[_M_DEV_SUM] / m[_M_STEPS]
+    m[_M_MIN_RH] = min(m[_M_MIN_RH], d_rh)
+    m[_M_MIN_RO] = min(m[_M_MIN_RO], d_ro)
+    m[_M_MIN_SEPARATION] = min(m[_M_MIN_RH], m[_M_MIN_RO])
+    if moving:
+        if d_rh <= 0.0:
+            m[_M_COLLISION_HUMAN] = 1.0
+        if d_ro <= 0.0:
+            m[_M_COLLISION_OBSTACLE] = 1.0
+    elif d_rh <= 0.0:
+        m[_M_CONTACT_STOPPED] = 1.0
+    m[_M_COLLISION] = 1.0 if m[_M_COLLISION_HUMAN] != 0.0 or m[_M_COLLISION_OBSTACLE] != 0.0 else 0.0
+    if m[_M_SUCCESS] == 0.0:
+        m[_M_COMPLETION_S] = m[_M_STEPS] * dt
+    if success:
+        m[_M_SUCCESS] = 1.0

@@ -105,7 +105,9 @@ class ClipHuman:
     def _at(self, t: float) -> np.ndarray:
         f = t * self.fps
         i = min(int(f), len(self._clip) - 2)
-        return _lerp_frames(self._clip, i, f - i)
+        out = np.empty(self._clip.shape[1:])  # filled: a compiled function's returned array costs ~1 us
+        _lerp_frames(self._clip, i, f - i, out)
+        return out
 
 
 @dataclass
@@ -204,8 +206,9 @@ class HMMHuman:
         # the straight-line move towards the target, computed up front in one compiled call (the generator
         # stays out of it: numba's unboxing of a numpy Generator costs ~20 us a call)
         # and the arms posed for the moved wrists in the same call (wasted only when a pause starts)
-        moving, moved, sk = _wrist_move_pose(self._target, self._wrists, self._speed * dt, self.base,
-                                             self._arm_joints, self._arm_lengths, self._pole_array)
+        moved, sk = np.empty_like(self._wrists), np.empty_like(self.base)  # filled: fresh arrays, kept as the pose
+        moving = _wrist_move_pose(self._target, self._wrists, self._speed * dt, self.base, self._arm_joints,
+                                  self._arm_lengths, self._pole_array, moved, sk)
         if moving:
             if cfg.stop_and_go and rng.random() < cfg.pause_rate_hz * dt:
                 self._pause = float(rng.uniform(*cfg.pause_s))
@@ -241,20 +244,24 @@ class HMMHuman:
 
 
 @njit(cache=True)
-def _lerp_frames(clip, i, w):  # pragma: no cover - compiled
-    """``(1 - w) * clip[i] + w * clip[i + 1]`` element by element (numpy's numbers, one call)."""
-    out = np.empty(clip.shape[1:])
+def _lerp_frames(clip, i, w, out):  # pragma: no cover - compiled
+    """``(1 - w) * clip[i] + w * clip[i + 1]`` element by element into ``out`` (numpy's numbers, one call)."""
     for j in range(clip.shape[1]):
         for k in range(clip.shape[2]):
             out[j, k] = (1 - w) * clip[i, j, k] + w * clip[i + 1, j, k]
-    return out
 
 
 @njit(cache=True)
-def _wrist_move_pose(target, wrists, max_step, base, joints, lengths, poles):  # pragma: no cover - compiled
-    """:func:`_wrist_move` and, when the wrists move, :func:`_pose_arms` at the moved wrists (else ``base``)."""
+def _wrist_move_pose(target, wrists, max_step, base, joints, lengths, poles, moved_out, pose_out
+                     ):  # pragma: no cover - compiled
+    """:func:`_wrist_move` into ``moved_out`` and, when the wrists move, :func:`_pose_arms` at the moved wrists
+    into ``pose_out`` (left as it is otherwise); returns whether they move. Filled, not returned: a compiled
+    function hands back each array for about 1 us, more than this arithmetic."""
     moving, moved = _wrist_move(target, wrists, max_step)
-    return moving, moved, _pose_arms(base, moved, joints, lengths, poles) if moving else base
+    moved_out[:] = moved
+    if moving:
+        pose_out[:] = _pose_arms(base, moved, joints, lengths, poles)
+    return moving
 
 
 @njit(cache=True)
