@@ -353,7 +353,7 @@ class HRCEnv(gym.Env):
             out, obs, self.q, self.R_cmd, a, _NO_RESULT if prev is None else prev.out, float(cfg.beta_pos_m),
             float(cfg.beta_rot_rad), self._cos_tilt(cfg.max_tilt_rad), _NO_SKELETON if sk is None else sk,
             sk is not None, st.target, st.place, self.metrics.values, st.stage, bool(events),
-            _stage_bonus(rc, events), prev_t, prev_p,
+            _stage_bonus(rc, events) if events else 0.0, prev_t, prev_p,
             _NO_NOISE if noise is None else noise, noise is not None, float(cfg.obs_distance_cap_m),
             float(rc.lambda_approach), float(rc.lambda_place), float(rc.lambda_obstacle), float(rc.lambda_human),
             float(rc.d_safety_m), float(rc.collide), self.max_steps, self.closed, self._obs_lo, self._obs_hi,

@@ -141,11 +141,12 @@ class ButtonPress(Task):
 
     def update(self, tcp: np.ndarray, closed: bool, board_dy: float) -> TaskStatus:
         events: list[str] = []
-        self.cap[1] += board_dy
-        lateral = math.hypot(tcp[0] - self.cap[0], tcp[1] - self.cap[1])
-        over = lateral < self.cap_radius_m
-        self.depression = min(max(float(self.cap[2] - tcp[2]), 0.0), self.travel_m) if over else 0.0
-        if self.stage == 0 and dist(tcp, self.cap) < self.approach_tol_m:
+        cap = self.cap
+        cap[1] += board_dy
+        (cx, cy, cz), (tx, ty, tz) = cap.tolist(), tcp.tolist()  # Python floats: numpy scalars cost 10x here
+        over = math.hypot(tx - cx, ty - cy) < self.cap_radius_m
+        self.depression = min(max(cz - tz, 0.0), self.travel_m) if over else 0.0
+        if self.stage == 0 and dist(tcp, cap) < self.approach_tol_m:
             self._advance(1, events)
         if self.stage == 1 and self.depression > 0.3 * self.travel_m:
             self._advance(2, events)
@@ -154,7 +155,9 @@ class ButtonPress(Task):
         return self._status(events)
 
     def _status(self, events: list[str]) -> TaskStatus:
-        return TaskStatus(self.stage, self.cap.copy(), self.cap - [0.0, 0.0, self.travel_m], events)
+        pressed = self.cap.copy()
+        pressed[2] -= self.travel_m  # = cap - [0, 0, travel_m]
+        return TaskStatus(self.stage, self.cap.copy(), pressed, events)
 
 
 class DrawerOpen(Task):
@@ -178,7 +181,10 @@ class DrawerOpen(Task):
 
     @property
     def handle(self) -> np.ndarray:
-        return self.closed_handle + [-self.opening, 0.0, 0.0]
+        """Where the handle is now: the closed drawer's handle pulled ``opening`` along -x (world metres)."""
+        h = self.closed_handle.copy()
+        h[0] -= self.opening  # = closed_handle + [-opening, 0, 0]
+        return h
 
     def update(self, tcp: np.ndarray, closed: bool, board_dy: float) -> TaskStatus:
         events: list[str] = []
@@ -186,10 +192,11 @@ class DrawerOpen(Task):
         if self.grasped:
             # the drawer slides along -x only: follow the TCP's x, clamp to the travel
             self.opening = min(max(float(self.closed_handle[0] - tcp[0]), 0.0), self.open_m)
-            if not closed or dist(tcp, self.handle) > self.slip_m:
-                self.grasped = False
-                self.stage = 0
-        near = dist(tcp, self.handle) < self.approach_tol_m
+        handle = self.handle  # the opening changes no more in this update
+        if self.grasped and (not closed or dist(tcp, handle) > self.slip_m):
+            self.grasped = False
+            self.stage = 0
+        near = dist(tcp, handle) < self.approach_tol_m
         if self.stage == 0 and near:
             self._advance(1, events)
         if self.stage == 1 and near and closed:
@@ -199,10 +206,12 @@ class DrawerOpen(Task):
             self.stage = 0
         if self.grasped and self.opening >= self.open_m - 1e-6:
             self._advance(3, events)
-        return self._status(events)
+        return self._status(events, handle)
 
-    def _status(self, events: list[str]) -> TaskStatus:
-        return TaskStatus(self.stage, self.handle, self.closed_handle + [-self.open_m, 0.0, 0.0], events)
+    def _status(self, events: list[str], handle: np.ndarray | None = None) -> TaskStatus:
+        opened = self.closed_handle.copy()
+        opened[0] -= self.open_m  # = closed_handle + [-open_m, 0, 0]
+        return TaskStatus(self.stage, self.handle if handle is None else handle, opened, events)
 
 
 class PickPlace(Task):
