@@ -172,6 +172,7 @@ class HMMHuman:
         self._body_to_world_T = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
         self._target_std = np.sqrt(hmm.covars)
         self._jump_cdf_of: np.ndarray | None = None
+        self._arrived: tuple[np.ndarray, np.ndarray] | None = None  # the (target, wrists) the wrists reached
 
     # body frame -> world for wrist targets
     def _to_world(self, feat6: np.ndarray) -> np.ndarray:
@@ -179,7 +180,7 @@ class HMMHuman:
 
     def reset(self, rng: np.random.Generator) -> np.ndarray:
         self._rng = rng
-        self._posed = None
+        self._posed = self._arrived = None
         self._state = int(rng.choice(self.hmm.n_states, p=self.hmm.startprob / self.hmm.startprob.sum()))
         self._wrists = self._target_for(self._state)
         self._new_segment()
@@ -205,10 +206,18 @@ class HMMHuman:
             return self._pose()
         # the straight-line move towards the target, computed up front in one compiled call (the generator
         # stays out of it: numba's unboxing of a numpy Generator costs ~20 us a call)
-        # and the arms posed for the moved wrists in the same call (wasted only when a pause starts)
-        moved, sk = np.empty_like(self._wrists), np.empty_like(self.base)  # filled: fresh arrays, kept as the pose
-        moving = _wrist_move_pose(self._target, self._wrists, self._speed * dt, self.base, self._arm_joints,
-                                  self._arm_lengths, self._pole_array, moved, sk)
+        # and the arms posed for the moved wrists in the same call (wasted only when a pause starts);
+        # once the wrists have arrived, not again until the target or the wrists change (dwelling)
+        target, wrists = self._target, self._wrists
+        arrived = self._arrived
+        if arrived is not None and arrived[0] is target and arrived[1] is wrists:
+            moving = False  # still there: both are replaced, never changed in place (and held here, not reused)
+        else:
+            moved, sk = np.empty(wrists.shape), np.empty(self.base.shape)  # filled: fresh arrays, kept as the pose
+            moving = _wrist_move_pose(target, wrists, self._speed * dt, self.base, self._arm_joints,
+                                      self._arm_lengths, self._pole_array, moved, sk)
+            if not moving:  # the same target and wrists give the same answer until one of them changes
+                self._arrived = (target, wrists)
         if moving:
             if cfg.stop_and_go and rng.random() < cfg.pause_rate_hz * dt:
                 self._pause = float(rng.uniform(*cfg.pause_s))
