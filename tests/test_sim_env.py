@@ -107,6 +107,40 @@ def test_the_fused_step_is_the_step_of_its_parts(task):
     assert fused.state.human_capsules == pytest.approx(parts.state.human_capsules, abs=1e-9)
 
 
+@pytest.mark.parametrize("task", ["button_press", "drawer_open", "pick_place"])
+def test_every_output_of_the_fused_step_is_that_of_its_parts(task):
+    """Observation, reward, flags and every info entry (metrics, measured gaps, reward terms) of the one
+    compiled call against the separate calls, over random actions with measurement noise, short episodes
+    (truncations) and a worker the random arm runs into (collisions); and env.state where it is read."""
+    kinds = {"terminated": 0, "truncated": 0}
+    for human in ("hmm", "static"):
+        fused, parts = (HRCEnv(task, human=human, noise_sigma_m=0.01, max_steps=60) for _ in range(2))
+        parts.fused_step = False
+        rng = np.random.default_rng(3)
+        for episode in range(4):
+            outs = [env.reset(seed=episode) for env in (fused, parts)]
+            assert np.array_equal(outs[0][0], outs[1][0]) and outs[0][1] == outs[1][1]
+            for i in range(60):
+                a = rng.uniform(-1, 1, 7).astype(np.float32)
+                if episode % 2:  # towards the worker, down to the bench: contacts
+                    a[:3] = (1.0, 0.3 * a[1], -0.3)
+                (o_f, r_f, te_f, tu_f, i_f), (o_p, r_p, te_p, tu_p, i_p) = fused.step(a), parts.step(a)
+                assert o_f.dtype == o_p.dtype == np.float32 and np.allclose(o_f, o_p, atol=1e-6)
+                assert r_f == pytest.approx(r_p, abs=1e-9) and (te_f, tu_f) == (te_p, tu_p)
+                assert i_f.keys() == i_p.keys()
+                for k, v in i_p.items():
+                    assert type(i_f[k]) is type(v), k
+                    assert i_f[k] == (v if isinstance(v, (bool, int, str)) else pytest.approx(v, abs=1e-9)), k
+                if i % 5 == 0:  # the state built when read (fused: from the packed result)
+                    assert np.allclose(fused.state.to_vector(), parts.state.to_vector(), atol=1e-6)
+                    assert fused.state.d_rh_true == pytest.approx(parts.state.d_rh_true, abs=1e-9)
+                    assert fused.state.d_rh == pytest.approx(parts.state.d_rh, abs=1e-9)  # noise included
+                if te_f or tu_f:
+                    kinds["terminated" if te_f else "truncated"] += 1
+                    break
+    assert kinds["terminated"] and kinds["truncated"]  # both ends of an episode were compared
+
+
 def test_joint_angles_of_the_wrong_shape_are_refused_by_the_compiled_step():
     env = HRCEnv("pick_place")
     env.reset(seed=0)

@@ -115,6 +115,24 @@ def test_metrics_count_collisions_separation_and_completion():
     assert m.success and m.completion_time_s == pytest.approx(0.3) and m.steps == 3
 
 
+def test_metrics_read_as_their_types_and_compare_by_value():
+    m = EpisodeMetrics()
+    info = m.as_info()
+    assert list(info) == ["success", "collision", "collision_human", "collision_obstacle", "contact_while_stopped",
+                          "overtime", "steps", "completion_time_s", "trajectory_deviation_m", "min_separation_m",
+                          "min_d_rh", "min_d_ro"]
+    assert info["steps"] == 0 and info["min_separation_m"] == float("inf") and info["success"] is False
+    target = np.array([1.0, 0.0, 0.0])
+    m.update(np.zeros(3), TaskStatus(1, target, target), 0.0, 0.3, 0.1, moving=False)  # touched while standing
+    m.overtime = True
+    assert m.contact_while_stopped is True and m.collision is False and m.overtime is True
+    assert type(m.steps) is int and type(m.min_d_rh) is float and m.steps == 1
+    other = EpisodeMetrics()
+    assert other != m and other == EpisodeMetrics() and "contact_while_stopped=True" in repr(m)
+    with pytest.raises(AttributeError):
+        m.not_a_metric = 1  # a typo is an error, not a silent new field
+
+
 def test_compiled_distances_equal_the_numpy_expressions_bit_for_bit():
     import math
 

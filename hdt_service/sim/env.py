@@ -260,6 +260,7 @@ class HRCEnv(gym.Env):
         self._dist = (0.0, 0.0)
         self._last_sep = self._prev_sep = None
         self._tilt_cache: tuple[float, Any] = (math.nan, math.nan)
+        self._knobs: tuple[tuple, np.ndarray | None] = ((), None)
         self._fk: tuple[bytes, Any, Any, Any, Any] | None = None
         self._packed: _Packed | None = None
         self._kconst: tuple | None = None
@@ -342,22 +343,23 @@ class HRCEnv(gym.Env):
         plane_z = obst.plane_z
         prev = self._packed
         if self._kconst is None or self._kconst_of is not obst:  # what stays the same from step to step
-            self._kconst_of, self._kconst = obst, _pack_constants(
+            self._kconst_of, self._kconst = obst, (self._obs_lo, self._obs_hi, *_pack_constants(
                 self._lo, self._hi, robot.v_max, self.dt, robot.q_lower, robot.q_upper, *robot.kinematics,
-                robot.capsule_radii, obst.segments, obst.radii, robot.plane_capsules, plane_z)
+                robot.capsule_radii, obst.segments, obst.radii, robot.plane_capsules, plane_z))
             self._plane = plane_z is not None and len(robot.plane_capsules) > 0
         events = st.events
         prev_t, prev_p = self._prev
+        # the configuration's numbers as one array, rebuilt when one of them changed (configs are mutable)
+        knobs = (cfg.beta_pos_m, cfg.beta_rot_rad, cfg.max_tilt_rad, cfg.obs_distance_cap_m, rc.lambda_approach,
+                 rc.lambda_place, rc.lambda_obstacle, rc.lambda_human, rc.d_safety_m, rc.collide)
+        if knobs != self._knobs[0]:
+            self._knobs = (knobs, _knob_array(*knobs))
         out, obs = np.empty(self._lay[_SIZE]), np.empty(VECTOR_SIZE, dtype=np.float32)
         _step_kernel(
-            out, obs, self.q, self.R_cmd, a, _NO_RESULT if prev is None else prev.out, float(cfg.beta_pos_m),
-            float(cfg.beta_rot_rad), self._cos_tilt(cfg.max_tilt_rad), _NO_SKELETON if sk is None else sk,
-            sk is not None, st.target, st.place, self.metrics.values, st.stage, bool(events),
-            _stage_bonus(rc, events) if events else 0.0, prev_t, prev_p,
-            _NO_NOISE if noise is None else noise, noise is not None, float(cfg.obs_distance_cap_m),
-            float(rc.lambda_approach), float(rc.lambda_place), float(rc.lambda_obstacle), float(rc.lambda_human),
-            float(rc.d_safety_m), float(rc.collide), self.max_steps, self.closed, self._obs_lo, self._obs_hi,
-            *self._kconst)
+            out, obs, self.q, self.R_cmd, a, _NO_RESULT if prev is None else prev.out, self._knobs[1],
+            _NO_SKELETON if sk is None else sk, sk is not None, st.target, st.place, self.metrics.values, st.stage,
+            bool(events), _stage_bonus(rc, events) if events else 0.0, prev_t, prev_p,
+            _NO_NOISE if noise is None else noise, noise is not None, self.max_steps, self.closed, *self._kconst)
         lay = self._lay
         (_, d_gt, d_gp, self.d_rh, self.d_ro, ro_noisy, rh_noisy, self.d_ro_meas, self.d_rh_meas, r_a, r_o, r_p, r_s,
          reward, terminated, truncated) = out[lay[_SC]:].tolist()
@@ -614,6 +616,15 @@ class _Packed:
         return self._sep
 
 
+def _knob_array(beta_pos_m: float, beta_rot_rad: float, max_tilt_rad: float, obs_distance_cap_m: float,
+                lambda_approach: float, lambda_place: float, lambda_obstacle: float, lambda_human: float,
+                d_safety_m: float, collide: float) -> np.ndarray:
+    """The :class:`EnvConfig` / :class:`RewardConfig` numbers one step uses, as :func:`_step_kernel` reads them
+    (the tilt limit as its cosine, np.cos as the separate steps take it)."""
+    return np.array([beta_pos_m, beta_rot_rad, np.cos(max_tilt_rad), obs_distance_cap_m, lambda_approach,
+                     lambda_place, lambda_obstacle, lambda_human, d_safety_m, collide], dtype=np.float64)
+
+
 def _pack_constants(box_lo, box_hi, v_max, dt, q_lo, q_hi, rot_j, trans_j, axis, parent, cap_joint, cap_local,
                     tcp_joint, tcp_p, tcp_R, on_path, rad, obs_seg, obs_rad, plane_idx, plane_z
                     ) -> tuple[np.ndarray, np.ndarray]:
@@ -703,23 +714,25 @@ def _reward_terms(stage, has_events, bonus, prev_t, prev_p, d_gt, d_gp, d_ro_mea
 
 
 @njit(cache=True)
-def _step_kernel(out, obs, q, R_cmd, a, prev, beta_pos, beta_rot, cos_tilt, skeleton, has_human, target, place,
-                 metrics, stage, has_events, bonus, prev_t, prev_p, noise, has_noise, cap, lambda_approach,
-                 lambda_place, lambda_obstacle, lambda_human, d_safety, collide, max_steps, closed, obs_lo, obs_hi,
-                 consts, const_ints):  # pragma: no cover - compiled
+def _step_kernel(out, obs, q, R_cmd, a, prev, knobs, skeleton, has_human, target, place, metrics, stage, has_events,
+                 bonus, prev_t, prev_p, noise, has_noise, max_steps, closed, obs_lo, obs_hi, consts, const_ints
+                 ):  # pragma: no cover - compiled
     """One env step after the world advanced: :meth:`HRCEnv._command` and :meth:`HRCEnv._measure` (kinematics,
     gaps, d_gt, d_gp, the measured gaps), :meth:`EpisodeMetrics.update` (``metrics`` in place), the reward terms
     and the episode's end, and :meth:`HRCEnv._obs`, in one call.
 
     ``prev`` is the last call's result (or empty), whose TCP, rotation and Jacobian are reused when its joints
     equal ``q`` (the measurement at the end of one step is the IK's linearisation point of the next).
-    ``consts``, ``const_ints``: the robot's, the workspace's and the obstacles' constants (:func:`_pack_constants`).
+    ``knobs``: the configuration's numbers (:func:`_knob_array`); ``consts``, ``const_ints``: the robot's, the
+    workspace's and the obstacles' constants (:func:`_pack_constants`).
     Writes ``out`` (see :func:`_layout`; its last entries the step's scalars, ``_S_*``) and ``obs`` (19 float32):
     each array a compiled function returns costs about as much to hand back (~1 us) as the arithmetic of a
     step, one handed in and filled a tenth of that (hence, too, the packed constants).
     """
     (box_lo, box_hi, v_max, dt, q_lo, q_hi, rot_j, trans_j, axis, parent, cap_joint, cap_local, tcp_joint, tcp_p, tcp_R,
      on_path, rad, obs_seg, obs_rad, plane_idx, plane_z, has_plane) = _unpack_constants(consts, const_ints)
+    (beta_pos, beta_rot, cos_tilt, cap, lambda_approach, lambda_place, lambda_obstacle, lambda_human, d_safety,
+     collide) = knobs[0], knobs[1], knobs[2], knobs[3], knobs[4], knobs[5], knobs[6], knobs[7], knobs[8], knobs[9]
     n, k = q.shape[0], rad.shape[0]
     if n != rot_j.shape[0] or R_cmd.shape[0] != 3 or R_cmd.shape[1] != 3:  # compiled code trusts its indices
         raise ValueError("the env's joint angles or commanded rotation have the wrong shape")
