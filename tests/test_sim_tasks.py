@@ -127,6 +127,9 @@ def test_metrics_read_as_their_types_and_compare_by_value():
     m.overtime = True
     assert m.contact_while_stopped is True and m.collision is False and m.overtime is True
     assert type(m.steps) is int and type(m.min_d_rh) is float and m.steps == 1
+    m.update(np.ones(3), TaskStatus(3, target, target), 0.2, -0.1, 0.1)  # a collision, and done
+    for k, v in m.as_info().items():  # the info's literal and the fields read the same entries
+        assert getattr(m, k) == v and type(getattr(m, k)) is type(v), k
     other = EpisodeMetrics()
     assert other != m and other == EpisodeMetrics() and "contact_while_stopped=True" in repr(m)
     with pytest.raises(AttributeError):

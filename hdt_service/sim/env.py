@@ -22,12 +22,15 @@
 
 The step is kinematic (the UR3's Pinocchio model + capsule distances, no physics). The worker, the board
 and the task advance first (none of them depends on this step's arm motion); then the TCP command, the
-damped-least-squares IK, the forward kinematics with the TCP Jacobian and every capsule gap run in one
-compiled (numba) call whose result comes back as one flat array (:class:`_Packed`): handing back each
-small array costs a compiled function about as much as a step's arithmetic. The Jacobian and the
-rotation maps are compiled too and equal Pinocchio's to rounding (1e-12; ``tests/test_sim_robot.py``);
-:attr:`HRCEnv.fused_step` = False runs the same step as separate calls, and an episode agrees with it
-to rounding (``tests/test_sim_env.py``). :attr:`HRCEnv.state` is built from the measurement when it is
+damped-least-squares IK, the forward kinematics with the TCP Jacobian, every capsule gap, the episode
+metrics, the reward and the observation run in one compiled (numba) call that fills one flat array
+(:class:`_Packed`) and the observation: a compiled function hands back each array for about 1 us and takes
+each argument for about a tenth of that, as much as a step's arithmetic, so the constants travel packed in
+two arrays and the results in arrays handed in. The Jacobian and the rotation maps are compiled too and
+equal Pinocchio's to rounding (1e-12; ``tests/test_sim_robot.py``); :attr:`HRCEnv.fused_step` = False runs
+the same step as separate calls (:meth:`HRCEnv._command`, :meth:`HRCEnv._measure`,
+:meth:`EpisodeMetrics.update`, :meth:`HRCEnv._reward`, :meth:`HRCEnv._obs`), and every output agrees with
+it to rounding (``tests/test_sim_env.py``). :attr:`HRCEnv.state` is built from the measurement when it is
 first read: training reads only the observation, which comes from the same numbers. The rate is in
 ``docs/benchmarks/sim.md`` (issue 11 asks for 20,000 steps/s per core); MuJoCo is used for ``render()``
 and for the optional physics mode (``EnvConfig(physics=True)``).
