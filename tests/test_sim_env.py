@@ -141,6 +141,35 @@ def test_every_output_of_the_fused_step_is_that_of_its_parts(task):
     assert kinds["terminated"] and kinds["truncated"]  # both ends of an episode were compared
 
 
+def test_a_task_of_python_code_runs_in_the_env_as_the_compiled_one():
+    """A Task subclass with its own update (kind -1) is updated before the compiled step and its status handed
+    in: the same episode as the task whose state machine runs inside the step."""
+    from hdt_service.sim.tasks import _PICK, PickPlace, TaskStatus, _events_of, _task_points, _task_step
+
+    class PythonPick(PickPlace):
+        kind = -1
+
+        def update(self, tcp, closed, board_dy):
+            target, place = np.empty(3), np.empty(3)
+            mask = _task_step(_PICK, self.state, self.params, np.asarray(tcp, dtype=np.float64), bool(closed),
+                              float(board_dy), self._board_y(), target, place)
+            return TaskStatus(self.stage, target, place, _events_of(mask))
+
+        def _status(self, events):
+            target, place = np.empty(3), np.empty(3)
+            _task_points(_PICK, self.state, self.params, target, place)
+            return TaskStatus(self.stage, target, place, events)
+
+    compiled, python = HRCEnv("pick_place"), HRCEnv("pick_place")
+    python.task = PythonPick(approach_tol_m=python.cfg.approach_tol_m)
+    ctrl_c, ctrl_p = ScriptedController(compiled.cfg), ScriptedController(python.cfg)
+    steps = list(zip(_steps(compiled, ctrl_c, 4), _steps(python, ctrl_p, 4), strict=True))
+    assert steps[-1][0][2]["success"] and steps[-1][1][2]["stage_name"] == "done"
+    assert all(a == b for a, b in steps)  # rewards, flags and every info entry
+    with pytest.raises(NotImplementedError, match="override update"):
+        type("Bare", (PickPlace,), {"kind": -1})().update(np.zeros(3), False, 0.0)
+
+
 def test_joint_angles_of_the_wrong_shape_are_refused_by_the_compiled_step():
     env = HRCEnv("pick_place")
     env.reset(seed=0)

@@ -84,8 +84,11 @@ from hdt_service.sim.tasks import (
     TASKS,
     Board,
     EpisodeMetrics,
+    TaskStatus,
     _dist,
+    _events_of,
     _metrics_update,
+    _task_step,
 )
 
 STANDSTILL_RAD = 1e-6
@@ -323,18 +326,19 @@ class HRCEnv(gym.Env):
         # every gap, the metrics, the reward and the observation run in one compiled call (the numbers of
         # the separate steps above)
         self.closed = bool(a[6] > 0.0)
-        self._advance_world()
+        self._advance_world(task=self.task.kind < 0)  # a compiled task's state machine runs in the same call
         obs, reward, terminated, truncated = self._command_and_measure(a)
         return obs, reward, terminated, truncated, self._info(reward)
 
     # -- internals --------------------------------------------------------
-    def _advance_world(self) -> None:
-        """Board, worker and task one control step on (the task from the TCP the arm reached before it)."""
+    def _advance_world(self, task: bool = True) -> None:
+        """Board, worker and (``task``) task one control step on (the task from the TCP the arm reached before)."""
         self.board_dy = self.board.step(self.dt)
         if self.human is not None:
             self._prev_skeleton, self._prev_sep = self.skeleton, self._last_sep
             self.skeleton = self.human.step(self.dt)
-        self.status = self.task.update(self.tcp, self.closed, self.board_dy)
+        if task:
+            self.status = self.task.update(self.tcp, self.closed, self.board_dy)
         self.t_s += self.dt
 
     def _command_and_measure(self, a: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
@@ -350,22 +354,36 @@ class HRCEnv(gym.Env):
                 self._lo, self._hi, robot.v_max, self.dt, robot.q_lower, robot.q_upper, *robot.kinematics,
                 robot.capsule_radii, obst.segments, obst.radii, robot.plane_capsules, plane_z))
             self._plane = plane_z is not None and len(robot.plane_capsules) > 0
-        events = st.events
         prev_t, prev_p = self._prev
         # the configuration's numbers as one array, rebuilt when one of them changed (configs are mutable)
         knobs = (cfg.beta_pos_m, cfg.beta_rot_rad, cfg.max_tilt_rad, cfg.obs_distance_cap_m, rc.lambda_approach,
-                 rc.lambda_place, rc.lambda_obstacle, rc.lambda_human, rc.d_safety_m, rc.collide)
+                 rc.lambda_place, rc.lambda_obstacle, rc.lambda_human, rc.d_safety_m, rc.collide, rc.approach,
+                 rc.manipulate, rc.execute)
         if knobs != self._knobs[0]:
             self._knobs = (knobs, _knob_array(*knobs))
-        out, obs = np.empty(self._lay[_SIZE]), np.empty(VECTOR_SIZE, dtype=np.float32)
-        _step_kernel(
-            out, obs, self.q, self.R_cmd, a, _NO_RESULT if prev is None else prev.out, self._knobs[1],
-            _NO_SKELETON if sk is None else sk, sk is not None, st.target, st.place, self.metrics.values, st.stage,
-            bool(events), _stage_bonus(rc, events) if events else 0.0, prev_t, prev_p,
-            _NO_NOISE if noise is None else noise, noise is not None, self.max_steps, self.closed, *self._kconst)
-        lay = self._lay
+        task, lay = self.task, self._lay
+        out, obs = np.empty(lay[_SIZE]), np.empty(VECTOR_SIZE, dtype=np.float32)
+        if task.kind >= 0:  # its update in the call: the status comes out of it
+            _step_kernel(
+                out, obs, self.q, self.R_cmd, a, _NO_RESULT if prev is None else prev.out, self._knobs[1],
+                _NO_SKELETON if sk is None else sk, sk is not None, task.kind, task.state, task.params, self.tcp,
+                self.board_dy, self.board.y, _NO_POINT, _NO_POINT, 0, False, 0.0, self.metrics.values, prev_t,
+                prev_p, _NO_NOISE if noise is None else noise, noise is not None, self.max_steps, self.closed,
+                *self._kconst)
+        else:  # a task of Python code, updated before: its status goes in
+            events = st.events
+            _step_kernel(
+                out, obs, self.q, self.R_cmd, a, _NO_RESULT if prev is None else prev.out, self._knobs[1],
+                _NO_SKELETON if sk is None else sk, sk is not None, -1, _NO_TASK, _NO_TASK, self.tcp, 0.0, 0.0,
+                np.asarray(st.target, dtype=np.float64), np.asarray(st.place, dtype=np.float64), int(st.stage),
+                bool(events), _stage_bonus(rc, events) if events else 0.0, self.metrics.values, prev_t, prev_p,
+                _NO_NOISE if noise is None else noise, noise is not None, self.max_steps, self.closed,
+                *self._kconst)
         (_, d_gt, d_gp, self.d_rh, self.d_ro, ro_noisy, rh_noisy, self.d_ro_meas, self.d_rh_meas, r_a, r_o, r_p, r_s,
-         reward, terminated, truncated) = out[lay[_SC]:].tolist()
+         reward, terminated, truncated, stage, events) = out[lay[_SC]:].tolist()
+        if task.kind >= 0:
+            st = self.status = TaskStatus(int(stage), out[lay[_TG]:lay[_TG] + 3], out[lay[_PL]:lay[_PL] + 3],
+                                          _events_of(int(events)))
         packed = self._packed = _Packed(out, lay, len(obst.radii), sk is not None, self._plane)
         self.q, self.p_cmd, self.R_cmd, self.tcp = packed.q, packed.p_cmd, packed.R_cmd, packed.tcp
         self._fk = None  # the kinematics at the new q live in the packed result
@@ -560,9 +578,11 @@ _NO_RESULT = np.zeros(0)  # stands in for the last step's result before the firs
 
 
 _NO_NOISE = np.zeros(2)  # stands in for the measurement noise when there is none (its flag says so)
-_P, _R, _Q, _T, _ROT, _J, _SEG, _OTH, _GAP, _PA, _PB, _IA, _IB, _SC, _SIZE = range(15)  # entries of _layout()
+_NO_POINT = np.zeros(3)  # stands in for the status points of a task updated in the compiled step
+_NO_TASK = np.zeros(1)  # stands in for the state and constants of a task updated outside it
+_P, _R, _Q, _T, _ROT, _J, _SEG, _OTH, _GAP, _PA, _PB, _IA, _IB, _TG, _PL, _SC, _SIZE = range(17)  # of _layout()
 (_S_PLANE, _S_GT, _S_GP, _S_RH, _S_RO, _S_RO_NOISY, _S_RH_NOISY, _S_RO_MEAS, _S_RH_MEAS, _S_RA, _S_RO_TERM, _S_RP,
- _S_RS, _S_REWARD, _S_TERMINATED, _S_TRUNCATED, _N_SCALARS) = range(17)  # the scalars at the end of _layout()
+ _S_RS, _S_REWARD, _S_TERMINATED, _S_TRUNCATED, _S_STAGE, _S_EVENTS, _N_SCALARS) = range(19)  # at the end of _layout()
 
 
 class _Packed:
@@ -621,11 +641,12 @@ class _Packed:
 
 def _knob_array(beta_pos_m: float, beta_rot_rad: float, max_tilt_rad: float, obs_distance_cap_m: float,
                 lambda_approach: float, lambda_place: float, lambda_obstacle: float, lambda_human: float,
-                d_safety_m: float, collide: float) -> np.ndarray:
+                d_safety_m: float, collide: float, approach: float, manipulate: float, execute: float) -> np.ndarray:
     """The :class:`EnvConfig` / :class:`RewardConfig` numbers one step uses, as :func:`_step_kernel` reads them
     (the tilt limit as its cosine, np.cos as the separate steps take it)."""
     return np.array([beta_pos_m, beta_rot_rad, np.cos(max_tilt_rad), obs_distance_cap_m, lambda_approach,
-                     lambda_place, lambda_obstacle, lambda_human, d_safety_m, collide], dtype=np.float64)
+                     lambda_place, lambda_obstacle, lambda_human, d_safety_m, collide, approach, manipulate, execute],
+                    dtype=np.float64)
 
 
 def _pack_constants(box_lo, box_hi, v_max, dt, q_lo, q_hi, rot_j, trans_j, axis, parent, cap_joint, cap_local,
@@ -682,7 +703,8 @@ def _layout(n, k, m):  # pragma: no cover - compiled
     """Offsets in :func:`_step_kernel`'s flat result for ``n`` joints, ``k`` robot capsules, ``m`` other capsules:
     p_cmd (3), R_cmd (9), q (n), TCP (3), TCP rotation (9), Jacobian (6 n), robot capsules (6 k), other capsules
     (6 m: obstacles, then the worker's), gaps (2: obstacles, worker), robot points (6), other points (6),
-    robot capsule indices (2), other capsule indices (2), the step's scalars (``_S_*``); and the total length."""
+    robot capsule indices (2), other capsule indices (2), the task's target and place (3 + 3), the step's scalars
+    (``_S_*``); and the total length."""
     p_cmd, r_cmd, q = 0, 3, 12
     tcp = q + n
     rot = tcp + 3
@@ -694,8 +716,10 @@ def _layout(n, k, m):  # pragma: no cover - compiled
     pb = pa + 6
     ia = pb + 6
     ib = ia + 2
-    sc = ib + 2
-    return p_cmd, r_cmd, q, tcp, rot, jac, seg, others, gap, pa, pb, ia, ib, sc, sc + _N_SCALARS
+    tg = ib + 2
+    pl = tg + 3
+    sc = pl + 3
+    return p_cmd, r_cmd, q, tcp, rot, jac, seg, others, gap, pa, pb, ia, ib, tg, pl, sc, sc + _N_SCALARS
 
 
 @njit(cache=True)
@@ -717,12 +741,14 @@ def _reward_terms(stage, has_events, bonus, prev_t, prev_p, d_gt, d_gp, d_ro_mea
 
 
 @njit(cache=True)
-def _step_kernel(out, obs, q, R_cmd, a, prev, knobs, skeleton, has_human, target, place, metrics, stage, has_events,
-                 bonus, prev_t, prev_p, noise, has_noise, max_steps, closed, obs_lo, obs_hi, consts, const_ints
-                 ):  # pragma: no cover - compiled
-    """One env step after the world advanced: :meth:`HRCEnv._command` and :meth:`HRCEnv._measure` (kinematics,
-    gaps, d_gt, d_gp, the measured gaps), :meth:`EpisodeMetrics.update` (``metrics`` in place), the reward terms
-    and the episode's end, and :meth:`HRCEnv._obs`, in one call.
+def _step_kernel(out, obs, q, R_cmd, a, prev, knobs, skeleton, has_human, task_kind, task_state, task_params, tcp_seen,
+                 board_dy, board_y, target, place, stage, has_events, bonus, metrics, prev_t, prev_p, noise, has_noise,
+                 max_steps, closed, obs_lo, obs_hi, consts, const_ints):  # pragma: no cover - compiled
+    """One env step after the worker and the board advanced: the task's update (:func:`_task_step` on its state,
+    from the TCP it saw, ``tcp_seen``; ``task_kind`` -1: the task was updated outside, its ``target``, ``place``,
+    ``stage``, ``has_events`` and ``bonus`` given), :meth:`HRCEnv._command` and :meth:`HRCEnv._measure`
+    (kinematics, gaps, d_gt, d_gp, the measured gaps), :meth:`EpisodeMetrics.update` (``metrics`` in place),
+    the reward terms and the episode's end, and :meth:`HRCEnv._obs`, in one call.
 
     ``prev`` is the last call's result (or empty), whose TCP, rotation and Jacobian are reused when its joints
     equal ``q`` (the measurement at the end of one step is the IK's linearisation point of the next).
@@ -741,7 +767,22 @@ def _step_kernel(out, obs, q, R_cmd, a, prev, knobs, skeleton, has_human, target
         raise ValueError("the env's joint angles or commanded rotation have the wrong shape")
     n_obs = obs_seg.shape[0]
     m = n_obs + (8 if has_human else 0)
-    o_p, o_r, o_q, o_t, o_rot, o_j, o_seg, o_oth, o_gap, o_pa, o_pb, o_ia, o_ib, o_sc, size = _layout(n, k, m)
+    o_p, o_r, o_q, o_t, o_rot, o_j, o_seg, o_oth, o_gap, o_pa, o_pb, o_ia, o_ib, o_tg, o_pl, o_sc, size = _layout(
+        n, k, m)
+    if out.shape[0] != size or obs.shape[0] != 19:
+        raise ValueError("the step's result arrays have the wrong size")
+    target_now, place_now = out[o_tg:o_tg + 3], out[o_pl:o_pl + 3]
+    if task_kind >= 0:  # the task's state machine here; R(s) of the stages it completed, in their order
+        mask = _task_step(task_kind, task_state, task_params, tcp_seen, closed, board_dy, board_y, target_now,
+                          place_now)
+        stage, has_events, bonus = int(task_state[0]), mask != 0, 0.0
+        for i in range(3):
+            if mask >> i & 1:
+                bonus += knobs[10 + i]
+    else:
+        mask = 0
+        target_now[:] = target
+        place_now[:] = place
     fk_valid = prev.shape[0] == size
     for i in range(n):
         if fk_valid and prev[o_q + i] != q[i]:
@@ -760,8 +801,6 @@ def _step_kernel(out, obs, q, R_cmd, a, prev, knobs, skeleton, has_human, target
                                                        tcp_joint, tcp_p, tcp_R, on_path)
     others, gap, pa, pb, ia, ib, d_plane = _robot_gaps(seg, rad, obs_seg, obs_rad, skeleton, has_human, plane_idx,
                                                        plane_z)
-    if out.shape[0] != size or obs.shape[0] != 19:
-        raise ValueError("the step's result arrays have the wrong size")
     out[o_p:o_p + 3] = p_cmd
     out[o_r:o_r + 9] = R_new.ravel()
     out[o_q:o_q + n] = q_new
@@ -783,8 +822,8 @@ def _step_kernel(out, obs, q, R_cmd, a, prev, knobs, skeleton, has_human, target
     hazard = pb[1] if has_human and d_rh <= d_obst else pb[0]
     ro_noisy, rh_noisy = (d_ro + noise[0], d_rh + noise[1]) if has_noise else (d_ro, d_rh)
     d_ro_meas, d_rh_meas = min(ro_noisy, cap), min(rh_noisy, cap)
-    d_gt, d_gp = _dist(tcp_new, target), _dist(tcp_new, place)
-    _metrics_update(metrics, tcp_new, target, stage, stage == 3, d_rh, d_ro, dt, moving)
+    d_gt, d_gp = _dist(tcp_new, target_now), _dist(tcp_new, place_now)
+    _metrics_update(metrics, tcp_new, target_now, stage, stage == 3, d_rh, d_ro, dt, moving)
     collision = metrics[_M_COLLISION] != 0.0
     r_a, r_o, r_p, r_s = _reward_terms(stage, has_events, bonus, prev_t, prev_p, d_gt, d_gp, d_ro_meas, d_rh_meas,
                                        collision, lambda_approach, lambda_place, lambda_obstacle, lambda_human,
@@ -797,8 +836,8 @@ def _step_kernel(out, obs, q, R_cmd, a, prev, knobs, skeleton, has_human, target
     sc[_S_RO_NOISY], sc[_S_RH_NOISY], sc[_S_RO_MEAS], sc[_S_RH_MEAS] = ro_noisy, rh_noisy, d_ro_meas, d_rh_meas
     sc[_S_RA], sc[_S_RO_TERM], sc[_S_RP], sc[_S_RS] = r_a, r_o, r_p, r_s
     sc[_S_REWARD] = r_a + r_o + r_p + r_s
-    sc[_S_TERMINATED], sc[_S_TRUNCATED] = terminated, truncated
-    _clamped_vector(obs, tcp_new, target, hazard, place, d_ro_meas, d_rh_meas, d_gt, d_gp, float(stage),
+    sc[_S_TERMINATED], sc[_S_TRUNCATED], sc[_S_STAGE], sc[_S_EVENTS] = terminated, truncated, stage, mask
+    _clamped_vector(obs, tcp_new, target_now, hazard, place_now, d_ro_meas, d_rh_meas, d_gt, d_gp, float(stage),
                     1.0 if closed else 0.0, 1.0, obs_lo, obs_hi)
 
 

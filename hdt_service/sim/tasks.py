@@ -13,12 +13,16 @@ drawer handle, pick object, placing area), all mounted on the moving board
 Cell layout (metres, robot base at the origin, bench top z = 0): the board runs
 along y at x = ``BOARD_X``; the placing area and a static pillar (obstacle)
 are on the robot's right; the worker stands at the bench's far edge, pelvis at x = 0.55.
+
+Each task's state is one float64 array (:attr:`Task.state`) that one compiled function updates
+(:func:`_task_step`), and so are the episode metrics (:attr:`EpisodeMetrics.values`,
+:func:`_metrics_update`): the env's compiled step calls the same functions on the same arrays, so a
+step of the env runs no Python per task or metric (``docs/benchmarks/sim.md``).
 """
 
 from __future__ import annotations
 
 import math
-from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -90,19 +94,112 @@ class TaskStatus:
         return self.stage == 3
 
 
-class Task(ABC):
-    """Common interface: ``reset(rng, board)`` then ``update(tcp, closed, board_dy)`` per control step."""
+# A task's state, one float64 array (Task.state): the stage, whether each stage was completed before in the
+# episode (the bonuses are paid once), then the task's own entries (_T_OWN on); and its kinds in compiled code.
+_T_STAGE, _T_DONE, _T_OWN = 0, 1, 4
+TASK_STATE_SIZE = 12
+_BUTTON, _DRAWER, _PICK = 0, 1, 2
+_EVENT_LISTS = tuple(tuple(STAGES[i] for i in range(3) if mask >> i & 1) for mask in range(8))
+
+
+def _events_of(mask: int) -> list[str]:
+    """The event names of a bit mask (bit i: stage i completed this step), in the order they happened."""
+    return list(_EVENT_LISTS[mask]) if mask else []
+
+
+class _Entry:
+    """One :class:`EpisodeMetrics` field: an entry of its array (``values``), read as ``kind`` (bool, int or float).
+    The task state's entries below read ``state`` instead."""
+
+    __slots__ = ("i", "kind")
+
+    def __init__(self, i: int, kind: type) -> None:
+        self.i, self.kind = i, kind
+
+    def __get__(self, obj, owner=None):
+        return self if obj is None else self.kind(obj.values[self.i])
+
+    def __set__(self, obj, value) -> None:
+        obj.values[self.i] = value
+
+
+class _Entry3:
+    """A (3,) point of a task's :attr:`Task.state`, read as a view, assigned by value."""
+
+    __slots__ = ("i",)
+
+    def __init__(self, i: int) -> None:
+        self.i = i
+
+    def __get__(self, obj, owner=None):
+        return self if obj is None else obj.state[self.i:self.i + 3]
+
+    def __set__(self, obj, value) -> None:
+        obj.state[self.i:self.i + 3] = value
+
+
+class _StateFlag(_Entry):
+    """A boolean entry of a task's :attr:`Task.state`."""
+
+    def __get__(self, obj, owner=None):
+        return self if obj is None else bool(obj.state[self.i])
+
+    def __set__(self, obj, value) -> None:
+        obj.state[self.i] = 1.0 if value else 0.0
+
+
+class _StateValue(_Entry):
+    """A float entry of a task's :attr:`Task.state`."""
+
+    def __get__(self, obj, owner=None):
+        return self if obj is None else float(obj.state[self.i])
+
+    def __set__(self, obj, value) -> None:
+        obj.state[self.i] = value
+
+
+class Task:
+    """Common interface: ``reset(rng, board)`` then ``update(tcp, closed, board_dy)`` per control step.
+
+    The three tasks here keep their state in one array (:attr:`state`) and update it with compiled code
+    (:func:`_task_step`, which the env's compiled step calls too; :attr:`kind` says which). A task of Python
+    code alone (a subclass that overrides :meth:`update`, ``kind = -1``) works the same for the env.
+    """
 
     name = "task"
+    kind = -1
     approach_tol_m = 0.02
 
     def __init__(self, approach_tol_m: float = 0.02) -> None:
         self.approach_tol_m = approach_tol_m
-        self.stage = 0
-        self.reached: set[str] = set()
+        self.state = np.zeros(TASK_STATE_SIZE)
+        self.params = self._params()
+
+    @property
+    def stage(self) -> int:
+        return int(self.state[_T_STAGE])
+
+    @stage.setter
+    def stage(self, value: int) -> None:
+        self.state[_T_STAGE] = value
+
+    @property
+    def reached(self) -> set[str]:
+        """The stages completed so far in the episode (their bonuses paid)."""
+        return {STAGES[i] for i in range(3) if self.state[_T_DONE + i]}
+
+    @reached.setter
+    def reached(self, names: set[str]) -> None:
+        for i in range(3):
+            self.state[_T_DONE + i] = STAGES[i] in names
+
+    def _params(self) -> np.ndarray:
+        """The task's constants for :func:`_task_step` (read at construction and at each reset)."""
+        return np.array([self.approach_tol_m])
 
     def reset(self, rng: np.random.Generator, board: Board) -> TaskStatus:
         self.stage, self.reached = 0, set()
+        self.params = self._params()
         return self._status([])
 
     def _advance(self, stage: int, events: list[str]) -> None:
@@ -110,16 +207,29 @@ class Task(ABC):
         self.stage = stage
         name = STAGES[stage - 1]
         if name not in self.reached:  # bonuses are paid once per episode
-            self.reached.add(name)
+            self.reached |= {name}
             events.append(name)
 
-    @abstractmethod
     def update(self, tcp: np.ndarray, closed: bool, board_dy: float) -> TaskStatus:
         """Advance one control step: TCP position (world metres), gripper closed, board shift (metres)."""
+        if self.kind < 0:
+            raise NotImplementedError(f"{type(self).__name__} has no compiled state machine: override update")
+        target, place = np.empty(3), np.empty(3)
+        mask = _task_step(self.kind, self.state, self.params, np.asarray(tcp, dtype=np.float64), bool(closed),
+                          float(board_dy), self._board_y(), target, place)
+        return TaskStatus(self.stage, target, place, _events_of(mask))
 
-    @abstractmethod
+    def _board_y(self) -> float:
+        """The board's position along its track now (metres; where a dropped object lands)."""
+        return 0.0
+
     def _status(self, events: list[str]) -> TaskStatus:
         """The task's status now, with ``events`` completed this step."""
+        if self.kind < 0:
+            raise NotImplementedError(f"{type(self).__name__} has no compiled state machine: override _status")
+        target, place = np.empty(3), np.empty(3)
+        _task_points(self.kind, self.state, self.params, target, place)
+        return TaskStatus(self.stage, target, place, events)
 
 
 class ButtonPress(Task):
@@ -130,34 +240,20 @@ class ButtonPress(Task):
     """
 
     name = "button_press"
+    kind = _BUTTON
     travel_m = 0.012
     cap_radius_m = 0.02
     cap_height_m = 0.03  # rest height of the cap top above the board
+    cap = _Entry3(_T_OWN)
+    depression = _StateValue(_T_OWN + 3, float)
+
+    def _params(self) -> np.ndarray:
+        return np.array([self.approach_tol_m, self.travel_m, self.cap_radius_m])
 
     def reset(self, rng: np.random.Generator, board: Board) -> TaskStatus:
         self.cap = board.centre + [0.0, 0.0, self.cap_height_m]
         self.depression = 0.0
         return super().reset(rng, board)
-
-    def update(self, tcp: np.ndarray, closed: bool, board_dy: float) -> TaskStatus:
-        events: list[str] = []
-        cap = self.cap
-        cap[1] += board_dy
-        (cx, cy, cz), (tx, ty, tz) = cap.tolist(), tcp.tolist()  # Python floats: numpy scalars cost 10x here
-        over = math.hypot(tx - cx, ty - cy) < self.cap_radius_m
-        self.depression = min(max(cz - tz, 0.0), self.travel_m) if over else 0.0
-        if self.stage == 0 and dist(tcp, cap) < self.approach_tol_m:
-            self._advance(1, events)
-        if self.stage == 1 and self.depression > 0.3 * self.travel_m:
-            self._advance(2, events)
-        if self.stage == 2 and self.depression >= 0.9 * self.travel_m:
-            self._advance(3, events)
-        return self._status(events)
-
-    def _status(self, events: list[str]) -> TaskStatus:
-        pressed = self.cap.copy()
-        pressed[2] -= self.travel_m  # = cap - [0, 0, travel_m]
-        return TaskStatus(self.stage, self.cap.copy(), pressed, events)
 
 
 class DrawerOpen(Task):
@@ -169,9 +265,16 @@ class DrawerOpen(Task):
     """
 
     name = "drawer_open"
+    kind = _DRAWER
     open_m = 0.10
     slip_m = 0.03
     handle_offset = np.array([-0.09, 0.0, 0.06])  # from the board centre: front face, 6 cm up
+    closed_handle = _Entry3(_T_OWN)
+    opening = _StateValue(_T_OWN + 3, float)
+    grasped = _StateFlag(_T_OWN + 4, bool)
+
+    def _params(self) -> np.ndarray:
+        return np.array([self.approach_tol_m, self.open_m, self.slip_m])
 
     def reset(self, rng: np.random.Generator, board: Board) -> TaskStatus:
         self.closed_handle = board.centre + self.handle_offset
@@ -186,33 +289,6 @@ class DrawerOpen(Task):
         h[0] -= self.opening  # = closed_handle + [-opening, 0, 0]
         return h
 
-    def update(self, tcp: np.ndarray, closed: bool, board_dy: float) -> TaskStatus:
-        events: list[str] = []
-        self.closed_handle[1] += board_dy
-        if self.grasped:
-            # the drawer slides along -x only: follow the TCP's x, clamp to the travel
-            self.opening = min(max(float(self.closed_handle[0] - tcp[0]), 0.0), self.open_m)
-        handle = self.handle  # the opening changes no more in this update
-        if self.grasped and (not closed or dist(tcp, handle) > self.slip_m):
-            self.grasped = False
-            self.stage = 0
-        near = dist(tcp, handle) < self.approach_tol_m
-        if self.stage == 0 and near:
-            self._advance(1, events)
-        if self.stage == 1 and near and closed:
-            self.grasped = True
-            self._advance(2, events)
-        if self.stage == 1 and not near:
-            self.stage = 0
-        if self.grasped and self.opening >= self.open_m - 1e-6:
-            self._advance(3, events)
-        return self._status(events, handle)
-
-    def _status(self, events: list[str], handle: np.ndarray | None = None) -> TaskStatus:
-        opened = self.closed_handle.copy()
-        opened[0] -= self.open_m  # = closed_handle + [-open_m, 0, 0]
-        return TaskStatus(self.stage, self.handle if handle is None else handle, opened, events)
-
 
 class PickPlace(Task):
     """Grasp the cube on the board and release it over the placing area.
@@ -223,8 +299,16 @@ class PickPlace(Task):
     """
 
     name = "pick_place"
+    kind = _PICK
     cube_half_m = 0.02
     place_tol_m = 0.03
+    obj = _Entry3(_T_OWN)
+    on_board = _StateFlag(_T_OWN + 3, bool)
+    held = _StateFlag(_T_OWN + 4, bool)
+    place = _Entry3(_T_OWN + 5)
+
+    def _params(self) -> np.ndarray:
+        return np.array([self.approach_tol_m, self.place_tol_m, self.cube_half_m])
 
     def reset(self, rng: np.random.Generator, board: Board) -> TaskStatus:
         self.obj = board.centre + [0.0, 0.0, self.cube_half_m]
@@ -234,38 +318,116 @@ class PickPlace(Task):
         self._board = board
         return super().reset(rng, board)
 
-    def update(self, tcp: np.ndarray, closed: bool, board_dy: float) -> TaskStatus:
-        events: list[str] = []
-        if self.on_board and not self.held:
-            self.obj[1] += board_dy
-        if self.held:
-            self.obj = tcp.copy()
+    def _board_y(self) -> float:
+        return self._board.y
+
+
+@njit(cache=True)
+def _complete(s, stage, mask):  # pragma: no cover - compiled
+    """:meth:`Task._advance` on a state array: enter ``stage``; the event bit of the stage before it, first
+    time in the episode."""
+    s[_T_STAGE] = stage
+    if s[_T_DONE + stage - 1] == 0.0:
+        s[_T_DONE + stage - 1] = 1.0
+        mask |= 1 << (stage - 1)
+    return mask
+
+
+@njit(cache=True)
+def _task_step(kind, s, p, tcp, closed, board_dy, board_y, target, place):  # pragma: no cover - compiled
+    """One control step of a task's state ``s`` (see :class:`Task`) with its constants ``p``: the TCP (world
+    metres) and gripper command the task sees, the board's shift and position along y (metres). Writes the
+    status' target and place points; returns the bit mask of the stages completed this step (first time).
+    The state machines of the class docstrings, in their operations' order (the numbers of the Python
+    classes they replace, bit for bit: ``tests/test_sim_tasks.py``)."""
+    mask = 0
+    tol = p[0]
+    o = _T_OWN
+    if kind == _BUTTON:
+        travel, radius = p[1], p[2]
+        s[o + 1] += board_dy
+        over = math.hypot(tcp[0] - s[o], tcp[1] - s[o + 1]) < radius
+        depression = min(max(s[o + 2] - tcp[2], 0.0), travel) if over else 0.0
+        s[o + 3] = depression
+        if s[_T_STAGE] == 0 and _dist(tcp, s[o:o + 3].copy()) < tol:
+            mask = _complete(s, 1, mask)
+        if s[_T_STAGE] == 1 and depression > 0.3 * travel:
+            mask = _complete(s, 2, mask)
+        if s[_T_STAGE] == 2 and depression >= 0.9 * travel:
+            mask = _complete(s, 3, mask)
+    elif kind == _DRAWER:
+        open_m, slip = p[1], p[2]
+        s[o + 1] += board_dy
+        grasped = s[o + 4] != 0.0
+        if grasped:  # the drawer slides along -x only: follow the TCP's x, clamp to the travel
+            s[o + 3] = min(max(s[o] - tcp[0], 0.0), open_m)
+        handle = s[o:o + 3].copy()
+        handle[0] -= s[o + 3]
+        if grasped and (not closed or _dist(tcp, handle) > slip):
+            grasped = False
+            s[o + 4] = 0.0
+            s[_T_STAGE] = 0
+        near = _dist(tcp, handle) < tol
+        if s[_T_STAGE] == 0 and near:
+            mask = _complete(s, 1, mask)
+        if s[_T_STAGE] == 1 and near and closed:
+            grasped = True
+            s[o + 4] = 1.0
+            mask = _complete(s, 2, mask)
+        if s[_T_STAGE] == 1 and not near:
+            s[_T_STAGE] = 0
+        if grasped and s[o + 3] >= open_m - 1e-6:
+            mask = _complete(s, 3, mask)
+    elif kind == _PICK:
+        place_tol, half = p[1], p[2]
+        held = s[o + 4] != 0.0
+        if s[o + 3] != 0.0 and not held:
+            s[o + 1] += board_dy
+        released = False
+        if held:
+            s[o:o + 3] = tcp
             if not closed:
-                self.held = False
-                if dist(self.obj, self.place) < self.place_tol_m:
-                    self.obj = self.place.copy()
-                    self._advance(3, events)
-                    return self._status(events)
-                self._drop()
-                self.stage = 0
-        near = dist(tcp, self.obj) < self.approach_tol_m
-        if self.stage == 0 and near:
-            self._advance(1, events)
-        if self.stage == 1 and near and closed:
-            self.held = True
-            self._advance(2, events)
-        if self.stage == 1 and not near:
-            self.stage = 0
-        return self._status(events)
+                s[o + 4] = 0.0
+                if _dist(s[o:o + 3].copy(), s[o + 5:o + 8].copy()) < place_tol:
+                    s[o:o + 3] = s[o + 5:o + 8]
+                    mask = _complete(s, 3, mask)
+                    released = True
+                else:  # dropped: onto the board if over it, else onto the bench
+                    on_board = abs(s[o] - BOARD_X) < 0.08 and abs(s[o + 1] - board_y) < 0.08
+                    s[o + 3] = 1.0 if on_board else 0.0
+                    s[o + 2] = (BOARD_TOP_Z if on_board else 0.0) + half
+                    s[_T_STAGE] = 0
+        if not released:
+            near = _dist(tcp, s[o:o + 3].copy()) < tol
+            if s[_T_STAGE] == 0 and near:
+                mask = _complete(s, 1, mask)
+            if s[_T_STAGE] == 1 and near and closed:
+                s[o + 4] = 1.0
+                mask = _complete(s, 2, mask)
+            if s[_T_STAGE] == 1 and not near:
+                s[_T_STAGE] = 0
+    _task_points(kind, s, p, target, place)
+    return mask
 
-    def _drop(self) -> None:
-        b = self._board.centre
-        on_board = abs(self.obj[0] - b[0]) < 0.08 and abs(self.obj[1] - b[1]) < 0.08
-        self.on_board = bool(on_board)
-        self.obj[2] = (BOARD_TOP_Z if on_board else 0.0) + self.cube_half_m
 
-    def _status(self, events: list[str]) -> TaskStatus:
-        return TaskStatus(self.stage, self.obj.copy(), self.place.copy(), events)
+@njit(cache=True)
+def _task_points(kind, s, p, target, place):  # pragma: no cover - compiled
+    """The status' target (P_t) and place (P_p) points of a task's state, into ``target`` and ``place``."""
+    o = _T_OWN
+    for i in range(3):
+        target[i] = s[o + i]
+    if kind == _BUTTON:  # the cap, and the cap pressed down its travel
+        for i in range(3):
+            place[i] = s[o + i]
+        place[2] -= p[1]
+    elif kind == _DRAWER:  # the handle now, and where it is with the drawer open
+        target[0] -= s[o + 3]
+        for i in range(3):
+            place[i] = s[o + i]
+        place[0] -= p[1]
+    else:  # the cube, and the placing point
+        for i in range(3):
+            place[i] = s[o + 5 + i]
 
 
 TASKS: dict[str, type[Task]] = {t.name: t for t in (ButtonPress, DrawerOpen, PickPlace)}
@@ -311,21 +473,6 @@ def _point_segment(p, a, b):  # pragma: no cover - compiled
  ) = range(15)
 METRICS_SIZE = _M_STAGE_START + 3
 _METRICS_START = np.array([0, 0, 0, 0, 0, 0, 0, 0.0, 0.0, np.inf, np.inf, np.inf, 0.0, -1, 0.0, 0.0, 0.0])
-
-
-class _Entry:
-    """One :class:`EpisodeMetrics` field, an entry of its array read as ``kind`` (bool, int or float)."""
-
-    __slots__ = ("i", "kind")
-
-    def __init__(self, i: int, kind: type) -> None:
-        self.i, self.kind = i, kind
-
-    def __get__(self, obj, owner=None):
-        return self if obj is None else self.kind(obj.values[self.i])
-
-    def __set__(self, obj, value) -> None:
-        obj.values[self.i] = value
 
 
 class EpisodeMetrics:
