@@ -364,26 +364,22 @@ class HRCEnv(gym.Env):
         task, lay = self.task, self._lay
         out, obs = np.empty(lay[_SIZE]), np.empty(VECTOR_SIZE, dtype=np.float32)
         if task.kind >= 0:  # its update in the call: the status comes out of it
-            _step_kernel(
-                out, obs, self.q, self.R_cmd, a, _NO_RESULT if prev is None else prev.out, self._knobs[1],
-                _NO_SKELETON if sk is None else sk, sk is not None, task.kind, task.state, task.params, self.tcp,
-                self.board_dy, self.board.y, _NO_POINT, _NO_POINT, 0, False, 0.0, self.metrics.values, prev_t,
-                prev_p, _NO_NOISE if noise is None else noise, noise is not None, self.max_steps, self.closed,
-                *self._kconst)
+            task_args = (task.kind, task.state, task.params, self.tcp, self.board_dy, self.board.y, _NO_POINT,
+                         _NO_POINT, 0, False, 0.0)
         else:  # a task of Python code, updated before: its status goes in
             events = st.events
-            _step_kernel(
-                out, obs, self.q, self.R_cmd, a, _NO_RESULT if prev is None else prev.out, self._knobs[1],
-                _NO_SKELETON if sk is None else sk, sk is not None, -1, _NO_TASK, _NO_TASK, self.tcp, 0.0, 0.0,
-                np.asarray(st.target, dtype=np.float64), np.asarray(st.place, dtype=np.float64), int(st.stage),
-                bool(events), _stage_bonus(rc, events) if events else 0.0, self.metrics.values, prev_t, prev_p,
-                _NO_NOISE if noise is None else noise, noise is not None, self.max_steps, self.closed,
-                *self._kconst)
+            task_args = (-1, _NO_TASK, _NO_TASK, self.tcp, 0.0, 0.0, np.asarray(st.target, dtype=np.float64),
+                         np.asarray(st.place, dtype=np.float64), int(st.stage), bool(events),
+                         _stage_bonus(rc, events) if events else 0.0)
+        _step_kernel(out, obs, self.q, self.R_cmd, a, _NO_RESULT if prev is None else prev.out, self._knobs[1],
+                     _NO_SKELETON if sk is None else sk, sk is not None, *task_args, self.metrics.values, prev_t,
+                     prev_p, _NO_NOISE if noise is None else noise, noise is not None, self.max_steps, self.closed,
+                     *self._kconst)
         (_, d_gt, d_gp, self.d_rh, self.d_ro, ro_noisy, rh_noisy, self.d_ro_meas, self.d_rh_meas, r_a, r_o, r_p, r_s,
-         reward, terminated, truncated, stage, events) = out[lay[_SC]:].tolist()
+         reward, terminated, truncated, stage, event_mask) = out[lay[_SC]:].tolist()
         if task.kind >= 0:
             st = self.status = TaskStatus(int(stage), out[lay[_TG]:lay[_TG] + 3], out[lay[_PL]:lay[_PL] + 3],
-                                          _events_of(int(events)))
+                                          _events_of(int(event_mask)))
         packed = self._packed = _Packed(out, lay, len(obst.radii), sk is not None, self._plane)
         self.q, self.p_cmd, self.R_cmd, self.tcp = packed.q, packed.p_cmd, packed.R_cmd, packed.tcp
         self._fk = None  # the kinematics at the new q live in the packed result
@@ -463,9 +459,9 @@ class HRCEnv(gym.Env):
         self._measured(sep, self.np_random.normal(0.0, sigma, 2) if sigma > 0 else None,
                        (_dist(sep.tcp, st.target), _dist(sep.tcp, st.place)))
 
-    def _measured(self, sep: Separations | _Packed, noise: np.ndarray | None, dist: tuple[float, float]) -> None:
-        """Keep one measurement: separations ``sep`` (or a packed step, which builds them when the state is
-        read), the noise on (d_ro, d_rh) or None, (d_gt, d_gp) metres."""
+    def _measured(self, sep: Separations, noise: np.ndarray | None, dist: tuple[float, float]) -> None:
+        """Keep one measurement of the separate steps: separations ``sep``, the noise on (d_ro, d_rh) or None,
+        (d_gt, d_gp) metres (the compiled step keeps its own in :meth:`_command_and_measure`)."""
         self.tcp = sep.tcp
         self.d_rh, self.d_ro = sep.d_rh, sep.d_ro
         measured = (sep.d_ro, sep.d_rh) if noise is None else (sep.d_ro + noise[0], sep.d_rh + noise[1])
@@ -588,8 +584,9 @@ _P, _R, _Q, _T, _ROT, _J, _SEG, _OTH, _GAP, _PA, _PB, _IA, _IB, _TG, _PL, _SC, _
 class _Packed:
     """One :func:`_step_kernel` result: views into its flat array, the :class:`Separations` made when asked.
 
-    Attributes ``q`` (a copy), ``p_cmd``, ``R_cmd`` and ``tcp`` are what every step needs; ``d_rh``, ``d_ro``,
-    ``hazard_point`` and ``human_segments`` (the worker's capsules or None) are read from the array when asked.
+    Attributes ``q`` (a copy), ``p_cmd``, ``R_cmd`` and ``tcp`` are what every step needs; ``hazard_point`` and
+    ``human_segments`` (the worker's capsules or None) are read from the array when asked (the gaps and the
+    step's other numbers are its ``_S_*`` entries, which the env reads once).
     """
 
     __slots__ = ("R_cmd", "_sep", "has_human", "lay", "n_obs", "out", "p_cmd", "plane", "q", "tcp")
@@ -599,14 +596,6 @@ class _Packed:
         self.q, self.p_cmd = out[lay[_Q]:lay[_T]].copy(), out[lay[_P]:lay[_P] + 3]  # q a copy: env.q may change
         self.R_cmd, self.tcp = out[lay[_R]:lay[_R] + 9].reshape(3, 3), out[lay[_T]:lay[_T] + 3]
         self._sep: Separations | None = None
-
-    @property
-    def d_rh(self) -> float:
-        return float(self.out[self.lay[_SC] + _S_RH])
-
-    @property
-    def d_ro(self) -> float:
-        return float(self.out[self.lay[_SC] + _S_RO])
 
     @property
     def human_segments(self) -> np.ndarray | None:

@@ -338,8 +338,8 @@ def _task_step(kind, s, p, tcp, closed, board_dy, board_y, target, place):  # pr
     """One control step of a task's state ``s`` (see :class:`Task`) with its constants ``p``: the TCP (world
     metres) and gripper command the task sees, the board's shift and position along y (metres). Writes the
     status' target and place points; returns the bit mask of the stages completed this step (first time).
-    The state machines of the class docstrings, in their operations' order (the numbers of the Python
-    classes they replace, bit for bit: ``tests/test_sim_tasks.py``)."""
+    The state machines of the class docstrings, in the operations' order of the Python methods they replaced
+    (commit abf0ce9): env episodes over 21 task/worker cases agreed with those bit for bit."""
     mask = 0
     tol = p[0]
     o = _T_OWN
@@ -349,7 +349,7 @@ def _task_step(kind, s, p, tcp, closed, board_dy, board_y, target, place):  # pr
         over = math.hypot(tcp[0] - s[o], tcp[1] - s[o + 1]) < radius
         depression = min(max(s[o + 2] - tcp[2], 0.0), travel) if over else 0.0
         s[o + 3] = depression
-        if s[_T_STAGE] == 0 and _dist(tcp, s[o:o + 3].copy()) < tol:
+        if s[_T_STAGE] == 0 and _dist(tcp, s[o:o + 3]) < tol:
             mask = _complete(s, 1, mask)
         if s[_T_STAGE] == 1 and depression > 0.3 * travel:
             mask = _complete(s, 2, mask)
@@ -388,7 +388,7 @@ def _task_step(kind, s, p, tcp, closed, board_dy, board_y, target, place):  # pr
             s[o:o + 3] = tcp
             if not closed:
                 s[o + 4] = 0.0
-                if _dist(s[o:o + 3].copy(), s[o + 5:o + 8].copy()) < place_tol:
+                if _dist(s[o:o + 3], s[o + 5:o + 8]) < place_tol:
                     s[o:o + 3] = s[o + 5:o + 8]
                     mask = _complete(s, 3, mask)
                     released = True
@@ -398,7 +398,7 @@ def _task_step(kind, s, p, tcp, closed, board_dy, board_y, target, place):  # pr
                     s[o + 2] = (BOARD_TOP_Z if on_board else 0.0) + half
                     s[_T_STAGE] = 0
         if not released:
-            near = _dist(tcp, s[o:o + 3].copy()) < tol
+            near = _dist(tcp, s[o:o + 3]) < tol
             if s[_T_STAGE] == 0 and near:
                 mask = _complete(s, 1, mask)
             if s[_T_STAGE] == 1 and near and closed:
