@@ -150,3 +150,25 @@ def test_compiled_distances_equal_the_numpy_expressions_bit_for_bit():
         t = min(max(float((p - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0), 1.0)
         e = p - (a + t * ab)
         assert _point_segment(p, a, b) == point_segment_distance(p, a, b) == math.sqrt(e @ e)
+
+
+def test_a_reset_compiles_the_state_machine_so_no_update_does() -> None:
+    """A service resets its task before it declares itself up; its loop's first update must not compile
+    (~5 s on an empty numba cache). In a fresh process: no signature before the reset, one after it, the
+    same one the update uses."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from hdt_service.sim.tasks import TASKS, Board, _task_step\n"
+        "assert not _task_step.signatures\n"
+        "for task in TASKS.values():\n"
+        "    b = Board(); b.reset(np.random.default_rng(0)); t = task(); t.reset(np.random.default_rng(0), b)\n"
+        "n = len(_task_step.signatures)\n"
+        "assert n == 1, _task_step.signatures\n"
+        "t.update(np.array([0.3, 0.0, 0.1]), True, 0.001)\n"
+        "assert len(_task_step.signatures) == n, _task_step.signatures\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]

@@ -200,7 +200,12 @@ class Task:
     def reset(self, rng: np.random.Generator, board: Board) -> TaskStatus:
         self.stage, self.reached = 0, set()
         self.params = self._params()
-        return self._status([])
+        status = self._status([])
+        if self.kind >= 0:  # one update of a scratch copy: the state machine compiles (~5 s on an empty numba
+            # cache) at reset, before a service declares itself up, not on its loop's first tick
+            _task_step(self.kind, self.state.copy(), self.params, status.target, False, 0.0, 0.0, np.empty(3),
+                       np.empty(3))
+        return status
 
     def _advance(self, stage: int, events: list[str]) -> None:
         """Enter ``stage``; the stage before it is complete (event named after the completed stage)."""
