@@ -166,8 +166,12 @@ def test_a_task_of_python_code_runs_in_the_env_as_the_compiled_one():
     steps = list(zip(_steps(compiled, ctrl_c, 4), _steps(python, ctrl_p, 4), strict=True))
     assert steps[-1][0][2]["success"] and steps[-1][1][2]["stage_name"] == "done"
     assert all(a == b for a, b in steps)  # rewards, flags and every info entry
-    with pytest.raises(NotImplementedError, match="override update"):
-        type("Bare", (PickPlace,), {"kind": -1})().update(np.zeros(3), False, 0.0)
+    with pytest.raises(TypeError, match="no compiled state machine"):  # said where the class is written
+        type("Bare", (PickPlace,), {"kind": -1})
+    from hdt_service.sim.tasks import Task
+
+    with pytest.raises(TypeError, match="abstract"):  # a task of Python code implements update and _status
+        type("Half", (Task,), {"_status": lambda self, events: None})()
 
 
 def test_joint_angles_of_the_wrong_shape_are_refused_by_the_compiled_step():

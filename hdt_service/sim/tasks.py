@@ -23,6 +23,7 @@ step of the env runs no Python per task or metric (``docs/benchmarks/sim.md``).
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -158,12 +159,13 @@ class _StateValue(_Entry):
         obj.state[self.i] = value
 
 
-class Task:
+class Task(ABC):
     """Common interface: ``reset(rng, board)`` then ``update(tcp, closed, board_dy)`` per control step.
 
-    The three tasks here keep their state in one array (:attr:`state`) and update it with compiled code
-    (:func:`_task_step`, which the env's compiled step calls too; :attr:`kind` says which). A task of Python
-    code alone (a subclass that overrides :meth:`update`, ``kind = -1``) works the same for the env.
+    The state lives in one array (:attr:`state`: the stage, the stages completed before, then the task's own
+    entries). The three tasks here (:class:`_CompiledTask`) update it with compiled code, which the env's
+    compiled step runs too (:attr:`kind` says which); a task of Python code subclasses this class, implements
+    :meth:`update` and :meth:`_status` (``kind`` -1), and the env updates it before its compiled step.
     """
 
     name = "task"
@@ -173,7 +175,6 @@ class Task:
     def __init__(self, approach_tol_m: float = 0.02) -> None:
         self.approach_tol_m = approach_tol_m
         self.state = np.zeros(TASK_STATE_SIZE)
-        self.params = self._params()
 
     @property
     def stage(self) -> int:
@@ -193,19 +194,9 @@ class Task:
         for i in range(3):
             self.state[_T_DONE + i] = STAGES[i] in names
 
-    def _params(self) -> np.ndarray:
-        """The task's constants for :func:`_task_step` (read at construction and at each reset)."""
-        return np.array([self.approach_tol_m])
-
     def reset(self, rng: np.random.Generator, board: Board) -> TaskStatus:
         self.stage, self.reached = 0, set()
-        self.params = self._params()
-        status = self._status([])
-        if self.kind >= 0:  # one update of a scratch copy: the state machine compiles (~5 s on an empty numba
-            # cache) at reset, before a service declares itself up, not on its loop's first tick
-            _task_step(self.kind, self.state.copy(), self.params, status.target, False, 0.0, 0.0, np.empty(3),
-                       np.empty(3))
-        return status
+        return self._status([])
 
     def _advance(self, stage: int, events: list[str]) -> None:
         """Enter ``stage``; the stage before it is complete (event named after the completed stage)."""
@@ -215,10 +206,45 @@ class Task:
             self.reached |= {name}
             events.append(name)
 
+    @abstractmethod
     def update(self, tcp: np.ndarray, closed: bool, board_dy: float) -> TaskStatus:
         """Advance one control step: TCP position (world metres), gripper closed, board shift (metres)."""
-        if self.kind < 0:
-            raise NotImplementedError(f"{type(self).__name__} has no compiled state machine: override update")
+
+    @abstractmethod
+    def _status(self, events: list[str]) -> TaskStatus:
+        """The task's status now, with ``events`` completed this step."""
+
+
+class _CompiledTask(Task):
+    """A task whose state machine is a branch of :func:`_task_step` (``kind`` one of its kinds); its constants
+    are :meth:`_params`, read at construction and at each reset."""
+
+    kind = _PICK
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.kind not in (_BUTTON, _DRAWER, _PICK) and cls.update is _CompiledTask.update:
+            raise TypeError(f"{cls.__name__}: kind {cls.kind} has no compiled state machine; a task of Python "
+                            "code implements update and _status")
+
+    def __init__(self, approach_tol_m: float = 0.02) -> None:
+        super().__init__(approach_tol_m)
+        self.params = self._params()
+
+    def _params(self) -> np.ndarray:
+        return np.array([self.approach_tol_m])
+
+    def reset(self, rng: np.random.Generator, board: Board) -> TaskStatus:
+        self.params = self._params()
+        status = super().reset(rng, board)
+        if self.kind in (_BUTTON, _DRAWER, _PICK):  # (not a subclass that runs Python code instead)
+            # one update of a scratch copy: the state machine compiles (~5 s on an empty numba cache) at
+            # reset, before a service declares itself up, not on its loop's first tick
+            _task_step(self.kind, self.state.copy(), self.params, status.target, False, 0.0, 0.0, np.empty(3),
+                       np.empty(3))
+        return status
+
+    def update(self, tcp: np.ndarray, closed: bool, board_dy: float) -> TaskStatus:
         target, place = np.empty(3), np.empty(3)
         mask = _task_step(self.kind, self.state, self.params, np.asarray(tcp, dtype=np.float64), bool(closed),
                           float(board_dy), self._board_y(), target, place)
@@ -229,15 +255,12 @@ class Task:
         return 0.0
 
     def _status(self, events: list[str]) -> TaskStatus:
-        """The task's status now, with ``events`` completed this step."""
-        if self.kind < 0:
-            raise NotImplementedError(f"{type(self).__name__} has no compiled state machine: override _status")
         target, place = np.empty(3), np.empty(3)
         _task_points(self.kind, self.state, self.params, target, place)
         return TaskStatus(self.stage, target, place, events)
 
 
-class ButtonPress(Task):
+class ButtonPress(_CompiledTask):
     """Press the sprung button on the board: approach its cap, push it down ``travel_m``.
 
     The cap depresses by how far the TCP is below the cap's rest height while the
@@ -261,7 +284,7 @@ class ButtonPress(Task):
         return super().reset(rng, board)
 
 
-class DrawerOpen(Task):
+class DrawerOpen(_CompiledTask):
     """Grasp the drawer handle (close the gripper at it) and pull it ``open_m`` towards the robot (-x).
 
     The drawer's cabinet rides on the board. A grasp slips if the TCP drifts more
@@ -295,7 +318,7 @@ class DrawerOpen(Task):
         return h
 
 
-class PickPlace(Task):
+class PickPlace(_CompiledTask):
     """Grasp the cube on the board and release it over the placing area.
 
     Grasp: close the gripper within ``approach_tol_m`` of the cube's centre; the
