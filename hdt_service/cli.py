@@ -94,8 +94,9 @@ app.add_typer(data_app, name="data", help="Make Human3.6M-format data: synth, fr
 app.add_typer(eval_app, name="eval", help="Evaluate: h36m, planner (3D poses: a lifter or predictions on "
               "Human3.6M-format data; controllers over seeded simulated HRC episodes).")  # fmt: skip
 
-train_app = typer.Typer(help="Train models: lifter, ship-lifter (a trained candidate to models/), worker-hmm (the "
-                        "simulated worker's arm motion), policy (PPO), viewpoint-encoder (object pose).",
+train_app = typer.Typer(help="Train models: lifter, ship-lifter (a trained candidate to models/), pose-prior (the "
+                        "2D prior that fills joints a detector missed), worker-hmm (the simulated worker's arm "
+                        "motion), policy (PPO), viewpoint-encoder (object pose).",
                         no_args_is_help=True)  # fmt: skip
 app.add_typer(train_app, name="train")
 serve_app = typer.Typer(help="Run one service of the twin: twin, perception, objects, simtwin, planner, api, router.",
@@ -104,10 +105,15 @@ app.add_typer(serve_app, name="serve")
 
 # -- commands registered by subsystems (one line each) ----------------------
 # lifter:
-from hdt_service.perception.lifter.cli import ship_lifter_command, train_lifter_command  # noqa: E402
+from hdt_service.perception.lifter.cli import (  # noqa: E402
+    ship_lifter_command,
+    train_lifter_command,
+    train_pose_prior_command,
+)
 
 train_app.command("lifter")(train_lifter_command)
 train_app.command("ship-lifter")(ship_lifter_command)
+train_app.command("pose-prior")(train_pose_prior_command)
 # twin bus:
 from hdt_service.services.twin_cli import replay as replay_command  # noqa: E402
 from hdt_service.services.twin_cli import serve_twin as serve_twin_command  # noqa: E402
