@@ -41,8 +41,7 @@ def _arm_family(rng: np.random.Generator, n: int) -> np.ndarray:
 def test_a_missing_wrist_is_filled_from_its_elbow_at_any_size_and_place() -> None:
     rng = np.random.default_rng(0)
     prior = fit_pose_prior(_arm_family(rng, 2000))
-    test = _arm_family(np.random.default_rng(0), 2000)[:0]  # same body: reseed below
-    test = _arm_family(np.random.default_rng(0), 2200)[2000:]  # unseen swings of the same body
+    test = _arm_family(np.random.default_rng(0), 2200)[2000:]  # the same body (seed 0), swings not fitted on
     missing = np.zeros(test.shape[:2], dtype=bool)
     missing[:, L_WRIST] = True
     filled = prior.impute(mask_missing(test, missing), missing)
