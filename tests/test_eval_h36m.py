@@ -335,6 +335,14 @@ def test_model_and_predictions_together_or_neither_exit_2(small_h36m, tmp_path) 
     _expect_error(_run(*base, "--model", "x", "--predictions", str(small_h36m.data_3d)), "exactly one")
 
 
+def test_pose_prior_without_a_model_or_that_is_not_there_exits_2(small_h36m, tmp_path) -> None:
+    base = ("--data-3d", str(small_h36m.data_3d), "--out", str(tmp_path / "o"))
+    _expect_error(_run(*base, "--predictions", str(small_h36m.data_3d), "--pose-prior", "pose_prior"),
+                  "--pose-prior needs --model")
+    _expect_error(_run(*base, "--data-2d", str(small_h36m.data_2d), "--model", "mlp", "--pose-prior", "nope"),
+                  "pose prior 'nope'", "hdt train pose-prior")
+
+
 def test_model_without_2d_exits_2(small_h36m, tmp_path) -> None:
     res = _run("--data-3d", str(small_h36m.data_3d), "--model", "mlp", "--out", str(tmp_path / "o"))
     _expect_error(res, "--data-2d")

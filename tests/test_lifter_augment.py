@@ -155,6 +155,24 @@ def test_eval_input_masks_a_missed_joint_the_same_way_as_training() -> None:
     np.testing.assert_allclose(kp[0, 0], [0, 0, 1])
 
 
+def test_eval_input_with_the_pose_prior_fills_a_missed_joint_as_the_service_does() -> None:
+    from hdt_service.perception.lifter.pose_prior import load_pose_prior
+    from hdt_service.sim.human.placement import standing_skeleton
+    from hdt_service.skeleton import h36m_cameras
+
+    cam = h36m_cameras()["S9"][0]
+    px = np.concatenate([cam.project_world(standing_skeleton()), np.ones((17, 1))], -1)[None].repeat(3, 0)
+    px[1, 10] = 0  # the head missed in frame 1
+    prior = load_pose_prior("pose_prior")
+    kp = lifter_input(px, cam.res_w, cam.res_h, prior)
+    masked = lifter_input(px, cam.res_w, cam.res_h)
+    missing = np.zeros((3, 17), dtype=bool)
+    missing[1, 10] = True
+    np.testing.assert_array_equal(kp, prior.impute(masked, missing))
+    np.testing.assert_array_equal(kp[~missing], masked[~missing])
+    assert np.linalg.norm(kp[1, 10, :2] - kp[0, 10, :2]) < 0.05  # near where frame 0 saw it (normalised units)
+
+
 def test_eval_noise_option_parses_and_is_seeded_per_clip() -> None:
     n = parse_noise("drop=0.2,jitter=3")
     assert n == Noise2D(drop=0.2, jitter=3.0, swap=0.0, seed=0)

@@ -53,6 +53,10 @@ def h36m(
                                      "e.g. drop=0.2,jitter=3 (fraction of joints dropped as x = y = 0, "
                                      "confidence 0; pixel jitter std; optional swap=P left/right swaps per limb "
                                      "and frame, seed=N; fixed seed 0 by default)."),
+    pose_prior: str = typer.Option("none", "--pose-prior", help="With --model: show missing joints at this 2D "
+                                   "pose prior's estimate (a name in models/, e.g. pose_prior, as the perception "
+                                   "service does, or an .npz path) instead of masked (none: the lifter alone, as "
+                                   "trained)."),
 ) -> None:
     """Score 3D poses on a Human3.6M-format set: P1 (MPJPE), P2 (P-MPJPE), N-MPJPE, MPJVE per action.
 
@@ -67,6 +71,7 @@ def h36m(
     from hdt_service.eval import h36m as ev
     from hdt_service.eval.inputs import describe_inputs, load_predictions
     from hdt_service.eval.report import table, write_report
+    from hdt_service.perception.lifter.pose_prior import PosePriorError, load_pose_prior
     from hdt_service.skeleton.camera import CameraFileError, h36m_cameras, load_cameras
 
     if (model is None) == (predictions is None):
@@ -81,9 +86,12 @@ def h36m(
     if not subj:
         raise _fail("--subjects is empty")
     cams = _ints(cameras, "--cameras")
+    if pose_prior != "none" and model is None:
+        raise _fail("--pose-prior needs --model (it changes the lifter's 2D input)")
     try:
         noise_2d = ev.parse_noise(noise) if noise is not None else None
-    except ev.EvalError as e:
+        prior = load_pose_prior(pose_prior)
+    except (ev.EvalError, PosePriorError) as e:
         raise _fail(str(e)) from None
     try:
         gt = load_3d(data_3d)
@@ -114,7 +122,7 @@ def h36m(
 
                 run = flip_averaged(getattr(run, "predict_sequence", run))
             clips = ev.score_lifter(gt, d2, rig, subj, cams, run, str(data_3d), str(data_2d), progress=True,
-                                    noise=noise_2d)
+                                    noise=noise_2d, pose_prior=prior)
             frame = "each camera's frame (root-relative)"
     except (H36MFormatError, CameraFileError, ev.EvalError) as e:
         raise _fail(str(e)) from None
@@ -129,7 +137,8 @@ def h36m(
         inference=None if model is None else (
             (f"causal stream, cached keys/values, K = {chunks} staggered clip(s)" if causal else "offline clips")
             + (", flip-averaged (test-time augmentation)" if flip else "")
-            + (f"; {noise_2d.describe()}" if noise_2d is not None else "")),
+            + (f"; {noise_2d.describe()}" if noise_2d is not None else "")
+            + (f"; missing joints shown at the 2D pose prior {pose_prior!r}" if prior is not None else "")),
         scored_in=frame, root_joint="pelvis (H36M-17 joint 0)",
         mpjve_units="mm per frame at the 3D file's frame rate (50 Hz for Human3.6M)",
         aggregation="per action group (name before the first space): mean over all frames of its clips; "

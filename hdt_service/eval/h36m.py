@@ -31,7 +31,9 @@ from tqdm import tqdm
 
 from hdt_service.data.h36m import Dataset2D, Positions3D, check_pairing
 from hdt_service.metrics.pose import action_group, aggregate_by_action, mpjpe, mpjve, n_mpjpe, p_mpjpe
-from hdt_service.perception.lifter.masking import mask_missing
+from hdt_service.perception.lifter.masking import missing_joints
+from hdt_service.perception.lifter.pose_prior import PosePrior
+from hdt_service.perception.lifter.pose_prior import lifter_input as prior_input
 from hdt_service.skeleton.camera import CameraRig, cameras_for, normalize_screen
 
 METRICS = ("p1_mm", "p2_mm", "n_mpjpe_mm", "mpjve_mm")
@@ -273,25 +275,29 @@ def with_confidence(keypoints: np.ndarray) -> np.ndarray:
     return kp
 
 
-def lifter_input(keypoints: np.ndarray, res_w: int, res_h: int) -> np.ndarray:
+def lifter_input(keypoints: np.ndarray, res_w: int, res_h: int, pose_prior: PosePrior | None = None) -> np.ndarray:
     """``(T, 17, 2|3)`` pixels -> ``(T, 17, 3)`` normalised screen x, y + confidence (1 where absent).
 
     Missing joints (confidence below ``masking.CONF_MIN``, the OpenPose / COCO ``0, 0, 0``, NaN) are
-    masked with ``mask_missing``, as in the perception service and in training.
+    masked with ``mask_missing``, as in training; with ``pose_prior``, then shown where that 2D pose prior
+    puts them, as the perception service shows a joint missing for longer than its hold.
     """
-    return mask_missing(normalize_screen(with_confidence(keypoints), res_w, res_h).astype(np.float32))
+    kp = normalize_screen(with_confidence(keypoints), res_w, res_h).astype(np.float32)
+    return prior_input(kp, missing_joints(kp), pose_prior)
 
 
 def score_lifter(
     gt: Positions3D, data_2d: Dataset2D, rig: CameraRig, subjects: Sequence[str], cameras: Sequence[int],
     lifter: SequenceLifter | Callable[[np.ndarray], np.ndarray], path_3d: str = "data-3d",
     path_2d: str = "data-2d", progress: bool = False, noise: Noise2D | None = None,
+    pose_prior: PosePrior | None = None,
 ) -> list[ClipErrors]:
     """Run a lifter on each selected camera's 2D and score it in that camera's frame.
 
     The target is ``camera.world_to_camera(ground truth)``, root-relative. 2D
     longer than the 3D (VideoPose3D's video vs mocap) is cut to the 3D length.
-    ``noise``: detector-style noise on the pixels first (:class:`Noise2D`).
+    ``noise``: detector-style noise on the pixels first (:class:`Noise2D`). ``pose_prior``: missing joints
+    shown at that 2D pose prior's estimate instead of masked (:func:`lifter_input`).
     """
     check_subjects(gt, subjects, path_3d)
     check_pairing(gt, data_2d, list(subjects), path_3d, path_2d)
@@ -313,7 +319,7 @@ def score_lifter(
         px = with_confidence(data_2d.positions[s][a][k][:T])
         if noise is not None:
             px = noise.apply(px, s, a, k)
-        kp = lifter_input(px, cam.res_w, cam.res_h)
+        kp = lifter_input(px, cam.res_w, cam.res_h, pose_prior)
         pred = np.asarray(predict(kp))
         where = f"lifter output for subject {s}, action {a!r}, camera {k}"
         _check_pred(pred, gt[s][a], where)

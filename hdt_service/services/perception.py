@@ -52,7 +52,7 @@ from pydantic import BaseModel, Field
 
 from hdt_service.config import Settings
 from hdt_service.perception.lifter.lifter import Lifter
-from hdt_service.perception.lifter.masking import mask_missing
+from hdt_service.perception.lifter.pose_prior import lifter_input, load_pose_prior
 from hdt_service.perception.lifter.streaming import StreamingLifter
 from hdt_service.perception.placement import FloorScale, PlacementError, place_by_reprojection, place_on_ground
 from hdt_service.perception.sources import FrameSource, SourceError, SourceFrame, paced
@@ -97,6 +97,10 @@ class PerceptionConfig(BaseModel):
             alone, for a lifter whose metric size is known to be off for these people or cameras.
         fill_limit_s: a missing joint is held at its last observed position (confidence halved) for
             up to this many seconds, then reported missing (0 = never held).
+        pose_prior: what the lifter is shown for a joint reported missing: the conditional mean of this
+            2D pose prior (a name in the models dir, ``<name>.npz``, or a path; see
+            :mod:`~hdt_service.perception.lifter.pose_prior`), or ``"none"``: masked, ``(0, 0, 0)``. The
+            joint stays reported missing on the bus either way.
         gate: largest tracking cost (mean joint distance / person image size).
         birth_frames: consecutive detected frames before a new person gets a track and is published.
         lost_after_s: a track unmatched this long (source time) ends; the person comes back as a new track.
@@ -136,6 +140,7 @@ class PerceptionConfig(BaseModel):
     ankle_height_m: float = 0.07
     floor_lifter_weight: float = Field(0.35, ge=0.0, le=1.0)
     fill_limit_s: float = Field(0.1, ge=0.0)
+    pose_prior: str = "pose_prior"
     gate: float = Field(0.5, gt=0.0)
     birth_frames: int = Field(3, ge=1)
     lost_after_s: float = Field(1.0, gt=0.0)
@@ -371,6 +376,7 @@ class PerceptionService:
         torch.set_num_threads(cfg.torch_threads)
         self.settings, self.config = settings, cfg
         self.lifter = lifter
+        self.pose_prior = load_pose_prior(cfg.pose_prior)
         self.cameras = cameras
         self.source = source
         self.depth = DepthFrames(cfg.depth_dir) if cfg.depth_dir is not None else None
@@ -553,7 +559,7 @@ class PerceptionService:
         filled = stream.filler.fill(t_ns, keypoints)
         self.counts["joints_held"] += int(filled.held.sum())
         self.counts["joints_missing"] += int(filled.missing.sum())
-        frame = mask_missing(normalize_screen(filled.keypoints, cam.res_w, cam.res_h), filled.missing)
+        frame = lifter_input(normalize_screen(filled.keypoints, cam.res_w, cam.res_h), filled.missing, self.pose_prior)
         entry = _Pending(t_ns, filled.keypoints, filled.missing, frame_index, depth)
         if publish_2d:
             self._publish_2d(track, cam, entry)

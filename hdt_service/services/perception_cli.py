@@ -41,6 +41,9 @@ def serve_perception(
                                            "metres")] = 0.0,
     fill_limit: Annotated[float, typer.Option(min=0.0, help="seconds a missing joint is held at its last position "
                                               "before it is reported missing (0: never held)")] = 0.1,
+    pose_prior: Annotated[str, typer.Option(help="2D pose prior that shows the lifter a joint reported missing at "
+                                            "its most likely place (a name in models/ or an .npz path; 'none': "
+                                            "masked)")] = "pose_prior",
     gate: Annotated[float, typer.Option(min=0.001, help="tracking gate: largest mean joint distance between a "
                                         "track and a detection, as a fraction of the person's image size")] = 0.5,
     birth_frames: Annotated[int, typer.Option(min=1, help="frames a new person must be seen in a row before "
@@ -71,6 +74,7 @@ def serve_perception(
     """
     from hdt_service.config import validation_message
     from hdt_service.perception.lifter.lifter import LifterError
+    from hdt_service.perception.lifter.pose_prior import load_pose_prior
     from hdt_service.perception.lifter.registry import load_lifter
     from hdt_service.services import perception
     from hdt_service.skeleton.camera import CameraFileError
@@ -79,6 +83,7 @@ def serve_perception(
         section = perception.PerceptionConfig(
             source=source, model=model, cameras_file=cameras_file, subject=subject, camera=camera, fps=fps,
             depth_dir=depth, lookahead=lookahead, placement=placement, floor_z=floor_z, fill_limit_s=fill_limit,
+            pose_prior=pose_prior,
             gate=gate, birth_frames=birth_frames, lost_after_s=lost_after, min_joints=min_joints,
             min_score=min_score, sim_noise=sim_noise, sim_seed=seed, flush_after_s=flush_after,
             torch_threads=threads, status_interval_s=status_interval)  # fmt: skip
@@ -89,6 +94,7 @@ def serve_perception(
         if depth is not None:
             perception.DepthFrames(depth)  # a missing or empty folder fails here, before the bus opens
         lifter = load_lifter(model)
+        load_pose_prior(section.pose_prior)  # a missing or broken prior fails here, before the bus opens
     except (CameraFileError, LifterError, ValueError) as e:  # pydantic's ValidationError, SourceError, DepthError
         raise typer.BadParameter(validation_message(e)) from None
 
