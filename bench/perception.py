@@ -21,10 +21,12 @@ benchmark used T03 and T04, but T04 is a training subject of the lifters since t
    that frame, without depth (reprojection) and with ``--depth DIR``: depth images rendered from
    the true 3D (below), written as 16-bit PNG millimetres.
 3. **Accuracy** (P1 MPJPE, root-relative, mm): the shipped lifter run as the service runs it
-   (:class:`JointFiller`, masking, causal :class:`StreamingLifter`) on the held-out 2D of all four
-   Human3.6M-rig cameras, clean and with the detector-noise model of the issue's target (20 % of
-   the joints dropped at random, 3 px of Gaussian jitter), with and without filling, and with the
-   realistic model of ``hdt_service.data.detections.detect``. Mean over actions.
+   (:class:`JointFiller`, the 2D pose prior or masking, causal :class:`StreamingLifter`) on the held-out
+   2D of all four Human3.6M-rig cameras, clean and with the detector-noise model of the issue's target
+   (20 % of the joints dropped at random, 3 px of Gaussian jitter), with and without filling, with the
+   joints gone in 0.5 s bursts instead, with the head never seen (a detector that never finds the eyes),
+   and with the realistic model of ``hdt_service.data.detections.detect``; each with the service's pose
+   prior and masked. Mean over actions.
 
 Depth images (how they are made): every bone is a chain of spheres 2 cm apart (radii: torso 12 cm
 on the pelvis-thorax line plus 9 cm hip-to-shoulder on each side, thighs 8, shins 5, upper arms
@@ -53,6 +55,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.common import DOCS, machine_info, markdown_table, parse_args, write_outputs
 from hdt_service.skeleton.camera import Camera
+from hdt_service.skeleton.layouts import H36M17
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 HELD_OUT = ((SHARED / "mocap_h36m", "T03"), (SHARED / "mocap_h36m_more" / "hdm05", "T07"))
@@ -316,21 +319,40 @@ def depth_cost(depth_dir: Path, cam: Camera, people: np.ndarray, n: int = 30) ->
 
 
 # ---------------------------------------------------------------- accuracy --
-def lift_like_the_service(lifter, cam: Camera, px: np.ndarray, fill_limit_s: float) -> np.ndarray:
+def lift_like_the_service(lifter, cam: Camera, px: np.ndarray, fill_limit_s: float,
+                          pose_prior: str = "pose_prior") -> np.ndarray:
     """``(T, 17, 3)`` root-relative camera-frame poses of ``px (T, 17, 3)`` pixels + confidence, as the
-    service lifts one track: hold-then-missing filling, masking, the causal streaming lifter."""
-    from hdt_service.perception.lifter.masking import mask_missing
+    service lifts one track: hold-then-missing filling, the lifter's input (masked joints shown at the
+    ``pose_prior``'s conditional mean; ``"none"``: masked), the causal streaming lifter."""
+    from hdt_service.perception.lifter.pose_prior import lifter_input, load_pose_prior
     from hdt_service.perception.lifter.streaming import StreamingLifter
     from hdt_service.perception.tracking import JointFiller
     from hdt_service.skeleton.camera import normalize_screen
 
+    prior = load_pose_prior(pose_prior)
     filler = JointFiller(fill_limit_s)
     stream = StreamingLifter(lifter, lookahead=0)
     out = []
     for k in range(len(px)):
         f = filler.fill(int(k * NS / FPS_DATA), px[k])
-        out.append(stream.push(mask_missing(normalize_screen(f.keypoints, cam.res_w, cam.res_h), f.missing)))
+        out.append(stream.push(lifter_input(normalize_screen(f.keypoints, cam.res_w, cam.res_h), f.missing, prior)))
     return np.stack(out)
+
+
+def bursts_and_jitter(clean: np.ndarray, rng: np.random.Generator, fraction: float = 0.2, mean_s: float = 0.5,
+                      jitter_px: float = 3.0) -> np.ndarray:
+    """``clean (T, 17, 3)`` with each joint missing (0, 0, 0) in bursts (geometric lengths, mean ``mean_s``)
+    covering about ``fraction`` of its frames, and Gaussian jitter of ``jitter_px`` on the rest."""
+    out = clean.copy()
+    n = len(out)
+    out[..., :2] += rng.normal(scale=jitter_px, size=(n, 17, 2))
+    gone = np.zeros((n, 17), dtype=bool)
+    for j in range(17):
+        while gone[:, j].mean() < fraction:
+            s = int(rng.integers(0, n))
+            gone[s : s + int(rng.geometric(1.0 / (mean_s * FPS_DATA))), j] = True
+    out[gone] = 0.0
+    return out
 
 
 def accuracy(model: str, quick: bool) -> list[dict[str, Any]]:
@@ -361,12 +383,19 @@ def accuracy(model: str, quick: bool) -> list[dict[str, Any]]:
             views.append((action.split(" ")[0], cam, px, cam_xyz - cam_xyz[:, :1]))
     if quick:
         views = views[:2]
-    conditions = [("clean 2D", None, 0.1), ("20 % dropped + 3 px, fill 0.1 s (service default)", "iid", 0.1),
-                  ("20 % dropped + 3 px, no fill (masked only)", "iid", 0.0),
-                  ("detector model (detect), fill 0.1 s", "detect", 0.1)]  # fmt: skip
+    conditions = [("clean 2D", None, 0.1, "pose_prior"),
+                  ("20 % dropped + 3 px, fill 0.1 s, pose prior (service default)", "iid", 0.1, "pose_prior"),
+                  ("20 % dropped + 3 px, fill 0.1 s, masked (--pose-prior none)", "iid", 0.1, "none"),
+                  ("20 % dropped + 3 px, no fill, masked", "iid", 0.0, "none"),
+                  ("20 % in 0.5 s bursts + 3 px, fill 0.1 s, pose prior", "bursts", 0.1, "pose_prior"),
+                  ("20 % in 0.5 s bursts + 3 px, fill 0.1 s, masked", "bursts", 0.1, "none"),
+                  ("head never seen (no eyes), pose prior", "nohead", 0.1, "pose_prior"),
+                  ("head never seen (no eyes), masked", "nohead", 0.1, "none"),
+                  ("detector model (detect), fill 0.1 s, pose prior", "detect", 0.1, "pose_prior"),
+                  ("detector model (detect), fill 0.1 s, masked", "detect", 0.1, "none")]  # fmt: skip
     rows = []
     bar = tqdm(total=len(conditions) * len(views), desc=f"accuracy {model}", disable=not sys.stderr.isatty())
-    for name, noise, fill in conditions:
+    for name, noise, fill, prior in conditions:
         rng = np.random.default_rng(0)
         per_action: dict[str, list[np.ndarray]] = {}
         frames = 0
@@ -375,11 +404,16 @@ def accuracy(model: str, quick: bool) -> list[dict[str, Any]]:
             clean = np.concatenate([px, np.ones((len(px), 17, 1))], -1)
             if noise == "iid":
                 seen = drop_and_jitter(clean, rng, drop=0.2, jitter_px=3.0).astype(np.float64)
+            elif noise == "bursts":
+                seen = bursts_and_jitter(clean, rng)
+            elif noise == "nohead":
+                seen = clean.copy()
+                seen[:, H36M17.index("head")] = 0.0
             elif noise == "detect":
                 seen = detect(px, rng).astype(np.float64)
             else:
                 seen = clean
-            pred = lift_like_the_service(lifter, cam, seen, fill)
+            pred = lift_like_the_service(lifter, cam, seen, fill, prior)
             per_action.setdefault(action, []).append(mpjpe(pred, target))
             frames += len(px)
             bar.update(1)
@@ -625,8 +659,10 @@ the lifter's own size (`lifter_weight=0.35`); its parameters were chosen on othe
 ## Accuracy with clean and noisy 2D (test subjects T03, T07; four cameras; P1 = MPJPE, mean over actions)
 
 {markdown_table(acc)}
-The service's path: `JointFiller` (missing joints held for up to the fill limit), `mask_missing`,
-the causal `StreamingLifter`; 2D noise seeded (`numpy` generator 0).
+The service's path: `JointFiller` (missing joints held for up to the fill limit), the lifter's input
+(`pose_prior.lifter_input`: a joint reported missing shown at the 2D pose prior's conditional mean, or
+masked with `--pose-prior none`), the causal `StreamingLifter`; 2D noise seeded (`numpy` generator 0,
+the same draws for the prior's row and the masked one).
 
 ## Targets
 
