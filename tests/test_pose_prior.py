@@ -162,3 +162,17 @@ def test_the_closed_form_is_the_map_of_size_place_and_shape_jointly() -> None:
         frame = np.concatenate([xy, np.ones((17, 1))], -1)
         got = prior.impute(frame, m)[m, :2].reshape(-1)
         np.testing.assert_allclose(got, want, atol=2e-6)
+
+
+def test_the_shipped_prior_is_the_file_its_card_describes_and_a_pickle_inside_is_refused(tmp_path) -> None:
+    import hashlib
+
+    from hdt_service.perception.lifter.registry import models_dir
+
+    path = models_dir() / "pose_prior.npz"
+    card = (models_dir() / "pose_prior.md").read_text()
+    assert hashlib.sha256(path.read_bytes()).hexdigest() in card
+    assert f"{load_pose_prior('pose_prior').frames:,} complete frames" in card
+    np.savez(tmp_path / "obj.npz", mean=np.array([object()], dtype=object), cov=np.eye(34), frames=1)
+    with pytest.raises(PosePriorError, match=r"obj\.npz"):
+        PosePrior.load(tmp_path / "obj.npz")  # allow_pickle=False: no code runs from a prior file
