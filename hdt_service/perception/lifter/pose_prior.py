@@ -18,11 +18,12 @@ For one frame, the observed joints are explained as ``x = a * mean + t + d`` (si
 ``t``, shape deviation ``d ~ N(0, C)``, observation noise :data:`NOISE_VAR`), and the missing joints are
 read off the MAP estimate: closed form, any subset of joints, ~31 us a frame here once a missing
 pattern's operators are built (:meth:`PosePrior._operators`). A first version conditioned the Gaussian
-on the observed joints normalised by a size and place fitted to the mean pose; it leaned on the normalisation's exact constraint (the centroid is 0, so a missing joint
-is minus the sum of the others) and carried every error of that fit into the missing joint (on the
-validation subjects: head +7.2 %, left wrist +19.6 %, bursts +42.2 % at confidence 0.6, against +0.9,
-+6.7, +29.2 % for this model at the same confidence). This is the missing-marker fill of motion capture
-(a PPCA with all components); no library we use has it, and it is a few lines of numpy.
+on the observed joints normalised by a size and place fitted to the mean pose; it leaned on the
+normalisation's exact constraint (the centroid is 0, so a missing joint is minus the sum of the others)
+and carried every error of that fit into the missing joint (on the validation subjects: head +7.2 %,
+left wrist +19.6 %, bursts +42.2 % at confidence 0.6, against +0.9, +6.7, +29.2 % for this model at the
+same confidence). This is the missing-marker fill of motion capture (a PPCA with all components); no
+library we use has it, and it is a few lines of numpy.
 
 The imputed joints stay *reported* missing (the service's ``missing`` flags and confidence 0 on the
 bus); only the lifter's input changes.
