@@ -111,7 +111,7 @@ def train_pose_prior_command(
         "(`hdt_service/perception/lifter/pose_prior.py`, whose docstring has the method and the validation "
         "numbers; `docs/benchmarks/perception.md` measures it in the service's path).\n\n"
         f"- command: `{cmd}`\n"
-        f"- fitted on {prior.frames:,} complete frames (every {every}th frame of each view, ground-truth 2D through "
+        f"- fitted on {prior.frames:,} complete frames (one in {every} of each view's frames, ground-truth 2D through "
         "the Human3.6M camera rigs) of:\n" + "".join(f"  - {u}\n" for u in used) +
         "- HDM05 (Motion Capture Database HDM05, http://resources.mpi-inf.mpg.de/HDM05/, the `hdm05/` folder) is "
         "licensed under CC BY-SA 3.0; if you treat this fit as an adaptation of the data, share it under the same "
