@@ -18,7 +18,8 @@ perception.tracking.Tracker` (stable track ids, birth after ``birth_frames``, de
 
 Per track: missing joints (the :mod:`~hdt_service.perception.lifter.masking` convention) are held
 for up to ``fill_limit_s`` (:class:`~hdt_service.perception.tracking.JointFiller`), beyond that
-masked for the lifter and reported missing (``missing`` flags, confidence 0); one
+reported missing (``missing`` flags, confidence 0) and shown to the lifter where the 2D pose prior
+puts them (:mod:`~hdt_service.perception.lifter.pose_prior`; ``pose_prior = "none"``: masked); one
 :class:`~hdt_service.perception.lifter.streaming.StreamingLifter` per track (``lookahead`` frames
 late; 0 = causal, the shipped DSTformer with cached keys/values). The root-relative pose is placed
 in the world with the camera's calibration: from the depth image at the pelvis and hips (``--depth DIR``,
