@@ -89,6 +89,20 @@ def test_lifter_input_without_a_prior_is_the_mask_and_with_one_fills_only_the_mi
     np.testing.assert_array_equal(filled[:, ~missing[0]], pose[:, ~missing[0]].astype(np.float32))
 
 
+def test_a_joint_that_is_not_finite_is_filled_like_a_missing_one() -> None:
+    prior = fit_pose_prior(_arm_family(np.random.default_rng(12), 500))
+    pose = _arm_family(np.random.default_rng(13), 1)
+    missing = np.zeros((1, 17), dtype=bool)
+    missing[0, HEAD] = True
+    nan = pose.copy()
+    nan[0, L_WRIST, 0] = np.nan  # not flagged by the caller
+    both = missing.copy()
+    both[0, L_WRIST] = True
+    out = prior.impute(nan, missing)
+    assert np.isfinite(out).all()
+    np.testing.assert_array_equal(out, prior.impute(pose, both))
+
+
 def test_bad_shapes_and_too_little_data_are_clear_errors() -> None:
     prior = fit_pose_prior(_arm_family(np.random.default_rng(6), 200))
     with pytest.raises(ValueError, match=r"\(\.\.\., 17, 3\)"):

@@ -115,12 +115,13 @@ class PosePrior:
 
         A frame with fewer than :data:`MIN_OBSERVED` observed joints keeps its missing joints masked
         (``(0, 0, 0)``, :func:`~hdt_service.perception.lifter.masking.mask_missing`'s convention). Observed
-        joints are returned unchanged.
+        joints are returned unchanged; a joint whose x, y or confidence is not finite counts as missing.
         """
         out = np.array(frames, dtype=np.float32, copy=True)
         miss = np.asarray(missing, dtype=bool)
         if out.shape[-2:] != (17, 3) or miss.shape != out.shape[:-1]:
             raise ValueError(f"frames must be (..., 17, 3) with missing (..., 17); got {out.shape} and {miss.shape}")
+        miss = miss | ~np.isfinite(out).all(axis=-1)
         flat, fmiss = out.reshape(-1, 17, 3), miss.reshape(-1, 17)
         for i in np.flatnonzero(fmiss.any(axis=1)):
             m = fmiss[i]
@@ -186,7 +187,8 @@ def fit_pose_prior(poses_2d: np.ndarray, ridge: float = 1e-4) -> PosePrior:
     """Fit the prior on ``poses_2d (N, 17, 2|3)`` normalised screen coordinates of complete poses.
 
     Frames with a missing or non-finite joint are left out. ``ridge`` is added to the covariance's diagonal
-    (the 34 coordinates have 4 exact dependencies after the normalisation, so the covariance alone is singular).
+    (the 34 coordinates have 3 exact dependencies after the normalisation, centroid x, y and radius, so the
+    covariance alone is singular).
     """
     p = np.asarray(poses_2d, dtype=np.float64)
     if p.ndim != 3 or p.shape[1] != 17 or p.shape[2] not in (2, 3):
