@@ -374,7 +374,7 @@ def test_a_head_the_detector_never_finds_is_flagged_missing_and_lifted_where_the
             assert all(m.missing[HEAD] and m.confidence[HEAD] == 0.0 for m in msgs[5:])
         heads = np.array([np.subtract(m.joints[HEAD], m.joints[0]) for m in msgs[5:]])
         errors[label] = float(np.median(np.linalg.norm(heads - truth, axis=1)))
-    # measured: seen 0.037 m, prior 0.113 m, masked 0.303 m (the prior is fitted on motion capture, whose head
+    # measured: seen 0.037 m, prior 0.085 m, masked 0.303 m (the prior is fitted on motion capture, whose head
     # joint sits a little differently from this synthetic body's)
     assert errors["seen"] < 0.08 and errors["prior"] < 0.15 and errors["prior"] < 0.5 * errors["masked"], errors
 
