@@ -190,3 +190,24 @@ def test_the_shipped_prior_is_the_file_its_card_describes_and_a_pickle_inside_is
     np.savez(tmp_path / "obj.npz", mean=np.array([object()], dtype=object), cov=np.eye(34), frames=1)
     with pytest.raises(PosePriorError, match=r"obj\.npz"):
         PosePrior.load(tmp_path / "obj.npz")  # allow_pickle=False: no code runs from a prior file
+
+
+def test_a_joint_the_source_only_derives_is_shown_at_the_priors_estimate() -> None:
+    # OpenPose and COCO have no spine: the conversion builds it as a midpoint; the lifter is shown the prior's.
+    from hdt_service.perception.sources import CocoResults, FrameSource, H36M2DClip, OpenPoseFolder
+
+    SPINE = 7
+    assert OpenPoseFolder.derived_joints == CocoResults.derived_joints == (SPINE,)
+    assert H36M2DClip.derived_joints == FrameSource.derived_joints == ()
+    prior = load_pose_prior("pose_prior")
+    px = CAM.project_world(standing_skeleton(stand_xy=np.array([0.2, 0.1])))
+    pose = np.concatenate([normalize_screen(px, CAM.res_w, CAM.res_h), np.ones((17, 1))], -1)[None]
+    midpoint = pose.copy()
+    midpoint[0, SPINE, :2] = 0.5 * (pose[0, 0, :2] + pose[0, 8, :2])
+    none = np.zeros((1, 17), dtype=bool)
+    shown = lifter_input(midpoint, none, prior, derived=(SPINE,))
+    spine_only = none.copy()
+    spine_only[0, SPINE] = True
+    np.testing.assert_array_equal(shown, prior.impute(midpoint, spine_only))
+    np.testing.assert_array_equal(shown[0, :SPINE], midpoint[0, :SPINE].astype(np.float32))
+    np.testing.assert_array_equal(lifter_input(midpoint, none, None, derived=(SPINE,)), mask_missing(midpoint, none))

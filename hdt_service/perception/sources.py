@@ -92,10 +92,14 @@ class FrameSource(ABC):
         camera: the camera id its frames carry.
         skipped: bad frames (or entries) skipped so far, by reason.
         finite: True for files (the stream ends), False for live/simulated sources.
+        derived_joints: H36M-17 joints the source's layout has no point for and the conversion builds
+            from others (OpenPose and COCO: the spine, the midpoint of hips and neck or shoulders); a
+            lifter may be shown a better estimate of them (the perception service's pose prior).
     """
 
     camera: str = ""
     finite: bool = True
+    derived_joints: tuple[int, ...] = ()
 
     def __init__(self) -> None:
         self.skipped: Counter[str] = Counter()
@@ -146,6 +150,8 @@ class OpenPoseFolder(FrameSource):
     Raises:
         SourceError: the folder does not exist or holds no ``*_keypoints.json`` file.
     """
+
+    derived_joints = (H36M17_INDEX["spine"],)  # BODY_25 and COCO-18 have no spine
 
     def __init__(self, folder: str | Path, camera: str) -> None:
         super().__init__()
@@ -212,6 +218,8 @@ class CocoResults(FrameSource):
     Raises:
         SourceError: the file is missing, not JSON, not a list of objects, or holds no usable result.
     """
+
+    derived_joints = (H36M17_INDEX["spine"],)  # COCO-17 has no spine
 
     def __init__(self, path: str | Path, camera: str, min_score: float = 0.0) -> None:
         super().__init__()

@@ -380,6 +380,7 @@ class PerceptionService:
         self.pose_prior = load_pose_prior(cfg.pose_prior)
         self.cameras = cameras
         self.source = source
+        self._derived = tuple(source.derived_joints) if source is not None else ()
         self.depth = DepthFrames(cfg.depth_dir) if cfg.depth_dir is not None else None
         self.lookahead = cfg.lookahead
         self.hop = self.lookahead + 1 if lifter.supports_window_hop else 1
@@ -560,7 +561,10 @@ class PerceptionService:
         filled = stream.filler.fill(t_ns, keypoints)
         self.counts["joints_held"] += int(filled.held.sum())
         self.counts["joints_missing"] += int(filled.missing.sum())
-        frame = lifter_input(normalize_screen(filled.keypoints, cam.res_w, cam.res_h), filled.missing, self.pose_prior)
+        # A joint the source's layout has no point for (OpenPose's and COCO's spine, a midpoint) is shown to the
+        # lifter at the prior's estimate; the published 2D and skeleton keep the file's.
+        frame = lifter_input(normalize_screen(filled.keypoints, cam.res_w, cam.res_h), filled.missing,
+                             self.pose_prior, self._derived)
         entry = _Pending(t_ns, filled.keypoints, filled.missing, frame_index, depth)
         if publish_2d:
             self._publish_2d(track, cam, entry)

@@ -222,11 +222,22 @@ def load_pose_prior(name_or_path: str | Path) -> PosePrior | None:
     return PosePrior.load(p)
 
 
-def lifter_input(frames: np.ndarray, missing: np.ndarray, prior: PosePrior | None) -> np.ndarray:
+def lifter_input(frames: np.ndarray, missing: np.ndarray, prior: PosePrior | None,
+                 derived: tuple[int, ...] = ()) -> np.ndarray:
     """What a lifter is shown for ``frames (..., 17, 3)`` (normalised screen x, y, confidence) with the
     ``missing (..., 17)`` joints: masked (:func:`~hdt_service.perception.lifter.masking.mask_missing`), then,
-    with a ``prior``, those joints at its conditional mean (:meth:`PosePrior.impute`)."""
+    with a ``prior``, those joints at its conditional mean (:meth:`PosePrior.impute`).
+
+    ``derived``: joints the source's layout has no point for, built by the conversion from others
+    (OpenPose's and COCO's spine, a midpoint); with a ``prior`` they are shown at its estimate too (on the
+    validation subjects, P1 +5.8 % with the midpoint spine against Human3.6M's own, +2.4 % with the prior's;
+    a one-off run, offline lifting). Without a prior they are shown as built.
+    """
     from hdt_service.perception.lifter.masking import mask_missing
 
     masked = mask_missing(frames, missing)
-    return masked if prior is None else prior.impute(masked, missing)
+    if prior is None:
+        return masked
+    shown = np.array(missing, dtype=bool, copy=True)
+    shown[..., list(derived)] = True
+    return prior.impute(masked, shown)
