@@ -38,7 +38,7 @@ import numpy as np
 
 FILL_CONFIDENCE = 1.0
 """Confidence the lifter sees on an imputed joint. Chosen on the validation subjects (T05, T08; four
-cameras; shipped ``ac-hpe``; offline lifting; ``runs/`` one-off sweeps of this module): P1 change against
+cameras; shipped ``ac-hpe``; offline lifting; one-off sweeps of this module, not kept): P1 change against
 clean 2D at fill confidence 0.3 / 0.6 / 0.8 / 1.0 with the head missing +1.6 / +0.9 / +1.0 / +0.7 %, the
 right ankle +20.3 / +14.8 / +10.2 / +6.0 %, the left wrist +8.1 / +6.7 / +6.1 / +5.6 %, the pelvis
 +11.7 / +0.7 / +0.3 / +0.2 %, both knees and ankles +110.1 / +75.4 / +54.1 / +47.8 %, 20 % of the
