@@ -211,3 +211,26 @@ def test_a_joint_the_source_only_derives_is_shown_at_the_priors_estimate() -> No
     np.testing.assert_array_equal(shown, prior.impute(midpoint, spine_only))
     np.testing.assert_array_equal(shown[0, :SPINE], midpoint[0, :SPINE].astype(np.float32))
     np.testing.assert_array_equal(lifter_input(midpoint, none, None, derived=(SPINE,)), mask_missing(midpoint, none))
+
+
+def test_hdt_train_pose_prior_fits_a_folder_and_writes_the_prior_and_its_card(small_h36m, tmp_path) -> None:
+    import hashlib
+
+    from typer.testing import CliRunner
+
+    from hdt_service.cli import app
+
+    out = tmp_path / "m" / "prior.npz"
+    res = CliRunner().invoke(app, ["train", "pose-prior", "--data", f"{small_h36m.root}:S1,S9", "--every", "2",
+                                   "--out", str(out)])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    prior = PosePrior.load(out)
+    card = out.with_suffix(".md").read_text()
+    assert f"{prior.frames:,} complete frames (one in 2" in card and "subjects S1,S9" in card
+    assert hashlib.sha256(out.read_bytes()).hexdigest() in card
+    assert "in it: none" in card and "HDM05" not in card  # synthetic data: no HDM05 licence owed
+    bad = CliRunner().invoke(app, ["train", "pose-prior", "--data", str(small_h36m.root), "--out", str(out)])
+    assert bad.exit_code == 2 and "expected FOLDER:SUBJECT" in bad.output
+    missing = CliRunner().invoke(app, ["train", "pose-prior", "--data", f"{tmp_path / 'nowhere'}:S1",
+                                       "--out", str(out)])  # fmt: skip
+    assert missing.exit_code == 2 and "missing" in missing.output

@@ -35,7 +35,12 @@ HRC_ACK = ("Motion data from JakobThumm/human-robot-animations (\u00a9 2023 Jako
 
 def acknowledgements(cfg: TrainConfig) -> list[str]:
     """The acknowledgement (and licence) paragraphs owed to the data sources of ``cfg``."""
-    dirs = [s.dir.replace("\\", "/").lower() for s in cfg.data]
+    return acknowledgements_for([s.dir for s in cfg.data])
+
+
+def acknowledgements_for(folders: list[str]) -> list[str]:
+    """The acknowledgement (and licence) paragraphs owed to data read from ``folders``."""
+    dirs = [str(d).replace("\\", "/").lower() for d in folders]
     out = []
     if any("mocap_h36m" in d for d in dirs):
         out.append(CMU_ACK)

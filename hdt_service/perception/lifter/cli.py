@@ -64,43 +64,50 @@ def ship_lifter_command(
 
 DEFAULT_PRIOR_DATA = ("../shared/data/mocap_h36m:T01,T02,T04", "../shared/data/mocap_h36m_more/hdm05:T06,T09,T10")
 """The lifters' real training subjects with ground-truth 2D (``configs/issue15/ac_hpe_long.toml``)."""
+HELD_OUT_SUBJECTS = frozenset({"T03", "T05", "T07", "T08"})
+"""The lifters' validation (T05, T08) and test (T03, T07) subjects in that config: a prior fitted on them would
+leak into the numbers that choose and report the lifters."""
 
 
 def train_pose_prior_command(
     data: list[str] = typer.Option(list(DEFAULT_PRIOR_DATA), "--data", help="FOLDER:SUBJECT,SUBJECT... of a "
                                    "Human3.6M-format folder (data_3d_h36m.npz, data_2d_h36m_gt.npz, cameras.json); "
                                    "repeatable"),
-    every: int = typer.Option(5, "--every", min=1, help="use every N-th frame of each camera view"),
+    every: int = typer.Option(5, "--every", min=1, help="use one in N frames of each camera view"),
     out: Path = typer.Option(Path("models/pose_prior.npz"), "--out", help="the prior file; its card beside it (.md)"),
 ) -> None:
     """Fit the 2D pose prior that fills joints a detector missed for longer than the hold (pose_prior.py)."""
-    import hashlib
-
     import numpy as np
 
+    from hdt_service.perception.lifter.cards import HDM05_ACK, acknowledgements_for, sha256
     from hdt_service.perception.lifter.data import load_sequences
     from hdt_service.perception.lifter.pose_prior import fit_pose_prior
 
-    frames, used = [], []
+    frames, used, folders, subjects = [], [], [], set()
     for spec in data:
-        folder, _, subjects = spec.rpartition(":")
-        if not folder or not subjects:
+        folder, _, names = spec.rpartition(":")
+        if not folder or not names:
             raise typer.BadParameter(f"--data {spec!r}: expected FOLDER:SUBJECT[,SUBJECT...]")
         try:
-            seqs = load_sequences(folder, subjects.split(","))
+            seqs = load_sequences(folder, names.split(","))
         except (FileNotFoundError, KeyError, ValueError) as e:
             raise typer.BadParameter(f"--data {spec!r}: {e}") from None
         frames += [s.inputs[::every] for s in seqs]
-        used.append(f"`{folder}` subjects {subjects} ({len(seqs)} camera views)")
+        used.append(f"`{folder}` subjects {names} ({len(seqs)} camera views)")
+        folders.append(folder)
+        subjects |= set(names.split(","))
     try:
         prior = fit_pose_prior(np.concatenate(frames))
+        out.parent.mkdir(parents=True, exist_ok=True)
+        prior.save(out)
     except ValueError as e:
         raise typer.TyperException(str(e)) from None
-    subjects = {s for spec in data for s in spec.rpartition(":")[2].split(",")}
-    held = ", ".join(sorted(subjects & {"T03", "T05", "T07", "T08"}))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    prior.save(out)
-    sha = hashlib.sha256(out.read_bytes()).hexdigest()
+    except OSError as e:
+        raise typer.TyperException(f"--out {out}: {e}") from None
+    held = ", ".join(sorted(subjects & HELD_OUT_SUBJECTS))
+    acks = acknowledgements_for(folders)
+    licence = (["- Licence: fitted on HDM05 clips (CC BY-SA 3.0); if you treat this fit as an adaptation of the "
+                "data, share it under CC BY-SA 3.0 with the attribution under Data.\n"] if HDM05_ACK in acks else [])
     cmd = "hdt " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     card = out.with_suffix(".md")
     card.write_text(
@@ -113,11 +120,8 @@ def train_pose_prior_command(
         f"- command: `{cmd}`\n"
         f"- fitted on {prior.frames:,} complete frames (one in {every} of each view's frames, ground-truth 2D through "
         "the Human3.6M camera rigs) of:\n" + "".join(f"  - {u}\n" for u in used) +
-        "- HDM05 (Motion Capture Database HDM05, http://resources.mpi-inf.mpg.de/HDM05/, the `hdm05/` folder) is "
-        "licensed under CC BY-SA 3.0; if you treat this fit as an adaptation of the data, share it under the same "
-        "licence. Citation: M. M\u00fcller, T. R\u00f6der, M. Clausen, B. Eberhardt, B. Kr\u00fcger, A. Weber, "
-        "\"Documentation Mocap Database HDM05\", Technical report CG-2007-2, Universit\u00e4t Bonn, June 2007. The "
-        "CMU data: mocap.cs.cmu.edu (funded by NSF EIA-0196217).\n"
-        f"- the lifters' validation and test subjects (T03, T05, T07, T08) in it: {held or 'none'}\n"
-        f"- file: sha256 `{sha}`\n")  # fmt: skip
+        f"- the lifters' validation and test subjects ({', '.join(sorted(HELD_OUT_SUBJECTS))}) in it: "
+        f"{held or 'none'}\n"
+        f"- file: sha256 `{sha256(out)}`\n" + "".join(licence) +
+        "\n## Data\n\n" + "\n\n".join(acks) + "\n")  # fmt: skip
     typer.echo(f"pose prior from {prior.frames} frames -> {out} (card {card})")
