@@ -18,6 +18,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[1]
 DOCS = REPO / "docs" / "benchmarks"
 
@@ -74,6 +76,16 @@ def command_line() -> str:
     with contextlib.suppress(ValueError):
         script = script.resolve().relative_to(REPO)
     return " ".join(["python", str(script), *sys.argv[1:]])
+
+
+def cover_in_bursts(rng: np.random.Generator, n: int, fraction: float, mean_len: float) -> np.ndarray:
+    """``(n,)`` bool: bursts of geometric length (mean ``mean_len`` frames) at random starts until about
+    ``fraction`` of the ``n`` frames are covered (a joint hidden for a while, feet behind a bench)."""
+    hidden = np.zeros(n, dtype=bool)
+    while hidden.mean() < fraction:
+        s = int(rng.integers(0, n))
+        hidden[s : s + int(rng.geometric(1.0 / mean_len))] = True
+    return hidden
 
 
 def markdown_table(rows: list[dict[str, Any]], columns: list[str] | None = None) -> str:

@@ -53,7 +53,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import DOCS, machine_info, markdown_table, parse_args, write_outputs
+from bench.common import DOCS, cover_in_bursts, machine_info, markdown_table, parse_args, write_outputs
 from hdt_service.skeleton.camera import Camera
 from hdt_service.skeleton.layouts import H36M17
 
@@ -346,11 +346,7 @@ def bursts_and_jitter(clean: np.ndarray, rng: np.random.Generator, fraction: flo
     out = clean.copy()
     n = len(out)
     out[..., :2] += rng.normal(scale=jitter_px, size=(n, 17, 2))
-    gone = np.zeros((n, 17), dtype=bool)
-    for j in range(17):
-        while gone[:, j].mean() < fraction:
-            s = int(rng.integers(0, n))
-            gone[s : s + int(rng.geometric(1.0 / (mean_s * FPS_DATA))), j] = True
+    gone = np.stack([cover_in_bursts(rng, n, fraction, mean_s * FPS_DATA) for _ in range(17)], axis=1)
     out[gone] = 0.0
     return out
 

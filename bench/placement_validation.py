@@ -39,7 +39,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.common import machine_info, markdown_table, parse_args, write_outputs
+from bench.common import cover_in_bursts, machine_info, markdown_table, parse_args, write_outputs
 from bench.perception import look_at
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -108,11 +108,7 @@ def scenarios(quick: bool, clean: bool = False) -> list[dict[str, Any]]:
 def occlude(px: np.ndarray, rng: np.random.Generator, fraction: float = 0.4, mean_len: int = 40) -> np.ndarray:
     """``px`` with both ankles' confidence 0.1 in bursts covering about ``fraction`` of the frames."""
     out = px.copy()
-    n = len(px)
-    hidden = np.zeros(n, dtype=bool)
-    while hidden.mean() < fraction:
-        s = int(rng.integers(0, n))
-        hidden[s : s + int(rng.geometric(1.0 / mean_len))] = True
+    hidden = cover_in_bursts(rng, len(px), fraction, mean_len)
     out[hidden, 3, 2] = np.minimum(out[hidden, 3, 2], 0.1)
     out[hidden, 6, 2] = np.minimum(out[hidden, 6, 2], 0.1)
     return out
