@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 from whole_loop_cell import Cell, wait_listening, write_standing_worker
 
+from hdt_service.services.simtwin import SimTwinConfig
+from hdt_service.sim.tasks import Board
 from hdt_service.twin import schema as s
 from hdt_service.twin.bus import Bus
 from hdt_service.twin.keys import ALL, parse_key
@@ -107,8 +109,15 @@ def test_no_message_of_one_cell_appears_under_the_other_cells_keys(cells) -> Non
     for cell in ("cell0", "cell1"):
         seqs = [m.seq for m in spy.of(cell, "robot_state")]
         assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs), cell  # one publisher per key
-        boards = np.array([m.board_y for m in spy.of(cell, "scene")])
-        assert np.all(np.abs(np.diff(boards)) < 0.01), cell  # one board, moving smoothly
+        # one board, moving smoothly: between two scenes it moved at most its top speed times the ticks
+        # between them (scenes are published with congestion "drop", so a loaded machine skips some; a second
+        # publisher's board, elsewhere on its track, would jump)
+        scenes = spy.of(cell, "scene")
+        ticks = np.diff([m.seq for m in scenes])
+        boards = np.diff([m.board_y for m in scenes])
+        assert np.all(ticks > 0), cell
+        step = Board.speed_range[1] / SimTwinConfig().rate_hz
+        assert np.all(np.abs(boards) <= step * ticks + 1e-9), (cell, np.max(np.abs(boards) / ticks), step)
     assert {m.id for m in spy.of("cell1", "task")} == {"only-cell1"}
     assert "only-cell1" not in {m.id for m in spy.of("cell0", "task")}
     # each twin answers for its own cell, from its own streams
