@@ -60,3 +60,10 @@ def test_a_gpu_user_names_another_index_and_gets_its_dependencies(tmp_path) -> N
     assert f"--index-url {index}" in torch and "--no-deps" not in torch
     (default,) = [c for c in _plan(tmp_path, "TORCH_INDEX=") if f"torch=={LOCK['torch']}" in c]
     assert "--index-url" not in default
+
+
+def test_the_install_compiles_the_kernels_after_the_project_is_in(tmp_path) -> None:
+    """The first `hdt demo` must not wait a minute for numba: `make install` runs `hdt warm-up` last."""
+    plan = _plan(tmp_path)
+    (warm,) = [i for i, c in enumerate(plan) if c.endswith("/bin/hdt warm-up")]
+    assert warm > next(i for i, c in enumerate(plan) if "-e ." in c)
