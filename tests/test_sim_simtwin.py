@@ -208,3 +208,21 @@ def test_bad_render_parameters_get_an_error_reply_naming_them_and_no_traceback(s
     proc.send_signal(signal.SIGTERM)
     _out, err = proc.communicate(timeout=20)
     assert "Traceback" not in err and "refused 1 queries on hdt/cell0/sim/render" in err
+
+
+@pytest.mark.parametrize("warm_up", [True, False])
+def test_the_renderers_are_made_before_the_twin_is_up_not_in_its_first_render_query(warm_up: bool) -> None:
+    """A first render makes a GL context (0.5-1 s alone, seconds beside a starting cell) on the tick thread."""
+    from hdt_service.services.simtwin import SimTwin, SimTwinConfig, SimTwinSettings
+    from hdt_service.twin.testing import hub_settings
+
+    settings = hub_settings(free_tcp_port()).extend(SimTwinSettings, simtwin=SimTwinConfig(warm_up=warm_up))
+    with Bus(settings, service="simtwin", hub=True) as bus:
+        twin = SimTwin(settings, bus)
+        try:
+            made = set(twin.scene._renderers)
+            sizes = {(c.res_w, c.res_h) for c in twin.scene.cameras.values()}
+            assert made == (sizes if warm_up else set())
+            assert len(sizes) >= 2  # the overview and the bench camera differ: one renderer each
+        finally:
+            twin.close()

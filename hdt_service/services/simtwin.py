@@ -78,6 +78,9 @@ class SimTwinConfig(BaseModel):
         objects: ``truth`` (object poses on the bus move the sim's board and cube) or ``estimated``
             (the sim's objects stay the world the cameras see; the published scene's P_t comes from the
             estimator's poses, :func:`hdt_service.services.objects_scene.estimated_scene`).
+        warm_up: before the twin declares itself up, make the renderer of each camera resolution and render
+            once (depth and colour): the first render makes a GL context, and it would otherwise run in the
+            first render query, on the tick thread, stopping the robot state for as long.
     """
 
     rate_hz: float = Field(50.0, gt=0.0, le=1000.0)
@@ -87,6 +90,7 @@ class SimTwinConfig(BaseModel):
     render_timeout_s: float = Field(5.0, gt=0.0)
     seed: int = Field(0, ge=0)
     objects: Literal["truth", "estimated"] = "truth"
+    warm_up: bool = True
 
 
 class SimTwinSettings(Settings):
@@ -159,6 +163,32 @@ class SimTwin:
         keys = sim_keys(k)
         bus.serve_queryable(keys["render"], self._answer_render)
         bus.serve_queryable(keys["status"], self._answer_status)
+        if self.cfg.warm_up:
+            self._warm_up_renderers()
+
+    def _warm_up_renderers(self) -> None:
+        """Render each camera resolution once, depth and colour, so no live query pays for a GL context.
+
+        Measured here (2026-12-25, one process, a one-off timing): the bench camera's first depth render 515 ms, the
+        next ones 23 ms, the overview's first colour render 1.0 s. In a fresh `hdt demo`, with the cell's other
+        services starting beside it, the first depth query of the object estimator waited past its 5 s
+        timeout, the tick loop with it. Without a GL backend nothing is warmed: render queries answer an error
+        (as they would anyway) and the twin runs.
+        """
+        from hdt_service.sim.scene import RenderUnavailableError
+
+        t0 = time.perf_counter()
+        done: set[tuple[int, int]] = set()
+        try:
+            for name, cam in self.scene.cameras.items():
+                if (cam.res_w, cam.res_h) not in done:
+                    done.add((cam.res_w, cam.res_h))
+                    self.scene.render_depth(name)
+                    self.scene.render_rgb(name)
+        except RenderUnavailableError as e:
+            log.warning("renderers not warmed up: %s", e)
+            return
+        log.info("renderers warmed up in %.1f s (%d resolutions)", time.perf_counter() - t0, len(done))
 
     @property
     def board_y(self) -> float:
