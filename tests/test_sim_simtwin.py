@@ -226,3 +226,23 @@ def test_the_renderers_are_made_before_the_twin_is_up_not_in_its_first_render_qu
             assert len(sizes) >= 2  # the overview and the bench camera differ: one renderer each
         finally:
             twin.close()
+
+
+def test_a_twin_that_cannot_render_still_starts_and_says_so(monkeypatch, caplog) -> None:
+    from hdt_service.services.simtwin import SimTwin
+    from hdt_service.sim.scene import RenderUnavailableError, Scene
+    from hdt_service.twin.testing import hub_settings
+
+    def no_gl(self, camera: str):
+        raise RenderUnavailableError("offscreen rendering unavailable (no backend)")
+
+    monkeypatch.setattr(Scene, "render_depth", no_gl)
+    settings = hub_settings(free_tcp_port())
+    with Bus(settings, service="simtwin", hub=True) as bus:
+        twin = SimTwin(settings, bus)
+        try:
+            twin.tick(0.02)  # it ticks and publishes like any twin
+            assert twin.seq == 1
+        finally:
+            twin.close()
+    assert "renderers not warmed up: offscreen rendering unavailable" in caplog.text

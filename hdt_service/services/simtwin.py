@@ -175,8 +175,6 @@ class SimTwin:
         timeout, the tick loop with it. Without a GL backend nothing is warmed: render queries answer an error
         (as they would anyway) and the twin runs.
         """
-        from hdt_service.sim.scene import RenderUnavailableError
-
         t0 = time.perf_counter()
         done: set[tuple[int, int]] = set()
         try:
@@ -185,7 +183,7 @@ class SimTwin:
                     done.add((cam.res_w, cam.res_h))
                     self.scene.render_depth(name)
                     self.scene.render_rgb(name)
-        except RenderUnavailableError as e:
+        except Exception as e:  # RenderUnavailableError and any GL failure: warming is optional, the twin runs
             log.warning("renderers not warmed up: %s", e)
             return
         log.info("renderers warmed up in %.1f s (%d resolutions)", time.perf_counter() - t0, len(done))
