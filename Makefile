@@ -33,13 +33,14 @@ $(STAMP): requirements.lock pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
-# Compile the planner's and the object estimator's numba kernels and build the object codebooks once, into
-# their caches (docs/deployment.md: "The first start compiles"), as the image does at build time: from empty
-# caches the services do it at start, and the first `hdt demo` spent most of its run waiting for it. numba
-# keys its cache by source file, so this reruns when a file with kernels changes.
+# Compile the planner's, the object estimator's and the lifter stream's numba kernels and build the object
+# codebooks once, into their caches (docs/deployment.md: "The first start compiles"), as the image does at
+# build time: from empty caches the services do it at start, and the first `hdt demo` spent most of its run
+# waiting for it. numba keys its cache by source file, so this reruns when a file with kernels changes.
 WARM    := $(VENV)/.warmed-up
 KERNEL_SOURCES := $(wildcard hdt_service/sim/*.py hdt_service/sim/human/*.py hdt_service/planning/*.py \
-                             hdt_service/perception/objects/*.py hdt_service/services/*.py)
+                             hdt_service/perception/objects/*.py hdt_service/perception/lifter/*.py \
+                             hdt_service/services/*.py)
 $(WARM): $(STAMP) $(KERNEL_SOURCES)
 	$(BIN)/hdt warm-up
 	touch $(WARM)

@@ -55,6 +55,7 @@ SETS = {
 }
 NAMES = ("ac-hpe", "ac-hpe-full", "tcn", "mlp")
 BASELINE_REV = "0f98a9d"  # the last commit with the issue-13 weights
+TORCH_STREAM_REV = "98f2ee8"  # the last commit whose CausalStream made its PyTorch calls per frame
 NOISE = ev.Noise2D(drop=0.2, jitter=3.0, seed=0)
 ELEVATIONS = (0, 30, 60)
 AZIMUTHS = (0, 90, 180, 270)
@@ -178,29 +179,38 @@ def old_stream_class(rev: str) -> Any:
 
 
 def stream_timing(lf: Lifter, frames: int) -> dict[str, dict[str, float]]:
-    """Per-frame wall ms of ``CausalStream.push`` on one thread after the first clip, this code and the code at
-    :data:`BASELINE_REV`, pushes interleaved (same weights, same frames; median, mean, p99, min)."""
+    """Per-frame wall ms of ``CausalStream.push`` on one thread after the first clip: this code, the code at
+    :data:`TORCH_STREAM_REV` and at :data:`BASELINE_REV`, pushed in turn (same weights, same frames; median,
+    mean, p99, min; the largest difference of this code's poses from each)."""
+    from threadpoolctl import threadpool_limits
+
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     kp = rng.uniform(-0.5, 0.5, (lf.clip_len + frames, 17, 3)).astype(np.float32)
     kp[..., 2] = 1
-    streams = {"this code": CausalStream(lf), f"code at {BASELINE_REV}": old_stream_class(BASELINE_REV)(lf)}
-    for st in streams.values():
-        for t in range(lf.clip_len):
-            st.push(kp[t])
+    streams = {"this code": CausalStream(lf)}
+    for rev in (TORCH_STREAM_REV, BASELINE_REV):
+        streams[f"code at {rev}"] = old_stream_class(rev)(lf)
     ts: dict[str, list[float]] = {k: [] for k in streams}
-    diff = 0.0
-    for t in range(lf.clip_len, lf.clip_len + frames):
-        out = []
-        for k, st in streams.items():
-            t0 = time.perf_counter()
-            out.append(st.push(kp[t]))
-            ts[k].append((time.perf_counter() - t0) * 1e3)
-        diff = max(diff, float(np.abs(out[0] - out[1]).max()))
+    diff = {k: 0.0 for k in streams}
+    with threadpool_limits(1):  # BLAS, where a kernel calls it, on one thread too
+        for st in streams.values():
+            for t in range(lf.clip_len):
+                st.push(kp[t])
+        for t in range(lf.clip_len, lf.clip_len + frames):
+            out = {}
+            for k, st in streams.items():
+                t0 = time.perf_counter()
+                out[k] = st.push(kp[t])
+                ts[k].append((time.perf_counter() - t0) * 1e3)
+            for k in streams:
+                diff[k] = max(diff[k], float(np.abs(out[k] - out["this code"]).max()))
     torch.set_num_threads(2)
     res = {k: {"median_ms": float(np.median(v)), "mean_ms": float(np.mean(v)), "p99_ms": float(np.percentile(v, 99)),
                "min_ms": float(np.min(v))} for k, v in ts.items()}
-    res["this code"]["max_abs_diff_m"] = diff
+    for k in streams:
+        if k != "this code":
+            res[k]["max_abs_diff_from_this_m"] = diff[k]
     return res
 
 
@@ -290,10 +300,10 @@ def targets(rows: list[dict[str, Any]], timing: dict[str, dict[str, float]]) -> 
             add(f"{m['model']}: P1 rises <= 15 % with drop=0.2, jitter=3 px (test)", f"{m['P1']:.1f} -> "
                 f"{m['P1_noisy']:.1f} mm ({m['noise_rise_%']:+.1f} %)", m["noise_rise_%"] <= 15)
     if "this code" in timing:
-        t, b = timing["this code"], timing[f"code at {BASELINE_REV}"]
+        t, b = timing["this code"], timing[f"code at {TORCH_STREAM_REV}"]
         add("causal cached stream <= 2 ms per frame, one thread", f"median {t['median_ms']:.2f} ms, mean "
-            f"{t['mean_ms']:.2f} ms, min {t['min_ms']:.2f} ms (the code at {BASELINE_REV}, interleaved: median "
-            f"{b['median_ms']:.2f}, min {b['min_ms']:.2f} ms)", t["median_ms"] <= 2)
+            f"{t['mean_ms']:.2f} ms, min {t['min_ms']:.2f} ms (the PyTorch calls of {TORCH_STREAM_REV}, "
+            f"interleaved: median {b['median_ms']:.2f}, min {b['min_ms']:.2f} ms)", t["median_ms"] <= 2)
     if f and "causal_+%" in f:
         add("causal stream within +3 % of the offline P1 (test)", f"{f['P1_causal']:.1f} vs {f['P1']:.1f} mm "
             f"({f['causal_+%']:+.1f} %)", f["causal_+%"] <= 3)
@@ -326,7 +336,8 @@ def render(rows: list[dict[str, Any]], per_action: dict[str, dict[str, float]], 
         "looking at the pelvis (f = 1145 px, 1000 x 1000 px, no distortion), per elevation above the pelvis.", "",
         markdown_table(sw), "",
         "## Causal cached stream timing (`ac-hpe-full`, one thread, random 2D, after the first 81 frames; this "
-        f"code and the code at `{BASELINE_REV}` pushed in turn, the same frames)", "",
+        f"code (one compiled kernel per frame), the code at `{TORCH_STREAM_REV}` (PyTorch calls) and at "
+        f"`{BASELINE_REV}` pushed in turn, the same frames)", "",
         markdown_table([{"model": k, **v} for k, v in timing.items()]), "",
     ]
     if kfold:

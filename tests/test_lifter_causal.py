@@ -154,3 +154,44 @@ def test_several_streams_pushed_together_give_each_streams_own_poses() -> None:
     with pytest.raises(LifterError, match="keypoints must be"):
         StreamingLifter.push_many(mixed, [kp[0, 0], kp[0, 1, :, :1], kp[0, 2]])
     assert [m.t for m in mixed] == counts
+
+
+def test_streams_of_other_networks_and_several_clips_pushed_together_match_each_alone() -> None:
+    """One call, three kinds of stream: two of one network (one clip each), one of that network with three
+    staggered clips, one of another network: each gets what it gets alone, through restarts."""
+    from hdt_service.perception.lifter.causal import push_many
+
+    lf = lifter()
+    torch.manual_seed(1)
+    other = Lifter("dstformer", DSTformer(lf.net.cfg), asdict(lf.net.cfg), None, "other",
+                   {"train_config": {"p_causal": 0.5}})
+
+    def make() -> list[CausalStream]:
+        return [CausalStream(lf), CausalStream(lf), CausalStream(lf, 3), CausalStream(other)]
+
+    alone, together = make(), make()
+    T = 3 * F + 2
+    kp = np.stack([keypoints(T, seed=s) for s in range(4)], axis=1)
+    for t in range(T):
+        want = np.stack([st.push(kp[t, n]) for n, st in enumerate(alone)])
+        np.testing.assert_allclose(push_many(together, kp[t]), want, atol=1e-6, err_msg=f"frame {t}")
+    assert np.abs(want[3] - want[0]).max() > 1e-3  # the other network is another function
+
+
+def test_the_kernels_exp_erf_and_softmax_match_torch_to_float32_rounding() -> None:
+    """The stream kernel's own GELU and softmax (vectorised exp and erf) against torch's, over their range."""
+    from hdt_service.perception.lifter.stream_kernel import _gelu, _softmax
+
+    x = np.linspace(-30, 30, 60003, dtype=np.float32).reshape(3, -1)
+    want = torch.nn.functional.gelu(torch.from_numpy(x)).numpy()
+    got = x.copy()
+    _gelu(got)
+    np.testing.assert_allclose(got, want, atol=1e-6, rtol=1e-6)
+    rng = np.random.default_rng(0)
+    for scale in (0.01, 1.0, 30.0):
+        v = rng.normal(0, scale, 81).astype(np.float32)
+        want = torch.softmax(torch.from_numpy(v), 0).numpy()
+        got = v.copy()
+        _softmax(got, np.empty(81, dtype=np.int32))
+        np.testing.assert_allclose(got, want, atol=1e-7, rtol=1e-5)
+        assert abs(float(got.sum()) - 1.0) < 1e-5

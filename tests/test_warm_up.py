@@ -118,4 +118,14 @@ def test_hdt_warm_up_refuses_an_unknown_part_in_one_line() -> None:
     from hdt_service.cli import app
 
     res = CliRunner().invoke(app, ["warm-up", "--services", "planner,perception"])
-    assert res.exit_code == 2 and "perception; choose from planner, objects" in res.output
+    assert res.exit_code == 2 and "perception; choose from planner, objects, lifter" in res.output
+
+
+@pytest.mark.slow
+def test_the_lifter_warm_up_calls_every_kernel_of_the_causal_stream(tmp_path: Path) -> None:
+    got = _run("""
+        from hdt_service.perception.lifter.causal import warm_up
+        seconds = warm_up()
+        print(json.dumps({"seconds": seconds, "left": uncompiled(("hdt_service.perception.lifter",))}))
+    """, tmp_path / "numba")
+    assert got["left"] == [], got

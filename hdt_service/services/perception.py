@@ -385,7 +385,12 @@ class PerceptionService:
         self.lookahead = cfg.lookahead
         self.hop = self.lookahead + 1 if lifter.supports_window_hop else 1
         # Built once here so bad settings fail at start, not on the first frame; "cached" or "window".
-        self.stream_mode = StreamingLifter(lifter, lookahead=self.lookahead, hop=self.hop).mode
+        probe = StreamingLifter(lifter, lookahead=self.lookahead, hop=self.hop)
+        self.stream_mode = probe.mode
+        if probe.mode == "cached":
+            # The cached stream's kernel compiles (or loads from numba's cache) on its first frame: now, not
+            # while the first person waits (seconds from an empty cache; `hdt warm-up` fills it).
+            probe.push(np.zeros((17, 3), dtype=np.float32))
         self.placement = cfg.placement
         self.floor_z = cfg.floor_z
         self.ankle_height_m = cfg.ankle_height_m

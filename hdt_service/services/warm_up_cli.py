@@ -1,13 +1,14 @@
 """``hdt warm-up`` (mounted by ``hdt_service/cli.py``): compile now what a service would compile at its first start.
 
-The planner's controllers and separation limit and the object estimator run numba kernels (``cache=True``)
-that compile on their first call and are cached on disk after that, and the estimator builds a codebook
-per object (cached too). A service does both before it declares itself up (its warm-up), which on a fresh
-install took 23 s (planner) and 18 s plus the codebooks (objects) here (``docs/deployment.md``). This
-command does the same work once, with no bus, so that the caches are full before any service starts: the
-container image runs it at build time, and a user can run it after ``make`` on a new machine.
+The planner's controllers and separation limit, the object estimator and the perception service's causal
+lifter stream run numba kernels (``cache=True``) that compile on their first call and are cached on disk
+after that, and the estimator builds a codebook per object (cached too). A service does its part before it
+declares itself up (its warm-up), which on a fresh install took 23 s (planner) and 18 s plus the codebooks
+(objects) here (``docs/deployment.md``). This command does the same work once, with no bus, so that the
+caches are full before any service starts: the container image runs it at build time, and a user can run it
+after ``make`` on a new machine.
 
-Only typer is imported here; the planner and the estimator load inside the command.
+Only typer is imported here; the planner, the estimator and the lifter load inside the command.
 """
 
 from __future__ import annotations
@@ -18,16 +19,18 @@ from typing import Annotated
 
 import typer
 
-WHAT = ("planner", "objects")
+WHAT = ("planner", "objects", "lifter")
 
 
 def warm_up_command(
-    services: Annotated[str, typer.Option(help="what to warm up, comma-separated: planner, objects")] = ",".join(WHAT),
+    services: Annotated[str, typer.Option(
+        help="what to warm up, comma-separated: planner, objects, lifter")] = ",".join(WHAT),
     objects: Annotated[list[Path] | None, typer.Option(
         help="an OBJECTS.toml whose codebooks to build (repeatable) [default: the simulated cell's, as `hdt serve "
              "objects` without --objects uses, and the bundled pose_data/demo/objects/objects.toml]")] = None,
 ) -> None:
-    """Compile the planner's and the object estimator's kernels and build the object codebooks, into their caches.
+    """Compile the planner's, the object estimator's and the lifter stream's kernels and build the object
+    codebooks, into their caches.
 
     The planner part uses the planner section of the environment (HDT_PLANNER__CONTROLLER, __TASK, __RATE_HZ,
     ...; TOML [planner]), as `hdt serve planner` would. numba's cache is NUMBA_CACHE_DIR if set, else the
@@ -44,6 +47,8 @@ def warm_up_command(
             _planner()
         if "objects" in chosen:
             _objects(objects or _default_objects_files())
+        if "lifter" in chosen:
+            _lifter()
     except ValueError as e:  # pydantic's ValidationError, ObjectsFileError, PolicyError, MeshError
         raise typer.BadParameter(validation_message(e)) from None
 
@@ -77,3 +82,9 @@ def _objects(files: list[Path]) -> None:
         tracks, _camera = make_tracks(ObjectsConfig(objects_file=path))
         typer.echo(f"objects {path}: {', '.join(tr.spec.id for tr in tracks)}: codebooks and estimators warmed "
                    f"up in {time.perf_counter() - t0:.1f} s")
+
+
+def _lifter() -> None:
+    from hdt_service.perception.lifter.causal import warm_up
+
+    typer.echo(f"lifter: the causal stream's kernel warmed up in {warm_up():.1f} s")

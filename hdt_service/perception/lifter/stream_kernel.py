@@ -1,0 +1,365 @@
+"""One causal DSTformer frame as one compiled call: the arithmetic of :class:`~.causal.CausalStream`.
+
+Why by hand: a streamed frame is 17 tokens of width 64 through 20 attention
+blocks, about 11 M multiply-adds. Run as PyTorch calls it is ~300 operator
+dispatches whose fixed cost (5-10 us each on one core) is most of the frame's
+time; no library fuses a whole dual-stream step on CPU without a C++ compiler
+at run time (``torch.compile`` needs one). Here the step is one numba function
+(numba is already the planner's kernel compiler, cached on disk and warmed by
+``hdt warm-up``): the matrix products go to BLAS through ``np.dot``, and the
+norms, attention and activations are plain loops. The result is the causal
+network's, to float32 rounding (tested against ``DSTformer(..., causal=True)``
+on whole clips).
+
+Layout. ``rows`` tokens run together, row ``a`` = one clip of one stream:
+``cache_of[a]`` picks its key/value cache in ``caches`` (one array per stream,
+``(2, 2 * depth, K, J, H, dh, F)``: keys/values, the temporal attention blocks
+``2 b`` (ST stream) and ``2 b + 1`` (TS stream) of block ``b``, K clips),
+``clip_of[a]`` the clip in it and ``pos[a]`` the frame's slot in that clip:
+its time embedding, where its keys and values are written, and the frames it
+attends to (slots ``0 .. pos[a]``, one contiguous run). Weights are packed by
+:func:`pack_weights`, axis blocks in the order st_s, st_t, ts_t, ts_s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from numba.typed import List
+
+from hdt_service.perception.lifter.model import AxisBlock, DSTformer
+
+# Axis-block order inside a packed block (matches DualStreamBlock's attributes).
+_ST_S, _ST_T, _TS_T, _TS_S = 0, 1, 2, 3
+
+
+def _axis_weights(blk: AxisBlock) -> list[np.ndarray]:
+    def a(t: object) -> np.ndarray:
+        return np.ascontiguousarray(t.detach().numpy(), dtype=np.float32)  # type: ignore[attr-defined]
+
+    return [a(blk.norm1.weight), a(blk.norm1.bias), a(blk.attn.qkv.weight), a(blk.attn.qkv.bias),
+            a(blk.attn.proj.weight), a(blk.attn.proj.bias), a(blk.norm2.weight), a(blk.norm2.bias),
+            a(blk.mlp[0].weight), a(blk.mlp[0].bias), a(blk.mlp[2].weight), a(blk.mlp[2].bias)]
+
+
+def pack_weights(net: DSTformer) -> tuple[np.ndarray, ...]:
+    """The network's tensors as float32 arrays for :func:`stream_step` (copies: re-pack after changing weights).
+
+    Linear weights keep torch's ``(out, in)`` layout. Returns, in :func:`stream_step`'s argument order:
+    embed W (C, 3), b; pos_joint (J, C); pos_time (F, C); per axis block stacked ``(depth, 4, ...)``:
+    norm1 g, b, qkv W (3C, C), b, proj W, b, norm2 g, b, fc1 W, b, fc2 W, b; fuse W (depth, 2, 2C), b;
+    final norm g, b; pre_logits W (R, C), b; head W (3, R), b.
+    """
+    per = [[_axis_weights(getattr(b, n)) for n in ("st_s", "st_t", "ts_t", "ts_s")] for b in net.blocks]
+    stacked = [np.ascontiguousarray(np.stack([np.stack([ab[i] for ab in blk]) for blk in per]))
+               for i in range(12)]
+
+    def a(t: object) -> np.ndarray:
+        return np.ascontiguousarray(t.detach().numpy(), dtype=np.float32)  # type: ignore[attr-defined]
+
+    fuse_w = np.ascontiguousarray(np.stack([a(b.fuse.weight) for b in net.blocks]))
+    fuse_b = np.ascontiguousarray(np.stack([a(b.fuse.bias) for b in net.blocks]))
+    return (a(net.embed.weight), a(net.embed.bias), a(net.pos_joint[0, 0]), a(net.pos_time[0, :, 0]),
+            *stacked, fuse_w, fuse_b, a(net.norm.weight), a(net.norm.bias),
+            a(net.pre_logits[0].weight), a(net.pre_logits[0].bias), a(net.head.weight), a(net.head.bias))
+
+
+def new_caches(net: DSTformer, chunks: int) -> np.ndarray:
+    """Zeroed key/value cache of one stream: ``(2, 2 * depth, K, J, H, dh, F)`` float32 (frames last)."""
+    c = net.cfg
+    return np.zeros((2, 2 * c.depth, chunks, c.num_joints, c.heads, c.dim // c.heads, c.num_frames),
+                    dtype=np.float32)
+
+
+def cache_list(caches: list[np.ndarray]) -> List:
+    """A numba typed list of stream caches (what :func:`stream_step` takes)."""
+    out = List()
+    for c in caches:
+        out.append(c)
+    return out
+
+
+@njit(cache=True, fastmath=True)
+def _layer_norm(x: np.ndarray, g: np.ndarray, b: np.ndarray, eps: float) -> np.ndarray:
+    n, c = x.shape
+    out = np.empty_like(x)
+    for i in range(n):
+        xi, oi = x[i], out[i]
+        m = np.float32(0.0)
+        for k in range(c):
+            m += xi[k]
+        m /= c
+        v = np.float32(0.0)
+        for k in range(c):
+            d = xi[k] - m
+            v += d * d
+        inv = np.float32(1.0 / math.sqrt(v / c + eps))
+        for k in range(c):
+            oi[k] = (xi[k] - m) * inv * g[k] + b[k]
+    return out
+
+
+# Rows up to which the hand-blocked product beats BLAS's sgemm: at 17 rows (one stream) it took 12 against 15-17
+# us for a (17, 64) x (64, 192) product here, at 51 rows (three streams together) 35-49 against 26 us.
+SMALL_ROWS = 24
+
+
+@njit(cache=True, fastmath=True)
+def _linear(x: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``x (M, K) @ w.T + b`` with ``w (N, K)`` in torch's layout."""
+    M, K = x.shape
+    N = w.shape[0]
+    if M > SMALL_ROWS:
+        y = np.dot(x, w.T)
+        for i in range(M):
+            yi = y[i]
+            for j in range(N):
+                yi[j] += b[j]
+        return y
+    y = np.empty((M, N), dtype=np.float32)
+    # Two rows by two columns per pass over K: each loaded element is used twice, and the four dot products
+    # vectorise along K (the contiguous axis of both operands).
+    for i in range(0, M - 1, 2):
+        x0, x1 = x[i], x[i + 1]
+        for j in range(0, N - 1, 2):
+            w0, w1 = w[j], w[j + 1]
+            s00 = s01 = s10 = s11 = np.float32(0.0)
+            for k in range(K):
+                s00 += x0[k] * w0[k]
+                s01 += x0[k] * w1[k]
+                s10 += x1[k] * w0[k]
+                s11 += x1[k] * w1[k]
+            y[i, j], y[i, j + 1] = s00 + b[j], s01 + b[j + 1]
+            y[i + 1, j], y[i + 1, j + 1] = s10 + b[j], s11 + b[j + 1]
+        if N % 2:
+            w0 = w[N - 1]
+            s0 = s1 = np.float32(0.0)
+            for k in range(K):
+                s0 += x0[k] * w0[k]
+                s1 += x1[k] * w0[k]
+            y[i, N - 1], y[i + 1, N - 1] = s0 + b[N - 1], s1 + b[N - 1]
+    if M % 2:
+        x0 = x[M - 1]
+        for j in range(N):
+            w0 = w[j]
+            s = np.float32(0.0)
+            for k in range(K):
+                s += x0[k] * w0[k]
+            y[M - 1, j] = s + b[j]
+    return y
+
+
+@njit(cache=True, fastmath=True)
+def _exp_parts(y: np.ndarray, bits: np.ndarray) -> None:
+    """``y (n,)`` float32 exponents in base 2, in place -> the mantissa part; ``bits`` (int32) gets the
+    exponent part, so that ``exp2(y) = y_out * bits.view(float32)``; exactly 0 below ``2^-60``.
+
+    By hand (2^round(y) from the exponent bits times a degree-7 series of 2^f, |f| <= 1/2: relative error
+    ~1e-7, float32's rounding) because numba's math.exp is a scalar libm call per element, which was a third
+    of the attention's time; this loop vectorises. The cut at 2^-60 (far below float32's resolution next to
+    the terms that matter: a softmax's largest is 1, erf's 1) keeps denormal floats out of the products.
+    """
+    for i in range(y.shape[0]):
+        r = np.float32(np.rint(max(y[i], np.float32(-61.0))))
+        f = (y[i] - r) * np.float32(0.6931471805599453)
+        y[i] = np.float32(1.0) + f * (np.float32(1.0) + f * (np.float32(1 / 2) + f * (np.float32(1 / 6) + f * (
+            np.float32(1 / 24) + f * (np.float32(1 / 120) + f * (np.float32(1 / 720) + f * np.float32(1 / 5040)))))))
+        bits[i] = (np.int32(r) + np.int32(127)) << 23 if r >= np.float32(-60.0) else 0
+
+
+@njit(cache=True, fastmath=True)
+def _softmax(v: np.ndarray, bits: np.ndarray) -> None:
+    """In place, ``v (n,)`` float32; ``bits`` an int32 scratch of at least n."""
+    n = v.shape[0]
+    mx = v.max()
+    for i in range(n):
+        v[i] = (v[i] - mx) * np.float32(1.4426950408889634)
+    _exp_parts(v, bits[:n])
+    scale = bits[:n].view(np.float32)
+    z = np.float32(0.0)
+    for i in range(n):
+        v[i] *= scale[i]
+        z += v[i]
+    iz = np.float32(1.0) / z
+    for i in range(n):
+        v[i] *= iz
+
+
+@njit(cache=True, fastmath=True)
+def _gelu(x: np.ndarray) -> None:
+    """In place on ``x (n, m)``: ``x * (1 + erf(x / sqrt 2)) / 2``, torch's exact GELU.
+
+    erf by Abramowitz & Stegun 7.1.26 (absolute error <= 1.5e-7) on the vectorised exp above: math.erf
+    is a scalar libm call per element, and the GELUs were 14 % of a frame with it.
+    """
+    flat = x.reshape(x.size)
+    n = flat.shape[0]
+    t = np.empty(n, dtype=np.float32)
+    e = np.empty(n, dtype=np.float32)
+    bits = np.empty(n, dtype=np.int32)
+    r = np.float32(1.0 / math.sqrt(2.0))
+    for i in range(n):
+        a = abs(flat[i]) * r
+        t[i] = np.float32(1.0) / (np.float32(1.0) + np.float32(0.3275911) * a)
+        e[i] = -a * a * np.float32(1.4426950408889634)
+    _exp_parts(e, bits)
+    scale = bits.view(np.float32)
+    for i in range(n):
+        ti = t[i]
+        poly = ti * (np.float32(0.254829592) + ti * (np.float32(-0.284496736) + ti * (np.float32(1.421413741) + ti * (
+            np.float32(-1.453152027) + ti * np.float32(1.061405429)))))
+        erf = np.float32(1.0) - poly * e[i] * scale[i]
+        v = flat[i]
+        flat[i] = np.float32(0.5) * v * (np.float32(1.0) + (erf if v >= 0 else -erf))
+
+
+@njit(cache=True, fastmath=True)
+def _mlp_residual(x: np.ndarray, g: np.ndarray, b: np.ndarray, w1: np.ndarray, b1: np.ndarray,
+                  w2: np.ndarray, b2: np.ndarray, eps: float) -> np.ndarray:
+    """``x + fc2(gelu(fc1(norm2(x))))``."""
+    hid = _linear(_layer_norm(x, g, b, eps), w1, b1)
+    _gelu(hid)
+    y = _linear(hid, w2, b2)
+    y += x
+    return y
+
+
+@njit(cache=True, fastmath=True)
+def _spatial(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: int, eps: float) -> np.ndarray:
+    """One spatial AxisBlock: tokens ``x (rows * J, C)``, attention among the J joints of each row."""
+    (g1, b1, wqkv, bqkv, wp, bp, g2, b2, w1, bb1, w2, bb2) = W
+    C = x.shape[1]
+    dh = C // H
+    scale = np.float32(dh ** -0.5)
+    qkv = _linear(_layer_norm(x, g1[blk, ab], b1[blk, ab], eps), wqkv[blk, ab], bqkv[blk, ab])
+    att = np.zeros((rows * J, C), dtype=np.float32)
+    logit = np.empty(J, dtype=np.float32)
+    bits = np.empty(J, dtype=np.int32)
+    for a in range(rows):
+        base = a * J
+        for h in range(H):
+            o = h * dh
+            for i in range(J):
+                q = qkv[base + i, o : o + dh]
+                for j in range(J):
+                    k = qkv[base + j, C + o : C + o + dh]
+                    s = np.float32(0.0)
+                    for d in range(dh):
+                        s += q[d] * k[d]
+                    logit[j] = s * scale
+                _softmax(logit, bits)
+                out = att[base + i, o : o + dh]
+                for j in range(J):
+                    p = logit[j]
+                    v = qkv[base + j, 2 * C + o : 2 * C + o + dh]
+                    for d in range(dh):
+                        out[d] += p * v[d]
+    y = _linear(att, wp[blk, ab], bp[blk, ab])
+    y += x
+    return _mlp_residual(y, g2[blk, ab], b2[blk, ab], w1[blk, ab], bb1[blk, ab], w2[blk, ab], bb2[blk, ab], eps)
+
+
+@njit(cache=True, fastmath=True)
+def _temporal(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: int, ci: int, caches: List,
+              cache_of: np.ndarray, clip_of: np.ndarray, pos: np.ndarray, eps: float) -> np.ndarray:
+    """One temporal AxisBlock: the new frame's tokens write their keys/values to cache ``ci`` and attend to it."""
+    (g1, b1, wqkv, bqkv, wp, bp, g2, b2, w1, bb1, w2, bb2) = W
+    C = x.shape[1]
+    dh = C // H
+    scale = np.float32(dh ** -0.5)
+    qkv = _linear(_layer_norm(x, g1[blk, ab], b1[blk, ab], eps), wqkv[blk, ab], bqkv[blk, ab])
+    att = np.zeros((rows * J, C), dtype=np.float32)
+    for a in range(rows):
+        cache = caches[cache_of[a]]
+        keys = cache[0, ci, clip_of[a]]
+        vals = cache[1, ci, clip_of[a]]
+        r = pos[a]
+        n = r + 1
+        logit = np.empty(n, dtype=np.float32)
+        bits = np.empty(n, dtype=np.int32)
+        for j in range(J):
+            t = a * J + j
+            row = qkv[t]
+            for h in range(H):
+                o = h * dh
+                kj = keys[j, h]  # (dh, F): frames on the contiguous axis, so the loops below vectorise
+                vj = vals[j, h]
+                q = row[o : o + dh]
+                for d in range(dh):
+                    kj[d, r] = row[C + o + d]
+                    vj[d, r] = row[2 * C + o + d]
+                # Loops index views from 0: numba's negative-index wrap-around check would stop them vectorising.
+                logit[:] = 0.0
+                for d in range(dh):
+                    qd = q[d] * scale
+                    kd = kj[d, :n]
+                    for i in range(n):
+                        logit[i] += qd * kd[i]
+                _softmax(logit, bits)
+                out = att[t, o : o + dh]
+                for d in range(dh):
+                    vd = vj[d, :n]
+                    acc = np.float32(0.0)
+                    for i in range(n):
+                        acc += logit[i] * vd[i]
+                    out[d] = acc
+    y = _linear(att, wp[blk, ab], bp[blk, ab])
+    y += x
+    return _mlp_residual(y, g2[blk, ab], b2[blk, ab], w1[blk, ab], bb1[blk, ab], w2[blk, ab], bb2[blk, ab], eps)
+
+
+@njit(cache=True, fastmath=True)
+def stream_step(kp: np.ndarray, pos: np.ndarray, caches: List, cache_of: np.ndarray, clip_of: np.ndarray,
+                heads: int, eps: float,
+                emb_w: np.ndarray, emb_b: np.ndarray, pos_joint: np.ndarray, pos_time: np.ndarray,
+                g1: np.ndarray, b1: np.ndarray, wqkv: np.ndarray, bqkv: np.ndarray, wp: np.ndarray,
+                bp: np.ndarray, g2: np.ndarray, b2: np.ndarray, w1: np.ndarray, bb1: np.ndarray,
+                w2: np.ndarray, bb2: np.ndarray, fuse_w: np.ndarray, fuse_b: np.ndarray,
+                norm_g: np.ndarray, norm_b: np.ndarray, pre_w: np.ndarray, pre_b: np.ndarray,
+                head_w: np.ndarray, head_b: np.ndarray) -> np.ndarray:
+    """Every row's new frame through the causal network: ``kp (rows, J, 3)`` normalised 2D with
+    confidence, ``pos (rows,)`` its slot in its clip -> root-relative poses ``(rows, J, 3)`` metres
+    (camera axes). Writes the frame's keys and values to the caches (see the module docstring)."""
+    rows, J = kp.shape[0], kp.shape[1]
+    C = emb_w.shape[0]
+    W = (g1, b1, wqkv, bqkv, wp, bp, g2, b2, w1, bb1, w2, bb2)
+    h = _linear(kp.reshape(rows * J, 3), emb_w, emb_b)
+    for a in range(rows):
+        for j in range(J):
+            for c in range(C):
+                h[a * J + j, c] += pos_joint[j, c] + pos_time[pos[a], c]
+    depth = g1.shape[0]
+    for b in range(depth):
+        x_st = _spatial(h, rows, J, heads, W, b, _ST_S, eps)
+        x_st = _temporal(x_st, rows, J, heads, W, b, _ST_T, 2 * b, caches, cache_of, clip_of, pos, eps)
+        x_ts = _temporal(h, rows, J, heads, W, b, _TS_T, 2 * b + 1, caches, cache_of, clip_of, pos, eps)
+        x_ts = _spatial(x_ts, rows, J, heads, W, b, _TS_S, eps)
+        n = h.shape[0]
+        f0s, f0t, f1s, f1t = fuse_w[b, 0, :C], fuse_w[b, 0, C:], fuse_w[b, 1, :C], fuse_w[b, 1, C:]
+        for i in range(n):
+            xs, xt = x_st[i], x_ts[i]
+            l0 = fuse_b[b, 0]
+            l1 = fuse_b[b, 1]
+            for c in range(C):
+                l0 += xs[c] * f0s[c] + xt[c] * f0t[c]
+                l1 += xs[c] * f1s[c] + xt[c] * f1t[c]
+            m = max(l0, l1)
+            e0 = math.exp(l0 - m)
+            e1 = math.exp(l1 - m)
+            a0 = np.float32(e0 / (e0 + e1))
+            a1 = np.float32(e1 / (e0 + e1))
+            for c in range(C):
+                h[i, c] = x_st[i, c] * a0 + x_ts[i, c] * a1
+    rep = _linear(_layer_norm(h, norm_g, norm_b, eps), pre_w, pre_b)
+    n, m = rep.shape
+    for i in range(n):
+        for k in range(m):
+            rep[i, k] = np.float32(math.tanh(rep[i, k]))
+    y = _linear(rep, head_w, head_b).reshape(rows, J, 3)
+    for a in range(rows):
+        for j in range(J - 1, -1, -1):
+            for k in range(3):
+                y[a, j, k] -= y[a, 0, k]
+    return y
