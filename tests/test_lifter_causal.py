@@ -195,3 +195,15 @@ def test_the_kernels_exp_erf_and_softmax_match_torch_to_float32_rounding() -> No
         _softmax(got, np.empty(81, dtype=np.int32))
         np.testing.assert_allclose(got, want, atol=1e-7, rtol=1e-5)
         assert abs(float(got.sum()) - 1.0) < 1e-5
+
+
+@pytest.mark.parametrize("shape", [(17, 64, 192), (17, 256, 3), (1, 8, 5), (5, 7, 3), (4, 4, 4), (23, 64, 7),
+                                   (51, 64, 192)])
+def test_the_kernels_matrix_product_is_x_times_w_transposed_plus_b(shape: tuple[int, int, int]) -> None:
+    """Blocked by hand below 25 rows (every remainder of rows and columns), BLAS above."""
+    from hdt_service.perception.lifter.stream_kernel import _linear
+
+    M, K, N = shape
+    rng = np.random.default_rng(M * K * N)
+    x, w, b = (rng.normal(size=s).astype(np.float32) for s in ((M, K), (N, K), (N,)))
+    np.testing.assert_allclose(_linear(x, w, b), x.astype(np.float64) @ w.T.astype(np.float64) + b, atol=2e-5)

@@ -101,8 +101,8 @@ def _layer_norm(x: np.ndarray, g: np.ndarray, b: np.ndarray, eps: float) -> np.n
     return out
 
 
-# Rows up to which the hand-blocked product beats BLAS's sgemm: at 17 rows (one stream) it took 12 against 15-17
-# us for a (17, 64) x (64, 192) product here, at 51 rows (three streams together) 35-49 against 26 us.
+# Rows up to which the hand-blocked product beats BLAS's sgemm: a (17, 64) x (64, 192) product (one stream) took
+# 11.4 against 21.7 us here, at 51 rows (three streams together) 41.5 against 25.6 us (best of five runs each).
 SMALL_ROWS = 24
 
 
@@ -119,36 +119,44 @@ def _linear(x: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
                 yi[j] += b[j]
         return y
     y = np.empty((M, N), dtype=np.float32)
-    # Two rows by two columns per pass over K: each loaded element is used twice, and the four dot products
-    # vectorise along K (the contiguous axis of both operands).
-    for i in range(0, M - 1, 2):
-        x0, x1 = x[i], x[i + 1]
+    # Four rows by two columns per pass over K: each loaded weight is used four times and each input twice,
+    # and the eight dot products vectorise along K (the contiguous axis of both operands).
+    i = 0
+    while i + 4 <= M:
+        x0, x1, x2, x3 = x[i], x[i + 1], x[i + 2], x[i + 3]
         for j in range(0, N - 1, 2):
             w0, w1 = w[j], w[j + 1]
-            s00 = s01 = s10 = s11 = np.float32(0.0)
+            s00 = s01 = s10 = s11 = s20 = s21 = s30 = s31 = np.float32(0.0)
             for k in range(K):
-                s00 += x0[k] * w0[k]
-                s01 += x0[k] * w1[k]
-                s10 += x1[k] * w0[k]
-                s11 += x1[k] * w1[k]
+                u, v = w0[k], w1[k]
+                s00 += x0[k] * u
+                s01 += x0[k] * v
+                s10 += x1[k] * u
+                s11 += x1[k] * v
+                s20 += x2[k] * u
+                s21 += x2[k] * v
+                s30 += x3[k] * u
+                s31 += x3[k] * v
             y[i, j], y[i, j + 1] = s00 + b[j], s01 + b[j + 1]
             y[i + 1, j], y[i + 1, j + 1] = s10 + b[j], s11 + b[j + 1]
+            y[i + 2, j], y[i + 2, j + 1] = s20 + b[j], s21 + b[j + 1]
+            y[i + 3, j], y[i + 3, j + 1] = s30 + b[j], s31 + b[j + 1]
         if N % 2:
-            w0 = w[N - 1]
-            s0 = s1 = np.float32(0.0)
-            for k in range(K):
-                s0 += x0[k] * w0[k]
-                s1 += x1[k] * w0[k]
-            y[i, N - 1], y[i + 1, N - 1] = s0 + b[N - 1], s1 + b[N - 1]
-    if M % 2:
-        x0 = x[M - 1]
+            for r in range(i, i + 4):
+                y[r, N - 1] = _dot(x[r], w[N - 1]) + b[N - 1]
+        i += 4
+    for r in range(i, M):
         for j in range(N):
-            w0 = w[j]
-            s = np.float32(0.0)
-            for k in range(K):
-                s += x0[k] * w0[k]
-            y[M - 1, j] = s + b[j]
+            y[r, j] = _dot(x[r], w[j]) + b[j]
     return y
+
+
+@njit(cache=True, fastmath=True)
+def _dot(a: np.ndarray, b: np.ndarray) -> np.float32:
+    s = np.float32(0.0)
+    for k in range(a.shape[0]):
+        s += a[k] * b[k]
+    return s
 
 
 @njit(cache=True, fastmath=True)
@@ -275,36 +283,38 @@ def _temporal(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: 
         cache = caches[cache_of[a]]
         keys = cache[0, ci, clip_of[a]]
         vals = cache[1, ci, clip_of[a]]
+        F = keys.shape[3]
         r = pos[a]
         n = r + 1
-        logit = np.empty(n, dtype=np.float32)
+        logit = np.empty((H, n), dtype=np.float32)
         bits = np.empty(n, dtype=np.int32)
         for j in range(J):
             t = a * J + j
             row = qkv[t]
+            # The joint's heads side by side: (H, dh, F) is (C, F), channel c in head c // dh; frames on the
+            # contiguous axis, so the loops over them vectorise.
+            kj = keys[j].reshape((C, F))
+            vj = vals[j].reshape((C, F))
+            for c in range(C):
+                kj[c, r] = row[C + c]
+                vj[c, r] = row[2 * C + c]
+            logit[:] = 0.0
+            for c in range(C):
+                qc = row[c] * scale
+                lh = logit[c // dh]
+                kc = kj[c, :n]  # views indexed from 0: numba's negative-index check would stop vectorising
+                for i in range(n):
+                    lh[i] += qc * kc[i]
             for h in range(H):
-                o = h * dh
-                kj = keys[j, h]  # (dh, F): frames on the contiguous axis, so the loops below vectorise
-                vj = vals[j, h]
-                q = row[o : o + dh]
-                for d in range(dh):
-                    kj[d, r] = row[C + o + d]
-                    vj[d, r] = row[2 * C + o + d]
-                # Loops index views from 0: numba's negative-index wrap-around check would stop them vectorising.
-                logit[:] = 0.0
-                for d in range(dh):
-                    qd = q[d] * scale
-                    kd = kj[d, :n]
-                    for i in range(n):
-                        logit[i] += qd * kd[i]
-                _softmax(logit, bits)
-                out = att[t, o : o + dh]
-                for d in range(dh):
-                    vd = vj[d, :n]
-                    acc = np.float32(0.0)
-                    for i in range(n):
-                        acc += logit[i] * vd[i]
-                    out[d] = acc
+                _softmax(logit[h], bits)
+            out = att[t]
+            for c in range(C):
+                lh = logit[c // dh]
+                vc = vj[c, :n]
+                acc = np.float32(0.0)
+                for i in range(n):
+                    acc += lh[i] * vc[i]
+                out[c] = acc
     y = _linear(att, wp[blk, ab], bp[blk, ab])
     y += x
     return _mlp_residual(y, g2[blk, ab], b2[blk, ab], w1[blk, ab], bb1[blk, ab], w2[blk, ab], bb2[blk, ab], eps)
