@@ -125,6 +125,7 @@ class CausalStream:
         self.weights = pack_weights(self.net)
         self.cache = new_caches(self.net, chunks)  # keys and values of every temporal attention block
         self._caches = cache_list([self.cache])
+        self._zeros, self._clips = np.zeros(chunks, dtype=np.int64), np.arange(chunks, dtype=np.int64)
         self.reset()
 
     def reset(self) -> None:
@@ -141,7 +142,13 @@ class CausalStream:
 
     def push(self, keypoints: np.ndarray) -> np.ndarray:
         """Add one frame ``(17, 3)`` (screen x, y, confidence); the pose ``(17, 3)`` m of that frame."""
-        return push_many([self], np.asarray(keypoints)[None])[0]
+        kp = clean_keypoints(np.asarray(keypoints)[None])
+        active = self._advance()
+        # push_many's rows for one stream, without its bookkeeping (a tenth of a millisecond per frame).
+        pos = self.pos[:active].copy()
+        y = stream_step(kp if active == 1 else np.repeat(kp, active, axis=0), pos, self._caches,
+                        self._zeros[:active], self._clips[:active], self.H, self.eps, *self.weights)
+        return y[int(np.argmax(pos))]
 
 
 def push_many(streams: Sequence[CausalStream], keypoints: np.ndarray) -> np.ndarray:
