@@ -50,6 +50,7 @@ from typing import ClassVar, Literal
 import numpy as np
 import torch
 from pydantic import BaseModel, Field
+from threadpoolctl import threadpool_limits
 
 from hdt_service.config import Settings
 from hdt_service.perception.lifter.lifter import Lifter
@@ -110,10 +111,11 @@ class PerceptionConfig(BaseModel):
         sim_noise: the ``sim`` source passes its projections through the detector-noise model.
         sim_seed: random seed of the ``sim`` source (worker motion and detector noise).
         flush_after_s: a bus stream silent this long publishes the poses it still owes and ends.
-        torch_threads: torch intra-op threads of this process (``torch.set_num_threads``). 1 by
-            default: the per-frame stream is hundreds of small ops, and with 2 threads their OpenMP
-            workers fought the service's own threads (a one-off harness calling ``demo.live_twin``: p50
-            latency 258 ms with 2, 8.5 ms with 1; ``make demo`` prints its own p50).
+        torch_threads: torch intra-op threads of this process (``torch.set_num_threads``), and BLAS's
+            (the stream kernel's products of several people). 1 by default: the per-frame stream was
+            hundreds of small torch ops, and with 2 threads their OpenMP workers fought the service's
+            own threads (a one-off harness calling ``demo.live_twin``: p50 latency 258 ms with 2, 8.5 ms
+            with 1; ``make demo`` prints its own p50).
         status_interval_s: seconds between status log lines.
         bus_queue: keypoints frames (all tracks) held between the bus and the lifter, drop-oldest.
         max_backlog_s: a bus frame that waited longer than this in that queue is dropped (counted
@@ -391,6 +393,8 @@ class PerceptionService:
             # The cached stream's kernel compiles (or loads from numba's cache) on its first frame: now, not
             # while the first person waits (seconds from an empty cache; `hdt warm-up` fills it).
             probe.push(np.zeros((17, 3), dtype=np.float32))
+            # Loaded now (the kernel's products of several people call it): held to the same threads.
+            threadpool_limits(cfg.torch_threads, user_api="blas")
         self.placement = cfg.placement
         self.floor_z = cfg.floor_z
         self.ankle_height_m = cfg.ankle_height_m
