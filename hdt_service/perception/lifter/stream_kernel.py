@@ -235,13 +235,28 @@ def _mlp_residual(x: np.ndarray, g: np.ndarray, b: np.ndarray, w1: np.ndarray, b
 
 
 @njit(cache=True, fastmath=True)
+def _qkv(x: np.ndarray, W: tuple, blk: int, ab: int, eps: float) -> np.ndarray:
+    """An AxisBlock's queries, keys and values ``(n, 3C)`` of its tokens ``x (n, C)``."""
+    g1, b1, wqkv, bqkv = W[0], W[1], W[2], W[3]
+    return _linear(_layer_norm(x, g1[blk, ab], b1[blk, ab], eps), wqkv[blk, ab], bqkv[blk, ab])
+
+
+@njit(cache=True, fastmath=True)
+def _attention_out(att: np.ndarray, x: np.ndarray, W: tuple, blk: int, ab: int, eps: float) -> np.ndarray:
+    """The rest of an AxisBlock after its attention ``att (n, C)``: projection, residual, MLP with residual."""
+    (_, _, _, _, wp, bp, g2, b2, w1, bb1, w2, bb2) = W
+    y = _linear(att, wp[blk, ab], bp[blk, ab])
+    y += x
+    return _mlp_residual(y, g2[blk, ab], b2[blk, ab], w1[blk, ab], bb1[blk, ab], w2[blk, ab], bb2[blk, ab], eps)
+
+
+@njit(cache=True, fastmath=True)
 def _spatial(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: int, eps: float) -> np.ndarray:
     """One spatial AxisBlock: tokens ``x (rows * J, C)``, attention among the J joints of each row."""
-    (g1, b1, wqkv, bqkv, wp, bp, g2, b2, w1, bb1, w2, bb2) = W
     C = x.shape[1]
     dh = C // H
     scale = np.float32(dh ** -0.5)
-    qkv = _linear(_layer_norm(x, g1[blk, ab], b1[blk, ab], eps), wqkv[blk, ab], bqkv[blk, ab])
+    qkv = _qkv(x, W, blk, ab, eps)
     att = np.zeros((rows * J, C), dtype=np.float32)
     logit = np.empty(J, dtype=np.float32)
     bits = np.empty(J, dtype=np.int32)
@@ -264,20 +279,17 @@ def _spatial(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: i
                     v = qkv[base + j, 2 * C + o : 2 * C + o + dh]
                     for d in range(dh):
                         out[d] += p * v[d]
-    y = _linear(att, wp[blk, ab], bp[blk, ab])
-    y += x
-    return _mlp_residual(y, g2[blk, ab], b2[blk, ab], w1[blk, ab], bb1[blk, ab], w2[blk, ab], bb2[blk, ab], eps)
+    return _attention_out(att, x, W, blk, ab, eps)
 
 
 @njit(cache=True, fastmath=True)
 def _temporal(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: int, ci: int, caches: List,
               cache_of: np.ndarray, clip_of: np.ndarray, pos: np.ndarray, eps: float) -> np.ndarray:
     """One temporal AxisBlock: the new frame's tokens write their keys/values to cache ``ci`` and attend to it."""
-    (g1, b1, wqkv, bqkv, wp, bp, g2, b2, w1, bb1, w2, bb2) = W
     C = x.shape[1]
     dh = C // H
     scale = np.float32(dh ** -0.5)
-    qkv = _linear(_layer_norm(x, g1[blk, ab], b1[blk, ab], eps), wqkv[blk, ab], bqkv[blk, ab])
+    qkv = _qkv(x, W, blk, ab, eps)
     att = np.zeros((rows * J, C), dtype=np.float32)
     for a in range(rows):
         cache = caches[cache_of[a]]
@@ -315,9 +327,7 @@ def _temporal(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: 
                 for i in range(n):
                     acc += lh[i] * vc[i]
                 out[c] = acc
-    y = _linear(att, wp[blk, ab], bp[blk, ab])
-    y += x
-    return _mlp_residual(y, g2[blk, ab], b2[blk, ab], w1[blk, ab], bb1[blk, ab], w2[blk, ab], bb2[blk, ab], eps)
+    return _attention_out(att, x, W, blk, ab, eps)
 
 
 @njit(cache=True, fastmath=True)
