@@ -42,7 +42,7 @@ from bench.common import REPO, machine_info, markdown_table, parse_args, write_o
 from hdt_service.data.h36m import load_2d, load_3d
 from hdt_service.eval import h36m as ev
 from hdt_service.metrics.pose import mpjpe, n_mpjpe, p_mpjpe
-from hdt_service.perception.lifter.causal import CausalStream, predict_causal
+from hdt_service.perception.lifter.causal import CausalStream, predict_causal, push_many
 from hdt_service.perception.lifter.data import look_at, view_through
 from hdt_service.perception.lifter.lifter import Lifter
 from hdt_service.perception.lifter.registry import load_lifter
@@ -58,6 +58,7 @@ BASELINE_REV = "0f98a9d"  # the last commit with the issue-13 weights
 TORCH_STREAM_REV = "98f2ee8"  # the last commit whose CausalStream made its PyTorch calls per frame
 NOISE = ev.Noise2D(drop=0.2, jitter=3.0, seed=0)
 ELEVATIONS = (0, 30, 60)
+TIMING_COLUMNS = ["model", "median_ms", "mean_ms", "p99_ms", "min_ms", "max_abs_diff_from_this_m"]
 AZIMUTHS = (0, 90, 180, 270)
 KFOLD = REPO / "runs" / "lifter" / "kfold-mlp" / "kfold.json"
 CACHE = REPO / "runs" / "lifter" / "generalisation-cache.json"
@@ -164,8 +165,8 @@ def elevation_sweep(lf: Lifter, quick: bool) -> dict[int, dict[str, float]]:
     return out
 
 
-def old_stream_class(rev: str) -> Any:
-    """``CausalStream`` as it was at git revision ``rev`` (to time the code before and after, paired)."""
+def old_stream_module(rev: str) -> Any:
+    """The module ``causal`` as it was at git revision ``rev`` (to time the code before and after, paired)."""
     import importlib.util
 
     path = REPO / "runs" / "lifter" / "baseline" / rev / "causal.py"
@@ -175,33 +176,42 @@ def old_stream_class(rev: str) -> Any:
     spec = importlib.util.spec_from_file_location("causal_before", path)
     mod = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
     spec.loader.exec_module(mod)  # type: ignore[union-attr]
-    return mod.CausalStream
+    return mod
 
 
-def stream_timing(lf: Lifter, frames: int) -> dict[str, dict[str, float]]:
-    """Per-frame wall ms of ``CausalStream.push`` on one thread after the first clip: this code, the code at
-    :data:`TORCH_STREAM_REV` and at :data:`BASELINE_REV`, pushed in turn (same weights, same frames; median,
-    mean, p99, min; the largest difference of this code's poses from each)."""
+def stream_timing(lf: Lifter, frames: int, people: int = 1) -> dict[str, dict[str, float]]:
+    """Per-frame wall ms of ``CausalStream.push`` (``people`` > 1: of ``push_many`` on that many streams) on one
+    thread after the first clip: this code, the code at :data:`TORCH_STREAM_REV` and (one person) at
+    :data:`BASELINE_REV`, pushed in turn (same weights, same frames; median, mean, p99, min; the largest
+    difference of this code's poses from each)."""
     from threadpoolctl import threadpool_limits
 
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
-    kp = rng.uniform(-0.5, 0.5, (lf.clip_len + frames, 17, 3)).astype(np.float32)
+    kp = rng.uniform(-0.5, 0.5, (lf.clip_len + frames, people, 17, 3)).astype(np.float32)
     kp[..., 2] = 1
-    streams = {"this code": CausalStream(lf)}
-    for rev in (TORCH_STREAM_REV, BASELINE_REV):
-        streams[f"code at {rev}"] = old_stream_class(rev)(lf)
+    impls: dict[str, Any] = {"this code": (CausalStream, push_many)}
+    for rev in (TORCH_STREAM_REV, BASELINE_REV) if people == 1 else (TORCH_STREAM_REV,):
+        mod = old_stream_module(rev)
+        impls[f"code at {rev}"] = (mod.CausalStream, getattr(mod, "push_many", None))
+    streams = {k: [cls(lf) for _ in range(people)] for k, (cls, _) in impls.items()}
+
+    def push(k: str, t: int) -> np.ndarray:
+        if people == 1:
+            return streams[k][0].push(kp[t, 0])[None]
+        return impls[k][1](streams[k], kp[t])
+
     ts: dict[str, list[float]] = {k: [] for k in streams}
     diff = {k: 0.0 for k in streams}
     with threadpool_limits(1):  # BLAS, where a kernel calls it, on one thread too
-        for st in streams.values():
+        for k in streams:
             for t in range(lf.clip_len):
-                st.push(kp[t])
+                push(k, t)
         for t in range(lf.clip_len, lf.clip_len + frames):
             out = {}
-            for k, st in streams.items():
+            for k in streams:
                 t0 = time.perf_counter()
-                out[k] = st.push(kp[t])
+                out[k] = push(k, t)
                 ts[k].append((time.perf_counter() - t0) * 1e3)
             for k in streams:
                 diff[k] = max(diff[k], float(np.abs(out[k] - out["this code"]).max()))
@@ -255,7 +265,14 @@ def main() -> None:
             print(name, json.dumps(sweeps[name]), flush=True)
     if only_before:
         return
-    timing = stream_timing(models["ac-hpe-full"], 60 if args.quick else 400) if "ac-hpe-full" in models else {}
+    timing: dict[str, Any] = {}
+    if "ac-hpe-full" in models:
+        lf, n = models["ac-hpe-full"], 60 if args.quick else 400
+        timing = stream_timing(lf, n)
+        # This shared host's speed changes from minute to minute: the same pairing again, for the spread.
+        timing["repeats"] = [{k: v["median_ms"] for k, v in stream_timing(lf, n).items()}
+                             for _ in range(1 if args.quick else 3)]
+        timing["three people"] = stream_timing(lf, n, people=3)
     print(json.dumps(timing))
     kfold = json.loads(KFOLD.read_text()) if KFOLD.is_file() else None
     tg = targets(rows, timing)
@@ -274,7 +291,7 @@ def columns(rows: list[dict[str, Any]]) -> list[str]:
     return list(dict.fromkeys(k for r in rows for k in r))
 
 
-def targets(rows: list[dict[str, Any]], timing: dict[str, dict[str, float]]) -> list[dict[str, Any]]:
+def targets(rows: list[dict[str, Any]], timing: dict[str, Any]) -> list[dict[str, Any]]:
     """The issue's targets on the test set, for the models measured (a target needing a missing one is left out)."""
     r = {(x["model"], x["set"]): x for x in rows}
     out = []
@@ -301,9 +318,12 @@ def targets(rows: list[dict[str, Any]], timing: dict[str, dict[str, float]]) -> 
                 f"{m['P1_noisy']:.1f} mm ({m['noise_rise_%']:+.1f} %)", m["noise_rise_%"] <= 15)
     if "this code" in timing:
         t, b = timing["this code"], timing[f"code at {TORCH_STREAM_REV}"]
+        again = [r["this code"] for r in timing.get("repeats", [])]
+        # Judged on the median of the runs' medians: one run on this shared host can be a fast or a slow minute.
         add("causal cached stream <= 2 ms per frame, one thread", f"median {t['median_ms']:.2f} ms, mean "
             f"{t['mean_ms']:.2f} ms, min {t['min_ms']:.2f} ms (the PyTorch calls of {TORCH_STREAM_REV}, "
-            f"interleaved: median {b['median_ms']:.2f}, min {b['min_ms']:.2f} ms)", t["median_ms"] <= 2)
+            f"interleaved: median {b['median_ms']:.2f}, min {b['min_ms']:.2f} ms); medians of the runs again: "
+            f"{', '.join(f'{m:.2f}' for m in again)} ms", float(np.median([t["median_ms"], *again])) <= 2)
     if f and "causal_+%" in f:
         add("causal stream within +3 % of the offline P1 (test)", f"{f['P1_causal']:.1f} vs {f['P1']:.1f} mm "
             f"({f['causal_+%']:+.1f} %)", f["causal_+%"] <= 3)
@@ -338,7 +358,12 @@ def render(rows: list[dict[str, Any]], per_action: dict[str, dict[str, float]], 
         "## Causal cached stream timing (`ac-hpe-full`, one thread, random 2D, after the first 81 frames; this "
         f"code (one compiled kernel per frame), the code at `{TORCH_STREAM_REV}` (PyTorch calls) and at "
         f"`{BASELINE_REV}` pushed in turn, the same frames)", "",
-        markdown_table([{"model": k, **v} for k, v in timing.items()]), "",
+        markdown_table([{"model": k, **v} for k, v in timing.items() if k not in ("repeats", "three people")],
+                       TIMING_COLUMNS), "",
+        "The same pairing run again (median ms per frame; the host's speed drifts between runs):", "",
+        markdown_table([{"run": i + 2, **r} for i, r in enumerate(timing.get("repeats", []))]), "",
+        "Three people, `push_many` on three streams (one call per frame; ms per frame for all three):", "",
+        markdown_table([{"model": k, **v} for k, v in timing.get("three people", {}).items()], TIMING_COLUMNS), "",
     ]
     if kfold:
         krows = []
