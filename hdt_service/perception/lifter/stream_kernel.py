@@ -6,8 +6,9 @@ dispatches whose fixed cost (5-10 us each on one core) is most of the frame's
 time; no library fuses a whole dual-stream step on CPU without a C++ compiler
 at run time (``torch.compile`` needs one). Here the step is one numba function
 (numba is already the planner's kernel compiler, cached on disk and warmed by
-``hdt warm-up``): the matrix products go to BLAS through ``np.dot``, and the
-norms, attention and activations are plain loops. The result is the causal
+``hdt warm-up``): the matrix products are blocked by hand (BLAS through
+``np.dot`` above :data:`SMALL_ROWS` rows), and the norms, attention and
+activations are plain loops. The result is the causal
 network's, to float32 rounding (tested against ``DSTformer(..., causal=True)``
 on whole clips).
 
@@ -35,10 +36,12 @@ from hdt_service.perception.lifter.model import AxisBlock, DSTformer
 _ST_S, _ST_T, _TS_T, _TS_S = 0, 1, 2, 3
 
 
-def _axis_weights(blk: AxisBlock) -> list[np.ndarray]:
-    def a(t: object) -> np.ndarray:
-        return np.ascontiguousarray(t.detach().numpy(), dtype=np.float32)  # type: ignore[attr-defined]
+def _f32(t: object) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().numpy(), dtype=np.float32)  # type: ignore[attr-defined]
 
+
+def _axis_weights(blk: AxisBlock) -> list[np.ndarray]:
+    a = _f32
     return [a(blk.norm1.weight), a(blk.norm1.bias), a(blk.attn.qkv.weight), a(blk.attn.qkv.bias),
             a(blk.attn.proj.weight), a(blk.attn.proj.bias), a(blk.norm2.weight), a(blk.norm2.bias),
             a(blk.mlp[0].weight), a(blk.mlp[0].bias), a(blk.mlp[2].weight), a(blk.mlp[2].bias)]
@@ -55,10 +58,7 @@ def pack_weights(net: DSTformer) -> tuple[np.ndarray, ...]:
     per = [[_axis_weights(getattr(b, n)) for n in ("st_s", "st_t", "ts_t", "ts_s")] for b in net.blocks]
     stacked = [np.ascontiguousarray(np.stack([np.stack([ab[i] for ab in blk]) for blk in per]))
                for i in range(12)]
-
-    def a(t: object) -> np.ndarray:
-        return np.ascontiguousarray(t.detach().numpy(), dtype=np.float32)  # type: ignore[attr-defined]
-
+    a = _f32
     fuse_w = np.ascontiguousarray(np.stack([a(b.fuse.weight) for b in net.blocks]))
     fuse_b = np.ascontiguousarray(np.stack([a(b.fuse.bias) for b in net.blocks]))
     return (a(net.embed.weight), a(net.embed.bias), a(net.pos_joint[0, 0]), a(net.pos_time[0, :, 0]),
