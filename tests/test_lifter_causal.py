@@ -207,3 +207,24 @@ def test_the_kernels_matrix_product_is_x_times_w_transposed_plus_b(shape: tuple[
     rng = np.random.default_rng(M * K * N)
     x, w, b = (rng.normal(size=s).astype(np.float32) for s in ((M, K), (N, K), (N,)))
     np.testing.assert_allclose(_linear(x, w, b), x.astype(np.float64) @ w.T.astype(np.float64) + b, atol=2e-5)
+
+
+def test_streams_of_one_network_share_its_packed_weights_until_they_change() -> None:
+    """A person coming into view makes a stream; it must not repack the network, nor stream stale weights."""
+    lf, kp = lifter(), keypoints(3)
+    a, b = CausalStream(lf), CausalStream(lf)
+    assert a.weights is b.weights
+    before = a.push(kp[0])
+    with torch.no_grad():
+        lf.net.head.bias.add_(0.5)  # an in-place write, as an optimiser step or load_state_dict makes
+    c = CausalStream(lf)
+    assert c.weights is not a.weights
+    np.testing.assert_allclose(c.push(kp[0]), before, atol=2e-5)  # root-relative: a bias on x, y, z cancels
+    with torch.no_grad():
+        lf.net.pre_logits[0].weight.mul_(2.0)
+    d = CausalStream(lf)
+    assert np.abs(d.push(kp[0]) - before).max() > 1e-3  # the new weights, not the old ones
+    b.push(kp[0])
+    old = a.push(kp[1])
+    np.testing.assert_allclose(b.push(kp[1]), old, atol=1e-6)  # the streams made before keep their weights
+    assert np.abs(d.push(kp[1]) - old).max() > 1e-3

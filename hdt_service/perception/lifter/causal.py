@@ -39,7 +39,7 @@ import torch
 from hdt_service.perception.lifter.kinds import kinds_with
 from hdt_service.perception.lifter.lifter import Lifter, LifterError, clean_keypoints
 from hdt_service.perception.lifter.model import DSTConfig, DSTformer
-from hdt_service.perception.lifter.stream_kernel import SMALL_ROWS, cache_list, new_caches, pack_weights, stream_step
+from hdt_service.perception.lifter.stream_kernel import SMALL_ROWS, cache_list, new_caches, packed_weights, stream_step
 
 # One clip by default: on the held-out sets K = 1, 2, 3 are equally accurate (real P1 83.8 / 83.7 / 83.9 mm,
 # docs/benchmarks/lifter.md) and K = 1 costs least. A one-off check (predict_causal + metrics.pose.mpjve on
@@ -122,7 +122,7 @@ class CausalStream:
         self.F, self.K, self.H = cfg.num_frames, chunks, cfg.heads
         self.step = self.F // chunks
         self.eps = float(self.net.norm.eps)
-        self.weights = pack_weights(self.net)
+        self.weights = packed_weights(self.net)  # shared by the streams of this network
         self.cache = new_caches(self.net, chunks)  # keys and values of every temporal attention block
         self._caches = cache_list([self.cache])
         self._zeros, self._clips = np.zeros(chunks, dtype=np.int64), np.arange(chunks, dtype=np.int64)
@@ -142,9 +142,11 @@ class CausalStream:
 
     def push(self, keypoints: np.ndarray) -> np.ndarray:
         """Add one frame ``(17, 3)`` (screen x, y, confidence); the pose ``(17, 3)`` m of that frame."""
-        kp = clean_keypoints(np.asarray(keypoints)[None])
+        return self._step(clean_keypoints(np.asarray(keypoints)[None]))
+
+    def _step(self, kp: np.ndarray) -> np.ndarray:
+        """One stream's rows of :func:`push_many`, without its bookkeeping; ``kp (1, 17, 3)`` cleaned."""
         active = self._advance()
-        # push_many's rows for one stream, without its bookkeeping (a tenth of a millisecond per frame).
         pos = self.pos[:active].copy()
         y = stream_step(kp if active == 1 else np.repeat(kp, active, axis=0), pos, self._caches,
                         self._zeros[:active], self._clips[:active], self.H, self.eps, *self.weights)
@@ -166,11 +168,14 @@ def push_many(streams: Sequence[CausalStream], keypoints: np.ndarray) -> np.ndar
     if not streams:
         return out
     kp = clean_keypoints(kps)
-    groups: dict[int, list[int]] = {}
+    groups: dict[int, list[int]] = {}  # streams of the same packed weights: one kernel call
     for n, st in enumerate(streams):
-        groups.setdefault(id(st.net), []).append(n)
+        groups.setdefault(id(st.weights), []).append(n)
     for members in groups.values():
         first = streams[members[0]]
+        if len(members) == 1:
+            out[members[0]] = first._step(kp[members[0] : members[0] + 1])
+            continue
         # One row per running clip of each stream: its cache, its clip, the new frame's slot in that clip.
         cache_of, clip_of, pos, owner = [], [], [], []
         for m, n in enumerate(members):
@@ -180,7 +185,7 @@ def push_many(streams: Sequence[CausalStream], keypoints: np.ndarray) -> np.ndar
             clip_of += range(active)
             pos += st.pos[:active].tolist()
             owner += [n] * active
-        caches = first._caches if len(members) == 1 else cache_list([streams[n].cache for n in members])
+        caches = cache_list([streams[n].cache for n in members])
         slot = np.asarray(pos, dtype=np.int64)
         y = stream_step(kp[owner], slot, caches, np.asarray(cache_of, dtype=np.int64),
                         np.asarray(clip_of, dtype=np.int64), first.H, first.eps, *first.weights)

@@ -25,6 +25,7 @@ attends to (slots ``0 .. pos[a]``, one contiguous run). Weights are packed by
 from __future__ import annotations
 
 import math
+import weakref
 
 import numpy as np
 from numba import njit
@@ -37,7 +38,9 @@ _ST_S, _ST_T, _TS_T, _TS_S = 0, 1, 2, 3
 
 
 def _f32(t: object) -> np.ndarray:
-    return np.ascontiguousarray(t.detach().numpy(), dtype=np.float32)  # type: ignore[attr-defined]
+    # A copy always: np.ascontiguousarray would hand back the parameter's own memory, and a stream's weights
+    # would change under it when the network is trained or reloaded.
+    return np.array(t.detach().numpy(), dtype=np.float32, copy=True)  # type: ignore[attr-defined]
 
 
 def _axis_weights(blk: AxisBlock) -> list[np.ndarray]:
@@ -48,7 +51,7 @@ def _axis_weights(blk: AxisBlock) -> list[np.ndarray]:
 
 
 def pack_weights(net: DSTformer) -> tuple[np.ndarray, ...]:
-    """The network's tensors as float32 arrays for :func:`stream_step` (copies: re-pack after changing weights).
+    """The network's tensors as float32 arrays for :func:`stream_step`, copied (:func:`packed_weights` shares them).
 
     Linear weights keep torch's ``(out, in)`` layout. Returns, in :func:`stream_step`'s argument order:
     embed W (C, 3), b; pos_joint (J, C); pos_time (F, C); per axis block stacked ``(depth, 4, ...)``:
@@ -64,6 +67,22 @@ def pack_weights(net: DSTformer) -> tuple[np.ndarray, ...]:
     return (a(net.embed.weight), a(net.embed.bias), a(net.pos_joint[0, 0]), a(net.pos_time[0, :, 0]),
             *stacked, fuse_w, fuse_b, a(net.norm.weight), a(net.norm.bias),
             a(net.pre_logits[0].weight), a(net.pre_logits[0].bias), a(net.head.weight), a(net.head.bias))
+
+
+_PACKED: weakref.WeakKeyDictionary[DSTformer, tuple[tuple[int, ...], tuple[np.ndarray, ...]]] = \
+    weakref.WeakKeyDictionary()
+
+
+def packed_weights(net: DSTformer) -> tuple[np.ndarray, ...]:
+    """:func:`pack_weights` once per set of weights: the streams of one network (a new one per person who
+    comes into view) share it, where packing took 5.1 of the 6.5 ms a new stream cost here. Packed again
+    when a parameter has been written in place since (torch counts every tensor's in-place writes:
+    optimiser steps, ``load_state_dict``; not writes through ``.data``, which bypass the count)."""
+    versions = tuple(p._version for p in net.parameters())
+    hit = _PACKED.get(net)
+    if hit is None or hit[0] != versions:
+        hit = _PACKED[net] = (versions, pack_weights(net))
+    return hit[1]
 
 
 def new_caches(net: DSTformer, chunks: int) -> np.ndarray:
