@@ -56,6 +56,8 @@ SETS = {
 NAMES = ("ac-hpe", "ac-hpe-full", "tcn", "mlp")
 BASELINE_REV = "0f98a9d"  # the last commit with the issue-13 weights
 TORCH_STREAM_REV = "98f2ee8"  # the last commit whose CausalStream made its PyTorch calls per frame
+FLOAT_CACHE_REV = "f4713d0"  # the last commit whose stream kernel cached keys and values as float32
+COLD_BYTES = 48 << 20  # read before each timed push: more than this host's 32 MiB L3
 NOISE = ev.Noise2D(drop=0.2, jitter=3.0, seed=0)
 ELEVATIONS = (0, 30, 60)
 TIMING_COLUMNS = ["model", "median_ms", "mean_ms", "p99_ms", "min_ms", "max_abs_diff_from_this_m"]
@@ -169,21 +171,36 @@ def old_stream_module(rev: str) -> Any:
     """The module ``causal`` as it was at git revision ``rev`` (to time the code before and after, paired)."""
     import importlib.util
 
-    path = REPO / "runs" / "lifter" / "baseline" / rev / "causal.py"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(subprocess.run(["git", "show", f"{rev}:hdt_service/perception/lifter/causal.py"], cwd=REPO,
-                                    capture_output=True, check=True).stdout)
-    spec = importlib.util.spec_from_file_location("causal_before", path)
-    mod = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
-    spec.loader.exec_module(mod)  # type: ignore[union-attr]
-    return mod
+    def load(name: str, path: Path) -> Any:
+        spec = importlib.util.spec_from_file_location(name, path)
+        mod = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+        sys.modules[name] = mod
+        spec.loader.exec_module(mod)  # type: ignore[union-attr]
+        return mod
+
+    def show(file: str) -> str | None:
+        got = subprocess.run(["git", "show", f"{rev}:hdt_service/perception/lifter/{file}"], cwd=REPO,
+                             capture_output=True, text=True)
+        return got.stdout if got.returncode == 0 else None
+
+    folder = REPO / "runs" / "lifter" / "baseline" / rev
+    folder.mkdir(parents=True, exist_ok=True)
+    src = show("causal.py")
+    assert src is not None, f"no causal.py at {rev}"
+    kernel = show("stream_kernel.py")
+    if kernel is not None:  # that revision's kernel beside its causal.py, not this one's
+        (folder / "stream_kernel.py").write_text(kernel)
+        load(f"stream_kernel_{rev}", folder / "stream_kernel.py")
+        src = src.replace("hdt_service.perception.lifter.stream_kernel", f"stream_kernel_{rev}")
+    (folder / "causal.py").write_text(src)
+    return load(f"causal_{rev}", folder / "causal.py")
 
 
 def stream_timing(lf: Lifter, frames: int, people: int = 1) -> dict[str, dict[str, float]]:
     """Per-frame wall ms of ``CausalStream.push`` (``people`` > 1: of ``push_many`` on that many streams) on one
-    thread after the first clip: this code, the code at :data:`TORCH_STREAM_REV` and (one person) at
-    :data:`BASELINE_REV`, pushed in turn (same weights, same frames; median, mean, p99, min; the largest
-    difference of this code's poses from each)."""
+    thread after the first clip: this code, the code at :data:`FLOAT_CACHE_REV`, at :data:`TORCH_STREAM_REV` and
+    (one person) at :data:`BASELINE_REV`, pushed in turn, each push with the caches cold (same weights, same
+    frames; median, mean, p99, min; the largest difference of this code's poses from each)."""
     from threadpoolctl import threadpool_limits
 
     torch.set_num_threads(1)
@@ -191,7 +208,8 @@ def stream_timing(lf: Lifter, frames: int, people: int = 1) -> dict[str, dict[st
     kp = rng.uniform(-0.5, 0.5, (lf.clip_len + frames, people, 17, 3)).astype(np.float32)
     kp[..., 2] = 1
     impls: dict[str, Any] = {"this code": (CausalStream, push_many)}
-    for rev in (TORCH_STREAM_REV, BASELINE_REV) if people == 1 else (TORCH_STREAM_REV,):
+    for rev in (FLOAT_CACHE_REV, TORCH_STREAM_REV, BASELINE_REV) if people == 1 else (FLOAT_CACHE_REV,
+                                                                                      TORCH_STREAM_REV):
         mod = old_stream_module(rev)
         impls[f"code at {rev}"] = (mod.CausalStream, getattr(mod, "push_many", None))
     streams = {k: [cls(lf) for _ in range(people)] for k, (cls, _) in impls.items()}
@@ -203,6 +221,11 @@ def stream_timing(lf: Lifter, frames: int, people: int = 1) -> dict[str, dict[st
 
     ts: dict[str, list[float]] = {k: [] for k in streams}
     diff = {k: 0.0 for k in streams}
+    # Each push after reading more memory than the L3 cache holds, untimed: in the cell the other processes run
+    # between two frames of a person, and without it each code found the caches as the one before left them
+    # (the PyTorch calls' pushes left them cold, a kernel's own repeats warm: on 2026-12-25 the same kernel took
+    # 1.73 ms paired with its float32 twin alone and 2.17 ms among the PyTorch calls, minutes apart).
+    spill = np.ones(COLD_BYTES // 4, dtype=np.float32)
     with threadpool_limits(1):  # BLAS, where a kernel calls it, on one thread too
         for k in streams:
             for t in range(lf.clip_len):
@@ -210,6 +233,7 @@ def stream_timing(lf: Lifter, frames: int, people: int = 1) -> dict[str, dict[st
         for t in range(lf.clip_len, lf.clip_len + frames):
             out = {}
             for k in streams:
+                spill.sum()
                 t0 = time.perf_counter()
                 out[k] = push(k, t)
                 ts[k].append((time.perf_counter() - t0) * 1e3)
@@ -356,8 +380,10 @@ def render(rows: list[dict[str, Any]], per_action: dict[str, dict[str, float]], 
         "looking at the pelvis (f = 1145 px, 1000 x 1000 px, no distortion), per elevation above the pelvis.", "",
         markdown_table(sw), "",
         "## Causal cached stream timing (`ac-hpe-full`, one thread, random 2D, after the first 81 frames; this "
-        f"code (one compiled kernel per frame), the code at `{TORCH_STREAM_REV}` (PyTorch calls) and at "
-        f"`{BASELINE_REV}` pushed in turn, the same frames)", "",
+        f"code (one compiled kernel per frame, int16 key/value cache), the code at `{FLOAT_CACHE_REV}` (the same "
+        f"kernel with a float32 cache), at `{TORCH_STREAM_REV}` (PyTorch calls) and at `{BASELINE_REV}` pushed in "
+        f"turn, the same frames, each push after reading {COLD_BYTES >> 20} MiB, more than the L3 cache: the "
+        "caches as the cell's other processes leave them between two frames)", "",
         markdown_table([{"model": k, **v} for k, v in timing.items() if k not in ("repeats", "three people")],
                        TIMING_COLUMNS), "",
         "The same pairing run again (median ms per frame; the host's speed drifts between runs):", "",

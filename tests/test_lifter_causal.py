@@ -1,4 +1,5 @@
-"""Causal DSTformer and its cached stream: exact, causal, and chosen only for weights trained for it."""
+"""Causal DSTformer and its cached stream: the network's poses (to its cache's rounding), causal, and chosen
+only for weights trained for it."""
 
 from __future__ import annotations
 
@@ -15,6 +16,10 @@ from hdt_service.perception.lifter.model import DSTConfig, DSTformer
 from hdt_service.perception.lifter.streaming import StreamingLifter
 
 F = 9
+# The stream against the network, or against itself on another path: float32 rounding plus the int16 key/value
+# cache's (stream_kernel): 1.1e-5 m at most on these tiny networks here, 6.2e-5 on the shipped weights. A wrong
+# slot, clip or frame moves a pose by more than 1e-3 (the tests below that check what does change).
+STREAM_ATOL = 5e-5
 
 
 def lifter(trained_causal: bool = True, prune: PruneSpec | None = None) -> Lifter:
@@ -65,7 +70,7 @@ def test_cached_stream_equals_the_causal_network_on_its_clip(chunks: int) -> Non
             _, p = causal_schedule(t, F, chunks)
             clip = np.minimum(np.arange(t - p, t - p + F), len(kp) - 1)  # slots after t do not matter
             expected = lf.net(torch.from_numpy(kp[clip])[None], causal=True)[0, p].numpy()
-            np.testing.assert_allclose(pose, expected, atol=2e-5, err_msg=f"frame {t}")
+            np.testing.assert_allclose(pose, expected, atol=STREAM_ATOL, err_msg=f"frame {t}")
 
 
 @pytest.mark.parametrize("chunks", [1, 2, 3])
@@ -73,7 +78,7 @@ def test_offline_causal_prediction_equals_the_stream(chunks: int) -> None:
     lf, kp = lifter(), keypoints(5 * F + 2)
     stream = CausalStream(lf, chunks)
     streamed = np.stack([stream.push(k) for k in kp])
-    np.testing.assert_allclose(predict_causal(lf, kp, chunks, batch=2), streamed, atol=2e-5)
+    np.testing.assert_allclose(predict_causal(lf, kp, chunks, batch=2), streamed, atol=STREAM_ATOL)
 
 
 @pytest.mark.parametrize("chunks", [1, 2, 3, 4])
@@ -103,7 +108,7 @@ def test_streaming_lifter_picks_the_cached_path_only_for_causally_trained_weight
         StreamingLifter(lifter(True), lookahead=2, mode="cached")
     lf, kp = lifter(), keypoints(2 * F)
     stream = StreamingLifter(lf, lookahead=0)
-    np.testing.assert_allclose(np.stack([stream.push(k) for k in kp]), predict_causal(lf, kp), atol=2e-5)
+    np.testing.assert_allclose(np.stack([stream.push(k) for k in kp]), predict_causal(lf, kp), atol=STREAM_ATOL)
 
 
 def test_cached_stream_needs_a_dstformer() -> None:
@@ -136,7 +141,9 @@ def test_several_streams_pushed_together_give_each_streams_own_poses() -> None:
         present = [n for n in range(3) if not (n == 2 and t < 5) and not (n == 0 and t > 2 * F)]
         want = np.stack([alone[n].push(kp[t, n]) for n in present])
         got = push_many([together[n] for n in present], kp[t, present])
-        np.testing.assert_allclose(got, want, atol=1e-6, err_msg=f"frame {t}")
+        # the products of one and of several streams (BLAS) round differently: a key or value next to a step of
+        # the int16 cache can land one step apart (1.1e-6 m seen here)
+        np.testing.assert_allclose(got, want, atol=STREAM_ATOL, err_msg=f"frame {t}")
     # streaming lifters: the cached ones go together, a window one (another network) on its own
     window = lifter(trained_causal=False)
     mixed = [StreamingLifter(lf), StreamingLifter(lf), StreamingLifter(window)]
@@ -146,7 +153,7 @@ def test_several_streams_pushed_together_give_each_streams_own_poses() -> None:
         got = StreamingLifter.push_many(mixed, list(kp[t]))
         want = [s.push(kp[t, n]) for n, s in enumerate(solo)]
         for g, w in zip(got, want, strict=True):
-            np.testing.assert_allclose(g, w, atol=1e-6)
+            np.testing.assert_allclose(g, w, atol=STREAM_ATOL)
     with pytest.raises(LifterError, match="2 streams but 3"):
         push_many(together[:2], kp[0])
     # a malformed frame is refused before any stream counts it: the next frame is still frame t
@@ -174,7 +181,7 @@ def test_streams_of_other_networks_and_several_clips_pushed_together_match_each_
     kp = np.stack([keypoints(T, seed=s) for s in range(4)], axis=1)
     for t in range(T):
         want = np.stack([st.push(kp[t, n]) for n, st in enumerate(alone)])
-        np.testing.assert_allclose(push_many(together, kp[t]), want, atol=1e-6, err_msg=f"frame {t}")
+        np.testing.assert_allclose(push_many(together, kp[t]), want, atol=STREAM_ATOL, err_msg=f"frame {t}")
     assert np.abs(want[3] - want[0]).max() > 1e-3  # the other network is another function
 
 
@@ -195,6 +202,20 @@ def test_the_kernels_exp_erf_and_softmax_match_torch_to_float32_rounding() -> No
         _softmax(got, np.empty(81, dtype=np.int32))
         np.testing.assert_allclose(got, want, atol=1e-7, rtol=1e-5)
         assert abs(float(got.sum()) - 1.0) < 1e-5
+
+
+def test_the_caches_int16_rounding_is_half_a_step_of_each_frames_largest_value() -> None:
+    from hdt_service.perception.lifter.stream_kernel import _quantise
+
+    rng = np.random.default_rng(0)
+    for scale in (1e-6, 1.0, 300.0):
+        v = rng.normal(0, scale, 64).astype(np.float32)
+        out = np.zeros((64, 3), dtype=np.int16)  # a column of the cache: a strided view
+        s = _quantise(v, out[:, 1])
+        assert np.abs(out[:, 1]).max() == 32767 and not out[:, [0, 2]].any()
+        assert np.abs(out[:, 1] * np.float64(s) - v).max() <= 0.5001 * s
+    out[:] = 7
+    assert _quantise(np.zeros(64, dtype=np.float32), out[:, 0]) == 1.0 and not out[:, 0].any()
 
 
 @pytest.mark.parametrize("shape", [(17, 64, 192), (17, 256, 3), (1, 8, 5), (5, 7, 3), (4, 4, 4), (23, 64, 7),
@@ -219,7 +240,7 @@ def test_streams_of_one_network_share_its_packed_weights_until_they_change() -> 
         lf.net.head.bias.add_(0.5)  # an in-place write, as an optimiser step or load_state_dict makes
     c = CausalStream(lf)
     assert c.weights is not a.weights
-    np.testing.assert_allclose(c.push(kp[0]), before, atol=2e-5)  # root-relative: a bias on x, y, z cancels
+    np.testing.assert_allclose(c.push(kp[0]), before, atol=STREAM_ATOL)  # root-relative: a bias on x, y, z cancels
     with torch.no_grad():
         lf.net.pre_logits[0].weight.mul_(2.0)
     d = CausalStream(lf)

@@ -4,9 +4,10 @@ With causal temporal attention (``DSTformer(..., causal=True)``) the tokens of
 frame t at every layer depend on frames 0..t of the clip only, so when frame
 t+1 arrives nothing computed for 0..t changes: each layer keeps the keys and
 values of its two temporal attentions, and a new frame runs the whole network
-for its own 17 tokens, attending to the cache. That is exact, not an
-approximation: :class:`CausalStream` returns what the causal network returns
-on the whole clip (tested).
+for its own 17 tokens, attending to the cache. That is not an approximation
+of the network: :class:`CausalStream` returns what the causal network returns
+on the whole clip (tested), but for the cache's int16 rounding
+(:mod:`.stream_kernel`: at most 6.2e-5 m on the shipped weights).
 
 The clip has absolute temporal position embeddings for slots 0..F-1, so a
 clip cannot slide. The stream therefore runs ``chunks`` = K causal clips
@@ -123,8 +124,8 @@ class CausalStream:
         self.step = self.F // chunks
         self.eps = float(self.net.norm.eps)
         self.weights = packed_weights(self.net)  # shared by the streams of this network
-        self.cache = new_caches(self.net, chunks)  # keys and values of every temporal attention block
-        self._caches = cache_list([self.cache])
+        self.cache, self.scales = new_caches(self.net, chunks)  # keys and values of every temporal attention block
+        self._caches, self._scales = cache_list([self.cache]), cache_list([self.scales])
         self._zeros, self._clips = np.zeros(chunks, dtype=np.int64), np.arange(chunks, dtype=np.int64)
         self.reset()
 
@@ -148,7 +149,7 @@ class CausalStream:
         """One stream's rows of :func:`push_many`, without its bookkeeping; ``kp (1, 17, 3)`` cleaned."""
         active = self._advance()
         pos = self.pos[:active].copy()
-        y = stream_step(kp if active == 1 else np.repeat(kp, active, axis=0), pos, self._caches,
+        y = stream_step(kp if active == 1 else np.repeat(kp, active, axis=0), pos, self._caches, self._scales,
                         self._zeros[:active], self._clips[:active], self.H, self.eps, *self.weights)
         return y[int(np.argmax(pos))]
 
@@ -186,8 +187,9 @@ def push_many(streams: Sequence[CausalStream], keypoints: np.ndarray) -> np.ndar
             pos += st.pos[:active].tolist()
             owner += [n] * active
         caches = cache_list([streams[n].cache for n in members])
+        scales = cache_list([streams[n].scales for n in members])
         slot = np.asarray(pos, dtype=np.int64)
-        y = stream_step(kp[owner], slot, caches, np.asarray(cache_of, dtype=np.int64),
+        y = stream_step(kp[owner], slot, caches, scales, np.asarray(cache_of, dtype=np.int64),
                         np.asarray(clip_of, dtype=np.int64), first.H, first.eps, *first.weights)
         # Each stream's pose comes from its clip with the most past context (the largest slot).
         owners = np.asarray(owner)

@@ -8,14 +8,23 @@ at run time (``torch.compile`` needs one). Here the step is one numba function
 (numba is already the planner's kernel compiler, cached on disk and warmed by
 ``hdt warm-up``): the matrix products are blocked by hand (BLAS through
 ``np.dot`` above :data:`SMALL_ROWS` rows), and the norms, attention and
-activations are plain loops. The result is the causal
-network's, to float32 rounding (tested against ``DSTformer(..., causal=True)``
-on whole clips).
+activations are plain loops.
+
+The cached keys and values are int16, each frame's 64 channels of one joint
+scaled by their largest magnitude (a float32 scale per frame, :func:`new_caches`):
+a frame reads every layer's cache of the frames before it (3.5 MB at float32,
+from L3, not L2), and at half the bytes a frame took 0.94 of the float32 cache's
+time paired with it, 0.95-0.96 with the caches cold before each frame
+(``bench/lifter_generalisation.py``); a stream's memory halves too. The rounding
+(at most 1.5e-5 of a frame's largest key or value) moved the shipped weights'
+poses by at most 6.2e-5 m from the float32 cache's (the tests compare the stream
+with ``DSTformer(..., causal=True)`` on whole clips).
 
 Layout. ``rows`` tokens run together, row ``a`` = one clip of one stream:
 ``cache_of[a]`` picks its key/value cache in ``caches`` (one array per stream,
 ``(2, 2 * depth, K, J, H, dh, F)``: keys/values, the temporal attention blocks
-``2 b`` (ST stream) and ``2 b + 1`` (TS stream) of block ``b``, K clips),
+``2 b`` (ST stream) and ``2 b + 1`` (TS stream) of block ``b``, K clips) and its
+scales in ``scales`` (``(2, 2 * depth, K, J, F)``),
 ``clip_of[a]`` the clip in it and ``pos[a]`` the frame's slot in that clip:
 its time embedding, where its keys and values are written, and the frames it
 attends to (slots ``0 .. pos[a]``, one contiguous run). Weights are packed by
@@ -85,15 +94,17 @@ def packed_weights(net: DSTformer) -> tuple[np.ndarray, ...]:
     return hit[1]
 
 
-def new_caches(net: DSTformer, chunks: int) -> np.ndarray:
-    """Zeroed key/value cache of one stream: ``(2, 2 * depth, K, J, H, dh, F)`` float32 (frames last)."""
+def new_caches(net: DSTformer, chunks: int) -> tuple[np.ndarray, np.ndarray]:
+    """Zeroed key/value cache of one stream: ``(2, 2 * depth, K, J, H, dh, F)`` int16 (frames last) and
+    its scales ``(2, 2 * depth, K, J, F)`` float32 (a cached value = int16 * its frame's scale)."""
     c = net.cfg
-    return np.zeros((2, 2 * c.depth, chunks, c.num_joints, c.heads, c.dim // c.heads, c.num_frames),
-                    dtype=np.float32)
+    shape = (2, 2 * c.depth, chunks, c.num_joints)
+    return (np.zeros((*shape, c.heads, c.dim // c.heads, c.num_frames), dtype=np.int16),
+            np.ones((*shape, c.num_frames), dtype=np.float32))
 
 
 def cache_list(caches: list[np.ndarray]) -> List:
-    """A numba typed list of stream caches (what :func:`stream_step` takes)."""
+    """A numba typed list of stream caches, or of their scales (what :func:`stream_step` takes)."""
     out = List()
     for c in caches:
         out.append(c)
@@ -303,7 +314,7 @@ def _spatial(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: i
 
 @njit(cache=True, fastmath=True)
 def _temporal(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: int, ci: int, caches: List,
-              cache_of: np.ndarray, clip_of: np.ndarray, pos: np.ndarray, eps: float) -> np.ndarray:
+              scales: List, cache_of: np.ndarray, clip_of: np.ndarray, pos: np.ndarray, eps: float) -> np.ndarray:
     """One temporal AxisBlock: the new frame's tokens write their keys/values to cache ``ci`` and attend to it."""
     C = x.shape[1]
     dh = C // H
@@ -311,9 +322,9 @@ def _temporal(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: 
     qkv = _qkv(x, W, blk, ab, eps)
     att = np.zeros((rows * J, C), dtype=np.float32)
     for a in range(rows):
-        cache = caches[cache_of[a]]
-        keys = cache[0, ci, clip_of[a]]
-        vals = cache[1, ci, clip_of[a]]
+        cache, sc = caches[cache_of[a]], scales[cache_of[a]]
+        keys, vals = cache[0, ci, clip_of[a]], cache[1, ci, clip_of[a]]
+        key_scales, val_scales = sc[0, ci, clip_of[a]], sc[1, ci, clip_of[a]]
         F = keys.shape[3]
         r = pos[a]
         n = r + 1
@@ -326,31 +337,52 @@ def _temporal(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: 
             # contiguous axis, so the loops over them vectorise.
             kj = keys[j].reshape((C, F))
             vj = vals[j].reshape((C, F))
-            for c in range(C):
-                kj[c, r] = row[C + c]
-                vj[c, r] = row[2 * C + c]
+            ks, vs = key_scales[j], val_scales[j]
+            ks[r] = _quantise(row[C : 2 * C], kj[:, r])
+            vs[r] = _quantise(row[2 * C :], vj[:, r])
             logit[:] = 0.0
             for c in range(C):
                 qc = row[c] * scale
                 lh = logit[c // dh]
                 kc = kj[c, :n]  # views indexed from 0: numba's negative-index check would stop vectorising
                 for i in range(n):
-                    lh[i] += qc * kc[i]
+                    lh[i] += qc * np.float32(kc[i])
             for h in range(H):
-                _softmax(logit[h], bits)
+                lh = logit[h]
+                for i in range(n):
+                    lh[i] *= ks[i]
+                _softmax(lh, bits)
+                for i in range(n):  # each frame's value scale folded into its weight
+                    lh[i] *= vs[i]
             out = att[t]
             for c in range(C):
                 lh = logit[c // dh]
                 vc = vj[c, :n]
                 acc = np.float32(0.0)
                 for i in range(n):
-                    acc += lh[i] * vc[i]
+                    acc += lh[i] * np.float32(vc[i])
                 out[c] = acc
     return _attention_out(att, x, W, blk, ab, eps)
 
 
 @njit(cache=True, fastmath=True)
-def stream_step(kp: np.ndarray, pos: np.ndarray, caches: List, cache_of: np.ndarray, clip_of: np.ndarray,
+def _quantise(v: np.ndarray, out: np.ndarray) -> np.float32:
+    """``v (C,)`` float32 -> ``out (C,)`` int16 (a strided view is fine); returns the scale (out * scale ~ v)."""
+    m = np.float32(0.0)
+    for c in range(v.shape[0]):
+        m = max(m, abs(v[c]))
+    if not m > 0:  # all zero (or NaN, which the cleaned keypoints cannot produce): zeros, scale 1
+        out[:] = 0
+        return np.float32(1.0)
+    s = m / np.float32(32767.0)
+    inv = np.float32(1.0) / s
+    for c in range(v.shape[0]):
+        out[c] = np.int16(round(v[c] * inv))
+    return s
+
+
+@njit(cache=True, fastmath=True)
+def stream_step(kp: np.ndarray, pos: np.ndarray, caches: List, scales: List, cache_of: np.ndarray, clip_of: np.ndarray,
                 heads: int, eps: float,
                 emb_w: np.ndarray, emb_b: np.ndarray, pos_joint: np.ndarray, pos_time: np.ndarray,
                 g1: np.ndarray, b1: np.ndarray, wqkv: np.ndarray, bqkv: np.ndarray, wp: np.ndarray,
@@ -372,8 +404,8 @@ def stream_step(kp: np.ndarray, pos: np.ndarray, caches: List, cache_of: np.ndar
     depth = g1.shape[0]
     for b in range(depth):
         x_st = _spatial(h, rows, J, heads, W, b, _ST_S, eps)
-        x_st = _temporal(x_st, rows, J, heads, W, b, _ST_T, 2 * b, caches, cache_of, clip_of, pos, eps)
-        x_ts = _temporal(h, rows, J, heads, W, b, _TS_T, 2 * b + 1, caches, cache_of, clip_of, pos, eps)
+        x_st = _temporal(x_st, rows, J, heads, W, b, _ST_T, 2 * b, caches, scales, cache_of, clip_of, pos, eps)
+        x_ts = _temporal(h, rows, J, heads, W, b, _TS_T, 2 * b + 1, caches, scales, cache_of, clip_of, pos, eps)
         x_ts = _spatial(x_ts, rows, J, heads, W, b, _TS_S, eps)
         n = h.shape[0]
         f0s, f0t, f1s, f1t = fuse_w[b, 0, :C], fuse_w[b, 0, C:], fuse_w[b, 1, :C], fuse_w[b, 1, C:]
