@@ -181,9 +181,10 @@ def test_a_burst_of_malformed_messages_on_every_key_stops_nothing(cell: Cell) ->
     time.sleep(1.0)
     assert cell.dead() is None, cell.log(cell.dead())
     # Every publisher still publishes, within seconds. CI's run of 2026-12-25, with the 2 MiB payload in all ten
-    # rounds, heard no skeleton for the 5 s it then waited (the services alive, the robot's streams back); here,
-    # with and without two busy processes beside it, every stream was back at the first look (six runs). So the
-    # limit is generous, the time each stream took is printed, and a failure shows the services' logs.
+    # rounds, heard no skeleton for the 5 s it then waited (the services alive, the robot's streams back); here
+    # seven such runs passed, four with two busy processes beside them, and where timed every stream was back at
+    # the first look. So the limit is generous, the time each stream took is printed, and a failure shows the
+    # services' logs.
     t_flood = time.monotonic()
     resumed: dict[str, float] = {}
     for stream in ("state", "command", "skeleton", "keypoints"):
