@@ -7,6 +7,7 @@ import threading
 import time
 from collections.abc import Iterator
 
+import msgspec
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -188,6 +189,55 @@ def test_how_long_a_worker_is_tracked_is_skeleton_time_and_restarts_when_the_tra
     tr.update(skeleton(back, j))
     tr.update(skeleton(back + NS // 10, j))
     assert tr.tracked_s(back + NS // 10) == pytest.approx(0.1)
+
+
+def unseen(msg: s.Skeleton, *joints: int) -> s.Skeleton:
+    """``msg`` with ``joints`` flagged as the camera did not see them (their confidence 0)."""
+    flags = [i in joints for i in range(17)]
+    conf = tuple(0.0 if f else c for f, c in zip(flags, msg.confidence, strict=True))
+    return msgspec.structs.replace(msg, missing=tuple(flags), confidence=conf)
+
+
+def test_a_hand_the_camera_did_not_see_is_weighed_anywhere_its_forearm_reaches(robot) -> None:
+    """The worker at the bench, the robot at home: seen, the right hand is 0.22 m off and the arm may move;
+    unseen, the sphere around the elbow that hand may be in reaches the arm, and the limit holds it."""
+    from hdt_service.planning.mpc import MPCController
+    from hdt_service.planning.ssm import SeparationLimit
+    from hdt_service.sim.human import HUMAN_RADII
+    from hdt_service.sim.human.body import J
+
+    j = standing_skeleton()
+    moved = j.copy()
+    moved[J["r_elbow"]] += [0.0, 0.0, 0.01]  # the elbow 1 cm up in 0.1 s: 0.1 m/s; the wrist still
+    now = T0 + NS // 10
+
+    def state(*joints: int):
+        tr = tracks_with(unseen(skeleton(T0, j), *joints), unseen(skeleton(now, moved), *joints))
+        a = assess(robot, now, robot_state(robot, robot.home_q, now), scene(now), tr, limits=LIMITS, alive=(),
+                   seen=())
+        assert a.reasons == ()
+        return a.state, tr
+
+    seen, _ = state()
+    hidden, tr = state(J["r_wrist"])
+    assert seen.human_capsule_radii is None and seen.d_rh > 0.2
+    fore, hand = 6, 7  # the right forearm and hand capsules
+    forearm = float(np.linalg.norm(moved[J["r_wrist"]] - moved[J["r_elbow"]]))
+    np.testing.assert_allclose(hidden.human_capsules[[fore, hand]], np.broadcast_to(moved[J["r_elbow"]], (2, 2, 3)))
+    assert hidden.human_capsule_radii[hand] == pytest.approx(HUMAN_RADII[hand] + 1.2 * (forearm + 0.08))
+    np.testing.assert_array_equal(hidden.human_capsule_radii[:fore], HUMAN_RADII[:fore])
+    assert hidden.d_rh < 0.0 < seen.d_rh  # the controllers' gap is the sphere's too
+    speeds = tr.capsule_speeds(now)  # the spheres move with the elbow; the seen capsules as before
+    assert speeds[fore] == pytest.approx(0.1) and speeds[hand] == pytest.approx(0.1)
+    plain = tracks_with(skeleton(T0, j), skeleton(now, moved)).capsule_speeds(now)
+    np.testing.assert_allclose(speeds[:fore], plain[:fore])
+    toward = Action(np.array([1.0, 0.0, -0.5, 0.0, 0.0, 0.0]), False)
+    limit = SeparationLimit(robot=robot)
+    assert not limit.decide(seen, toward).protective_stop
+    assert limit.decide(hidden, toward).protective_stop
+    assert np.isfinite(MPCController().act(hidden).delta).all()  # the planner plans round the sphere
+    # every joint unseen: nothing of the worker was observed, the skeleton is not taken (the track goes stale)
+    assert not WorkerTracks().update(unseen(skeleton(T0, j), *range(17)))
 
 
 def test_skeletons_outside_the_world_frame_or_out_of_order_are_ignored() -> None:

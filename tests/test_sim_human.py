@@ -248,3 +248,46 @@ def test_the_hmm_workers_next_state_is_numpys_choice_from_the_same_stream(hmm, p
         # the new segment's draws follow the one uniform the choice drew: the two generators stay in step
         clone.normal(size=6), clone.uniform(), clone.uniform()
         assert clone.random() == copy.deepcopy(worker._rng).random()
+
+
+def test_an_unseen_joints_capsules_are_spheres_around_the_nearest_seen_joint() -> None:
+    from hdt_service.sim.human.body import CAPSULE_SPECS, HAND_LENGTH_M, unseen_capsules
+
+    j = standing_skeleton()
+    names = [c[0] for c in CAPSULE_SPECS]
+    bone = {n: float(np.linalg.norm(j[J[a]] - j[J[b]])) for n, a, b in
+            (("fore", "l_elbow", "l_wrist"), ("upper", "l_shoulder", "l_elbow"))}
+
+    def unseen(*joints: str) -> dict[str, tuple[int, float]]:
+        m = np.zeros(17, dtype=bool)
+        m[[J[n] for n in joints]] = True
+        anchor, reach = unseen_capsules(j, m)
+        return {names[k]: (int(anchor[k]), float(reach[k])) for k in range(len(names)) if reach[k] > 0}
+
+    # the wrist: its forearm and hand may be anywhere the forearm reaches from the elbow
+    got = unseen("l_wrist")
+    assert set(got) == {"l_forearm", "l_hand"}
+    assert got["l_forearm"] == (J["l_elbow"], pytest.approx(bone["fore"]))
+    assert got["l_hand"] == (J["l_elbow"], pytest.approx(bone["fore"] + HAND_LENGTH_M))
+    # the elbow alone: the upper arm hangs from the shoulder, the forearm from the seen wrist, the hand's
+    # direction is unknown but it starts at the wrist
+    got = unseen("l_elbow")
+    assert got["l_upper_arm"] == (J["l_shoulder"], pytest.approx(bone["upper"]))
+    assert got["l_forearm"] == (J["l_wrist"], pytest.approx(bone["fore"]))
+    assert got["l_hand"] == (J["l_wrist"], pytest.approx(HAND_LENGTH_M))
+    assert unseen("l_elbow", "l_wrist")["l_hand"] == (J["l_shoulder"], pytest.approx(
+        bone["upper"] + bone["fore"] + HAND_LENGTH_M))
+    assert unseen() == {} and unseen_capsules(j, None)[1].sum() == 0.0
+    assert set(unseen(*J)) == set(names) and all(r == np.inf for _, r in unseen(*J).values())
+    # wherever the unseen forearm points, the hand capsule's axis stays inside its sphere
+    anchor, reach = unseen_capsules(j, np.eye(17, dtype=bool)[J["l_wrist"]])
+    hand = names.index("l_hand")
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        d = rng.normal(size=3)
+        moved = j.copy()
+        moved[J["l_wrist"]] = j[J["l_elbow"]] + bone["fore"] * d / np.linalg.norm(d)
+        axis = skeleton_capsules(moved)[hand]
+        assert np.linalg.norm(axis - j[anchor[hand]], axis=1).max() <= reach[hand] + 1e-9
+    with pytest.raises(HumanModelError, match="missing flags"):
+        unseen_capsules(j, np.ones(5, dtype=bool))

@@ -45,7 +45,6 @@ from hdt_service.planning.reference import GRASP_FRACTION, REGRASP_FRACTION
 from hdt_service.planning.ssm import SSMConfig, protective_distance
 from hdt_service.sim.distance import capsule_distance_matrix
 from hdt_service.sim.env import EnvConfig
-from hdt_service.sim.human import HUMAN_RADII
 from hdt_service.sim.robot import UR3, load_ur3
 from hdt_service.sim.state import HRCState, Obstacles, cell_obstacles, measure_separations
 from hdt_service.sim.tasks import ButtonPress
@@ -280,7 +279,7 @@ class MPCController:
             v_h[~np.isfinite(v_h)] = cfg.human_speed_mps
             margin = protective_distance(cfg.ssm, 0.0, v_h) + cfg.human_margin_m
             growth = v_h * self.dt  # travel per step beyond the first (S_p(0) holds the reaction time's), if any
-            gaps, s_, t_ = capsule_distance_matrix(segs, rad, caps, np.tile(HUMAN_RADII, len(caps) // len(HUMAN_RADII)))
+            gaps, s_, t_ = capsule_distance_matrix(segs, rad, caps, state.human_radii())
             count = _pair_rows(segs, caps, gaps, s_, t_, margin, growth, cfg.max_pairs, cfg.influence_m,
                                float(self._growth_steps[-1]),
                                J, cols, a, gap, grow, count)

@@ -23,7 +23,9 @@ the state (:attr:`HRCState.human_capsule_speeds`) this is done for each of the w
 with its own gap and speed, the tightest deciding, and a step that backs off a slow capsule is let
 through from inside its protective distance (:attr:`SSMConfig.retreat_human_speed_mps`). A stale or
 missing skeleton counts as a worker at the closest point of the worker zone (by default the
-whole workspace: a protective stop).
+whole workspace: a protective stop). A capsule of joints the camera did not see comes as the
+sphere that limb may be anywhere in, with its own radius (:attr:`HRCState.human_capsule_radii`,
+built by the live planner: :func:`~hdt_service.services.planner_state.bus_state`).
 
 Pure computation: no I/O. Units: metres, seconds, m/s.
 """
@@ -39,7 +41,6 @@ from numba import njit
 
 from hdt_service.planning.controller import Action
 from hdt_service.sim.distance import capsule_distance_matrix
-from hdt_service.sim.human import HUMAN_RADII
 from hdt_service.sim.robot import UR3
 from hdt_service.sim.state import HRCState
 
@@ -336,7 +337,7 @@ class SeparationLimit:
         r = self.robot
         r.forward(state.q)
         seg = r.segments.copy()
-        hrad = np.tile(HUMAN_RADII, len(caps) // len(HUMAN_RADII))
+        hrad = state.human_radii()
         caps = np.ascontiguousarray(caps, dtype=np.float64)
         gaps, s_, t_ = capsule_distance_matrix(seg, r.capsule_radii, caps, hrad)
         v_h = np.maximum(np.asarray(speeds, dtype=np.float64), 0.0) + cfg.speed_margin_mps

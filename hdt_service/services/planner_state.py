@@ -22,11 +22,13 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Collection, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from hdt_service.sim.human import capsule_speeds
+from hdt_service.sim.distance import min_separation
+from hdt_service.sim.human import HUMAN_RADII, capsule_speeds
+from hdt_service.sim.human.body import unseen_capsules
 from hdt_service.sim.robot import UR3
 from hdt_service.sim.state import HRCState, Obstacles, joint_speed, measure_separations, observe
 from hdt_service.sim.tasks import STAGES
@@ -39,6 +41,7 @@ NS = 1_000_000_000
 class _Track:
     joints: np.ndarray  # (17, 3) world metres
     t_ns: int
+    missing: np.ndarray | None = None  # (17,) bool: joints the newest skeleton's camera did not see
     prev_joints: np.ndarray | None = None  # the skeleton the speed is taken from (see WorkerTracks)
     prev_t_ns: int = 0
     first_t_ns: int = 0  # the first skeleton since the track was last lost
@@ -56,27 +59,36 @@ class WorkerTracks:
             much older (the env's control period, so live speeds are the evaluation's), not between two
             consecutive skeletons: a lifter's few millimetres of jitter per frame read as 0.1-0.3 m/s at
             50 Hz, which would widen every protective distance and hold the arm beside a resting worker.
+        unseen_reach_factor: a capsule of joints the camera did not see (a skeleton's ``missing`` flags) is
+            weighed as a sphere around a seen joint, this many times the bones' reach from it
+            (:func:`bus_state`): the lifter's bones can be short (one test actor's by 9-13 %,
+            docs/perception.md), and a sphere too small would let the arm into a hand nobody saw.
     """
 
     stale_after_s: float = 0.1
     forget_after_s: float = 2.0
     speed_baseline_s: float = 0.1
+    unseen_reach_factor: float = 1.2
     _tracks: dict[str, _Track] = field(default_factory=dict)
 
     def update(self, msg: s.Skeleton) -> bool:
-        """Take ``msg``; False (ignored) for a skeleton outside the world frame or older than the track's newest."""
+        """Take ``msg``; False (ignored) for a skeleton outside the world frame, older than the track's newest,
+        or with every joint unseen (nothing of it was observed: the track goes stale, the worker unknown)."""
         if msg.frame != "world":
+            return False
+        missing = None if msg.missing is None or not any(msg.missing) else np.asarray(msg.missing, dtype=bool)
+        if missing is not None and missing.all():
             return False
         tr = self._tracks.get(msg.track)
         if tr is None:
-            tr = self._tracks[msg.track] = _Track(msg.joints_array(), msg.t_ns, first_t_ns=msg.t_ns)
+            tr = self._tracks[msg.track] = _Track(msg.joints_array(), msg.t_ns, missing, first_t_ns=msg.t_ns)
             tr.history.append((tr.t_ns, tr.joints))
             return True
         if msg.t_ns <= tr.t_ns:
             return False
         if msg.t_ns - tr.t_ns > self._speed_gap_s * NS:  # lost too long to take a speed across: tracked anew
             tr.first_t_ns = msg.t_ns
-        tr.joints, tr.t_ns = msg.joints_array(), msg.t_ns
+        tr.joints, tr.t_ns, tr.missing = msg.joints_array(), msg.t_ns, missing
         base = msg.t_ns - int(self.speed_baseline_s * NS)
         while len(tr.history) > 1 and tr.history[1][0] <= base:
             tr.history.popleft()  # keep one skeleton at least the baseline old, and the newer ones
@@ -95,6 +107,10 @@ class WorkerTracks:
     def fresh(self, now_ns: int) -> list[np.ndarray]:
         """The newest ``(17, 3)`` skeleton of every fresh track."""
         return [tr.joints for tr in self._tracks.values() if self._fresh(tr, now_ns)]
+
+    def fresh_missing(self, now_ns: int) -> list[np.ndarray | None]:
+        """The unseen-joint flags ``(17,)`` of :meth:`fresh`'s skeletons (None: every joint seen)."""
+        return [tr.missing for tr in self._tracks.values() if self._fresh(tr, now_ns)]
 
     def stale(self, now_ns: int) -> list[str]:
         """Tracks seen within ``forget_after_s`` whose newest skeleton is stale (sorted)."""
@@ -136,8 +152,15 @@ class WorkerTracks:
         tracks = self._moving(now_ns)
         if not tracks:
             return None
-        return np.concatenate([capsule_speeds(tr.prev_joints, tr.joints, (tr.t_ns - tr.prev_t_ns) / NS)
-                               for tr in tracks])
+        out = []
+        for tr in tracks:
+            dt = (tr.t_ns - tr.prev_t_ns) / NS
+            v = capsule_speeds(tr.prev_joints, tr.joints, dt)
+            anchor, reach = unseen_capsules(tr.joints, tr.missing)
+            for k in np.flatnonzero(reach > 0):  # a sphere around a seen joint moves as that joint does
+                v[k] = float(np.linalg.norm(tr.joints[anchor[k]] - tr.prev_joints[anchor[k]])) / dt
+            out.append(v)
+        return np.concatenate(out)
 
     def tracked_s(self, now_ns: int) -> float | None:
         """How long the youngest fresh track has been tracked, seconds of skeleton time (first to newest
@@ -256,6 +279,8 @@ def assess(robot: UR3, now_ns: int, robot_state: s.RobotState | None, scene: s.S
     if inputs_ok:
         try:
             state = bus_state(robot, robot_state, scene, humans, human_fresh=not human_stale,
+                              humans_missing=tracks.fresh_missing(now_ns),
+                              unseen_reach_factor=tracks.unseen_reach_factor,
                               human_speed_mps=tracks.speed_mps(now_ns),
                               human_capsule_speeds=tracks.capsule_speeds(now_ns),
                               human_tracked_s=tracks.tracked_s(now_ns), human_age_s=tracks.age_s(now_ns), cap_m=cap_m,
@@ -274,18 +299,50 @@ class RobotModelError(ValueError):
 def bus_state(robot: UR3, robot_state: s.RobotState, scene: s.SceneState, humans: Sequence[np.ndarray], *,
               human_fresh: bool, human_speed_mps: float | None, cap_m: float, t_s: float,
               human_capsule_speeds: np.ndarray | None = None, human_tracked_s: float | None = None,
-              human_age_s: float | None = None) -> HRCState:
+              human_age_s: float | None = None, humans_missing: Sequence[np.ndarray | None] | None = None,
+              unseen_reach_factor: float = 1.2) -> HRCState:
     """The env's :class:`HRCState` of the robot at ``robot_state``'s joints among ``humans`` ``(17, 3)`` and the scene.
 
     P_t and P_p are the scene's target and place (the TCP where the scene has none: nothing to reach),
-    the stage the scene's, the gripper closed when the robot reports it under half open.
+    the stage the scene's, the gripper closed when the robot reports it under half open. A capsule of joints
+    the camera did not see (``humans_missing``, each worker's flags or None) becomes the sphere it can be
+    anywhere in (:func:`~hdt_service.sim.human.body.unseen_capsules`, its reach times ``unseen_reach_factor``:
+    the lifter's bones may be short), and the worker's gap ``d_rh`` the gap to the nearer of capsule and
+    sphere, so the controllers and the separation limit keep the arm off every place an unseen limb may be.
     """
     q = np.asarray(robot_state.joint_positions, dtype=np.float64)
     if q.shape != (6,):
         raise RobotModelError(f"robot state of {robot_state.model!r} has {len(q)} joints; the planner's UR3 has 6")
     sep = measure_separations(robot, q, humans, scene_obstacles(scene))
+    caps = radii = None
+    if humans_missing is not None and any(m is not None for m in humans_missing):
+        caps, radii = unseen_geometry(sep.human_segments, humans, humans_missing, unseen_reach_factor)
+        near = min_separation(robot.segments, robot.capsule_radii, caps, radii)  # robot.forward(q) ran above
+        if near.distance < sep.d_rh:
+            sep = replace(sep, d_rh=near.distance, p_human=near.point_b, p_robot_human=near.point_a,
+                          human_index=near.index_b // len(HUMAN_RADII), robot_capsule_human=near.index_a)
     target = sep.tcp if scene.target is None else np.asarray(scene.target, dtype=np.float64)
     place = target if scene.place is None else np.asarray(scene.place, dtype=np.float64)
     return observe(sep, target, place, STAGES.index(scene.stage), robot_state.gripper < 0.5, human_fresh=human_fresh,
                    cap_m=cap_m, q=q, human_speed_mps=human_speed_mps, human_capsule_speeds=human_capsule_speeds,
-                   human_tracked_s=human_tracked_s, t_s=t_s, human_age_s=human_age_s)
+                   human_tracked_s=human_tracked_s, t_s=t_s, human_age_s=human_age_s, human_capsules=caps,
+                   human_capsule_radii=radii)
+
+
+def unseen_geometry(segments: np.ndarray, humans: Sequence[np.ndarray], humans_missing: Sequence[np.ndarray | None],
+                    reach_factor: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every worker's capsules ``(8 n, 2, 3)`` and radii ``(8 n,)`` metres, those of unseen joints made spheres.
+
+    ``segments`` are the skeletons' own capsule axes (:attr:`Separations.human_segments`); a capsule with an
+    unseen joint is replaced by a sphere around its anchor joint, of its radius plus ``reach_factor`` times its
+    reach (:func:`~hdt_service.sim.human.body.unseen_capsules`).
+    """
+    caps = np.array(segments, dtype=np.float64)
+    radii = np.tile(HUMAN_RADII, len(humans)).astype(np.float64)
+    n = len(HUMAN_RADII)
+    for i, (joints, missing) in enumerate(zip(humans, humans_missing, strict=True)):
+        anchor, reach = unseen_capsules(joints, missing)
+        for k in np.flatnonzero(reach > 0):
+            caps[i * n + k] = joints[anchor[k]]
+            radii[i * n + k] += reach_factor * reach[k]
+    return caps, radii

@@ -250,8 +250,10 @@ class HRCState:
 
     Context (not in the vector; None where unknown):
         q: joint angles ``(6,)`` radians.
-        human_capsules: every worker's capsules ``(8 n, 2, 3)`` world metres (radii
-            :data:`~hdt_service.sim.human.HUMAN_RADII` repeated), for separation constraints.
+        human_capsules: every worker's capsules ``(8 n, 2, 3)`` world metres, for separation constraints.
+        human_capsule_radii: their radii ``(8 n,)`` metres; None: :data:`~hdt_service.sim.human.HUMAN_RADII`
+            repeated. The live planner widens the capsules of joints nobody saw into spheres around a seen joint
+            (:func:`~hdt_service.sim.human.body.unseen_capsules`); every user of the capsules takes these radii.
         d_rh_true, d_ro_true: the noise-free gaps (the env's metrics; the planner's own estimate).
         human_speed_mps: the tracked worker's fastest joint speed, m/s (None: not tracked), for the
             separation limit's v_h.
@@ -284,6 +286,7 @@ class HRCState:
     human_fresh: bool = True
     q: np.ndarray | None = field(default=None, compare=False)
     human_capsules: np.ndarray | None = field(default=None, compare=False)
+    human_capsule_radii: np.ndarray | None = field(default=None, compare=False)
     d_rh_true: float | None = field(default=None, compare=False)
     d_ro_true: float | None = field(default=None, compare=False)
     human_speed_mps: float | None = field(default=None, compare=False)
@@ -298,6 +301,13 @@ class HRCState:
     @property
     def stage_name(self) -> str:
         return STAGES[self.stage]
+
+    def human_radii(self) -> np.ndarray:
+        """The radius of every capsule of :attr:`human_capsules` ``(8 n,)`` metres (see :attr:`human_capsule_radii`)."""
+        if self.human_capsule_radii is not None:
+            return self.human_capsule_radii
+        n = 0 if self.human_capsules is None else len(self.human_capsules)
+        return np.tile(_HUMAN_RADII, n // HUMAN_CAPSULES)
 
     def to_vector(self, out: np.ndarray | None = None) -> np.ndarray:
         """The observation ``(19,)`` float32: P_g, P_t, P_o, P_p, d_ro, d_rh, d_gt, d_gp, stage, closed, fresh."""
@@ -327,7 +337,8 @@ def observe(sep: Separations, target: np.ndarray, place: np.ndarray, stage: int,
             human_fresh: bool = True, measured: tuple[float, float] | None = None, cap_m: float = math.inf,
             q: np.ndarray | None = None, human_capsules: np.ndarray | None = None,
             human_speed_mps: float | None = None, human_capsule_speeds: np.ndarray | None = None,
-            human_tracked_s: float | None = None, t_s: float = 0.0, human_age_s: float | None = None) -> HRCState:
+            human_tracked_s: float | None = None, t_s: float = 0.0, human_age_s: float | None = None,
+            human_capsule_radii: np.ndarray | None = None) -> HRCState:
     """The :class:`HRCState` of one measurement.
 
     Args:
@@ -337,8 +348,9 @@ def observe(sep: Separations, target: np.ndarray, place: np.ndarray, stage: int,
         human_fresh: False when the worker's skeleton is stale or missing.
         measured: (d_ro, d_rh) as measured (e.g. with the paper's Gaussian noise); default the true gaps.
         cap_m: measured gaps above this are reported as this (no worker: the cap), metres.
-        q, human_capsules, human_speed_mps, human_capsule_speeds, human_tracked_s, t_s, human_age_s: context for
-            model-based controllers and the separation limit (see :class:`HRCState`).
+        q, human_capsules, human_speed_mps, human_capsule_speeds, human_tracked_s, t_s, human_age_s,
+            human_capsule_radii: context for model-based controllers and the separation limit (see
+            :class:`HRCState`).
     """
     d_ro, d_rh = (sep.d_ro, sep.d_rh) if measured is None else measured
     tcp = sep.tcp
@@ -353,6 +365,8 @@ def observe(sep: Separations, target: np.ndarray, place: np.ndarray, stage: int,
                     float(d_gt), float(d_gp), int(stage), bool(gripper_closed), bool(human_fresh),
                     q=None if q is None else np.asarray(q, dtype=np.float64).copy(),
                     human_capsules=sep.human_segments if human_capsules is None else human_capsules,
+                    human_capsule_radii=None if human_capsule_radii is None
+                    else np.asarray(human_capsule_radii, dtype=np.float64),
                     d_rh_true=sep.d_rh, d_ro_true=sep.d_ro, human_speed_mps=human_speed_mps,
                     human_capsule_speeds=None if human_capsule_speeds is None
                     else np.asarray(human_capsule_speeds, dtype=np.float64),

@@ -105,3 +105,65 @@ def skeleton_capsules(joints: np.ndarray) -> np.ndarray:
     """
     return _skeleton_capsules(np.ascontiguousarray(joints, dtype=np.float64), _A, _B, _HANDS, _ELBOW_OF_HAND,
                               HAND_LENGTH_M)
+
+
+# The joints each capsule's axis depends on: its two ends, and for a hand its elbow (the direction it extends in).
+_CAPSULE_JOINTS: tuple[tuple[int, ...], ...] = tuple(
+    (a, b, int(_ELBOW_OF_HAND[list(_HANDS).index(k)])) if k in _HANDS else (a, b)
+    for k, (_, a, b, _) in enumerate(CAPSULE_SPECS))
+
+
+def unseen_capsules(joints: np.ndarray, missing: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Where each capsule of a skeleton with unseen joints can be: ``(anchor (8,) joint index, reach (8,) m)``.
+
+    A capsule whose joints were all seen has reach 0 (anchor -1). For one with an unseen joint (``missing``
+    ``(17,)`` bool, a skeleton message's flags: the 2D detector did not see it for longer than perception
+    fills), its axis lies within ``reach`` of the seen joint ``anchor``: the seen joint nearest along the body
+    tree, reach the longest path of bones (this skeleton's lengths; a hand adds ``HAND_LENGTH_M``) from it to
+    the capsule's far joint. The lifter puts an unseen joint somewhere plausible, but nothing saw it there: a
+    wrist the camera lost may be anywhere its forearm reaches from the elbow. No joint seen at all: reach inf.
+    """
+    j = check_skeleton(joints)
+    anchor, reach = np.full(len(CAPSULE_SPECS), -1), np.zeros(len(CAPSULE_SPECS))
+    if missing is None or not np.any(missing):
+        return anchor, reach
+    unseen = np.asarray(missing, dtype=bool)
+    if unseen.shape != (17,):
+        raise HumanModelError(f"missing flags: expected (17,), got shape {unseen.shape}")
+    path = _tree_paths(j)  # (17, 17) bone-path lengths
+    seen = np.flatnonzero(~unseen)
+    for k, (_, a, b, _) in enumerate(CAPSULE_SPECS):
+        if not unseen[list(_CAPSULE_JOINTS[k])].any():
+            continue
+        if not len(seen):
+            reach[k] = np.inf
+            continue
+        # a hand's axis runs from its wrist to HAND_LENGTH_M past it, wherever the (maybe unseen) elbow points
+        extra = HAND_LENGTH_M if k in _HANDS else 0.0
+        need = path[np.ix_(seen, [a, b])].max(axis=1)  # from each seen joint, the farther end of the axis
+        best = int(np.argmin(need))
+        anchor[k], reach[k] = seen[best], need[best] + extra
+    return anchor, reach
+
+
+def _tree_paths(joints: np.ndarray) -> np.ndarray:
+    """Lengths ``(17, 17)`` of the bone paths between every two joints of the H36M-17 tree, metres."""
+    parents = H36M17.parents
+    bone = np.zeros(17)
+    for c, p in enumerate(parents):
+        if p >= 0:
+            bone[c] = float(np.linalg.norm(joints[c] - joints[p]))
+    depth_to_root = []  # each joint's chain to the root, itself first, with the summed bone lengths
+    for c in range(17):
+        chain, length, n = {}, 0.0, c
+        while n >= 0:
+            chain[n] = length
+            length += bone[n]
+            n = parents[n]
+        depth_to_root.append(chain)
+    out = np.zeros((17, 17))
+    for a in range(17):
+        for b in range(17):
+            common = min((n for n in depth_to_root[a] if n in depth_to_root[b]), key=lambda n: depth_to_root[a][n])
+            out[a, b] = depth_to_root[a][common] + depth_to_root[b][common]
+    return out
