@@ -150,3 +150,34 @@ def test_a_frame_that_waited_too_long_in_the_queue_is_dropped_to_catch_up(buses)
     assert svc.stats()["backlog"] == 1
     svc._on_message(Delivery(hub.keys.keypoints2d("7"), _keypoints(cam, now + 1, 2, cam.id), time.time_ns(), 100))
     assert svc.stats().get("backlog", 0) == 1 and svc.stats()["keypoints"] == 2
+
+
+def test_frames_that_keep_arriving_without_a_skeleton_are_reported_as_a_stall(caplog) -> None:
+    """A refusal is logged the first time only; a camera whose every frame is refused now must still show."""
+    from hdt_service.twin.dispatch import Delivery
+
+    port = free_tcp_port()
+    cam, other = h36m_cameras()["S9"][0], h36m_cameras()["S9"][1]
+    settings = node_settings(port).extend(PerceptionSettings, perception=PerceptionConfig(
+        lookahead=0, placement="ground", ankle_height_m=0.0))  # fmt: skip
+    with Bus(hub_settings(port), service="test", hub=True) as hub, Bus(settings, service="perception") as bus:
+        svc = PerceptionService(settings, bus, lifter=_untrained_mlp(), cameras={cam.id: cam})  # not run: our clock
+        key, t0 = hub.keys.keypoints2d("7"), time.time_ns()
+
+        def frame(c, i: int) -> None:
+            svc._on_message(Delivery(key, _keypoints(c, t0 + i * 20_000_000, i + 1, c.id), time.time_ns(), 100))
+
+        frame(cam, 0)  # a skeleton
+        assert not svc.check_stall(100.0)
+        with caplog.at_level("WARNING", logger="hdt.perception"):
+            for k in range(1, 25):  # 2.4 s of frames from a camera without calibration: every one refused
+                frame(other, k)
+                stalled = svc.check_stall(100.0 + 0.1 * k)
+                assert stalled == (k >= 20), k
+            assert "no skeleton published for 2.0 s while 20 keypoints frames arrived" in caplog.text
+            assert "'unknown_camera': 20" in caplog.text  # the counts when the stall began
+            frame(cam, 25)  # the calibrated camera again
+            assert not svc.check_stall(102.6) and "stall over: skeletons published again" in caplog.text
+        # a camera that sends nothing is no stall, however long
+        assert not any(svc.check_stall(110.0 + k) for k in range(10))
+        svc.close()

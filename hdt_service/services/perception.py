@@ -117,6 +117,10 @@ class PerceptionConfig(BaseModel):
             own threads (a one-off harness calling ``demo.live_twin``: p50 latency 258 ms with 2, 8.5 ms
             with 1; ``make demo`` prints its own p50).
         status_interval_s: seconds between status log lines.
+        stall_after_s: bus source: keypoints frames keep arriving but no skeleton has gone out for this
+            long: one warning with the counts (which refusal took them), and one line when skeletons
+            flow again. A refusal reason is logged only the first time it occurs; this says when a
+            stream of frames is being refused now.
         bus_queue: keypoints frames (all tracks) held between the bus and the lifter, drop-oldest.
         max_backlog_s: a bus frame that waited longer than this in that queue is dropped (counted
             ``backlog``), seconds: a process starved of CPU catches up with the camera rather than
@@ -156,6 +160,7 @@ class PerceptionConfig(BaseModel):
     max_backlog_s: float = Field(0.05, gt=0.0)
     torch_threads: int = Field(1, ge=1)
     status_interval_s: float = Field(10.0, gt=0.0)
+    stall_after_s: float = Field(2.0, gt=0.0)
 
     def source_kind(self) -> str:
         """``bus``, ``openpose``, ``coco``, ``h36m2d`` or ``sim``; ValueError for anything else."""
@@ -408,6 +413,8 @@ class PerceptionService:
         self.counts: Counter[str] = Counter()
         self.latencies: deque[float] = deque(maxlen=1000)
         self._seq = 0
+        self._looks: deque[tuple[float, int, int]] = deque()  # check_stall's (time, keypoints, skeletons)
+        self._stalled = False
         self._lock = threading.Lock()
         self.bus = bus
         self.sub = None
@@ -680,9 +687,30 @@ class PerceptionService:
                 self.flush_idle()
             except Exception:  # a bad frame must not end the loop; the message says which
                 log.exception("flushing idle streams failed")
+            self.check_stall()
             if time.monotonic() >= next_status:
                 next_status += self.config.status_interval_s
                 log.info("status: %s", self.stats())
+
+    def check_stall(self, now: float | None = None) -> bool:
+        """True when, over the last ``stall_after_s`` (monotonic seconds ``now``), keypoints frames arrived and
+        no skeleton went out; logs a warning with :meth:`stats` when such a stall begins, a line when it ends."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            kp, sk = self.counts["keypoints"], self.counts["skeletons"]
+        looks, window = self._looks, self.config.stall_after_s
+        looks.append((now, kp, sk))
+        while len(looks) > 1 and looks[1][0] <= now - window:
+            looks.popleft()  # the first look is the newest one at least a window old
+        t0, kp0, sk0 = looks[0]
+        stalled = now - t0 >= window and sk == sk0 and kp - kp0 >= 2
+        if stalled and not self._stalled:
+            log.warning("no skeleton published for %.1f s while %d keypoints frames arrived; counts: %s",
+                        now - t0, kp - kp0, self.stats())
+        elif self._stalled and not stalled:
+            log.warning("stall over: %s", "skeletons published again" if sk > sk0 else "no keypoints frames either")
+        self._stalled = stalled
+        return stalled
 
     def stats(self) -> dict[str, int | float]:
         """Counts (keypoints / frames in, skeletons out, tracks, each refusal reason, the source's
