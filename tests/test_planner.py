@@ -234,7 +234,8 @@ def test_a_hand_the_camera_did_not_see_is_weighed_anywhere_its_forearm_reaches(r
     toward = Action(np.array([1.0, 0.0, -0.5, 0.0, 0.0, 0.0]), False)
     limit = SeparationLimit(robot=robot)
     assert not limit.decide(seen, toward).protective_stop
-    assert limit.decide(hidden, toward).protective_stop
+    held = limit.decide(hidden, toward)
+    assert held.protective_stop and "2 capsules of joints the camera did not see weighed as spheres" in held.reason
     assert np.isfinite(MPCController().act(hidden).delta).all()  # the planner plans round the sphere
     # every joint unseen: nothing of the worker was observed, the skeleton is not taken (the track goes stale)
     assert not WorkerTracks().update(unseen(skeleton(T0, j), *range(17)))
