@@ -366,6 +366,7 @@ class FakeCell:
         self.worker_on.set()
         self.last_skeleton_ns = 0
         self.joints = standing_skeleton()
+        self.unseen: tuple[int, ...] = ()  # joints published as the camera did not see them
         self._threads = [threading.Thread(target=self._robot, daemon=True),
                          threading.Thread(target=self._worker, daemon=True)]
         for t in self._threads:
@@ -384,7 +385,8 @@ class FakeCell:
         while not self.stop.wait(1 / 30):
             if self.worker_on.is_set():
                 self.last_skeleton_ns = time.time_ns()
-                pub.put(skeleton(self.last_skeleton_ns, self.joints))
+                msg = skeleton(self.last_skeleton_ns, self.joints)
+                pub.put(unseen(msg, *self.unseen) if self.unseen else msg)
 
     def close(self) -> None:
         self.stop.set()
@@ -526,6 +528,25 @@ def test_while_the_separation_limit_holds_the_robot_the_controller_keeps_its_rat
     time.sleep(1.0)
     rate = (planner.controller.acts - acts) / (time.monotonic() - t0)
     assert commands[-1][1].mode == "stop" and rate < 15  # 10 Hz decisions, not one per tick
+
+
+def test_an_unseen_hand_on_the_bus_holds_the_arm_until_the_camera_sees_it_again(live) -> None:
+    """The worker at the bench, seen: the arm moves. The skeletons then say the right wrist is not seen: the
+    sphere that hand may be in reaches the arm, the limit holds it and says why; seen again, the arm moves."""
+    from hdt_service.sim.human.body import J
+
+    hub, cell, planner, commands, _port = live
+    safety = []
+    hub.subscribe(hub.keys.safety, lambda d: safety.append(d.message), expected=s.SafetyState)
+    hub.publisher(hub.keys.task("t1")).put(_task())
+    assert wait_for(lambda: _moving(commands) and commands[-1][1].controller == "mpc", 10), commands[-1:]
+    cell.unseen = (J["r_wrist"],)
+    assert wait_for(lambda: commands[-1][1].mode == "stop", 2)
+    assert not planner.last_assessment.reasons  # the limit's stop, not the fail-safe's
+    assert wait_for(lambda: safety and safety[-1].stop_causes == ("separation",), 2), safety[-1:]
+    assert "capsules of joints the camera did not see weighed as spheres" in safety[-1].reason
+    cell.unseen = ()
+    assert wait_for(lambda: _moving(commands), 3), safety[-1:]
 
 
 class Failing(Constant):
