@@ -22,6 +22,7 @@ from collections.abc import Iterator
 import pytest
 from whole_loop_cell import Cell, wait_listening, write_standing_worker
 
+from hdt_service.twin.bus import Bus
 from hdt_service.twin.testing import free_tcp_port, wait_for
 
 pytestmark = pytest.mark.slow
@@ -85,14 +86,21 @@ def test_killing_perception_mid_task_stops_the_robot_within_100_ms_and_it_resume
     t_kill = time.time_ns()
     cell.kill("perception")
     assert wait_for(lambda: cell.rec.last("command").mode == "stop", 2)
+    time.sleep(0.5)
     last_skeleton = max(m.t_ns for _, m in cell.rec["skeleton"])
     stale_ns = last_skeleton + int(STALE_AFTER_S * 1e9)
-    first_stop = min(t for t, c in cell.rec["command"] if c.mode == "stop" and t > last_skeleton)
+    # The stop that lasts: the first of the unbroken run of stop commands the bus ends with. (On a loaded host a
+    # skeleton can arrive late enough for a stop of a tick before it, which the next one lifts: the first stop
+    # after the last skeleton's frame time was that one in 1 of 6 runs beside two busy processes, 2026-12-25.)
+    commands = cell.rec["command"]
+    run = len(commands)
+    while run > 0 and commands[run - 1][1].mode == "stop":
+        run -= 1
+    assert run < len(commands), commands[-1]  # the bus ends stopped
+    first_stop = commands[run][0]
     print(f"perception killed: protective stop on the bus {(first_stop - t_kill) / 1e6:.1f} ms after the kill, "
           f"{(first_stop - stale_ns) / 1e6:.1f} ms after the last skeleton went stale")
     assert (first_stop - stale_ns) / 1e6 <= 100.0
-    time.sleep(0.5)
-    assert all(c.mode == "stop" for t, c in cell.rec["command"] if t > first_stop)
     assert cell.rec.last("safety").protective_stop
 
     cell.start("perception")
@@ -160,35 +168,34 @@ def test_a_burst_of_malformed_messages_on_every_key_stops_nothing(cell: Cell) ->
     k = cell.bus.keys
     keys = [k.skeleton("0"), k.keypoints2d("0"), k.object_pose("pick_cube"), k.robot_state, k.robot_command,
             k.plan, k.safety, k.scene, k.task("x"), k.task_progress("x"), f"{k.root}/human/0", f"{k.root}/x/y"]
-    session = cell.bus.session
-    pubs = {key: session.declare_publisher(key) for key in keys}
     snap0 = cell.bus.snapshot()
     sent = 0
-    for burst in range(10):
+    # The flood comes from a client of its own, as an outside one would, not from the session whose recorder
+    # judges the services: when that session published and undeclared here, its own wildcard subscriptions
+    # (human/*/skeleton) sometimes heard nothing more while the twin and a new session heard every skeleton
+    # (2 of 4 runs beside two busy processes, 2026-12-25; CI's failure that day), a Zenoh client's quirk, not
+    # the services'. Our services never undeclare a publisher while they run (Bus caches them).
+    with Bus(cell.settings(), service="flood") as flood:
+        pubs = {key: flood.session.declare_publisher(key) for key in keys}
+        for _ in range(10):
+            for pub in pubs.values():
+                for payload in MALFORMED:
+                    pub.put(payload)
+                    sent += 1
+            time.sleep(0.01)
         for pub in pubs.values():
-            # the 2 MiB payload once per key: ten rounds of it were 240 MB through the one router, a test of
-            # Zenoh's transport on a 2-core host more than of our services (see below)
-            for payload in MALFORMED if burst == 0 else MALFORMED[:-1]:
-                pub.put(payload)
-                sent += 1
-        time.sleep(0.01)
-    for pub in pubs.values():
-        pub.undeclare()
+            pub.undeclare()
     for q in (k.twin, k.sim_status, k.sim_render):  # bad query parameters on the queryables
         for params in ("", "camera=nope", "depth=maybe", "?;;==", "x" * 5000):
             with contextlib.suppress(RuntimeError):  # an error reply is an answer
                 cell.bus.query(f"{q}?{params}" if params else q, timeout=1.0)
     time.sleep(1.0)
     assert cell.dead() is None, cell.log(cell.dead())
-    # Every publisher still publishes, within seconds. CI's run of 2026-12-25, with the 2 MiB payload in all ten
-    # rounds, heard no skeleton for the 5 s it then waited (the services alive, the robot's streams back); here
-    # seven such runs passed, four with two busy processes beside them, and where timed every stream was back at
-    # the first look. So the limit is generous, the time each stream took is printed, and a failure shows the
-    # services' logs.
+    # every publisher still publishes (the seconds each took are printed; a failure shows the services' logs)
     t_flood = time.monotonic()
     resumed: dict[str, float] = {}
     for stream in ("state", "command", "skeleton", "keypoints"):
-        ok = wait_for(lambda s=stream: any(t > time.time_ns() - 200_000_000 for t, _ in cell.rec[s][-5:]), 20)
+        ok = wait_for(lambda s=stream: any(t > time.time_ns() - 200_000_000 for t, _ in cell.rec[s][-5:]), 10)
         resumed[stream] = round(time.monotonic() - t_flood, 2)
         assert ok, (stream, resumed, {n: cell.log(n) for n in ("perception", "camera", "router")})
     print("publishing again after the flood (s after the queries that follow it):", resumed)
