@@ -204,7 +204,7 @@ def test_a_hand_the_camera_did_not_see_is_weighed_anywhere_its_forearm_reaches(r
     from hdt_service.planning.mpc import MPCController
     from hdt_service.planning.ssm import SeparationLimit
     from hdt_service.sim.human import HUMAN_RADII
-    from hdt_service.sim.human.body import J
+    from hdt_service.sim.human.body import BONE_MAX_M, J
 
     j = standing_skeleton()
     moved = j.copy()
@@ -222,7 +222,7 @@ def test_a_hand_the_camera_did_not_see_is_weighed_anywhere_its_forearm_reaches(r
     hidden, tr = state(J["r_wrist"])
     assert seen.human_capsule_radii is None and seen.d_rh > 0.2
     fore, hand = 6, 7  # the right forearm and hand capsules
-    forearm = float(np.linalg.norm(moved[J["r_wrist"]] - moved[J["r_elbow"]]))
+    forearm = max(float(np.linalg.norm(moved[J["r_wrist"]] - moved[J["r_elbow"]])), float(BONE_MAX_M[J["r_wrist"]]))
     np.testing.assert_allclose(hidden.human_capsules[[fore, hand]], np.broadcast_to(moved[J["r_elbow"]], (2, 2, 3)))
     assert hidden.human_capsule_radii[hand] == pytest.approx(HUMAN_RADII[hand] + 1.2 * (forearm + 0.08))
     np.testing.assert_array_equal(hidden.human_capsule_radii[:fore], HUMAN_RADII[:fore])

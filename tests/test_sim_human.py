@@ -251,12 +251,14 @@ def test_the_hmm_workers_next_state_is_numpys_choice_from_the_same_stream(hmm, p
 
 
 def test_an_unseen_joints_capsules_are_spheres_around_the_nearest_seen_joint() -> None:
-    from hdt_service.sim.human.body import CAPSULE_SPECS, HAND_LENGTH_M, unseen_capsules
+    from hdt_service.sim.human.body import BONE_MAX_M, CAPSULE_SPECS, HAND_LENGTH_M, unseen_capsules
 
     j = standing_skeleton()
     names = [c[0] for c in CAPSULE_SPECS]
-    bone = {n: float(np.linalg.norm(j[J[a]] - j[J[b]])) for n, a, b in
+    # a bone with an unseen end: this skeleton's length, or the longest measured if that is longer
+    bone = {n: max(float(np.linalg.norm(j[J[a]] - j[J[b]])), float(BONE_MAX_M[J[b]])) for n, a, b in
             (("fore", "l_elbow", "l_wrist"), ("upper", "l_shoulder", "l_elbow"))}
+    assert bone["fore"] > np.linalg.norm(j[J["l_elbow"]] - j[J["l_wrist"]])  # this body's forearm is shorter
 
     def unseen(*joints: str) -> dict[str, tuple[int, float]]:
         m = np.zeros(17, dtype=bool)

@@ -107,6 +107,13 @@ def skeleton_capsules(joints: np.ndarray) -> np.ndarray:
                               HAND_LENGTH_M)
 
 
+# The longest each bone (joint to its H36M-17 parent) was, metres, over every frame of the real motion capture in
+# ../shared/data (mocap_h36m, mocap_h36m_more and its hdm05, hrc_motions: CMU, HDM05 and HRC recordings; measured
+# 2026-12-25). A bone with an unseen end is taken at least this long: the lifter's guess of that end also sets the
+# bone's length, and on the validation subjects an unseen wrist's guessed forearm was often far too short.
+BONE_MAX_M = np.array([0.0, 0.107, 0.437, 0.494, 0.107, 0.445, 0.476, 0.274, 0.302, 0.270, 0.162,
+                       0.264, 0.323, 0.260, 0.261, 0.323, 0.260])
+
 # The joints each capsule's axis depends on: its two ends, and for a hand its elbow (the direction it extends in).
 _CAPSULE_JOINTS: tuple[tuple[int, ...], ...] = tuple(
     (a, b, int(_ELBOW_OF_HAND[list(_HANDS).index(k)])) if k in _HANDS else (a, b)
@@ -119,9 +126,10 @@ def unseen_capsules(joints: np.ndarray, missing: np.ndarray | None) -> tuple[np.
     A capsule whose joints were all seen has reach 0 (anchor -1). For one with an unseen joint (``missing``
     ``(17,)`` bool, a skeleton message's flags: the 2D detector did not see it for longer than perception
     fills), its axis lies within ``reach`` of the seen joint ``anchor``: the seen joint nearest along the body
-    tree, reach the longest path of bones (this skeleton's lengths; a hand adds ``HAND_LENGTH_M``) from it to
-    the capsule's far joint. The lifter puts an unseen joint somewhere plausible, but nothing saw it there: a
-    wrist the camera lost may be anywhere its forearm reaches from the elbow. No joint seen at all: reach inf.
+    tree, reach the longest path of bones (this skeleton's lengths, a bone with an unseen end at least
+    :data:`BONE_MAX_M`; a hand adds ``HAND_LENGTH_M``) from it to the capsule's far joint. The lifter puts an
+    unseen joint somewhere plausible, but nothing saw it there: a wrist the camera lost may be anywhere its
+    forearm reaches from the elbow. No joint seen at all: reach inf.
     """
     j = check_skeleton(joints)
     anchor, reach = np.full(len(CAPSULE_SPECS), -1), np.zeros(len(CAPSULE_SPECS))
@@ -130,7 +138,7 @@ def unseen_capsules(joints: np.ndarray, missing: np.ndarray | None) -> tuple[np.
     unseen = np.asarray(missing, dtype=bool)
     if unseen.shape != (17,):
         raise HumanModelError(f"missing flags: expected (17,), got shape {unseen.shape}")
-    path = _tree_paths(j)  # (17, 17) bone-path lengths
+    path = _tree_paths(j, unseen)  # (17, 17) bone-path lengths
     seen = np.flatnonzero(~unseen)
     for k, (_, a, b, _) in enumerate(CAPSULE_SPECS):
         if not unseen[list(_CAPSULE_JOINTS[k])].any():
@@ -146,13 +154,16 @@ def unseen_capsules(joints: np.ndarray, missing: np.ndarray | None) -> tuple[np.
     return anchor, reach
 
 
-def _tree_paths(joints: np.ndarray) -> np.ndarray:
-    """Lengths ``(17, 17)`` of the bone paths between every two joints of the H36M-17 tree, metres."""
+def _tree_paths(joints: np.ndarray, unseen: np.ndarray) -> np.ndarray:
+    """Lengths ``(17, 17)`` of the bone paths between every two joints of the H36M-17 tree, metres; a bone with
+    an ``unseen`` end at least :data:`BONE_MAX_M` long."""
     parents = H36M17.parents
     bone = np.zeros(17)
     for c, p in enumerate(parents):
         if p >= 0:
             bone[c] = float(np.linalg.norm(joints[c] - joints[p]))
+            if unseen[c] or unseen[p]:
+                bone[c] = max(bone[c], float(BONE_MAX_M[c]))
     depth_to_root = []  # each joint's chain to the root, itself first, with the summed bone lengths
     for c in range(17):
         chain, length, n = {}, 0.0, c
