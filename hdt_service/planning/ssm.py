@@ -41,7 +41,6 @@ from numba import njit
 
 from hdt_service.planning.controller import Action
 from hdt_service.sim.distance import capsule_distance_matrix
-from hdt_service.sim.human import HUMAN_RADII
 from hdt_service.sim.robot import UR3
 from hdt_service.sim.state import HRCState
 
@@ -170,11 +169,9 @@ def _stop_why(gap: float, state: HRCState, late: float) -> str:
     why = f"gap {gap:.3f} m within the protective distance of a standing robot"
     if late:
         why = f"{why} (skeleton {1e3 * state.human_age_s:.0f} ms old)"
-    if state.human_capsule_radii is not None:  # the live planner's spheres of unseen limbs (see the module docstring)
-        n = int(np.count_nonzero(state.human_capsule_radii > np.tile(HUMAN_RADII, len(state.human_capsule_radii)
-                                                                      // len(HUMAN_RADII)) + 1e-9))
-        if n:
-            why = f"{why}; {n} capsule{'s' if n > 1 else ''} of joints the camera did not see weighed as spheres"
+    n = state.unseen_capsule_count()  # the live planner's spheres of unseen limbs (see the module docstring)
+    if n:
+        why = f"{why}; {n} capsule{'s' if n > 1 else ''} of joints the camera did not see weighed as spheres"
     return why
 
 

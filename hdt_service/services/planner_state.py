@@ -41,7 +41,8 @@ NS = 1_000_000_000
 class _Track:
     joints: np.ndarray  # (17, 3) world metres
     t_ns: int
-    missing: np.ndarray | None = None  # (17,) bool: joints the newest skeleton's camera did not see
+    # where the capsules of joints the newest skeleton's camera did not see can be (unseen_capsules), or None
+    unseen: tuple[np.ndarray, np.ndarray] | None = None
     prev_joints: np.ndarray | None = None  # the skeleton the speed is taken from (see WorkerTracks)
     prev_t_ns: int = 0
     first_t_ns: int = 0  # the first skeleton since the track was last lost
@@ -80,15 +81,17 @@ class WorkerTracks:
         if missing is not None and missing.all():
             return False
         tr = self._tracks.get(msg.track)
+        if tr is not None and msg.t_ns <= tr.t_ns:
+            return False
+        joints = msg.joints_array()
+        unseen = None if missing is None else unseen_capsules(joints, missing)  # once per skeleton, not per tick
         if tr is None:
-            tr = self._tracks[msg.track] = _Track(msg.joints_array(), msg.t_ns, missing, first_t_ns=msg.t_ns)
+            tr = self._tracks[msg.track] = _Track(joints, msg.t_ns, unseen, first_t_ns=msg.t_ns)
             tr.history.append((tr.t_ns, tr.joints))
             return True
-        if msg.t_ns <= tr.t_ns:
-            return False
         if msg.t_ns - tr.t_ns > self._speed_gap_s * NS:  # lost too long to take a speed across: tracked anew
             tr.first_t_ns = msg.t_ns
-        tr.joints, tr.t_ns, tr.missing = msg.joints_array(), msg.t_ns, missing
+        tr.joints, tr.t_ns, tr.unseen = joints, msg.t_ns, unseen
         base = msg.t_ns - int(self.speed_baseline_s * NS)
         while len(tr.history) > 1 and tr.history[1][0] <= base:
             tr.history.popleft()  # keep one skeleton at least the baseline old, and the newer ones
@@ -108,9 +111,9 @@ class WorkerTracks:
         """The newest ``(17, 3)`` skeleton of every fresh track."""
         return [tr.joints for tr in self._tracks.values() if self._fresh(tr, now_ns)]
 
-    def fresh_missing(self, now_ns: int) -> list[np.ndarray | None]:
-        """The unseen-joint flags ``(17,)`` of :meth:`fresh`'s skeletons (None: every joint seen)."""
-        return [tr.missing for tr in self._tracks.values() if self._fresh(tr, now_ns)]
+    def fresh_unseen(self, now_ns: int) -> list[tuple[np.ndarray, np.ndarray] | None]:
+        """:func:`~hdt_service.sim.human.body.unseen_capsules` of :meth:`fresh`'s skeletons (None: every joint seen)."""
+        return [tr.unseen for tr in self._tracks.values() if self._fresh(tr, now_ns)]
 
     def stale(self, now_ns: int) -> list[str]:
         """Tracks seen within ``forget_after_s`` whose newest skeleton is stale (sorted)."""
@@ -156,9 +159,10 @@ class WorkerTracks:
         for tr in tracks:
             dt = (tr.t_ns - tr.prev_t_ns) / NS
             v = capsule_speeds(tr.prev_joints, tr.joints, dt)
-            anchor, reach = unseen_capsules(tr.joints, tr.missing)
-            for k in np.flatnonzero(reach > 0):  # a sphere around a seen joint moves as that joint does
-                v[k] = float(np.linalg.norm(tr.joints[anchor[k]] - tr.prev_joints[anchor[k]])) / dt
+            if tr.unseen is not None:
+                anchor, reach = tr.unseen
+                for k in np.flatnonzero(reach > 0):  # a sphere around a seen joint moves as that joint does
+                    v[k] = float(np.linalg.norm(tr.joints[anchor[k]] - tr.prev_joints[anchor[k]])) / dt
             out.append(v)
         return np.concatenate(out)
 
@@ -279,7 +283,7 @@ def assess(robot: UR3, now_ns: int, robot_state: s.RobotState | None, scene: s.S
     if inputs_ok:
         try:
             state = bus_state(robot, robot_state, scene, humans, human_fresh=not human_stale,
-                              humans_missing=tracks.fresh_missing(now_ns),
+                              humans_unseen=tracks.fresh_unseen(now_ns),
                               unseen_reach_factor=tracks.unseen_reach_factor,
                               human_speed_mps=tracks.speed_mps(now_ns),
                               human_capsule_speeds=tracks.capsule_speeds(now_ns),
@@ -299,14 +303,15 @@ class RobotModelError(ValueError):
 def bus_state(robot: UR3, robot_state: s.RobotState, scene: s.SceneState, humans: Sequence[np.ndarray], *,
               human_fresh: bool, human_speed_mps: float | None, cap_m: float, t_s: float,
               human_capsule_speeds: np.ndarray | None = None, human_tracked_s: float | None = None,
-              human_age_s: float | None = None, humans_missing: Sequence[np.ndarray | None] | None = None,
+              human_age_s: float | None = None,
+              humans_unseen: Sequence[tuple[np.ndarray, np.ndarray] | None] | None = None,
               unseen_reach_factor: float = 1.2) -> HRCState:
     """The env's :class:`HRCState` of the robot at ``robot_state``'s joints among ``humans`` ``(17, 3)`` and the scene.
 
     P_t and P_p are the scene's target and place (the TCP where the scene has none: nothing to reach),
     the stage the scene's, the gripper closed when the robot reports it under half open. A capsule of joints
-    the camera did not see (``humans_missing``, each worker's flags or None) becomes the sphere it can be
-    anywhere in (:func:`~hdt_service.sim.human.body.unseen_capsules`, its reach times ``unseen_reach_factor``:
+    the camera did not see (``humans_unseen``, each worker's :func:`~hdt_service.sim.human.body.unseen_capsules`
+    or None) becomes the sphere it can be anywhere in (its reach times ``unseen_reach_factor``:
     the lifter's bones may be short), and the worker's gap ``d_rh`` the gap to the nearer of capsule and
     sphere, so the controllers and the separation limit keep the arm off every place an unseen limb may be.
     """
@@ -315,8 +320,8 @@ def bus_state(robot: UR3, robot_state: s.RobotState, scene: s.SceneState, humans
         raise RobotModelError(f"robot state of {robot_state.model!r} has {len(q)} joints; the planner's UR3 has 6")
     sep = measure_separations(robot, q, humans, scene_obstacles(scene))
     caps = radii = None
-    if humans_missing is not None and any(m is not None for m in humans_missing):
-        caps, radii = unseen_geometry(sep.human_segments, humans, humans_missing, unseen_reach_factor)
+    if humans_unseen is not None and any(u is not None for u in humans_unseen):
+        caps, radii = unseen_geometry(sep.human_segments, humans, humans_unseen, unseen_reach_factor)
         near = min_separation(robot.segments, robot.capsule_radii, caps, radii)  # robot.forward(q) ran above
         if near.distance < sep.d_rh:
             sep = replace(sep, d_rh=near.distance, p_human=near.point_b, p_robot_human=near.point_a,
@@ -329,19 +334,22 @@ def bus_state(robot: UR3, robot_state: s.RobotState, scene: s.SceneState, humans
                    human_capsule_radii=radii)
 
 
-def unseen_geometry(segments: np.ndarray, humans: Sequence[np.ndarray], humans_missing: Sequence[np.ndarray | None],
+def unseen_geometry(segments: np.ndarray, humans: Sequence[np.ndarray],
+                    humans_unseen: Sequence[tuple[np.ndarray, np.ndarray] | None],
                     reach_factor: float) -> tuple[np.ndarray, np.ndarray]:
     """Every worker's capsules ``(8 n, 2, 3)`` and radii ``(8 n,)`` metres, those of unseen joints made spheres.
 
     ``segments`` are the skeletons' own capsule axes (:attr:`Separations.human_segments`); a capsule with an
     unseen joint is replaced by a sphere around its anchor joint, of its radius plus ``reach_factor`` times its
-    reach (:func:`~hdt_service.sim.human.body.unseen_capsules`).
+    reach (``humans_unseen``: each worker's :func:`~hdt_service.sim.human.body.unseen_capsules`, or None).
     """
     caps = np.array(segments, dtype=np.float64)
     radii = np.tile(HUMAN_RADII, len(humans)).astype(np.float64)
     n = len(HUMAN_RADII)
-    for i, (joints, missing) in enumerate(zip(humans, humans_missing, strict=True)):
-        anchor, reach = unseen_capsules(joints, missing)
+    for i, (joints, unseen) in enumerate(zip(humans, humans_unseen, strict=True)):
+        if unseen is None:
+            continue
+        anchor, reach = unseen
         for k in np.flatnonzero(reach > 0):
             caps[i * n + k] = joints[anchor[k]]
             radii[i * n + k] += reach_factor * reach[k]

@@ -306,6 +306,15 @@ class HRCState:
         """The radius of every capsule of :attr:`human_capsules` ``(8 n,)`` metres (see :attr:`human_capsule_radii`)."""
         if self.human_capsule_radii is not None:
             return self.human_capsule_radii
+        return self._body_radii()
+
+    def unseen_capsule_count(self) -> int:
+        """How many worker capsules are wider than the body's: the live planner's spheres of unseen limbs."""
+        if self.human_capsule_radii is None:
+            return 0
+        return int(np.count_nonzero(self.human_capsule_radii > self._body_radii() + 1e-9))
+
+    def _body_radii(self) -> np.ndarray:
         n = 0 if self.human_capsules is None else len(self.human_capsules)
         return np.tile(_HUMAN_RADII, n // HUMAN_CAPSULES)
 

@@ -154,27 +154,33 @@ def unseen_capsules(joints: np.ndarray, missing: np.ndarray | None) -> tuple[np.
     return anchor, reach
 
 
+def _lowest_common_ancestors(parents: tuple[int, ...]) -> np.ndarray:
+    """``(J, J)`` index of the lowest common ancestor of every two joints of a tree given by ``parents``."""
+    chains = []
+    for c in range(len(parents)):
+        chain, n = [], c
+        while n >= 0:
+            chain.append(n)
+            n = parents[n]
+        chains.append(chain)
+    return np.array([[next(n for n in ca if n in set(cb)) for cb in chains] for ca in chains])
+
+
+_PARENTS = np.array(H36M17.parents)
+_LCA = _lowest_common_ancestors(H36M17.parents)  # the tree is fixed: only the bones' lengths change
+assert all(p < c for c, p in enumerate(H36M17.parents)), "_tree_paths sums depths parent first"
+
+
 def _tree_paths(joints: np.ndarray, unseen: np.ndarray) -> np.ndarray:
     """Lengths ``(17, 17)`` of the bone paths between every two joints of the H36M-17 tree, metres; a bone with
     an ``unseen`` end at least :data:`BONE_MAX_M` long."""
-    parents = H36M17.parents
+    child = np.flatnonzero(_PARENTS >= 0)
+    par = _PARENTS[child]
     bone = np.zeros(17)
-    for c, p in enumerate(parents):
-        if p >= 0:
-            bone[c] = float(np.linalg.norm(joints[c] - joints[p]))
-            if unseen[c] or unseen[p]:
-                bone[c] = max(bone[c], float(BONE_MAX_M[c]))
-    depth_to_root = []  # each joint's chain to the root, itself first, with the summed bone lengths
-    for c in range(17):
-        chain, length, n = {}, 0.0, c
-        while n >= 0:
-            chain[n] = length
-            length += bone[n]
-            n = parents[n]
-        depth_to_root.append(chain)
-    out = np.zeros((17, 17))
-    for a in range(17):
-        for b in range(17):
-            common = min((n for n in depth_to_root[a] if n in depth_to_root[b]), key=lambda n: depth_to_root[a][n])
-            out[a, b] = depth_to_root[a][common] + depth_to_root[b][common]
-    return out
+    bone[child] = np.linalg.norm(joints[child] - joints[par], axis=1)
+    loose = unseen[child] | unseen[par]
+    bone[child[loose]] = np.maximum(bone[child[loose]], BONE_MAX_M[child[loose]])
+    depth = np.zeros(17)  # bone length from the root; H36M17 lists every parent before its children
+    for c, p in zip(child, par, strict=True):
+        depth[c] = depth[p] + bone[c]
+    return depth[:, None] + depth[None, :] - 2.0 * depth[_LCA]
