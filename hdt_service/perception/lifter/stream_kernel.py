@@ -13,9 +13,9 @@ activations are plain loops.
 The cached keys and values are int16, each frame's 64 channels of one joint
 scaled by their largest magnitude (a float32 scale per frame, :func:`new_caches`):
 a frame reads every layer's cache of the frames before it (3.5 MB at float32,
-from L3, not L2), and at half the bytes a frame took 0.94 of the float32 cache's
-time paired with it, 0.95-0.96 with the caches cold before each frame
-(``bench/lifter_generalisation.py``); a stream's memory halves too. The rounding
+from L3, not L2), and at half the bytes a frame took 0.95-0.96 of the float32
+cache's time with the caches cold before each frame (``bench/lifter_generalisation.py``;
+0.94 warm, in two one-off paired runs); a stream's memory halves too. The rounding
 (at most 1.5e-5 of a frame's largest key or value) moved the shipped weights'
 poses by at most 6.2e-5 m from the float32 cache's (the tests compare the stream
 with ``DSTformer(..., causal=True)`` on whole clips).
