@@ -24,6 +24,7 @@ on T01, T02 and were tuned on T03, T04.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import subprocess
@@ -167,6 +168,7 @@ def elevation_sweep(lf: Lifter, quick: bool) -> dict[int, dict[str, float]]:
     return out
 
 
+@functools.cache  # written and imported once per revision: the timing runs five times
 def old_stream_module(rev: str) -> Any:
     """The module ``causal`` as it was at git revision ``rev`` (to time the code before and after, paired)."""
     import importlib.util
@@ -186,7 +188,8 @@ def old_stream_module(rev: str) -> Any:
     folder = REPO / "runs" / "lifter" / "baseline" / rev
     folder.mkdir(parents=True, exist_ok=True)
     src = show("causal.py")
-    assert src is not None, f"no causal.py at {rev}"
+    if src is None:
+        raise RuntimeError(f"git show {rev}:hdt_service/perception/lifter/causal.py failed (is {rev} in this clone?)")
     kernel = show("stream_kernel.py")
     if kernel is not None:  # that revision's kernel beside its causal.py, not this one's
         (folder / "stream_kernel.py").write_text(kernel)
