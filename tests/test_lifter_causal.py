@@ -185,15 +185,23 @@ def test_streams_of_other_networks_and_several_clips_pushed_together_match_each_
     assert np.abs(want[3] - want[0]).max() > 1e-3  # the other network is another function
 
 
-def test_the_kernels_exp_erf_and_softmax_match_torch_to_float32_rounding() -> None:
-    """The stream kernel's own GELU and softmax (vectorised exp and erf) against torch's, over their range."""
-    from hdt_service.perception.lifter.stream_kernel import _gelu, _softmax
+def test_the_kernels_exp_erf_tanh_and_softmax_match_torch_to_float32_rounding() -> None:
+    """The stream kernel's own GELU, tanh and softmax (vectorised exp and erf) against torch's, over their range.
+
+    The GELU against torch's in float64: torch's float32 GELU is itself up to 1.0e-6 off it on some CPUs
+    (an AMD EPYC with AVX-512, 2026-12-25: at x = 3.49), the kernel's 3.7e-7 there.
+    """
+    from hdt_service.perception.lifter.stream_kernel import _gelu, _softmax, _tanh
 
     x = np.linspace(-30, 30, 60003, dtype=np.float32).reshape(3, -1)
-    want = torch.nn.functional.gelu(torch.from_numpy(x)).numpy()
+    want = torch.nn.functional.gelu(torch.from_numpy(x.astype(np.float64))).numpy()
     got = x.copy()
     _gelu(got)
     np.testing.assert_allclose(got, want, atol=1e-6, rtol=1e-6)
+    got = x.copy()
+    _tanh(got)
+    np.testing.assert_allclose(got, np.tanh(x.astype(np.float64)), atol=2e-7, rtol=0)
+    assert (np.sign(got) * np.sign(x) >= 0).all() and np.abs(got).max() <= 1.0
     rng = np.random.default_rng(0)
     for scale in (0.01, 1.0, 30.0):
         v = rng.normal(0, scale, 81).astype(np.float32)

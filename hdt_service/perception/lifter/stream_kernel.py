@@ -254,6 +254,27 @@ def _gelu(x: np.ndarray) -> None:
 
 
 @njit(cache=True, fastmath=True)
+def _tanh(x: np.ndarray) -> None:
+    """In place on ``x (n, m)``: tanh, as ``(1 - e) / (1 + e)``, ``e = exp(-2 |x|)``, with the sign of x.
+
+    On the vectorised exp above (within 2e-7 of float64's tanh, tested): math.tanh is a scalar libm
+    call per element, and the 17 x 256 of the representation layer took 40-70 us a frame with it, 8 us so.
+    """
+    flat = x.reshape(x.size)
+    n = flat.shape[0]
+    e = np.empty(n, dtype=np.float32)
+    bits = np.empty(n, dtype=np.int32)
+    for i in range(n):
+        e[i] = np.float32(-2.8853900817779268) * abs(flat[i])  # -2 |x| log2(e): exp(-2 |x|) = 2^this
+    _exp_parts(e, bits)
+    scale = bits.view(np.float32)
+    for i in range(n):
+        u = e[i] * scale[i]
+        t = (np.float32(1.0) - u) / (np.float32(1.0) + u)
+        flat[i] = t if flat[i] >= 0 else -t
+
+
+@njit(cache=True, fastmath=True)
 def _mlp_residual(x: np.ndarray, g: np.ndarray, b: np.ndarray, w1: np.ndarray, b1: np.ndarray,
                   w2: np.ndarray, b2: np.ndarray, eps: float) -> np.ndarray:
     """``x + fc2(gelu(fc1(norm2(x))))``."""
@@ -313,12 +334,67 @@ def _spatial(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: i
 
 
 @njit(cache=True, fastmath=True)
+def _head_logits(row: np.ndarray, keys: np.ndarray, c0: int, dh: int, n: int, scale: np.float32,
+                 out: np.ndarray) -> None:
+    """``out[:n]`` = the query's logits against frames ``0 .. n-1`` of one head (channels ``c0 .. c0+dh-1``
+    of ``row`` and of ``keys (C, F)``), before the frames' key scales.
+
+    Four channels per pass over the frames: a pass is one short loop (n <= F frames) whose fixed cost (the
+    views, the vector loop's set-up and tail) was most of the time with one channel a pass. With four (and
+    the heads' exponentials in one loop, :func:`_temporal`) a temporal block's attention took 0.65-0.67 of
+    the time on its own (the 17 joints of one row, caches warm, n = 1..81; eight channels a pass was no
+    faster), and a whole frame 0.93-0.99 of it (the caches' bytes, not the arithmetic, are the rest).
+    """
+    for i in range(n):
+        out[i] = 0.0
+    c = c0
+    while c + 4 <= c0 + dh:
+        q0, q1, q2, q3 = row[c] * scale, row[c + 1] * scale, row[c + 2] * scale, row[c + 3] * scale
+        k0, k1, k2, k3 = keys[c, :n], keys[c + 1, :n], keys[c + 2, :n], keys[c + 3, :n]
+        for i in range(n):
+            out[i] += (q0 * np.float32(k0[i]) + q1 * np.float32(k1[i]) + q2 * np.float32(k2[i])
+                       + q3 * np.float32(k3[i]))
+        c += 4
+    while c < c0 + dh:  # a head width that is not a multiple of four
+        q, k = row[c] * scale, keys[c, :n]
+        for i in range(n):
+            out[i] += q * np.float32(k[i])
+        c += 1
+
+
+@njit(cache=True, fastmath=True)
+def _head_values(p: np.ndarray, vals: np.ndarray, c0: int, dh: int, n: int, out: np.ndarray) -> None:
+    """``out[c] = sum_i p[i] * vals[c, i]`` for the head's channels ``c0 .. c0+dh-1``, frames ``0 .. n-1``
+    (four channels per pass, as :func:`_head_logits`)."""
+    c = c0
+    while c + 4 <= c0 + dh:
+        v0, v1, v2, v3 = vals[c, :n], vals[c + 1, :n], vals[c + 2, :n], vals[c + 3, :n]
+        a0 = a1 = a2 = a3 = np.float32(0.0)
+        for i in range(n):
+            w = p[i]
+            a0 += w * np.float32(v0[i])
+            a1 += w * np.float32(v1[i])
+            a2 += w * np.float32(v2[i])
+            a3 += w * np.float32(v3[i])
+        out[c], out[c + 1], out[c + 2], out[c + 3] = a0, a1, a2, a3
+        c += 4
+    while c < c0 + dh:
+        v = vals[c, :n]
+        a = np.float32(0.0)
+        for i in range(n):
+            a += p[i] * np.float32(v[i])
+        out[c] = a
+        c += 1
+
+
+@njit(cache=True, fastmath=True)
 def _temporal(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: int, ci: int, caches: List,
               scales: List, cache_of: np.ndarray, clip_of: np.ndarray, pos: np.ndarray, eps: float) -> np.ndarray:
     """One temporal AxisBlock: the new frame's tokens write their keys/values to cache ``ci`` and attend to it."""
     C = x.shape[1]
     dh = C // H
     scale = np.float32(dh ** -0.5)
+    log2e = np.float32(1.4426950408889634)
     qkv = _qkv(x, W, blk, ab, eps)
     att = np.zeros((rows * J, C), dtype=np.float32)
     for a in range(rows):
@@ -328,8 +404,11 @@ def _temporal(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: 
         F = keys.shape[3]
         r = pos[a]
         n = r + 1
+        # The heads' logits side by side in one buffer: the exponentials of all heads are one loop.
         logit = np.empty((H, n), dtype=np.float32)
-        bits = np.empty(n, dtype=np.int32)
+        flat = logit.reshape(H * n)
+        bits = np.empty(H * n, dtype=np.int32)
+        two = bits.view(np.float32)
         for j in range(J):
             t = a * J + j
             row = qkv[t]
@@ -340,28 +419,28 @@ def _temporal(x: np.ndarray, rows: int, J: int, H: int, W: tuple, blk: int, ab: 
             ks, vs = key_scales[j], val_scales[j]
             ks[r] = _quantise(row[C : 2 * C], kj[:, r])
             vs[r] = _quantise(row[2 * C :], vj[:, r])
-            logit[:] = 0.0
-            for c in range(C):
-                qc = row[c] * scale
-                lh = logit[c // dh]
-                kc = kj[c, :n]  # views indexed from 0: numba's negative-index check would stop vectorising
-                for i in range(n):
-                    lh[i] += qc * np.float32(kc[i])
             for h in range(H):
-                lh = logit[h]
+                lh = logit[h]  # views indexed from 0: numba's negative-index check would stop vectorising
+                _head_logits(row, kj, h * dh, dh, n, scale, lh)
+                m = np.float32(-np.inf)
                 for i in range(n):
                     lh[i] *= ks[i]
-                _softmax(lh, bits)
-                for i in range(n):  # each frame's value scale folded into its weight
-                    lh[i] *= vs[i]
-            out = att[t]
-            for c in range(C):
-                lh = logit[c // dh]
-                vc = vj[c, :n]
-                acc = np.float32(0.0)
+                    m = max(m, lh[i])
+                m *= log2e
                 for i in range(n):
-                    acc += lh[i] * np.float32(vc[i])
-                out[c] = acc
+                    lh[i] = lh[i] * log2e - m
+            _exp_parts(flat, bits)  # the softmax of every head: 2^(logit - max), then each head's sum
+            out = att[t]
+            for h in range(H):
+                lh, sh = logit[h], two[h * n : (h + 1) * n]
+                z = np.float32(0.0)
+                for i in range(n):
+                    lh[i] *= sh[i]
+                    z += lh[i]
+                iz = np.float32(1.0) / z
+                for i in range(n):  # each frame's value scale folded into its weight
+                    lh[i] *= iz * vs[i]
+                _head_values(lh, vj, h * dh, dh, n, out)
     return _attention_out(att, x, W, blk, ab, eps)
 
 
@@ -377,7 +456,7 @@ def _quantise(v: np.ndarray, out: np.ndarray) -> np.float32:
     s = m / np.float32(32767.0)
     inv = np.float32(1.0) / s
     for c in range(v.shape[0]):
-        out[c] = np.int16(round(v[c] * inv))
+        out[c] = np.int16(np.rint(v[c] * inv))  # half to even, as round(); rint vectorises
     return s
 
 
@@ -424,10 +503,7 @@ def stream_step(kp: np.ndarray, pos: np.ndarray, caches: List, scales: List, cac
             for c in range(C):
                 h[i, c] = x_st[i, c] * a0 + x_ts[i, c] * a1
     rep = _linear(_layer_norm(h, norm_g, norm_b, eps), pre_w, pre_b)
-    n, m = rep.shape
-    for i in range(n):
-        for k in range(m):
-            rep[i, k] = np.float32(math.tanh(rep[i, k]))
+    _tanh(rep)
     y = _linear(rep, head_w, head_b).reshape(rows, J, 3)
     for a in range(rows):
         for j in range(J - 1, -1, -1):
