@@ -58,6 +58,7 @@ NAMES = ("ac-hpe", "ac-hpe-full", "tcn", "mlp")
 BASELINE_REV = "0f98a9d"  # the last commit with the issue-13 weights
 TORCH_STREAM_REV = "98f2ee8"  # the last commit whose CausalStream made its PyTorch calls per frame
 FLOAT_CACHE_REV = "f4713d0"  # the last commit whose stream kernel cached keys and values as float32
+ONE_CHANNEL_REV = "3ae8a1f"  # the last commit whose temporal attention passed over the cache a channel at a time
 COLD_BYTES = 48 << 20  # read before each timed push: more than this host's 32 MiB L3
 NOISE = ev.Noise2D(drop=0.2, jitter=3.0, seed=0)
 ELEVATIONS = (0, 30, 60)
@@ -201,9 +202,10 @@ def old_stream_module(rev: str) -> Any:
 
 def stream_timing(lf: Lifter, frames: int, people: int = 1) -> dict[str, dict[str, float]]:
     """Per-frame wall ms of ``CausalStream.push`` (``people`` > 1: of ``push_many`` on that many streams) on one
-    thread after the first clip: this code, the code at :data:`FLOAT_CACHE_REV`, at :data:`TORCH_STREAM_REV` and
-    (one person) at :data:`BASELINE_REV`, pushed in turn, each push with the caches cold (same weights, same
-    frames; median, mean, p99, min; the largest difference of this code's poses from each)."""
+    thread after the first clip: this code, the code at :data:`ONE_CHANNEL_REV`, at :data:`FLOAT_CACHE_REV`, at
+    :data:`TORCH_STREAM_REV` and (one person) at :data:`BASELINE_REV`, pushed in turn, each push with the caches
+    cold (same weights, same frames; median, mean, p99, min; the largest difference of this code's poses from
+    each)."""
     from threadpoolctl import threadpool_limits
 
     torch.set_num_threads(1)
@@ -211,8 +213,8 @@ def stream_timing(lf: Lifter, frames: int, people: int = 1) -> dict[str, dict[st
     kp = rng.uniform(-0.5, 0.5, (lf.clip_len + frames, people, 17, 3)).astype(np.float32)
     kp[..., 2] = 1
     impls: dict[str, Any] = {"this code": (CausalStream, push_many)}
-    for rev in (FLOAT_CACHE_REV, TORCH_STREAM_REV, BASELINE_REV) if people == 1 else (FLOAT_CACHE_REV,
-                                                                                      TORCH_STREAM_REV):
+    revs = (ONE_CHANNEL_REV, FLOAT_CACHE_REV, TORCH_STREAM_REV)
+    for rev in (*revs, BASELINE_REV) if people == 1 else revs:
         mod = old_stream_module(rev)
         impls[f"code at {rev}"] = (mod.CausalStream, getattr(mod, "push_many", None))
     streams = {k: [cls(lf) for _ in range(people)] for k, (cls, _) in impls.items()}
@@ -383,8 +385,9 @@ def render(rows: list[dict[str, Any]], per_action: dict[str, dict[str, float]], 
         "looking at the pelvis (f = 1145 px, 1000 x 1000 px, no distortion), per elevation above the pelvis.", "",
         markdown_table(sw), "",
         "## Causal cached stream timing (`ac-hpe-full`, one thread, random 2D, after the first 81 frames; this "
-        f"code (one compiled kernel per frame, int16 key/value cache), the code at `{FLOAT_CACHE_REV}` (the same "
-        f"kernel with a float32 cache), at `{TORCH_STREAM_REV}` (PyTorch calls) and at `{BASELINE_REV}` pushed in "
+        "code (one compiled kernel per frame, int16 key/value cache, the temporal attention four channels a pass), "
+        f"the code at `{ONE_CHANNEL_REV}` (the same kernel, one channel a pass), at `{FLOAT_CACHE_REV}` (one "
+        f"channel a pass, a float32 cache), at `{TORCH_STREAM_REV}` (PyTorch calls) and at `{BASELINE_REV}` pushed in "
         f"turn, the same frames, each push after reading {COLD_BYTES >> 20} MiB, more than the L3 cache: the "
         "caches as the cell's other processes leave them between two frames)", "",
         markdown_table([{"model": k, **v} for k, v in timing.items() if k not in ("repeats", "three people")],
