@@ -22,9 +22,9 @@ F = 9
 STREAM_ATOL = 5e-5
 
 
-def lifter(trained_causal: bool = True, prune: PruneSpec | None = None) -> Lifter:
+def lifter(trained_causal: bool = True, prune: PruneSpec | None = None, dim: int = 16, heads: int = 2) -> Lifter:
     torch.manual_seed(0)
-    cfg = DSTConfig(num_frames=F, dim=16, depth=2, heads=2, dim_rep=16)
+    cfg = DSTConfig(num_frames=F, dim=dim, depth=2, heads=heads, dim_rep=16)
     net = DSTformer(cfg)
     # Larger weights than the initialisation, so every layer visibly mixes frames.
     with torch.no_grad():
@@ -69,6 +69,19 @@ def test_cached_stream_equals_the_causal_network_on_its_clip(chunks: int) -> Non
             pose = stream.push(kp[t])
             _, p = causal_schedule(t, F, chunks)
             clip = np.minimum(np.arange(t - p, t - p + F), len(kp) - 1)  # slots after t do not matter
+            expected = lf.net(torch.from_numpy(kp[clip])[None], causal=True)[0, p].numpy()
+            np.testing.assert_allclose(pose, expected, atol=STREAM_ATOL, err_msg=f"frame {t}")
+
+
+def test_the_stream_handles_a_head_width_that_is_not_a_multiple_of_four() -> None:
+    """The kernel's attention passes four channels at a time; heads of 6 channels take its remainder path."""
+    lf, kp = lifter(dim=18, heads=3), keypoints(2 * F + 1)
+    stream = CausalStream(lf)
+    with torch.no_grad():
+        for t in range(len(kp)):
+            pose = stream.push(kp[t])
+            _, p = causal_schedule(t, F, 1)
+            clip = np.minimum(np.arange(t - p, t - p + F), len(kp) - 1)
             expected = lf.net(torch.from_numpy(kp[clip])[None], causal=True)[0, p].numpy()
             np.testing.assert_allclose(pose, expected, atol=STREAM_ATOL, err_msg=f"frame {t}")
 
