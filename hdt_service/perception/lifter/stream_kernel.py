@@ -258,7 +258,8 @@ def _tanh(x: np.ndarray) -> None:
     """In place on ``x (n, m)``: tanh, as ``(1 - e) / (1 + e)``, ``e = exp(-2 |x|)``, with the sign of x.
 
     On the vectorised exp above (within 2e-7 of float64's tanh, tested): math.tanh is a scalar libm
-    call per element, and the 17 x 256 of the representation layer took 40-70 us a frame with it, 8 us so.
+    call per element: the 17 x 256 of the representation layer took 68 us a frame with it, 8 us so (timed
+    alone, the other core busy).
     """
     flat = x.reshape(x.size)
     n = flat.shape[0]
