@@ -54,6 +54,19 @@ def test_causal_network_output_does_not_depend_on_later_frames() -> None:
     assert (full_a[:, :5] - full_b[:, :5]).abs().max() > 1e-3
 
 
+def test_a_shorter_causal_clip_is_the_first_slots_of_a_full_one() -> None:
+    net = lifter().net
+    x = torch.from_numpy(keypoints(F))[None]
+    with torch.no_grad():
+        full = net(x, causal=True)
+        for T in (1, 4, F - 1):
+            torch.testing.assert_close(net(x[:, :T], causal=True), full[:, :T], atol=1e-6, rtol=1e-6)
+        with pytest.raises(ValueError, match="causal"):
+            net(x[:, :4])  # bidirectional attention needs the whole clip
+        with pytest.raises(ValueError, match="expected"):
+            net(torch.zeros(1, F + 1, 17, 3), causal=True)
+
+
 def test_causal_mode_refuses_pruning() -> None:
     lf = lifter(prune=PruneSpec(keep=3))
     with pytest.raises(ValueError, match="causal"):

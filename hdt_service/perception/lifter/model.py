@@ -247,16 +247,18 @@ class DSTformer(nn.Module):
             causal: temporal attention of frame t sees frames 0..t only (no pruning then):
                 the output of frame t depends on no later frame, which is what lets
                 :class:`~hdt_service.perception.lifter.causal.CausalStream` cache keys and values.
+                A causal clip may be shorter than F: ``x (B, T, J, 3)``, T <= F, is slots 0..T-1 of a
+                clip (the same outputs as those slots of a full one, as no slot sees a later one).
         """
-        if tuple(x.shape[1:3]) != (self.cfg.num_frames, self.cfg.num_joints):
-            raise ValueError(
-                f"expected (B, {self.cfg.num_frames}, {self.cfg.num_joints}, 3) input, got {tuple(x.shape)}"
-            )
+        F, J = self.cfg.num_frames, self.cfg.num_joints
+        T = x.shape[1] if x.ndim == 4 else -1
+        if x.ndim != 4 or x.shape[2] != J or not (T == F or (causal and 1 <= T < F)):
+            raise ValueError(f"expected (B, {F}, {J}, 3) input (causal: (B, T <= {F}, {J}, 3)), got {tuple(x.shape)}")
         if causal and pruner is not None:
             raise ValueError("causal attention and frame pruning do not combine (clustering sees the whole clip)")
         if pruner is not None and not 1 <= prune_after <= self.cfg.depth:
             raise ValueError(f"prune_after must be in 1..{self.cfg.depth}, got {prune_after}")
-        h = self.embed(x) + self.pos_joint + self.pos_time
+        h = self.embed(x) + self.pos_joint + self.pos_time[:, :T]
         sel: Selection | None = None
         queries = None
         mask = None
