@@ -344,7 +344,8 @@ def _head_logits(row: np.ndarray, keys: np.ndarray, c0: int, dh: int, n: int, sc
     views, the vector loop's set-up and tail) was most of the time with one channel a pass. With four (and
     the heads' exponentials in one loop, :func:`_temporal`) a temporal block's attention took 0.65-0.67 of
     the time on its own (the 17 joints of one row, caches warm, n = 1..81; eight channels a pass was no
-    faster), and a whole frame 0.93-0.99 of it (the caches' bytes, not the arithmetic, are the rest).
+    faster), and a whole frame 0.93-0.99 of it (the caches' bytes, not the arithmetic, are the rest; one-off
+    paired runs; ``bench/lifter_generalisation.py`` pairs the kernel before too).
     """
     for i in range(n):
         out[i] = 0.0
